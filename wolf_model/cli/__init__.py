@@ -1,0 +1,1 @@
+"""`wolf` subcommands owned by the world-model package."""

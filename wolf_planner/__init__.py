@@ -1,0 +1,10 @@
+"""WOLF planner: measured map, frontiers (measured and predictive), viewpoints, tour, trajectory.
+
+Runs on a companion computer: imports numpy, scipy, osqp, ruckig and a tour solver only —
+never mujoco, torch or another project package (DESIGN.md section 3).
+"""
+
+from wolf_planner.errors import WolfError
+from wolf_planner.types import Backend, Scan, Setpoint, VehicleState
+
+__all__ = ["Backend", "Scan", "Setpoint", "VehicleState", "WolfError"]

@@ -1,0 +1,1 @@
+"""`wolf` subcommands owned by the simulator harness."""
