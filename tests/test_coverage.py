@@ -1,0 +1,305 @@
+"""Ground-truth coverage: surface sampling, hidden faces, and coverage from the LiDAR."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from wolf_planner.errors import WolfError
+from wolf_sim.coverage import (
+    CoverageGroundTruth,
+    CoverageTracker,
+    ground_truths,
+    surface_samples,
+    triangle_surface,
+)
+from wolf_sim.lidar import Lidar, LidarConfig
+
+# Room interior (inner faces at mid-voxel positions), m; exploration box = the room's inside.
+LO = np.array([-2.95, -2.95, 0.05])
+HI = np.array([2.95, 2.95, 2.95])
+BOX_MIN, BOX_MAX = np.array([-3.0, -3.0, 0.0]), np.array([3.0, 3.0, 3.0])
+SENSOR = np.array([0.0, 0.0, 1.5])
+ROOM = """
+  <geom type="box" pos="0 0 0" size="3 3 0.05"/>
+  <geom type="box" pos="0 0 3" size="3 3 0.05"/>
+  <geom type="box" pos="3 0 1.5" size="0.05 3 1.5"/>
+  <geom type="box" pos="-3 0 1.5" size="0.05 3 1.5"/>
+  <geom type="box" pos="0 3 1.5" size="3 0.05 1.5"/>
+  <geom type="box" pos="0 -3 1.5" size="3 0.05 1.5"/>"""
+
+
+def compile_xml(worldbody: str, drone: bool = True, asset: str = ""):
+    quad = (
+        '<body name="quad" pos="0 0 1.5"><freejoint/>'
+        '<geom type="sphere" size="0.2" group="3"/><site name="lidar"/></body>'
+        if drone
+        else ""
+    )
+    xml = f"<mujoco><asset>{asset}</asset><worldbody>{worldbody}{quad}</worldbody></mujoco>"
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    return model, data
+
+
+def fly_scans(model, data, n_scans: int, seed: int) -> CoverageTracker:
+    gt = CoverageGroundTruth.from_model(model, BOX_MIN, BOX_MAX, voxel=0.1)
+    tracker = CoverageTracker(gt)
+    lidar = Lidar(model, model.site("lidar").id, LidarConfig())
+    rng = np.random.default_rng(seed)
+    for k in range(n_scans):
+        tracker.update_scan(lidar.scan(data, 0.1 * k, rng))
+    return tracker
+
+
+def elevation_deg(p: np.ndarray) -> np.ndarray:
+    d = p - SENSOR
+    return np.rad2deg(np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1])))
+
+
+def test_room_ground_truth_matches_surface_area():
+    model, _ = compile_xml(ROOM)
+    w = HI - LO
+    area = 2 * w[0] * w[1] + 2 * w[2] * (w[0] + w[1])  # floor, ceiling, four walls (m^2)
+    gts = ground_truths(model, BOX_MIN, BOX_MAX, (0.1, 0.2))
+    assert abs(gts[0.1].total - area / 0.01) < 0.005 * area / 0.01
+    # every GT voxel centre sits one half voxel from an inner face (walls are mid-voxel)
+    c = gts[0.1].centers()
+    face = np.minimum(np.abs(c - LO), np.abs(c - HI)).min(axis=1)
+    assert face.max() < 1e-9
+    # the 0.2 m truth is the 0.1 m truth coarsened (voxels nest: same box origin)
+    k02, valid = gts[0.2].point_keys(c)
+    assert valid.all()
+    np.testing.assert_array_equal(np.unique(k02), gts[0.2].keys)
+    assert gts[0.2].total < gts[0.1].total / 3
+
+
+def _visible_area_fraction(lo_deg: float = -7.0, hi_deg: float = 52.0) -> float:
+    """Analytic surface fraction of the room inside the sensor's elevation band (no occluders)."""
+    w = HI - LO
+    up, down = HI[2] - SENSOR[2], SENSOR[2] - LO[2]
+    tan_lo, tan_hi = np.tan(np.deg2rad(-lo_deg)), np.tan(np.deg2rad(hi_deg))
+    # ceiling: everything beyond the blind cone r < up / tan(52 deg) (the disk lies inside)
+    ceiling = w[0] * w[1] - np.pi * (up / tan_hi) ** 2
+    # floor: visible only beyond down / tan(7 deg) = 11.8 m, outside the room
+    assert down / tan_lo > np.hypot(w[0], w[1]) / 2
+    # a wall at horizontal distance a: visible z in [z0 - r tan7, z0 + r tan52] within the wall
+    y = np.linspace(-w[1] / 2, w[1] / 2, 20_001)
+    r = np.hypot(HI[0] - SENSOR[0], y)
+    lo_z = np.clip(SENSOR[2] - r * tan_lo, LO[2], HI[2])
+    hi_z = np.clip(SENSOR[2] + r * tan_hi, LO[2], HI[2])
+    wall = np.trapezoid(hi_z - lo_z, y)
+    total = 2 * w[0] * w[1] + 2 * w[2] * (w[0] + w[1])
+    return (ceiling + 4 * wall) / total
+
+
+def test_coverage_from_the_centre_reaches_the_visible_fraction():
+    model, data = compile_xml(ROOM)
+    tracker = fly_scans(model, data, n_scans=20, seed=0)
+    expected = _visible_area_fraction()
+    assert 0.5 < expected < 0.6
+    assert abs(tracker.fraction - expected) < 0.015
+    # per voxel (elevations of its 8 corners): every voxel wholly inside the band is covered,
+    # none wholly outside it
+    offsets = (np.stack(np.meshgrid(*[[-0.05, 0.05]] * 3, indexing="ij"), -1).reshape(-1, 3))
+    corners = tracker.gt.centers()[:, None, :] + offsets  # (N, 8, 3)
+    el = elevation_deg(corners.reshape(-1, 3)).reshape(-1, 8)
+    covered = tracker.covered_mask
+    inside = (el.min(axis=1) > -7.0) & (el.max(axis=1) < 52.0)
+    outside = (el.max(axis=1) < -7.0) | (el.min(axis=1) > 52.0)
+    assert covered[inside].mean() > 0.995
+    assert not covered[outside].any()
+    # the floor is in the blind cone below the sensor
+    floor = tracker.gt.centers()[:, 2] < LO[2] + 0.1
+    assert floor.sum() > 3000 and not covered[floor].any()
+
+
+def test_occluded_wall_stays_uncovered():
+    partition = '<geom type="box" pos="1.55 0 1.5" size="0.1 1.05 1.45"/>'  # x 1.45..1.65
+    model, data = compile_xml(ROOM + partition)
+    tracker = fly_scans(model, data, n_scans=10, seed=1)
+    c, covered = tracker.gt.centers(), tracker.covered_mask
+    band = np.abs(elevation_deg(c) - 22.0) < 27.0  # well inside -7..52 deg
+    far_wall = np.abs(c[:, 0] - 2.95) < 1e-6
+    # shadow of the partition (|y| < 1.05 * 2.95 / 1.65 = 1.88 m at its back edge) on the wall
+    shadow = far_wall & (np.abs(c[:, 1]) < 1.7)
+    lit = far_wall & (np.abs(c[:, 1]) > 2.3) & band
+    assert shadow.sum() > 500 and not covered[shadow].any()
+    assert covered[lit].mean() > 0.99
+    front = (np.abs(c[:, 0] - 1.45) < 1e-6) & band
+    assert front.sum() > 100 and covered[front].mean() > 0.99
+    back = (np.abs(c[:, 0] - 1.65) < 1e-6) & (np.abs(c[:, 1]) < 1.0) & (np.abs(c[:, 2] - 1.5) < 1.2)
+    assert back.sum() > 100 and not covered[back].any()
+
+
+def test_internal_faces_of_touching_boxes_are_not_counted():
+    # two cubes sharing a face, and the merged box, both rotated by the body's orientation
+    body = '<body pos="0.33 -0.21 1.07" euler="20 35 -50">{}</body>'
+    two = body.format(
+        '<geom type="box" pos="-0.5 0 0" size="0.5 0.5 0.5"/>'
+        '<geom type="box" pos="0.5 0 0" size="0.5 0.5 0.5"/>'
+    )
+    one = body.format('<geom type="box" size="1 0.5 0.5"/>')
+    lo, hi = np.array([-2.0, -2.0, -1.0]), np.array([2.0, 2.0, 3.0])
+    gt_two = CoverageGroundTruth.from_model(compile_xml(two, drone=False)[0], lo, hi, 0.1)
+    gt_one = CoverageGroundTruth.from_model(compile_xml(one, drone=False)[0], lo, hi, 0.1)
+    sym = np.setxor1d(gt_two.keys, gt_one.keys).size
+    assert sym <= 0.005 * gt_one.total, (sym, gt_one.total)
+    # the internal face alone would add ~100 voxels: make sure it is gone
+    model, data = compile_xml(two, drone=False)
+    samples = surface_samples(model, lo, hi, 0.05, data=data, offset=1e-4)
+    R = data.geom_xmat[0].reshape(3, 3)
+    local = (samples - data.xpos[1]) @ R
+    interior = (np.abs(local[:, 0]) < 0.02) & np.all(np.abs(local[:, 1:]) < 0.45, axis=1)
+    assert not interior.any()
+    # the cubes' separate truths together hold the internal face (~100 voxels) on top
+    cubes = [
+        body.format(f'<geom type="box" pos="{x} 0 0" size="0.5 0.5 0.5"/>') for x in (-0.5, 0.5)
+    ]
+    alone = [CoverageGroundTruth.from_model(compile_xml(c, drone=False)[0], lo, hi) for c in cubes]
+    assert np.union1d(alone[0].keys, alone[1].keys).size - gt_one.total >= 80
+
+
+def test_box_resting_on_a_plane_hides_its_base():
+    xml = '<geom type="plane" size="0 0 1"/><geom type="box" pos="0.025 0.025 0.5" size="0.5 0.5 0.5"/>'
+    model, _ = compile_xml(xml, drone=False)
+    lo, hi = np.array([-1.0, -1.0, -0.5]), np.array([1.0, 1.0, 1.5])
+    samples = surface_samples(model, lo, hi, 0.05, offset=1e-4)
+    # no sample below the plane (the base), floor samples outside the footprint only
+    assert samples[:, 2].min() > -1e-9
+    floor = samples[samples[:, 2] < 1e-3]
+    under = np.all(np.abs(floor[:, :2] - 0.025) < 0.49, axis=1)
+    assert floor.shape[0] > 1000 and not under.any()
+
+
+def _primitive(geom: str, asset: str = ""):
+    model, data = compile_xml(geom, drone=False, asset=asset)
+    lo, hi = np.full(3, -3.0), np.full(3, 3.0)
+    return surface_samples(model, lo, hi, 0.05, data=data, offset=0.0), data
+
+
+def _random_unit(rng, n):
+    v = rng.normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("kind", ["sphere", "capsule", "cylinder", "ellipsoid", "box"])
+def test_primitive_samples_lie_on_and_cover_the_surface(kind):
+    rng = np.random.default_rng(11)
+    quat = np.array([0.9, 0.3, -0.2, 0.25])
+    quat /= np.linalg.norm(quat)
+    q = " ".join(f"{x:.12f}" for x in quat)
+    pos = np.array([0.3, -0.2, 0.1])
+    geoms = {
+        "sphere": f'<geom type="sphere" size="0.7" pos="0.3 -0.2 0.1" quat="{q}"/>',
+        "capsule": f'<geom type="capsule" size="0.4 0.6" pos="0.3 -0.2 0.1" quat="{q}"/>',
+        "cylinder": f'<geom type="cylinder" size="0.5 0.8" pos="0.3 -0.2 0.1" quat="{q}"/>',
+        "ellipsoid": f'<geom type="ellipsoid" size="0.9 0.5 0.3" pos="0.3 -0.2 0.1" quat="{q}"/>',
+        "box": f'<geom type="box" size="0.9 0.5 0.3" pos="0.3 -0.2 0.1" quat="{q}"/>',
+    }
+    samples, data = _primitive(geoms[kind])
+    R = data.geom_xmat[0].reshape(3, 3)
+    p = (samples - pos) @ R  # geom frame
+    n = 4000
+    if kind == "sphere":
+        resid = np.linalg.norm(p, axis=1) - 0.7
+        truth = 0.7 * _random_unit(rng, n)
+    elif kind == "capsule":
+        q_ = p.copy()
+        q_[:, 2] -= np.clip(q_[:, 2], -0.6, 0.6)
+        resid = np.linalg.norm(q_, axis=1) - 0.4
+        u = _random_unit(rng, n)
+        truth = 0.4 * u
+        truth[:, 2] += np.where(u[:, 2] > 0, 0.6, -0.6)
+    elif kind == "cylinder":
+        radial = np.hypot(p[:, 0], p[:, 1]) - 0.5
+        cap = np.abs(p[:, 2]) - 0.8
+        resid = np.where(np.abs(cap) < 1e-9, np.maximum(radial, 0.0), radial)
+        assert np.all((np.abs(radial) < 1e-9) | (np.abs(cap) < 1e-9))
+        th = rng.uniform(0, 2 * np.pi, n)
+        side = np.stack([0.5 * np.cos(th), 0.5 * np.sin(th), rng.uniform(-0.8, 0.8, n)], axis=1)
+        rr = 0.5 * np.sqrt(rng.random(n))
+        caps = np.stack([rr * np.cos(th), rr * np.sin(th), rng.choice([-0.8, 0.8], n)], axis=1)
+        truth = np.concatenate([side, caps])
+    elif kind == "ellipsoid":
+        resid = np.sum((p / [0.9, 0.5, 0.3]) ** 2, axis=1) - 1.0
+        truth = _random_unit(rng, n) * [0.9, 0.5, 0.3]
+    else:
+        half = np.array([0.9, 0.5, 0.3])
+        on_face = np.isclose(np.abs(p), half, atol=1e-9).any(axis=1)
+        resid = np.where(on_face & np.all(np.abs(p) <= half + 1e-9, axis=1), 0.0, 1.0)
+        truth = rng.uniform(-half, half, (n, 3))
+        axis = rng.integers(0, 3, n)
+        truth[np.arange(n), axis] = rng.choice([-1.0, 1.0], n) * half[axis]
+    assert np.abs(resid).max() < 1e-6
+    gap, _ = cKDTree(p).query(truth)
+    assert gap.max() < 0.05  # no hole wider than the sample spacing
+
+
+def test_mesh_cube_matches_box_geom():
+    verts = "-0.5 -0.5 -0.5  0.5 -0.5 -0.5  0.5 0.5 -0.5  -0.5 0.5 -0.5  -0.5 -0.5 0.5  0.5 -0.5 0.5  0.5 0.5 0.5  -0.5 0.5 0.5"
+    faces = "0 2 1 0 3 2 4 5 6 4 6 7 0 1 5 0 5 4 1 2 6 1 6 5 2 3 7 2 7 6 3 0 4 3 4 7"
+    asset = f'<mesh name="cube" vertex="{verts}" face="{faces}"/>'
+    lo, hi = np.full(3, -2.0), np.full(3, 2.0)
+    for pose, aligned in (('pos="0.37 0.12 -0.23"', True), ('pos="0.37 0.12 -0.23" euler="10 -25 40"', False)):
+        mesh, _ = compile_xml(f'<geom type="mesh" mesh="cube" {pose}/>', drone=False, asset=asset)
+        box, _ = compile_xml(f'<geom type="box" size="0.5 0.5 0.5" {pose}/>', drone=False)
+        gt_mesh = CoverageGroundTruth.from_model(mesh, lo, hi, 0.1)
+        gt_box = CoverageGroundTruth.from_model(box, lo, hi, 0.1)
+        if aligned:  # 1 m spans 11 voxels here: the 11^3 - 9^3 shell
+            assert gt_box.total == 602
+            np.testing.assert_array_equal(gt_mesh.keys, gt_box.keys)
+        else:  # tilted faces: both are subsets of the voxels the surface really touches
+            dense = CoverageGroundTruth.from_model(box, lo, hi, 0.1, spacing=0.005)
+            for gt in (gt_mesh, gt_box):
+                assert np.setdiff1d(gt.keys, dense.keys).size == 0
+                assert gt.total >= 0.8 * dense.total
+
+
+def test_triangle_sampler_spacing_and_normals():
+    rng = np.random.default_rng(5)
+    tri = rng.uniform(-1, 1, (20, 3, 3))
+    pts, nrm = triangle_surface(tri, 0.05)
+    assert len(pts) == len(nrm)
+    np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0)
+    # random points of each triangle are within the spacing of a sample
+    w = rng.dirichlet(np.ones(3), (20, 200))
+    truth = np.einsum("tnk,tkd->tnd", w, tri).reshape(-1, 3)
+    assert cKDTree(pts).query(truth)[0].max() < 0.05
+
+
+def test_tracker_counts_are_monotone_and_consistent():
+    model, _ = compile_xml(ROOM)
+    gt = CoverageGroundTruth.from_model(model, BOX_MIN, BOX_MAX, 0.1)
+    tracker = CoverageTracker(gt)
+    rng = np.random.default_rng(9)
+    centres = gt.centers()
+    last, total_new = 0, 0
+    for _ in range(10):
+        pick = centres[rng.integers(0, gt.total, 300)] + rng.uniform(-0.04, 0.04, (300, 3))
+        junk = rng.uniform(-1.0, 1.0, (100, 3)) + [0.0, 0.0, 1.5]  # free space: no GT voxel
+        outside = rng.uniform(5.0, 9.0, (50, 3))
+        new = tracker.update(np.concatenate([pick, junk, outside]))
+        assert new >= 0 and tracker.covered >= last
+        total_new += new
+        last = tracker.covered
+    assert total_new == tracker.covered == tracker.covered_mask.sum()
+    assert 0.0 < tracker.fraction < 1.0
+    assert tracker.update(centres[tracker.covered_mask]) == 0  # already covered
+    assert tracker.update(np.zeros((0, 3))) == 0
+    assert tracker.update(centres) == gt.total - last
+    assert tracker.fraction == 1.0
+    np.testing.assert_allclose(np.sort(tracker.covered_centers(), axis=0), np.sort(centres, axis=0))
+    tracker.reset()
+    assert tracker.covered == 0 and tracker.fraction == 0.0
+
+
+def test_user_errors():
+    model, _ = compile_xml(ROOM)
+    with pytest.raises(WolfError):
+        CoverageGroundTruth.from_model(model, [0, 0, 0], [0, 1, 1])
+    with pytest.raises(WolfError):
+        CoverageGroundTruth.from_model(model, BOX_MIN, BOX_MAX, voxel=0.0)

@@ -1,0 +1,125 @@
+"""RSSM structure, action alignment, resets and the no-action ablation (wolf_model/rssm.py)."""
+
+import dataclasses
+
+import pytest
+import torch
+
+from wolf_model.config import PRESETS, ModelConfig, get_config
+from wolf_model.errors import ModelError
+from wolf_model.rssm import RSSM, State, count_parameters, shift_actions
+
+torch.set_num_threads(1)
+MICRO = ModelConfig(name="micro", deter=64, hidden=16, stoch=8, classes=4, depth=4)
+
+
+def _inputs(b=2, t=4, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randint(0, 3, (b, t, 96, 96), generator=g).to(torch.uint8)
+    act = torch.randn(b, t, 4, generator=g)
+    first = torch.zeros(b, t, dtype=torch.bool)
+    first[:, 0] = True
+    return obs, act, first
+
+
+def test_presets_sizes_and_names():
+    counts = {n: count_parameters(RSSM(c)) for n, c in PRESETS.items() if n in ("tiny", "12m")}
+    assert counts["tiny"] <= 2_000_000
+    assert counts["12m"] > 4 * counts["tiny"]
+    c12 = get_config("12m")
+    assert (c12.deter, c12.hidden, c12.classes, c12.depth, c12.stoch, c12.blocks) == (
+        2048, 256, 16, 16, 32, 8,
+    )  # fmt: skip
+    assert (get_config("50m").deter, get_config("25m").hidden) == (4096, 384)
+    assert get_config("tiny-noact").action_input is False
+    with pytest.raises(ModelError):
+        get_config("huge")
+    with pytest.raises(ModelError):
+        ModelConfig(deter=100, blocks=8)
+    assert ModelConfig.from_dict(MICRO.to_dict()) == MICRO
+
+
+def test_observe_and_decode_shapes():
+    torch.manual_seed(0)
+    m = RSSM(MICRO)
+    obs, act, first = _inputs()
+    post, prior, states = m.observe(obs, shift_actions(act, first), first)
+    assert post.shape == prior.shape == (2, 4, 8, 4)
+    assert states.h.shape == (2, 4, 64) and states.z.shape == (2, 4, 8, 4)
+    # One-hot samples, 1 % uniform mix in the distributions.
+    assert torch.allclose(states.z.sum(-1), torch.ones(2, 4, 8))
+    assert post.exp().min() >= 0.01 / 4 - 1e-7
+    assert torch.allclose(post.exp().sum(-1), torch.ones(2, 4, 8), atol=1e-5)
+    assert m.decode(states).shape == (2, 4, 3, 96, 96)
+    s1, p1 = m.img_step(states.at(-1), act[:, -1])
+    assert s1.h.shape == (2, 64) and p1.shape == (2, 8, 4)
+
+
+def test_action_alignment_increment_t_enters_step_t_plus_1():
+    torch.manual_seed(0)
+    m = RSSM(MICRO)
+    obs, act, first = _inputs(b=1, t=3)
+
+    def run(a):
+        return m.observe(obs, shift_actions(a, first), first, sample=False)[2]
+
+    base = run(act)
+    a2 = act.clone()
+    a2[:, 0] += 1.0  # increment from step 0 to step 1
+    changed = run(a2)
+    assert torch.equal(base.h[:, 0], changed.h[:, 0])
+    assert not torch.allclose(base.h[:, 1], changed.h[:, 1])
+    a3 = act.clone()
+    a3[:, -1] += 1.0  # increment after the last step: does not enter this sequence
+    assert torch.equal(run(a3).h, base.h)
+    # h_1 = f(h_0, z_0, action[0]) exactly.
+    h1 = m.core(base.h[:, 0], base.z[:, 0], act[:, 0])
+    assert torch.allclose(h1, base.h[:, 1], atol=1e-6)
+
+
+def test_is_first_resets_state():
+    torch.manual_seed(0)
+    m = RSSM(MICRO)
+    obs, act, first = _inputs(b=1, t=4)
+    first[:, 2] = True
+    prev = shift_actions(act, first)
+    assert torch.all(prev[:, 2] == 0) and torch.all(prev[:, 0] == 0)
+    states = m.observe(obs, prev, first, sample=False)[2]
+    fresh = m.observe(obs[:, 2:], prev[:, 2:], first[:, 2:], sample=False)[2]
+    assert torch.allclose(states.h[:, 2:], fresh.h, atol=1e-6)
+    # A carried state is ignored where is_first is set, used where it is not.
+    junk = State(torch.randn(1, 64), torch.zeros(1, 8, 4))
+    again = m.observe(obs[:, 2:], prev[:, 2:], first[:, 2:], junk, sample=False)[2]
+    assert torch.allclose(again.h, fresh.h, atol=1e-6)
+    cont = m.observe(obs[:, 2:], prev[:, 2:], torch.zeros(1, 2, dtype=torch.bool), junk, sample=False)[2]
+    assert not torch.allclose(cont.h, fresh.h)
+
+
+def test_no_action_ablation_ignores_actions():
+    torch.manual_seed(0)
+    m = RSSM(dataclasses.replace(MICRO, action_input=False))
+    assert m.in_a is None
+    obs, act, first = _inputs(b=1, t=3)
+    a = m.observe(obs, shift_actions(act, first), first, sample=False)[2]
+    b = m.observe(obs, shift_actions(act * 5 + 1, first), first, sample=False)[2]
+    assert torch.equal(a.h, b.h)
+
+
+def test_action_normalisation_keeps_scale_below_d_max():
+    m = RSSM(MICRO)
+    n = m.normalize_action(torch.tensor([[1.5, 3.0, 6.0, -3.14159265]]))
+    assert torch.allclose(n, torch.tensor([[0.5, 1.0, 1.0, -1.0]]), atol=1e-6)
+
+
+def test_straight_through_gradient_and_seeded_sampling():
+    torch.manual_seed(0)
+    m = RSSM(MICRO)
+    obs, act, first = _inputs(b=1, t=2)
+    prev = shift_actions(act, first)
+    z1 = m.observe(obs, prev, first, generator=torch.Generator().manual_seed(3))[2].z
+    z2 = m.observe(obs, prev, first, generator=torch.Generator().manual_seed(3))[2].z
+    assert torch.equal(z1, z2)
+    states = m.observe(obs, prev, first)[2]
+    (m.decode(states)[..., 0, :, :].mean()).backward()
+    assert m.post_net[-1].weight.grad is not None
+    assert m.post_net[-1].weight.grad.abs().sum() > 0

@@ -1,0 +1,272 @@
+"""Losses, LaProp, the HDF5 layout, the training loop, resume and 2-rank DDP (gloo)."""
+
+import csv
+import math
+import os
+import pickle
+import socket
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from wolf_model.config import ModelConfig
+from wolf_model.data import (
+    FORMAT_VERSION,
+    SequenceDataset,
+    find_dataset_files,
+    synthetic_episodes,
+    validate_dataset_file,
+    write_episode,
+    write_synthetic_dataset,
+)
+from wolf_model.errors import ModelError
+from wolf_model.losses import (
+    WorldModelObjective,
+    class_weights_from_frequencies,
+    kl_categorical,
+    occupancy_ce,
+)
+from wolf_model.optim import LaProp
+from wolf_model.rssm import RSSM, mixed_log_probs
+from wolf_model.train import TrainConfig, list_checkpoints, load_checkpoint, train
+
+torch.set_num_threads(1)
+MICRO = ModelConfig(name="micro", deter=64, hidden=16, stoch=8, classes=4, depth=4)
+
+
+# ---------------------------------------------------------------- losses
+def test_occupancy_ce_sums_over_cells_with_weights():
+    logits = torch.zeros(1, 2, 3, 96, 96)
+    target = torch.zeros(1, 2, 96, 96, dtype=torch.long)
+    target[0, 1] = 2
+    w = torch.tensor([1.0, 1.0, 2.0])
+    ce = occupancy_ce(logits, target, w)
+    assert torch.allclose(ce, torch.tensor([[9216 * math.log(3), 2 * 9216 * math.log(3)]]))
+
+
+def test_kl_summed_over_latents_and_free_nats():
+    g = torch.Generator().manual_seed(0)
+    p = mixed_log_probs(torch.randn(2, 3, 8, 4, generator=g), 0.01)
+    q = mixed_log_probs(torch.randn(2, 3, 8, 4, generator=g), 0.01)
+    kl = kl_categorical(p, q)
+    manual = (p.exp() * (p - q)).sum(-1).sum(-1)
+    assert kl.shape == (2, 3) and torch.allclose(kl, manual)
+    assert torch.allclose(kl_categorical(p, p), torch.zeros(2, 3), atol=1e-6)
+    # Free nats: identical post/prior give dyn = rep = 1 nat (clipped), raw = 0.
+    obj = WorldModelObjective(RSSM(MICRO), [1.0, 1.0, 1.0])
+    logits = torch.zeros(2, 3, 3, 96, 96)
+    obs = torch.zeros(2, 3, 96, 96, dtype=torch.uint8)
+    mask = torch.ones(2, 3, dtype=torch.bool)
+    loss, m = obj.loss_from(logits, obs, p, p, mask)
+    assert m["dyn"].item() == pytest.approx(1.0) and m["rep"].item() == pytest.approx(1.0)
+    assert m["dyn_raw"].item() == pytest.approx(0.0, abs=1e-6)
+    assert loss.item() == pytest.approx(9216 * math.log(3) + 1.0 + 0.1, rel=1e-6)
+    # Above the threshold the raw KL passes through; masked steps do not count.
+    mask[:, 1:] = False
+    _, m2 = obj.loss_from(logits, obs, p, q, mask)
+    raw = kl[:, 0].mean().item()
+    assert m2["dyn_raw"].item() == pytest.approx(raw, rel=1e-5)
+    assert m2["dyn"].item() == pytest.approx(torch.clamp(kl[:, 0], min=1).mean().item(), rel=1e-5)
+
+
+def test_class_weights_inverse_frequency():
+    w = class_weights_from_frequencies([0.7, 0.25, 0.05])
+    assert np.isclose((np.array([0.7, 0.25, 0.05]) * w).sum(), 1.0)
+    assert w[2] > w[1] > w[0]
+    assert np.isclose(w[2] / w[0], 14.0)
+
+
+# ------------------------------------------------------------- optimiser
+def test_laprop_first_step_and_agc():
+    p = torch.nn.Parameter(torch.tensor([1.0, -2.0, 0.0]))
+    opt = LaProp([p], lr=0.1, warmup=0, agc=0.0)
+    p.grad = torch.tensor([0.5, -4.0, 1e-3])
+    opt.step()
+    # Step 1: u = g / |g| elementwise after bias correction, m_hat = u -> p -= lr * sign(g).
+    assert torch.allclose(p.detach(), torch.tensor([0.9, -1.9, -0.1]), atol=1e-5)
+    # AGC: gradient norm capped at 0.3 * |p| per tensor before normalisation.
+    q = torch.nn.Parameter(torch.tensor([3.0, 4.0]))  # |q| = 5 -> cap 1.5
+    opt2 = LaProp([q], lr=1.0, warmup=0, agc=0.3)
+    q.grad = torch.tensor([30.0, 40.0])
+    opt2.step()
+    st = opt2.state[q]
+    clipped = torch.tensor([0.9, 1.2])  # 50 -> 1.5
+    assert torch.allclose(st["v"], 0.001 * clipped**2, rtol=1e-5)
+    # Warmup: lr ramps linearly.
+    assert opt2.current_lr({"lr": 1.0, "warmup": 10}, 5) == pytest.approx(0.5)
+
+
+def test_loss_falls_when_overfitting_small_batch():
+    torch.manual_seed(0)
+    eps = synthetic_episodes(np.random.default_rng(0), 2, 6)
+    obs = torch.from_numpy(np.stack([e["obs"] for e in eps]))
+    act = torch.from_numpy(np.stack([e["action"] for e in eps]))
+    first = torch.zeros(2, 6, dtype=torch.bool)
+    first[:, 0] = True
+    mask = torch.ones(2, 6, dtype=torch.bool)
+    obj = WorldModelObjective(RSSM(MICRO), class_weights_from_frequencies([0.5, 0.4, 0.1]))
+    opt = LaProp(obj.parameters(), lr=3e-3, warmup=0)
+    losses = []
+    for _ in range(30):
+        loss, m = obj(obs, act, first, mask)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(m["occ"].item())
+    assert np.isfinite(losses).all()
+    assert np.mean(losses[-3:]) < 0.6 * np.mean(losses[:3]), losses
+
+
+# ------------------------------------------------------------------ data
+def test_write_validate_and_reject(tmp_path):
+    p = write_synthetic_dataset(tmp_path / "a.h5", episodes=2, length=10, seed=1)
+    s = validate_dataset_file(p)
+    assert s["episodes"] == 2 and s["transitions"] == 20
+    with h5py.File(p, "r") as f:
+        assert f.attrs["format"] == FORMAT_VERSION and f.attrs["frame"] == "world_enu"
+        ob = f["episodes/00000/obs"]
+        assert ob.dtype == np.uint8 and ob.chunks == (10, 96, 96) and ob.compression == "gzip"
+        assert np.isclose(f.attrs["class_frequencies"].sum(), 1.0)
+        assert np.all(f["episodes/00000/action"][-1] == 0)
+    (tmp_path / "junk.h5").write_bytes(b"not hdf5 at all")
+    with pytest.raises(ModelError):
+        validate_dataset_file(tmp_path / "junk.h5")
+    with h5py.File(tmp_path / "foreign.h5", "w") as f:
+        f["x"] = np.zeros(3)
+    with pytest.raises(ModelError):
+        validate_dataset_file(tmp_path / "foreign.h5")
+    with h5py.File(tmp_path / "bad.h5", "w") as f:
+        ep = synthetic_episodes(np.random.default_rng(0), 1, 4)[0]
+        bad_action = ep["action"].copy()
+        bad_action[-1] = 1.0
+        with pytest.raises(ModelError):
+            write_episode(f, "0", ep["obs"], bad_action, ep["pose"], {"scene": "s"})
+        write_episode(f, "0", ep["obs"], ep["action"], ep["pose"], {"scene": "s"})
+        with pytest.raises(ModelError):
+            write_episode(f, "0", ep["obs"], ep["action"], ep["pose"])
+
+
+def test_sequence_dataset_windows_padding_and_scene_split(tmp_path):
+    write_synthetic_dataset(tmp_path / "a.h5", episodes=1, length=10, seed=0, scene="garage")
+    write_synthetic_dataset(tmp_path / "b.h5", episodes=1, length=3, seed=1, scene="tunnel")
+    files = find_dataset_files(tmp_path)
+    ds = SequenceDataset(files, seq_len=4)
+    # garage: starts 0, 2, 4, 6 (stride 2); tunnel (T=3 < 4): one padded window.
+    assert len(ds) == 5
+    item = ds[4]
+    assert item["mask"].tolist() == [True, True, True, False]
+    assert item["is_first"].tolist() == [True, False, False, True]
+    assert item["obs"].dtype == torch.uint8 and item["obs"].shape == (4, 96, 96)
+    w = ds[1]  # garage window starting at step 2: reset there, data equals the file
+    assert w["is_first"][0] and not w["is_first"][1:].any()
+    with h5py.File(files[0], "r") as f:
+        assert np.array_equal(w["obs"].numpy(), f["episodes/00000/obs"][2:6])
+        assert np.array_equal(w["action"].numpy(), f["episodes/00000/action"][2:6])
+    held = SequenceDataset(files, seq_len=4, exclude_scenes=["tunnel"])
+    assert held.scenes == {"garage"} and len(held) == 4
+    assert np.isclose(held.class_frequencies().sum(), 1.0)
+    # Handles are not pickled (spawned workers reopen their own).
+    clone = pickle.loads(pickle.dumps(ds))
+    assert clone._handles == {} and torch.equal(clone[1]["obs"], w["obs"])
+    ds.close()
+    with pytest.raises(ModelError):
+        SequenceDataset(files, seq_len=4, scenes=["kth"])
+    with pytest.raises(ModelError):
+        find_dataset_files(tmp_path / "missing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ModelError):
+        find_dataset_files(tmp_path / "empty")
+
+
+# ------------------------------------------------------------ train loop
+def _cfg(tmp_path, **kw):
+    base = dict(
+        data=str(tmp_path / "data"), out=str(tmp_path / "run"), model_config=MICRO, steps=3,
+        batch=2, seq=4, lr=1e-3, warmup=0, device="cpu", ckpt_every=2, log_every=1, progress=False,
+    )  # fmt: skip
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_train_checkpoints_log_and_resume(tmp_path):
+    write_synthetic_dataset(tmp_path / "data" / "d.h5", episodes=2, length=8)
+    r = train(_cfg(tmp_path))
+    assert r["step"] == 3
+    assert [p.name for p in list_checkpoints(tmp_path / "run")] == [
+        "ckpt_00000002.pt",
+        "ckpt_00000003.pt",
+    ]
+    ck = load_checkpoint(list_checkpoints(tmp_path / "run")[-1])
+    assert ck["step"] == 3 and ck["model_config"]["name"] == "micro"
+    assert ck["data_summary"]["episodes"] == 2 and len(ck["class_weights"]) == 3
+    r2 = train(_cfg(tmp_path, steps=5, resume=True))
+    assert r2["step"] == 5
+    rows = list(csv.DictReader(open(tmp_path / "run" / "train_log.csv")))
+    assert [int(x["step"]) for x in rows] == [1, 2, 3, 4, 5]
+    assert all(np.isfinite(float(x["loss"])) and float(x["grad_norm"]) > 0 for x in rows)
+    assert (tmp_path / "run" / "metrics.json").exists()
+
+
+def test_train_user_errors(tmp_path):
+    from wolf_cli.main import main
+
+    with pytest.raises(ModelError):
+        train(_cfg(tmp_path, data=str(tmp_path / "nope")))
+    (tmp_path / "data").mkdir()
+    with pytest.raises(ModelError):
+        train(_cfg(tmp_path))
+    assert main(["train", "--data", str(tmp_path / "data"), "--config", "huge"]) == 2
+    assert main(["train", "--data", str(tmp_path / "nope"), "--no-progress"]) == 2
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_ddp_two_ranks_gloo_identical_parameters(tmp_path):
+    write_synthetic_dataset(tmp_path / "data" / "d.h5", episodes=2, length=8)
+    script = tmp_path / "worker.py"
+    script.write_text(
+        "import os, sys, torch\n"
+        "torch.set_num_threads(1)\n"
+        "import wolf_model.train as T\n"
+        "from wolf_model.config import ModelConfig\n"
+        "captured = {}\n"
+        "import wolf_model.rssm as R\n"
+        "orig_init = R.RSSM.__init__\n"
+        "def init(self, *a, **k):\n"
+        "    orig_init(self, *a, **k); captured['m'] = self\n"
+        "R.RSSM.__init__ = init\n"
+        "cfg = T.TrainConfig(data=sys.argv[1], out=sys.argv[2], steps=3, batch=2, seq=4, lr=1e-3,\n"
+        "    warmup=0, device='cpu', ckpt_every=3, log_every=1, progress=False,\n"
+        "    model_config=ModelConfig(name='micro', deter=64, hidden=16, stoch=8, classes=4, depth=4))\n"
+        "r = T.train(cfg)\n"
+        "assert r['world_size'] == 2, r\n"
+        "torch.save(captured['m'].state_dict(), os.path.join(sys.argv[2], 'rank%s.pt' % os.environ['RANK']))\n"
+    )
+    out = tmp_path / "run"
+    out.mkdir()
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [
+        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
+        "--master_port", str(_free_port()), str(script), str(tmp_path / "data"), str(out),
+    ]  # fmt: skip
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
+    assert res.returncode == 0, res.stderr[-3000:]
+    s0 = torch.load(out / "rank0.pt")
+    s1 = torch.load(out / "rank1.pt")
+    torch.manual_seed(0)
+    fresh = RSSM(MICRO).state_dict()
+    assert s0.keys() == s1.keys()
+    for k in s0:
+        assert torch.equal(s0[k], s1[k]), k
+    assert any(not torch.equal(s0[k], fresh[k]) for k in s0)
+    ck = load_checkpoint(list_checkpoints(out)[-1])
+    for k in s0:
+        assert torch.equal(ck["model"][k], s0[k])

@@ -1,0 +1,74 @@
+"""`wolf train`: train the world model on exploration datasets (DDP under torchrun)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "train",
+        help="train the RSSM world model on HDF5 exploration datasets",
+        description="Train the WOLF world model. Multi-GPU: torchrun --nproc_per_node N -m "
+        "wolf_cli.main train ...",
+    )
+    p.add_argument("--data", required=True, help="dataset folder (*.h5 below it) or file")
+    p.add_argument(
+        "--config", default="tiny", help="model preset: tiny, 1m, 12m, 25m, 50m (+ '-noact')"
+    )
+    p.add_argument("--out", default="runs/wm", help="run folder for checkpoints and logs")
+    p.add_argument("--steps", type=int, default=10_000)
+    p.add_argument("--batch", type=int, default=16, help="sequences per batch (per rank)")
+    p.add_argument("--seq", type=int, default=64, help="sequence length")
+    p.add_argument("--lr", type=float, default=4e-5)
+    p.add_argument("--warmup", type=int, default=1000, help="linear lr warmup steps")
+    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    p.add_argument(
+        "--resume", action="store_true", help="continue from the latest checkpoint in --out"
+    )
+    p.add_argument("--ckpt-every", type=int, default=1000)
+    p.add_argument("--log-every", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    p.add_argument(
+        "--exclude-scene", action="append", default=[], help="hold out a scene (repeatable)"
+    )
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from wolf_model.config import get_config
+    from wolf_model.errors import ModelError
+    from wolf_model.train import TrainConfig, train
+
+    get_config(args.config)  # unknown preset -> ModelError before touching data
+    for name in ("steps", "batch", "seq", "ckpt_every", "log_every"):
+        if getattr(args, name) < 1:
+            raise ModelError(f"--{name.replace('_', '-')} must be >= 1")
+    if args.lr <= 0:
+        raise ModelError("--lr must be positive")
+    result = train(
+        TrainConfig(
+            data=args.data,
+            out=args.out,
+            model=args.config,
+            steps=args.steps,
+            batch=args.batch,
+            seq=args.seq,
+            lr=args.lr,
+            warmup=args.warmup,
+            device=args.device,
+            resume=args.resume,
+            ckpt_every=args.ckpt_every,
+            log_every=args.log_every,
+            seed=args.seed,
+            workers=args.workers,
+            exclude_scenes=tuple(args.exclude_scene),
+            progress=not args.no_progress,
+        )
+    )
+    m = result.get("metrics") or {}
+    loss = f", loss {m['loss']:.2f}" if "loss" in m else ""
+    print(f"trained to step {result['step']}{loss}; checkpoint {result['checkpoint']}")
+    return 0

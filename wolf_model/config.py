@@ -1,0 +1,115 @@
+"""World-model configurations (DESIGN.md 6; sizes from DreamerV3's own table).
+
+`ModelConfig` describes the RSSM; presets `tiny` (CPU, shipped checkpoint), `1m`, `12m`,
+`25m`, `50m`. A trailing ``-noact`` on any preset name gives the no-action ablation
+(paper Table III, "Ours w/o action").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+
+from wolf_model.errors import ModelError
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """RSSM hyper-parameters.
+
+    deter: size of the deterministic state h (GRU units), split into `blocks` blocks.
+    hidden: width of the MLP layers (input projections, prior, posterior).
+    stoch, classes: z is `stoch` categoricals with `classes` classes each.
+    depth: CNN base channels; stage s has depth * enc_mults[s] channels.
+    unimix: uniform mix of the categoricals (1 %), used for sampling and KL.
+    action_scale: per-component divisor applied to (dx, dy, dz, dyaw) before DreamerV3's
+        a / max(1, |a|) (elementwise). DreamerV3 expects actions in [-1, 1]; our
+        increments reach d_max = 3 m and pi rad, so they are first divided by
+        (3, 3, 3, pi) m/rad, otherwise every move over 1 m would look the same.
+    action_input: False gives the no-action ablation (the action input is zeroed).
+    obs_size, obs_classes, action_dim: the spaces of wolf_planner.observation.
+    """
+
+    name: str = "tiny"
+    deter: int = 512
+    hidden: int = 64
+    stoch: int = 32
+    classes: int = 16
+    depth: int = 8
+    blocks: int = 8
+    enc_mults: tuple[int, ...] = (2, 3, 4, 4)
+    unimix: float = 0.01
+    action_scale: tuple[float, ...] = (3.0, 3.0, 3.0, math.pi)
+    action_input: bool = True
+    obs_size: int = 96
+    obs_classes: int = 3
+    action_dim: int = 4
+
+    def __post_init__(self) -> None:
+        if self.deter % self.blocks:
+            raise ModelError(f"deter {self.deter} is not divisible by blocks {self.blocks}")
+        if self.obs_size % (2 ** len(self.enc_mults)):
+            raise ModelError(f"obs_size {self.obs_size} must divide by 2^{len(self.enc_mults)}")
+        if len(self.action_scale) != self.action_dim:
+            raise ModelError("action_scale needs one entry per action component")
+        if (self.min_res**2 * self.channels[-1]) % self.blocks:
+            raise ModelError("decoder seed size must be divisible by blocks")
+
+    @property
+    def channels(self) -> tuple[int, ...]:
+        """Encoder stage channels (decoder mirrors them)."""
+        return tuple(self.depth * m for m in self.enc_mults)
+
+    @property
+    def min_res(self) -> int:
+        """Spatial size after the encoder stages (96 -> 6)."""
+        return self.obs_size // 2 ** len(self.enc_mults)
+
+    @property
+    def embed_dim(self) -> int:
+        return self.min_res**2 * self.channels[-1]
+
+    @property
+    def stoch_dim(self) -> int:
+        return self.stoch * self.classes
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["enc_mults"] = list(self.enc_mults)
+        d["action_scale"] = list(self.action_scale)
+        return d
+
+    @staticmethod
+    def from_dict(d: dict) -> ModelConfig:
+        known = {f.name for f in fields(ModelConfig)}
+        unknown = set(d) - known
+        if unknown:
+            raise ModelError(f"unknown model config keys: {sorted(unknown)}")
+        d = dict(d)
+        for k in ("enc_mults", "action_scale"):
+            if k in d:
+                d[k] = tuple(d[k])
+        return ModelConfig(**d)
+
+
+PRESETS: dict[str, ModelConfig] = {
+    # CPU size: trains the shipped checkpoint; <= 2 M parameters (asserted in tests).
+    "tiny": ModelConfig(name="tiny", deter=512, hidden=64, classes=16, depth=8),
+    "1m": ModelConfig(name="1m", deter=512, hidden=64, classes=4, depth=4),
+    "12m": ModelConfig(name="12m", deter=2048, hidden=256, classes=16, depth=16),
+    "25m": ModelConfig(name="25m", deter=3072, hidden=384, classes=24, depth=24),
+    "50m": ModelConfig(name="50m", deter=4096, hidden=512, classes=32, depth=32),
+}
+
+
+def get_config(name: str) -> ModelConfig:
+    """Preset by name; ``<preset>-noact`` is the no-action ablation of that preset."""
+    base, _, suffix = name.partition("-")
+    if base not in PRESETS or suffix not in ("", "noact"):
+        raise ModelError(
+            f"unknown model config {name!r}; choose from {sorted(PRESETS)} (optionally '-noact')"
+        )
+    cfg = PRESETS[base]
+    if suffix == "noact":
+        cfg = replace(cfg, name=name, action_input=False)
+    return cfg

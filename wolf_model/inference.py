@@ -1,0 +1,102 @@
+"""Onboard inference: one posterior update per scan, N candidates in ONE batched prior step.
+
+Numpy in, numpy out (no torch objects cross the API), so the planner's `Predictor`
+protocol (wolf_planner) is met without the planner importing torch.
+
+Deterministic by design: the posterior and the branch priors use the categorical MODE
+(argmax one-hot) rather than a sample, so the same history and candidates always give
+the same predictions (the planner's fusion thresholds then act on stable probabilities).
+Candidate actions should already be bounded (wolf_planner.observation.bound_action).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import torch
+
+from wolf_model.errors import ModelError
+from wolf_model.rssm import RSSM, State
+
+
+class WorldModelPredictor:
+    """Stateful wrapper around a stateless RSSM for the exploration loop.
+
+    observe(obs (96, 96) uint8, prev_action (4,)) updates the posterior state;
+    predict(actions (N, 4)) -> (N, 3, 96, 96) float32 class probabilities
+    (unknown, free, occupied), each window centred at its candidate endpoint.
+    """
+
+    def __init__(self, model: RSSM, device: str | torch.device = "cpu") -> None:
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.config = model.cfg
+        self._state: State | None = None
+
+    @classmethod
+    def load(cls, checkpoint_path: str | os.PathLike, device: str = "cpu") -> WorldModelPredictor:
+        """Load a training checkpoint (wolf_model.train format)."""
+        from wolf_model.train import load_checkpoint, model_from_checkpoint
+
+        if device == "cuda" and not torch.cuda.is_available():
+            raise ModelError("device cuda asked for, but no CUDA device is available")
+        return cls(model_from_checkpoint(load_checkpoint(checkpoint_path)), device)
+
+    def reset(self) -> None:
+        """Forget the history (next observe starts a new sequence)."""
+        self._state = None
+
+    @property
+    def has_state(self) -> bool:
+        return self._state is not None
+
+    @torch.no_grad()
+    def observe(self, obs: np.ndarray, prev_action: np.ndarray | None = None) -> None:
+        """Posterior update with a new raster. prev_action: (4,) increment from the previous
+        observation's pose to this one (ignored right after reset)."""
+        obs = np.asarray(obs)
+        n = self.config.obs_size
+        if obs.shape != (n, n):
+            raise ModelError(f"obs must be ({n}, {n}), got {obs.shape}")
+        a = np.zeros(4, np.float32) if prev_action is None else np.asarray(prev_action, np.float32)
+        if a.shape != (self.config.action_dim,) or not np.all(np.isfinite(a)):
+            raise ModelError(
+                f"prev_action must be finite ({self.config.action_dim},), got {a.shape}"
+            )
+        first = self._state is None
+        state = self._state if not first else self.model.initial(1, self.device)
+        o = torch.from_numpy(obs.astype(np.int64))[None].to(self.device)
+        e = self.model.encode(o)
+        self._state, _, _ = self.model.obs_step(
+            state,
+            torch.from_numpy(a)[None].to(self.device),
+            e,
+            torch.tensor([first], device=self.device),
+            sample=False,
+        )
+
+    @torch.no_grad()
+    def predict(self, actions: np.ndarray) -> np.ndarray:
+        """(N, 4) candidate increments -> (N, 3, 96, 96) float32 probabilities, one batched
+        prior step from the current posterior (prior mode) and one batched decode."""
+        if self._state is None:
+            raise ModelError("predict() before any observe()")
+        a = np.asarray(actions, np.float32)
+        if a.ndim != 2 or a.shape[1] != self.config.action_dim:
+            raise ModelError(f"actions must be (N, {self.config.action_dim}), got {a.shape}")
+        n = a.shape[0]
+        if n == 0:
+            size = self.config.obs_size
+            return np.zeros((0, self.config.obs_classes, size, size), np.float32)
+        s = State(self._state.h.expand(n, -1), self._state.z.expand(n, -1, -1))
+        nxt, _ = self.model.img_step(s, torch.from_numpy(a).to(self.device), sample=False)
+        probs = torch.softmax(self.model.decode(nxt).float(), dim=1)
+        return probs.cpu().numpy()
+
+    @torch.no_grad()
+    def reconstruct(self) -> np.ndarray:
+        """(3, 96, 96) probabilities decoded from the current posterior."""
+        if self._state is None:
+            raise ModelError("reconstruct() before any observe()")
+        return torch.softmax(self.model.decode(self._state).float(), 1)[0].cpu().numpy()

@@ -1,0 +1,228 @@
+"""The recurrent state-space model of the paper (eqs. 4-8), DreamerV3 (Nature 2025) style.
+
+State: h (deterministic, (B, D)) and z (32 one-hot categoricals, (B, S, K)). The module keeps
+no hidden state: callers carry `State` in and out, so training, evaluation and onboard
+inference run the same code.
+
+Action alignment (pinned by tests/test_rssm.py): ``prev_action[:, t]`` is the increment
+from step t-1 to step t, i.e. the dataset's ``action[:, t-1]`` (the dataset stores at row t
+the increment t -> t+1). The increment from t to t+1 therefore enters the step that
+produces h_{t+1}. Use `shift_actions` to turn dataset actions into prev_actions.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from wolf_model.config import ModelConfig
+from wolf_model.networks import BlockLinear, Decoder, Dense, Encoder, RMSNorm
+
+
+class State(NamedTuple):
+    """RSSM state. h: (..., D) float; z: (..., S, K) one-hot (straight-through) float."""
+
+    h: torch.Tensor
+    z: torch.Tensor
+
+    def at(self, t: int) -> State:
+        """Select time step t of a (B, T, ...) state sequence."""
+        return State(self.h[:, t], self.z[:, t])
+
+
+def shift_actions(action: torch.Tensor, is_first: torch.Tensor) -> torch.Tensor:
+    """Dataset actions (B, T, A) (row t = increment t -> t+1) -> prev_action (B, T, A).
+
+    prev_action[:, t] = action[:, t-1]; zero at t = 0 and wherever is_first (B, T) is set.
+    """
+    prev = torch.zeros_like(action)
+    prev[:, 1:] = action[:, :-1]
+    return prev * (~is_first.bool())[..., None].to(prev.dtype)
+
+
+def mixed_log_probs(logits: torch.Tensor, unimix: float) -> torch.Tensor:
+    """Log of softmax(logits) mixed with `unimix` uniform, fp32. (..., K) -> (..., K)."""
+    probs = torch.softmax(logits.float(), -1)
+    k = probs.shape[-1]
+    return torch.log((1.0 - unimix) * probs + unimix / k)
+
+
+def sample_onehot(
+    log_probs: torch.Tensor, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """Straight-through one-hot sample of (..., K) categoricals (gradient of the probs)."""
+    probs = log_probs.exp()
+    flat = probs.reshape(-1, probs.shape[-1])
+    idx = torch.multinomial(flat.detach(), 1, generator=generator).reshape(probs.shape[:-1])
+    onehot = F.one_hot(idx, probs.shape[-1]).to(probs.dtype)
+    return onehot + probs - probs.detach()
+
+
+def mode_onehot(log_probs: torch.Tensor) -> torch.Tensor:
+    """One-hot of the most likely class (..., K) (no gradient path)."""
+    return F.one_hot(log_probs.argmax(-1), log_probs.shape[-1]).to(torch.float32)
+
+
+class RSSM(nn.Module):
+    """Encoder, sequence model f, prior p(z|h), posterior q(z|h,e), decoder D(h,z)."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        d, hdn, g = cfg.deter, cfg.hidden, cfg.blocks
+        self.encoder = Encoder(cfg)
+        self.decoder = Decoder(cfg)
+        # Sequence model: each input Linear-RMSNorm-SiLU, concatenated, block GRU.
+        self.in_h = Dense(d, hdn)
+        self.in_z = Dense(cfg.stoch_dim, hdn)
+        self.in_a = Dense(cfg.action_dim, hdn) if cfg.action_input else None
+        n_in = 3 if cfg.action_input else 2
+        self.gru_hidden = BlockLinear(d // g + n_in * hdn, d // g, g)
+        self.gru_norm = RMSNorm(d // g)
+        self.gru_gates = BlockLinear(d // g, 3 * (d // g), g)
+        self.register_buffer(
+            "action_scale", torch.tensor(cfg.action_scale, dtype=torch.float32), persistent=False
+        )
+        # Prior MLP on h (two layers); posterior one layer on (h, e).
+        self.prior_net = nn.Sequential(
+            Dense(d, hdn), Dense(hdn, hdn), nn.Linear(hdn, cfg.stoch_dim)
+        )
+        self.post_net = nn.Sequential(Dense(d + cfg.embed_dim, hdn), nn.Linear(hdn, cfg.stoch_dim))
+
+    # ----------------------------------------------------------------- pieces
+    def initial(self, batch: int, device: torch.device | str | None = None) -> State:
+        """Zero state for `batch` sequences."""
+        cfg = self.cfg
+        dev = device if device is not None else self.action_scale.device
+        return State(
+            torch.zeros(batch, cfg.deter, device=dev),
+            torch.zeros(batch, cfg.stoch, cfg.classes, device=dev),
+        )
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        """Class ids (N, 96, 96) int -> embedding (N, E)."""
+        x = F.one_hot(obs.long(), self.cfg.obs_classes).permute(0, 3, 1, 2)
+        return self.encoder(x.to(self.action_scale.dtype))
+
+    def normalize_action(self, a: torch.Tensor) -> torch.Tensor:
+        """(…, 4) increments -> a / scale / max(1, |a / scale|) elementwise (DreamerV3)."""
+        a = a.float() / self.action_scale
+        return a / torch.clamp(a.abs(), min=1.0).detach()
+
+    def core(self, h: torch.Tensor, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """h_t = f(h_{t-1}, z_{t-1}, a_{t-1}). h (B, D), z (B, S, K), a (B, 4) -> (B, D)."""
+        cfg = self.cfg
+        b, g = h.shape[0], cfg.blocks
+        parts = [self.in_h(h), self.in_z(z.reshape(b, -1))]
+        if self.in_a is not None:
+            parts.append(self.in_a(self.normalize_action(a)))
+        x = torch.cat(parts, -1)
+        hb = h.reshape(b, g, cfg.deter // g)
+        x = torch.cat([hb, x[:, None, :].expand(b, g, x.shape[-1]).to(hb.dtype)], -1)
+        x = F.silu(self.gru_norm(self.gru_hidden(x)))
+        reset, cand, update = self.gru_gates(x).float().chunk(3, -1)
+        reset = torch.sigmoid(reset)
+        cand = torch.tanh(reset * cand)
+        update = torch.sigmoid(update - 1.0)
+        out = update * cand + (1.0 - update) * hb.float()
+        return out.reshape(b, cfg.deter)
+
+    def prior_logits(self, h: torch.Tensor) -> torch.Tensor:
+        """p(z | h): (B, D) -> (B, S, K) mixed log-probs (fp32)."""
+        lg = self.prior_net(h).reshape(h.shape[0], self.cfg.stoch, self.cfg.classes)
+        return mixed_log_probs(lg, self.cfg.unimix)
+
+    def post_logits(self, h: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
+        """q(z | h, e): (B, D), (B, E) -> (B, S, K) mixed log-probs (fp32)."""
+        lg = self.post_net(torch.cat([h, e.to(h.dtype)], -1))
+        return mixed_log_probs(
+            lg.reshape(h.shape[0], self.cfg.stoch, self.cfg.classes), self.cfg.unimix
+        )
+
+    # ------------------------------------------------------------- interfaces
+    def obs_step(
+        self,
+        state: State,
+        prev_action: torch.Tensor,
+        embed: torch.Tensor,
+        is_first: torch.Tensor,
+        sample: bool = True,
+        generator: torch.Generator | None = None,
+    ) -> tuple[State, torch.Tensor, torch.Tensor]:
+        """One posterior update. Returns (state_t, post log-probs, prior log-probs) (B, S, K).
+
+        Where is_first (B,) is set, state and action are reset to zero before the step.
+        """
+        keep = (~is_first.bool()).to(torch.float32)
+        h = state.h * keep[:, None]
+        z = state.z * keep[:, None, None]
+        a = prev_action.float() * keep[:, None]
+        h = self.core(h, z, a)
+        prior = self.prior_logits(h)
+        post = self.post_logits(h, embed)
+        z = sample_onehot(post, generator) if sample else mode_onehot(post)
+        return State(h, z), post, prior
+
+    def observe(
+        self,
+        obs: torch.Tensor,
+        prev_action: torch.Tensor,
+        is_first: torch.Tensor,
+        state: State | None = None,
+        sample: bool = True,
+        generator: torch.Generator | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, State]:
+        """Posterior rollout over a sequence.
+
+        obs (B, T, 96, 96) class ids; prev_action (B, T, 4) (see module docstring);
+        is_first (B, T) bool; state: carry from the previous chunk (None = zeros).
+        Returns post, prior log-probs (B, T, S, K) and states (h (B, T, D), z (B, T, S, K)).
+        """
+        b, t = obs.shape[:2]
+        assert obs.shape[2:] == (self.cfg.obs_size,) * 2, ("obs shape", obs.shape)
+        assert prev_action.shape == (b, t, self.cfg.action_dim), ("action", prev_action.shape)
+        assert is_first.shape == (b, t), ("is_first", is_first.shape)
+        if state is None:
+            state = self.initial(b, obs.device)
+        embed = self.encode(obs.reshape(b * t, *obs.shape[2:])).reshape(b, t, -1)
+        posts, priors, hs, zs = [], [], [], []
+        for i in range(t):
+            state, post, prior = self.obs_step(
+                state, prev_action[:, i], embed[:, i], is_first[:, i], sample, generator
+            )
+            posts.append(post)
+            priors.append(prior)
+            hs.append(state.h)
+            zs.append(state.z)
+        stack = lambda xs: torch.stack(xs, 1)  # noqa: E731
+        return stack(posts), stack(priors), State(stack(hs), stack(zs))
+
+    def img_step(
+        self,
+        state: State,
+        action: torch.Tensor,
+        sample: bool = False,
+        generator: torch.Generator | None = None,
+    ) -> tuple[State, torch.Tensor]:
+        """One prior transition under `action` (B, 4) (increment from the state's step to the
+        next). Returns (next state, prior log-probs (B, S, K)); z is the prior mode unless
+        `sample`."""
+        h = self.core(state.h, state.z, action)
+        prior = self.prior_logits(h)
+        z = sample_onehot(prior, generator) if sample else mode_onehot(prior)
+        return State(h, z), prior
+
+    def decode(self, state: State) -> torch.Tensor:
+        """Class logits (..., 3, 96, 96) from a state with any leading dims."""
+        lead = state.h.shape[:-1]
+        h = state.h.reshape(-1, self.cfg.deter)
+        z = state.z.reshape(h.shape[0], -1).to(h.dtype)
+        out = self.decoder(h, z)
+        return out.reshape(*lead, *out.shape[1:])
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())

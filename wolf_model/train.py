@@ -1,0 +1,278 @@
+"""World-model training loop: one process on CPU/GPU, or DDP under `torchrun`.
+
+Run folder (`out`): checkpoints `ckpt_<step>.pt` (model, optimiser, step, configs, data
+summary, class weights), `config.json`, `train_log.csv`, `metrics.json`. `resume=True`
+continues from the latest checkpoint there. Under torchrun (WORLD_SIZE > 1) the process
+group uses nccl on GPU and gloo on CPU; each rank samples windows with its own seed; rank 0
+alone logs and writes checkpoints.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import re
+import time
+from contextlib import nullcontext
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from wolf_model.config import ModelConfig, get_config
+from wolf_model.data import SequenceDataset, find_dataset_files
+from wolf_model.errors import ModelError
+from wolf_model.losses import LossConfig, WorldModelObjective, class_weights_from_frequencies
+from wolf_model.optim import LaProp, global_grad_norm
+from wolf_model.rssm import RSSM, count_parameters
+
+CHECKPOINT_FORMAT = "wolf-checkpoint/1"
+LOG_FIELDS = (
+    "step", "loss", "occ", "dyn", "rep", "dyn_raw", "rep_raw", "lr", "grad_norm", "steps_per_s",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training run settings (DESIGN.md 6: batch 16 x 64, LaProp lr 4e-5, warmup).
+
+    model: preset name (config.get_config); model_config overrides it when given.
+    device: "auto" (cuda if available), "cpu" or "cuda". bf16 autocast is used on cuda.
+    """
+
+    data: str
+    out: str = "runs/wm"
+    model: str = "tiny"
+    model_config: ModelConfig | None = None
+    steps: int = 10_000
+    batch: int = 16
+    seq: int = 64
+    lr: float = 4e-5
+    warmup: int = 1000
+    device: str = "auto"
+    resume: bool = False
+    ckpt_every: int = 1000
+    keep_checkpoints: int = 3
+    log_every: int = 10
+    seed: int = 0
+    workers: int = 0
+    exclude_scenes: tuple[str, ...] = ()
+    progress: bool = True
+
+
+def select_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name not in ("cpu", "cuda"):
+        raise ModelError(f"unknown device {name!r}; use auto, cpu or cuda")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ModelError("--device cuda asked for, but no CUDA device is available")
+    return torch.device(name)
+
+
+def list_checkpoints(out: str | os.PathLike) -> list[Path]:
+    """Checkpoints in a run folder, oldest first."""
+    pat = re.compile(r"ckpt_(\d+)\.pt$")
+    found = [(int(m.group(1)), p) for p in Path(out).glob("ckpt_*.pt") if (m := pat.search(p.name))]
+    return [p for _, p in sorted(found)]
+
+
+def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
+    """Load and check a checkpoint dict; ModelError if missing or foreign."""
+    p = Path(path)
+    if not p.is_file():
+        raise ModelError(f"checkpoint not found: {p}")
+    try:
+        ck = torch.load(p, map_location=map_location, weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any unpickling failure is a bad file
+        raise ModelError(f"{p}: not a readable checkpoint ({type(exc).__name__})") from None
+    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
+        raise ModelError(f"{p}: not a WOLF world-model checkpoint")
+    return ck
+
+
+def model_from_checkpoint(ck: dict) -> RSSM:
+    model = RSSM(ModelConfig.from_dict(ck["model_config"]))
+    model.load_state_dict(ck["model"])
+    return model
+
+
+class _WindowSampler(torch.utils.data.Sampler):
+    """Endless uniform window indices, seeded per rank and resumed step."""
+
+    def __init__(self, n: int, seed: int) -> None:
+        self.n, self.seed = n, seed
+
+    def __iter__(self):
+        g = torch.Generator().manual_seed(self.seed)
+        while True:
+            yield from torch.randint(self.n, (1024,), generator=g).tolist()
+
+
+def _dist_info() -> tuple[int, int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    return world, int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0"))
+
+
+def train(cfg: TrainConfig) -> dict:
+    """Run training; returns a summary dict (final step, last metrics, checkpoint path,
+    parameter count). Under torchrun every rank calls this."""
+    world, rank, local_rank = _dist_info()
+    device = select_device(cfg.device)
+    if device.type == "cuda" and world > 1:
+        device = torch.device("cuda", local_rank)
+        torch.cuda.set_device(device)
+    model_cfg = cfg.model_config or get_config(cfg.model)
+    files = find_dataset_files(cfg.data)
+    dataset = SequenceDataset(files, cfg.seq, exclude_scenes=cfg.exclude_scenes)
+    weights = class_weights_from_frequencies(dataset.class_frequencies())
+    out = Path(cfg.out)
+
+    start_step, ck = 0, None
+    if cfg.resume and list_checkpoints(out):
+        ck = load_checkpoint(list_checkpoints(out)[-1])
+        if ModelConfig.from_dict(ck["model_config"]) != model_cfg:
+            raise ModelError(f"checkpoint in {out} has a different model config; use a new --out")
+        start_step = int(ck["step"])
+        weights = np.asarray(ck["class_weights"], dtype=np.float32)
+    if start_step >= cfg.steps:
+        return {"step": start_step, "checkpoint": str(list_checkpoints(out)[-1]), "metrics": {}}
+
+    own_group = world > 1 and not dist.is_initialized()
+    if own_group:
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    try:
+        return _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, rank)
+    finally:
+        dataset.close()
+        if own_group:
+            dist.destroy_process_group()
+
+
+def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, rank) -> dict:
+    torch.manual_seed(cfg.seed)  # same init on every rank (DDP also broadcasts)
+    rssm = RSSM(model_cfg)
+    objective = WorldModelObjective(rssm, weights, LossConfig()).to(device)
+    opt = LaProp(rssm.parameters(), lr=cfg.lr, warmup=cfg.warmup)
+    if ck is not None:
+        rssm.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+    torch.manual_seed(cfg.seed + 7919 * rank + start_step)  # latent sampling per rank
+    step_fn = objective
+    if world > 1:
+        step_fn = torch.nn.parallel.DistributedDataParallel(
+            objective, device_ids=[device.index] if device.type == "cuda" else None
+        )
+    loader = torch.utils.data.DataLoader(
+        dataset,
+        batch_size=cfg.batch,
+        sampler=_WindowSampler(len(dataset), cfg.seed * 1000 + rank * 1_000_003 + start_step),
+        num_workers=cfg.workers,
+        pin_memory=device.type == "cuda",
+        drop_last=True,
+    )
+    summary = {
+        "data": dataset.summary(),
+        "parameters": count_parameters(rssm),
+        "world_size": world,
+        "device": str(device),
+    }
+    is_main = rank == 0
+    if is_main:
+        out.mkdir(parents=True, exist_ok=True)
+        cfg_dict = asdict(replace(cfg, model_config=None))
+        cfg_dict["model_config"] = model_cfg.to_dict()
+        (out / "config.json").write_text(json.dumps({"train": cfg_dict, **summary}, indent=2))
+    log_path = out / "train_log.csv"
+    log_file = None
+    if is_main:
+        new = not log_path.exists() or start_step == 0
+        log_file = open(log_path, "w" if new else "a", newline="")  # noqa: SIM115
+        writer = csv.DictWriter(log_file, fieldnames=LOG_FIELDS)
+        if new:
+            writer.writeheader()
+    bar = None
+    if is_main and cfg.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.steps, initial=start_step, desc="train", unit="step")
+    autocast = (
+        torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" else nullcontext()
+    )
+    step, last, ckpt_path = start_step, {}, None
+    t_last, n_since = time.perf_counter(), 0
+    it = iter(loader)
+    try:
+        while step < cfg.steps:
+            batch = {k: v.to(device, non_blocking=True) for k, v in next(it).items()}
+            with autocast:
+                loss, metrics = step_fn(
+                    batch["obs"], batch["action"], batch["is_first"], batch["mask"]
+                )
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            gnorm = global_grad_norm(rssm.parameters())
+            if not math.isfinite(gnorm):
+                raise ModelError(f"non-finite gradient at step {step + 1}; lower --lr")
+            opt.step()
+            step += 1
+            n_since += 1
+            if step % cfg.log_every == 0 or step == cfg.steps:
+                vec = torch.stack([metrics[k].float() for k in LOG_FIELDS[1:7]])
+                if world > 1:
+                    dist.all_reduce(vec)
+                    vec /= world
+                now = time.perf_counter()
+                last = dict(zip(LOG_FIELDS[1:7], vec.tolist()))
+                last.update(
+                    step=step,
+                    lr=opt.current_lr(opt.param_groups[0], step),
+                    grad_norm=gnorm,
+                    steps_per_s=n_since / max(now - t_last, 1e-9),
+                )
+                t_last, n_since = now, 0
+                if is_main:
+                    writer.writerow({k: last[k] for k in LOG_FIELDS})
+                    log_file.flush()
+                    if bar is not None:
+                        bar.set_postfix(loss=f"{last['loss']:.1f}", occ=f"{last['occ']:.1f}")
+            if bar is not None:
+                bar.update(1)
+            if step % cfg.ckpt_every == 0 or step == cfg.steps:
+                if is_main:
+                    ckpt_path = _save(out, rssm, opt, step, cfg, model_cfg, summary, weights)
+                if world > 1:
+                    dist.barrier()
+    finally:
+        if bar is not None:
+            bar.close()
+        if log_file is not None:
+            log_file.close()
+    result = {"step": step, "metrics": last, "checkpoint": str(ckpt_path), **summary}
+    if is_main:
+        (out / "metrics.json").write_text(json.dumps(result, indent=2, default=str))
+    return result
+
+
+def _save(out, rssm, opt, step, cfg, model_cfg, summary, weights) -> Path:
+    ck = {
+        "format": CHECKPOINT_FORMAT,
+        "model": rssm.state_dict(),
+        "optimizer": opt.state_dict(),
+        "step": step,
+        "model_config": model_cfg.to_dict(),
+        "train_config": {k: v for k, v in asdict(replace(cfg, model_config=None)).items()},
+        "data_summary": summary["data"],
+        "class_weights": np.asarray(weights, dtype=np.float32).tolist(),
+    }
+    path = out / f"ckpt_{step:08d}.pt"
+    tmp = path.with_suffix(".tmp")
+    torch.save(ck, tmp)
+    os.replace(tmp, path)
+    for old in list_checkpoints(out)[: -max(1, cfg.keep_checkpoints)]:
+        old.unlink()
+    return path

@@ -1,0 +1,846 @@
+"""Navigation graph and grid A* on the measured map (EPIC's graph, DESIGN.md 5.9).
+
+The graph has one free-space node per 2.5 x 2.5 x 2 m region of the voxel grid (the safest cell
+of the region: largest distance to an occupied cell), plus a history node every 5 m of travel.
+Edges join nodes of neighbouring regions: a straight segment when it is safe, otherwise a grid A*
+path restricted to the two regions' blocks. Paths between arbitrary points attach start and goal
+to nearby nodes (straight segments, or short grid A* where those are blocked), run Dijkstra over
+the graph, and shortcut the result with line-of-sight checks.
+
+Safety: a cell is *safe* when it is FREE (unknown and occupied cells are blocked) and its centre
+is at least `GraphConfig.safety_margin` from the nearest occupied cell (`occupied_distance`).
+A point inside a safe cell is then at least margin - sqrt(3)/2 * resolution from obstacles
+(0.43 m at 0.6 m / 0.2 m). Segments are checked by sampling every resolution/3.
+
+Frames: world ENU, metres. Grid indices follow the measured map contract: cell (i, j, k) covers
+origin + [i, i+1) * resolution per axis. Internally the safe mask is padded with one blocked
+cell per side, so 26-neighbour offsets never leave the array; "padded flat" indices refer to it.
+"""
+
+from __future__ import annotations
+
+import heapq
+from dataclasses import dataclass
+from itertools import product
+
+import numpy as np
+from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from wolf_planner.voxel_map import FREE
+
+
+@dataclass(frozen=True)
+class GraphConfig:
+    """Navigation graph and A* settings (EPIC defaults, DESIGN.md 5.9)."""
+
+    region_size: tuple[float, float, float] = (2.5, 2.5, 2.0)  # m, one node per region (EPIC)
+    safety_margin: float = 0.6  # m, min occupied distance of a traversable cell (EPIC)
+    history_spacing: float = 5.0  # m of travel between history nodes (EPIC)
+    # m: a node that is still safe moves only if its region's best cell is this much safer
+    node_hysteresis: float = 0.2
+    edge_max_expansions: int = 4000  # A* expansions for one region-to-region edge
+    attach_radius: float = 4.5  # m, nodes considered when attaching a start/goal point
+    attach_k: int = 3  # nearest nodes tried with grid A* when no straight attachment exists
+    attach_max_expansions: int = 3000  # A* expansions for one attachment
+    direct_distance: float = 8.0  # m, grid A* start->goal fallback when the graph gives no route
+    max_expansions: int = 200_000  # A* expansions for a free grid search
+    escape_radius: float = 1.0  # m, search for a safe cell when start/goal lies inside the margin
+    # > 1 breaks f ties toward the goal (fewer expansions); the path stays within 1e-6 of optimal
+    heuristic_weight: float = 1.0 + 1e-6
+    # weighted A* for graph edges and attachments: length <= 1.5x optimal (a few % in practice)
+    # for several times fewer expansions; set 1.0 + 1e-6 for exact edge lengths
+    edge_heuristic_weight: float = 1.5
+
+
+@dataclass
+class _Edge:
+    cost: float  # m, polyline length
+    points: np.ndarray  # (K, 3) polyline from the lower node id to the higher one, world m
+    cells: np.ndarray  # (C,) padded flat cells the edge runs through (for revalidation)
+    straight: bool  # True when the edge is the straight segment between its nodes
+
+
+_SQ2M1 = np.sqrt(2.0) - 1.0
+_SQ3MSQ2 = np.sqrt(3.0) - np.sqrt(2.0)
+
+
+def _octile(d: np.ndarray) -> np.ndarray:
+    """3-D octile distance (cells) for integer offsets d (..., 3): the 26-connected free-grid metric.
+
+    With |d| sorted a >= b >= c: sqrt3 c + sqrt2 (b - c) + (a - b) = a + (sqrt2-1) b + (sqrt3-sqrt2) c.
+    """
+    s = np.sort(np.abs(d), axis=-1)
+    return s[..., 2] + _SQ2M1 * s[..., 1] + _SQ3MSQ2 * s[..., 0]
+
+
+class GridAStar:
+    """26-connected A* over a padded boolean grid, with an octile heuristic and an expansion bound.
+
+    `passable` is the padded (nx+2, ny+2, nz+2) bool array (border False); it is read live, so the
+    owner can update it in place. Scratch arrays (g, closed, parent) persist between searches and
+    only touched entries are reset, so small searches cost only what they expand.
+    """
+
+    def __init__(self, passable: np.ndarray, resolution: float, heuristic_weight: float = 1.0):
+        assert passable.ndim == 3, passable.shape
+        self.passable = passable
+        self.flat = passable.reshape(-1)  # view
+        self.res = float(resolution)
+        self.w = float(heuristic_weight)
+        self.shape = passable.shape
+        sx, sy = self.shape[1] * self.shape[2], self.shape[2]
+        self.strides = np.array([sx, sy, 1], dtype=np.int64)
+        d = np.array([o for o in product((-1, 0, 1), repeat=3) if o != (0, 0, 0)], dtype=np.int64)
+        self.offsets = d @ self.strides  # (26,) flat offsets
+        self.step_cost = self.res * np.linalg.norm(d, axis=1)  # (26,) m
+        n = self.flat.size
+        self.g = np.full(n, np.inf)
+        self.closed = np.zeros(n, dtype=bool)
+        self.parent = np.zeros(n, dtype=np.int64)
+        # per-cell padded coordinates (heuristic and box tests without divmod per expansion)
+        ii = np.indices(self.shape, dtype=np.int32).reshape(3, -1)
+        self.cx, self.cy, self.cz = ii[0], ii[1], ii[2]
+        self.expansions = 0  # of the last search
+
+    def unravel(self, f) -> np.ndarray:
+        """Padded flat index/indices -> (..., 3) padded grid coordinates."""
+        f = np.asarray(f, dtype=np.int64)
+        sx, sy = self.strides[0], self.strides[1]
+        return np.stack([f // sx, (f % sx) // sy, f % sy], axis=-1)
+
+    def search(
+        self,
+        start: int,
+        goal: int,
+        max_expansions: int,
+        box: tuple[np.ndarray, np.ndarray] | None = None,
+        weight: float | None = None,
+    ) -> tuple[np.ndarray, float] | None:
+        """Shortest 26-connected path between padded flat cells (both treated as passable).
+
+        box: optional (lo, hi) inclusive padded-coordinate bounds the search may not leave.
+        weight: heuristic weight for this search (default: the constructor's); w > 1 gives a
+        path at most w times the optimum with far fewer expansions.
+        Returns (cells (K,) padded flat from start to goal, length m) or None when the goal is not
+        reached within max_expansions. The heuristic is consistent, so a closed cell's g is final
+        and `ng < g[nb]` alone filters neighbours (heuristic_weight > 1 only breaks ties).
+        """
+        flat, g, closed, parent = self.flat, self.g, self.closed, self.parent
+        cx, cy, cz = self.cx, self.cy, self.cz
+        gx, gy, gz = int(cx[goal]), int(cy[goal]), int(cz[goal])
+        wr = (self.w if weight is None else float(weight)) * self.res
+        saved = (bool(flat[start]), bool(flat[goal]))
+        flat[start] = flat[goal] = True
+        touched = [np.array([start], dtype=np.int64)]
+        g[start] = 0.0
+        parent[start] = -1
+        h0 = wr * float(_octile(np.array([cx[start] - gx, cy[start] - gy, cz[start] - gz])))
+        heap: list[tuple[float, int]] = [(h0, start)]
+        found = False
+        n_exp = 0
+        lo = hi = None
+        if box is not None:
+            lo, hi = np.asarray(box[0]), np.asarray(box[1])
+        offsets, step_cost = self.offsets, self.step_cost
+        push, pop = heapq.heappush, heapq.heappop
+        try:
+            while heap:
+                _, cur = pop(heap)
+                if closed[cur]:
+                    continue
+                closed[cur] = True
+                if cur == goal:
+                    found = True
+                    break
+                n_exp += 1
+                if n_exp > max_expansions:
+                    break
+                nb = cur + offsets
+                ng = g[cur] + step_cost
+                ok = flat[nb] & (ng < g[nb])
+                nb = nb[ok]
+                if nb.size == 0:
+                    continue
+                ng = ng[ok]
+                x, y, z = cx[nb], cy[nb], cz[nb]
+                if lo is not None:
+                    inside = (
+                        (x >= lo[0])
+                        & (x <= hi[0])
+                        & (y >= lo[1])
+                        & (y <= hi[1])
+                        & (z >= lo[2])
+                        & (z <= hi[2])
+                    )
+                    if not inside.all():
+                        nb, ng, x, y, z = nb[inside], ng[inside], x[inside], y[inside], z[inside]
+                        if nb.size == 0:
+                            continue
+                g[nb] = ng
+                parent[nb] = cur
+                touched.append(nb)
+                dx, dy, dz = np.abs(x - gx), np.abs(y - gy), np.abs(z - gz)
+                mx = np.maximum(np.maximum(dx, dy), dz)
+                mn = np.minimum(np.minimum(dx, dy), dz)
+                md = dx + dy + dz - mx - mn
+                f = ng + wr * (mx + _SQ2M1 * md + _SQ3MSQ2 * mn)
+                for fi, ni in zip(f.tolist(), nb.tolist()):
+                    push(heap, (fi, ni))
+            self.expansions = n_exp
+            if not found:
+                return None
+            length = float(g[goal])
+            cells = [goal]
+            while cells[-1] != start:
+                cells.append(int(parent[cells[-1]]))
+            return np.array(cells[::-1], dtype=np.int64), length
+        finally:
+            t = np.concatenate(touched)
+            g[t] = np.inf
+            closed[t] = False
+            flat[start], flat[goal] = saved
+
+
+def path_length(path: np.ndarray | None) -> float:
+    """Length (m) of a (K, 3) polyline; inf for None."""
+    if path is None:
+        return float("inf")
+    path = np.asarray(path, dtype=float)
+    if len(path) < 2:
+        return 0.0
+    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+
+
+class NavigationGraph:
+    """EPIC-style region graph over the measured map, kept current by `update`.
+
+    Node ids: region nodes use the region's flat index; history nodes count up from the number of
+    regions. Call `update(voxel_map, changed)` after each map integration (changed=None rebuilds),
+    `add_history(p)` with the vehicle position, then `path` / `costs_from` for planning.
+    """
+
+    def __init__(self, config: GraphConfig | None = None):
+        self.config = config if config is not None else GraphConfig()
+        self._shape: tuple[int, int, int] | None = None
+        self._pos: dict[int, np.ndarray] = {}  # node id -> (3,) world position
+        self._score: dict[int, float] = {}  # region node id -> occupied distance at selection, m
+        self._edges: dict[tuple[int, int], _Edge] = {}
+        self._adj: dict[int, set[int]] = {}
+        self._history: list[int] = []
+        self._pending_history: list[np.ndarray] = []
+        self._last_history_pos: np.ndarray | None = None
+        self._csr_cache = None
+
+    # ------------------------------------------------------------------ map state
+    def _setup(self, vm) -> None:
+        """Allocate the safe mask and the region tiling for the map's grid."""
+        cfg = self.config
+        self._shape = tuple(int(s) for s in vm.state.shape)
+        self._origin = np.asarray(vm.origin, dtype=float).copy()
+        self._res = float(vm.resolution)
+        nx, ny, nz = self._shape
+        self._safe_pad = np.zeros((nx + 2, ny + 2, nz + 2), dtype=bool)
+        self._safe = self._safe_pad[1:-1, 1:-1, 1:-1]  # view into the padded mask
+        self._occ = np.zeros(self._shape, dtype=np.float32)
+        self._astar = GridAStar(self._safe_pad, self._res, cfg.heuristic_weight)
+        rs = np.asarray(cfg.region_size, dtype=float)
+        # region of each cell along each axis, by cell centre
+        self._reg_axis = [
+            np.floor((np.arange(n) + 0.5) * self._res / rs[a]).astype(np.int64)
+            for a, n in enumerate(self._shape)
+        ]
+        self._nreg = np.array([r[-1] + 1 for r in self._reg_axis], dtype=np.int64)
+        self._nreg_total = int(np.prod(self._nreg))
+        # cell ranges [lo, hi) of each region along each axis
+        self._reg_lo = [
+            np.searchsorted(r, np.arange(m)) for r, m in zip(self._reg_axis, self._nreg)
+        ]
+        self._reg_hi = [
+            np.searchsorted(r, np.arange(m), side="right")
+            for r, m in zip(self._reg_axis, self._nreg)
+        ]
+        rc = np.stack(np.unravel_index(np.arange(self._nreg_total), tuple(self._nreg)), axis=1)
+        d = np.array([o for o in product((-1, 0, 1), repeat=3) if o != (0, 0, 0)])
+        q = rc[:, None, :] + d[None]  # (R, 26, 3)
+        ok = np.all((q >= 0) & (q < self._nreg), axis=2)
+        qf = np.ravel_multi_index(
+            tuple(np.clip(q, 0, self._nreg - 1).reshape(-1, 3).T), tuple(self._nreg)
+        )
+        qf = qf.reshape(-1, 26)
+        self._reg_nbrs = [qf[r][ok[r]].tolist() for r in range(self._nreg_total)]
+        self._pos.clear()
+        self._score.clear()
+        self._edges.clear()
+        self._adj.clear()
+        self._history.clear()
+        self._csr_cache = None
+
+    def _region_block(self, r: int) -> tuple[slice, slice, slice]:
+        ri = np.unravel_index(r, tuple(self._nreg))
+        return tuple(
+            slice(int(self._reg_lo[a][ri[a]]), int(self._reg_hi[a][ri[a]])) for a in range(3)
+        )
+
+    def _refresh_block(self, vm, sl: tuple[slice, slice, slice]) -> None:
+        """Recompute occupied distance and safety for the cells of one grid block."""
+        idx = np.stack(
+            np.meshgrid(*[np.arange(s.start, s.stop) for s in sl], indexing="ij"), axis=-1
+        ).reshape(-1, 3)
+        centres = self._origin + (idx + 0.5) * self._res
+        occ = np.asarray(vm.occupied_distance(centres), dtype=np.float32).reshape(
+            tuple(s.stop - s.start for s in sl)
+        )
+        self._occ[sl] = occ
+        self._safe[sl] = (vm.state[sl] == FREE) & (occ >= self.config.safety_margin)
+
+    def _refresh_all(self, vm) -> None:
+        nx, ny, nz = self._shape
+        for i0 in range(0, nx, 64):  # chunk along x to bound memory
+            self._refresh_block(vm, (slice(i0, min(nx, i0 + 64)), slice(0, ny), slice(0, nz)))
+
+    def _pick_node(self, r: int) -> tuple[np.ndarray, float] | None:
+        """Safest cell of region r: max occupied distance (capped at 3 m), ties -> nearest the centre."""
+        sl = self._region_block(r)
+        safe = self._safe[sl]
+        if not safe.any():
+            return None
+        occ = np.minimum(self._occ[sl], 3.0)
+        loc = np.stack(np.nonzero(safe), axis=1)
+        base = np.array([s.start for s in sl])
+        centre = (np.array([s.stop - s.start for s in sl]) - 1) / 2.0
+        score = occ[safe] - 1e-3 * np.linalg.norm(loc - centre, axis=1)
+        k = int(np.argmax(score))
+        cell = loc[k] + base
+        return self._origin + (cell + 0.5) * self._res, float(occ[tuple(loc[k])])
+
+    # ------------------------------------------------------------------ geometry helpers
+    def _cell_of(self, p: np.ndarray) -> np.ndarray:
+        """(N, 3) world points -> (N, 3) unpadded cell indices (may be out of bounds)."""
+        return np.floor((np.atleast_2d(p) - self._origin) / self._res).astype(np.int64)
+
+    def _pad_flat(self, idx: np.ndarray) -> np.ndarray:
+        """(N, 3) unpadded indices -> padded flat indices; out-of-grid maps onto the blocked border."""
+        hi = np.array(self._shape, dtype=np.int64) + 1
+        c = np.clip(np.atleast_2d(idx) + 1, 0, hi)
+        return c @ self._astar.strides
+
+    def _flat_to_world(self, f: np.ndarray) -> np.ndarray:
+        return self._origin + (self._astar.unravel(f) - 1 + 0.5) * self._res
+
+    def _region_of_point(self, p: np.ndarray) -> np.ndarray:
+        """(N, 3) points -> (N, 3) region coordinates (clipped into the tiling)."""
+        c = np.clip(self._cell_of(p), 0, np.array(self._shape) - 1)
+        return np.stack([self._reg_axis[a][c[:, a]] for a in range(3)], axis=1)
+
+    def _segment_samples(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Sample N segments every resolution/3: returns (N, S) padded flat cells and (N, S) valid."""
+        a, b = np.atleast_2d(a), np.atleast_2d(b)
+        length = np.linalg.norm(b - a, axis=1)
+        step = self._res / 3.0
+        n = np.maximum(1, np.ceil(length / step).astype(np.int64))
+        s_max = int(n.max()) + 1
+        t = np.arange(s_max)[None, :] / n[:, None]
+        valid = t <= 1.0 + 1e-12
+        t = np.minimum(t, 1.0)
+        pts = a[:, None, :] + t[..., None] * (b - a)[:, None, :]
+        cells = self._pad_flat(self._cell_of(pts.reshape(-1, 3))).reshape(len(a), s_max)
+        return cells, valid
+
+    def segments_safe(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(N,) bool: segments a[i] -> b[i] (world, m) run through safe cells only."""
+        a, b = np.atleast_2d(a), np.atleast_2d(b)
+        if len(a) == 0:
+            return np.zeros(0, dtype=bool)
+        out = np.empty(len(a), dtype=bool)
+        chunk = max(1, 400_000 // (int(np.linalg.norm(b - a, axis=1).max() / self._res * 3) + 2))
+        for i in range(0, len(a), chunk):
+            cells, valid = self._segment_samples(a[i : i + chunk], b[i : i + chunk])
+            out[i : i + chunk] = np.all(self._safe_pad.reshape(-1)[cells] | ~valid, axis=1)
+        return out
+
+    def shortcut(self, path: np.ndarray) -> np.ndarray:
+        """Greedy line-of-sight shortcutting: from each kept waypoint jump to the farthest safe one."""
+        path = np.asarray(path, dtype=float)
+        if len(path) <= 2:
+            return path.copy()
+        keep = [0]
+        i = 0
+        while i < len(path) - 1:
+            js = np.arange(i + 1, len(path))
+            ok = self.segments_safe(np.repeat(path[i][None], len(js), axis=0), path[js])
+            ok[0] = True  # consecutive waypoints of a valid path are always joined
+            i = int(js[np.nonzero(ok)[0].max()])
+            keep.append(i)
+        return path[keep]
+
+    def _box_for(self, p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Padded-coordinate box covering the regions of points p and q."""
+        rp, rq = self._region_of_point(np.stack([p, q]))
+        rlo, rhi = np.minimum(rp, rq), np.maximum(rp, rq)
+        lo = np.array([self._reg_lo[a][rlo[a]] for a in range(3)]) + 1
+        hi = np.array([self._reg_hi[a][rhi[a]] for a in range(3)])  # inclusive, padded = stop-1+1
+        return lo, hi
+
+    def _connected_in_box(self, fa: int, fb: int, box: tuple[np.ndarray, np.ndarray]) -> bool:
+        """Cheap C-speed pre-check: are two padded cells in one safe component of the box?"""
+        lo, hi = box
+        sub = self._safe_pad[lo[0] : hi[0] + 1, lo[1] : hi[1] + 1, lo[2] : hi[2] + 1].copy()
+        ca, cb = self._astar.unravel(fa) - lo, self._astar.unravel(fb) - lo
+        if np.any(ca < 0) or np.any(cb < 0) or np.any(ca > hi - lo) or np.any(cb > hi - lo):
+            return False
+        sub[tuple(ca)] = sub[tuple(cb)] = True
+        lab, _ = ndimage.label(sub, structure=np.ones((3, 3, 3), dtype=bool))
+        return lab[tuple(ca)] != 0 and lab[tuple(ca)] == lab[tuple(cb)]
+
+    def _local_astar(
+        self, p: np.ndarray, q: np.ndarray, max_exp: int
+    ) -> tuple[np.ndarray, float] | None:
+        """Grid A* from p to q inside the blocks of their regions; (polyline (K,3), length) or None."""
+        fa, fb = (int(x) for x in self._pad_flat(self._cell_of(np.stack([p, q]))))
+        box = self._box_for(p, q)
+        if not self._connected_in_box(fa, fb, box):
+            return None
+        res = self._astar.search(fa, fb, max_exp, box=box, weight=self.config.edge_heuristic_weight)
+        if res is None:
+            return None
+        return self._cells_polyline(res[0], p, q)
+
+    def _cells_polyline(self, cells: np.ndarray, p: np.ndarray, q: np.ndarray):
+        pts = self._flat_to_world(cells)
+        pts[0], pts[-1] = p, q
+        if len(pts) == 1:
+            pts = np.stack([p, q])
+        return pts, path_length(pts)
+
+    # ------------------------------------------------------------------ edges
+    def _set_edge(self, u: int, v: int, e: _Edge | None) -> None:
+        key = (min(u, v), max(u, v))
+        if e is None:
+            if self._edges.pop(key, None) is not None:
+                self._adj[u].discard(v)
+                self._adj[v].discard(u)
+                self._csr_cache = None
+            return
+        self._edges[key] = e
+        self._adj.setdefault(u, set()).add(v)
+        self._adj.setdefault(v, set()).add(u)
+        self._csr_cache = None
+
+    def _remove_node(self, u: int) -> None:
+        for v in list(self._adj.get(u, ())):
+            self._set_edge(u, v, None)
+        self._adj.pop(u, None)
+        self._pos.pop(u, None)
+        self._score.pop(u, None)
+
+    def _connect_pairs(self, pairs: list[tuple[int, int]]) -> None:
+        """(Re)compute edges for node pairs: straight segment if safe, else region-bounded A*."""
+        if not pairs:
+            return
+        a = np.stack([self._pos[min(u, v)] for u, v in pairs])
+        b = np.stack([self._pos[max(u, v)] for u, v in pairs])
+        flat_safe = self._safe_pad.reshape(-1)
+        cfg = self.config
+        chunk = 2000
+        for i0 in range(0, len(pairs), chunk):
+            cells, valid = self._segment_samples(a[i0 : i0 + chunk], b[i0 : i0 + chunk])
+            straight = np.all(flat_safe[cells] | ~valid, axis=1)
+            for k in range(len(cells)):
+                u, v = pairs[i0 + k]
+                ak, bk = a[i0 + k], b[i0 + k]
+                if straight[k]:
+                    e = _Edge(
+                        float(np.linalg.norm(bk - ak)), np.stack([ak, bk]), cells[k][valid[k]], True
+                    )
+                else:
+                    res = self._local_astar(ak, bk, cfg.edge_max_expansions)
+                    if res is None:
+                        e = None
+                    else:
+                        pts, length = res
+                        c2, v2 = self._segment_samples(pts[:-1], pts[1:])
+                        e = _Edge(length, pts, np.unique(c2[v2]), False)
+                self._set_edge(u, v, e)
+
+    def _neighbour_regions(self, r: int) -> list[int]:
+        """Flat ids of the (up to 26) regions adjacent to region r (precomputed table)."""
+        return self._reg_nbrs[r]
+
+    def _history_pairs(self, h: int) -> list[tuple[int, int]]:
+        """Candidate partners of history node h: its region's node, the 26 neighbours', other history nodes near it."""
+        rc = self._region_of_point(self._pos[h][None])[0]
+        r = int(np.ravel_multi_index(tuple(rc), tuple(self._nreg)))
+        partners = [q for q in [r, *self._neighbour_regions(r)] if q in self._pos]
+        lim = self.config.history_spacing * 1.5
+        partners += [
+            q
+            for q in self._history
+            if q != h and np.linalg.norm(self._pos[q] - self._pos[h]) <= lim
+        ]
+        return [(h, q) for q in partners]
+
+    # ------------------------------------------------------------------ public API
+    def update(self, voxel_map, changed_flat_indices: np.ndarray | None = None) -> None:
+        """Bring the graph up to date with the map.
+
+        changed_flat_indices: (K,) flat indices into voxel_map.state whose state changed (from
+        `VoxelMap.integrate`); None (or a new grid) rebuilds everything. Regions within the safety
+        margin of a changed cell are re-evaluated: safety mask, node choice (with hysteresis), and
+        the edges of those nodes; every other edge is revalidated against the new safety mask.
+        """
+        cfg = self.config
+        full = (
+            self._shape is None
+            or vm_shape_of(voxel_map) != self._shape
+            or changed_flat_indices is None
+        )
+        if full:
+            self._setup(voxel_map)
+            self._refresh_all(voxel_map)
+            dirty = np.arange(self._nreg_total)
+        else:
+            ch = np.asarray(changed_flat_indices, dtype=np.int64).reshape(-1)
+            if ch.size == 0 and not self._pending_history:
+                return
+            idx = (
+                np.stack(np.unravel_index(ch, self._shape), axis=1)
+                if ch.size
+                else np.zeros((0, 3), np.int64)
+            )
+            m = int(np.ceil(cfg.safety_margin / self._res)) + 1
+            corners = []
+            # regions are wider than 2 m + 1 cells for the defaults, so the regions of the 27
+            # points {-m, 0, m}^3 around a changed cell are all regions within m cells of it
+            for sgn in product((-m, 0, m), repeat=3):
+                c = np.clip(idx + np.array(sgn), 0, np.array(self._shape) - 1)
+                corners.append(np.stack([self._reg_axis[a][c[:, a]] for a in range(3)], axis=1))
+            rc = (
+                np.unique(np.concatenate(corners), axis=0)
+                if ch.size
+                else np.zeros((0, 3), np.int64)
+            )
+            dirty = (
+                np.unique(np.ravel_multi_index(tuple(rc.T), tuple(self._nreg)))
+                if len(rc)
+                else np.zeros(0, np.int64)
+            )
+            for r in dirty:
+                self._refresh_block(voxel_map, self._region_block(int(r)))
+
+        moved: set[int] = set()
+        for r in dirty.tolist():
+            pick = self._pick_node(r)
+            if pick is None:
+                if r in self._pos:
+                    self._remove_node(r)
+                continue
+            pos, score = pick
+            if r in self._pos and not full:
+                old = self._pos[r]
+                still_safe = bool(
+                    self._safe.reshape(-1)[
+                        np.ravel_multi_index(tuple(self._cell_of(old[None])[0]), self._shape)
+                    ]
+                )
+                if still_safe and score <= self._score[r] + cfg.node_hysteresis:
+                    continue
+                self._remove_node(r)
+            self._pos[r] = pos
+            self._score[r] = score
+            self._adj.setdefault(r, set())
+            moved.add(r)
+
+        # revalidate edges against the new mask
+        flat_safe = self._safe_pad.reshape(-1)
+        invalid = [key for key, e in self._edges.items() if not flat_safe[e.cells].all()]
+        for u, v in invalid:
+            self._set_edge(u, v, None)
+        # history nodes whose own cell became unsafe are dropped
+        for h in list(self._history):
+            c = self._pad_flat(self._cell_of(self._pos[h][None]))[0]
+            if not flat_safe[c]:
+                self._remove_node(h)
+                self._history.remove(h)
+
+        dirty_set = set(dirty.tolist())
+        pairs: set[tuple[int, int]] = set(invalid)
+        for r in dirty_set:
+            if r not in self._pos:
+                continue
+            for q in self._neighbour_regions(r):
+                if q not in self._pos:
+                    continue
+                key = (min(r, q), max(r, q))
+                e = self._edges.get(key)
+                if r in moved or q in moved or e is None:
+                    pairs.add(key)
+        for h in self._history:
+            if (
+                self._region_id_of(self._pos[h]) in dirty_set
+                or any(q in moved for q in self._adj.get(h, ()))
+                or not self._adj.get(h)
+            ):
+                pairs.update((min(a, b), max(a, b)) for a, b in self._history_pairs(h))
+        pairs = {p for p in pairs if p[0] in self._pos and p[1] in self._pos}
+        self._connect_pairs(sorted(pairs))
+        self._connect_pending()
+
+    def _region_id_of(self, p: np.ndarray) -> int:
+        return int(
+            np.ravel_multi_index(tuple(self._region_of_point(p[None])[0]), tuple(self._nreg))
+        )
+
+    def add_history(self, position: np.ndarray) -> bool:
+        """Record the vehicle position; adds a history node after every history_spacing m of travel.
+
+        Returns True when a node was (or will be, at the next update) added. Connection needs the
+        map, so before the first `update` the node waits.
+        """
+        p = np.asarray(position, dtype=float).reshape(3)
+        if self._last_history_pos is not None:
+            if np.linalg.norm(p - self._last_history_pos) < self.config.history_spacing:
+                return False
+        self._last_history_pos = p.copy()
+        self._pending_history.append(p.copy())
+        if self._shape is not None:
+            self._connect_pending()
+        return True
+
+    def _connect_pending(self) -> None:
+        if self._shape is None:
+            return
+        while self._pending_history:
+            p = self._pending_history.pop(0)
+            c = self._pad_flat(self._cell_of(p[None]))[0]
+            if not self._safe_pad.reshape(-1)[c]:
+                continue  # the drone was inside the margin; a history node there would be unsafe
+            h = self._nreg_total + (
+                max(self._history) - self._nreg_total + 1 if self._history else 0
+            )
+            self._pos[h] = p
+            self._adj.setdefault(h, set())
+            self._history.append(h)
+            self._connect_pairs(sorted({(min(a, b), max(a, b)) for a, b in self._history_pairs(h)}))
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def nodes(self) -> dict[int, np.ndarray]:
+        """Node id -> (3,) world position (copy)."""
+        return {k: v.copy() for k, v in self._pos.items()}
+
+    @property
+    def history_nodes(self) -> list[int]:
+        return list(self._history)
+
+    def edges(self) -> dict[tuple[int, int], float]:
+        """(u, v) with u < v -> edge length (m)."""
+        return {k: e.cost for k, e in self._edges.items()}
+
+    def edge_points(self, u: int, v: int) -> np.ndarray | None:
+        """(K, 3) polyline of the edge from u to v, or None when there is no edge."""
+        e = self._edges.get((min(u, v), max(u, v)))
+        if e is None:
+            return None
+        return e.points.copy() if u < v else e.points[::-1].copy()
+
+    def is_safe(self, p: np.ndarray) -> np.ndarray:
+        """(N,) bool: the points' cells are safe (free, >= safety_margin from occupied)."""
+        return self._safe_pad.reshape(-1)[self._pad_flat(self._cell_of(p))]
+
+    def _csr(self):
+        if self._csr_cache is None:
+            ids = sorted(self._pos)
+            index = {n: i for i, n in enumerate(ids)}
+            keys = list(self._edges)
+            u = np.array([index[a] for a, _ in keys], dtype=np.int64)
+            v = np.array([index[b] for _, b in keys], dtype=np.int64)
+            w = np.array([max(self._edges[k].cost, 1e-9) for k in keys], dtype=float)
+            pos = np.stack([self._pos[n] for n in ids]) if ids else np.zeros((0, 3))
+            self._csr_cache = (ids, index, u, v, w, pos)
+        return self._csr_cache
+
+    def _escape(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray | None] | None:
+        """Move p onto a safe cell: (safe point, hop polyline or None) or None if none within escape_radius."""
+        c = self._cell_of(p[None])[0]
+        if self.is_safe(p[None])[0]:
+            return p, None
+        r = int(np.ceil(self.config.escape_radius / self._res))
+        lo = np.maximum(c - r, 0)
+        hi = np.minimum(c + r + 1, np.array(self._shape))
+        if np.any(hi <= lo):
+            return None
+        sub = self._safe[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
+        loc = np.stack(np.nonzero(sub), axis=1)
+        if len(loc) == 0:
+            return None
+        pts = self._origin + (loc + lo + 0.5) * self._res
+        d = np.linalg.norm(pts - p, axis=1)
+        k = int(np.argmin(d))
+        if d[k] > self.config.escape_radius:
+            return None
+        return pts[k], np.stack([p, pts[k]])
+
+    def _attach(
+        self, pts: np.ndarray, ids_pos: np.ndarray
+    ) -> list[list[tuple[int, float, np.ndarray]]]:
+        """Attach safe points (N,3) to graph nodes: per point a list of (node idx, cost m, polyline point->node)."""
+        cfg = self.config
+        out: list[list[tuple[int, float, np.ndarray]]] = [[] for _ in range(len(pts))]
+        if len(ids_pos) == 0 or len(pts) == 0:
+            return out
+        d = np.linalg.norm(pts[:, None, :] - ids_pos[None, :, :], axis=2)  # (N, M)
+        pi, nj = np.nonzero(d <= cfg.attach_radius)
+        ok = self.segments_safe(pts[pi], ids_pos[nj]) if len(pi) else np.zeros(0, dtype=bool)
+        for i, j in zip(pi[ok].tolist(), nj[ok].tolist()):
+            out[i].append((j, float(d[i, j]), np.stack([pts[i], ids_pos[j]])))
+        for i in range(len(pts)):
+            if out[i]:
+                continue
+            near = np.argsort(d[i])[: cfg.attach_k]
+            for j in near[d[i, near] <= cfg.attach_radius].tolist():
+                res = self._local_astar(pts[i], ids_pos[j], cfg.attach_max_expansions)
+                if res is not None:
+                    out[i].append((j, res[1], res[0]))
+        return out
+
+    def _grid_route(self, s: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, float] | None:
+        fa, fb = (int(x) for x in self._pad_flat(self._cell_of(np.stack([s, g]))))
+        res = self._astar.search(fa, fb, self.config.max_expansions)
+        if res is None:
+            return None
+        return self._cells_polyline(res[0], s, g)
+
+    def _routes(self, start: np.ndarray, goals: np.ndarray, want_paths: bool):
+        """Shared core of `costs_from` and `path`: (costs (N,), polylines or None)."""
+        assert self._shape is not None, "call update(voxel_map) before planning"
+        self._connect_pending()
+        cfg = self.config
+        start = np.asarray(start, dtype=float).reshape(3)
+        goals = np.atleast_2d(np.asarray(goals, dtype=float))
+        assert goals.shape[1] == 3, goals.shape
+        n = len(goals)
+        costs = np.full(n, np.inf)
+        paths: list[np.ndarray | None] = [None] * n
+        esc = self._escape(start)
+        if esc is None:
+            return costs, paths
+        s, s_hop = esc
+        s_pre = 0.0 if s_hop is None else path_length(s_hop)
+        # goals: escape unsafe ones
+        g_safe = goals.copy()
+        g_hop: list[np.ndarray | None] = [None] * n
+        usable = np.ones(n, dtype=bool)
+        for i in np.nonzero(~self.is_safe(goals))[0].tolist():
+            e = self._escape(goals[i])
+            if e is None:
+                usable[i] = False
+            else:
+                g_safe[i] = e[0]
+                g_hop[i] = None if e[1] is None else e[1][::-1]
+        g_post = np.array([0.0 if h is None else path_length(h) for h in g_hop])
+
+        # direct straight segment
+        direct = usable & self.segments_safe(np.repeat(s[None], n, axis=0), g_safe)
+        costs[direct] = np.linalg.norm(g_safe[direct] - s, axis=1)
+        choice: list[tuple] = [("direct",) if direct[i] else None for i in range(n)]
+
+        # graph route
+        ids, index, u, v, w, pos = self._csr()
+        rest = np.nonzero(usable & ~direct)[0]
+        if len(rest) and len(ids):
+            s_att = self._attach(s[None], pos)[0]
+            if s_att:
+                m = len(ids)
+                vu = np.full(len(s_att), m, dtype=np.int64)
+                vv = np.array([a[0] for a in s_att], dtype=np.int64)
+                vw = np.array([max(a[1], 1e-9) for a in s_att])
+                mat = coo_matrix(
+                    (np.concatenate([w, vw]), (np.concatenate([u, vu]), np.concatenate([v, vv]))),
+                    shape=(m + 1, m + 1),
+                ).tocsr()
+                dist, pred = dijkstra(mat, directed=False, indices=m, return_predecessors=True)
+                g_att = self._attach(g_safe[rest], pos)
+                for i, atts in zip(rest.tolist(), g_att):
+                    best, bj, bpoly = np.inf, -1, None
+                    for j, c, poly in atts:
+                        if dist[j] + c < best:
+                            best, bj, bpoly = dist[j] + c, j, poly
+                    if best < costs[i]:
+                        costs[i] = best
+                        choice[i] = ("graph", bj, bpoly)
+        # grid A* fallback for close goals the graph could not serve
+        for i in np.nonzero(usable & np.isinf(costs))[0].tolist():
+            if np.linalg.norm(g_safe[i] - s) <= cfg.direct_distance:
+                res = self._grid_route(s, g_safe[i])
+                if res is not None:
+                    costs[i] = res[1]
+                    choice[i] = ("grid", res[0])
+        costs += s_pre + g_post
+
+        if want_paths:
+            for i in range(n):
+                ch = choice[i]
+                if ch is None or not np.isfinite(costs[i]):
+                    continue
+                if ch[0] == "direct":
+                    body = np.stack([s, g_safe[i]])
+                elif ch[0] == "grid":
+                    body = ch[1]
+                else:
+                    _, bj, bpoly = ch
+                    chain = [bj]
+                    while pred[chain[-1]] >= 0 and pred[chain[-1]] != len(ids):
+                        chain.append(int(pred[chain[-1]]))
+                    chain = chain[::-1]  # start-attached node ... bj
+                    first = next(a for a in s_att if a[0] == chain[0])
+                    parts = [first[2]]
+                    for a, b in zip(chain[:-1], chain[1:]):
+                        parts.append(self.edge_points(ids[a], ids[b]))
+                    parts.append(bpoly[::-1])
+                    body = np.concatenate([parts[0]] + [p[1:] for p in parts[1:]])
+                segs = (
+                    ([s_hop] if s_hop is not None else [])
+                    + [body]
+                    + ([g_hop[i]] if g_hop[i] is not None else [])
+                )
+                full = np.concatenate([segs[0]] + [p[1:] for p in segs[1:]])
+                paths[i] = full
+        return costs, paths
+
+    def costs_from(self, voxel_map, start: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """(N,) path lengths (m) from start (3,) to goals (N, 3); inf where unreachable.
+
+        One Dijkstra over the graph serves all goals. Equals `path_length(path(..., shortcut=False))`.
+        The map must already be integrated with `update`; voxel_map is taken for symmetry and
+        to rebuild when its grid changed.
+        """
+        self._ensure(voxel_map)
+        return self._routes(start, goals, want_paths=False)[0]
+
+    def path(
+        self, voxel_map, start: np.ndarray, goal: np.ndarray, shortcut: bool = True
+    ) -> np.ndarray | None:
+        """(K, 3) safe polyline from start to goal (world, m; first = start, last = goal) or None."""
+        self._ensure(voxel_map)
+        _, paths = self._routes(start, np.asarray(goal, dtype=float)[None], want_paths=True)
+        p = paths[0]
+        if p is None:
+            return None
+        return self.shortcut(p) if shortcut else p
+
+    def grid_path(self, voxel_map, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+        """Plain bounded grid A* start -> goal (no graph), as a (K, 3) polyline; None if not found."""
+        self._ensure(voxel_map)
+        res = self._grid_route(np.asarray(start, float), np.asarray(goal, float))
+        return None if res is None else res[0]
+
+    def _ensure(self, voxel_map) -> None:
+        if self._shape is None or tuple(vm_shape_of(voxel_map)) != self._shape:
+            self.update(voxel_map, None)
+
+
+def vm_shape_of(voxel_map) -> tuple[int, int, int]:
+    """Grid shape of a measured map (the contract's `state` array)."""
+    return tuple(int(s) for s in voxel_map.state.shape)

@@ -1,0 +1,217 @@
+"""The world model's observation and action spaces (paper eqs. 1-3, 12; DESIGN.md 5.6).
+
+Observation O_t = R(o_t, x_t): a bird's-eye-view raster of ONE scan, 96 x 96 cells over
+50 m x 50 m, axes fixed to the world frame (ENU), centred on the UAV position.
+
+Index convention (used everywhere a BEV window appears): ``grid[i, j]`` with ``i`` the
+world-x (east) index and ``j`` the world-y (north) index, both increasing with the
+coordinate. Cell (i, j) has its centre at
+``centre + ((i + 0.5) * cell - half_extent, (j + 0.5) * cell - half_extent)``; the UAV
+sits on the corner shared by cells 47 and 48 (see `cell_centers`). Plotting with
+``imshow(grid.T, origin="lower")`` shows east to the right and north up.
+
+Action a_t = (dx, dy, dz, dyaw): the realized world-frame pose increment from scan t to
+scan t+1, yaw increment wrapped with atan2 to [-pi, pi].
+
+Numpy only: this runs onboard next to the planner.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from wolf_planner.types import Scan, wrap_angle
+
+UNKNOWN, FREE, OCCUPIED = 0, 1, 2
+CLASS_NAMES: tuple[str, str, str] = ("unknown", "free", "occupied")
+
+
+@dataclass(frozen=True)
+class BevConfig:
+    """BEV raster parameters.
+
+    size: cells per side (paper: 96). extent: window side in m (paper: 50 m).
+    slab_below / slab_above: vertical slab, m below / above the sensor height, inside which
+    ray segments and returns count (the paper's "vertical slab around the flight region";
+    it gives no numbers: +-1.0 m keeps walls and columns at flight height and drops floor
+    and ceiling returns, which would otherwise paint everything occupied).
+    sample_step: spacing of the samples taken along each projected ray, as a fraction of a
+    cell (0.5 => no cell a ray crosses is skipped by more than a corner).
+    free_on_miss: rays without a return clear space up to `Scan.max_range` (inside the slab).
+    """
+
+    size: int = 96
+    extent: float = 50.0  # m
+    slab_below: float = 1.0  # m below the sensor
+    slab_above: float = 1.0  # m above the sensor
+    sample_step: float = 0.5  # cells
+    free_on_miss: bool = True
+
+    @property
+    def cell(self) -> float:
+        """Cell side in m (50 / 96 = 0.521 m by default)."""
+        return self.extent / self.size
+
+
+def cell_centers(position, config: BevConfig = BevConfig()) -> np.ndarray:
+    """World xy of every cell centre of the window centred on `position`.
+
+    position: (2,) or (3,) m world ENU (z ignored). Returns (size, size, 2) float64 with
+    ``out[i, j] = (x_i, y_j)`` (i = x index, j = y index).
+    """
+    p = np.asarray(position, dtype=np.float64)
+    offs = (np.arange(config.size) + 0.5) * config.cell - 0.5 * config.extent
+    xs = p[0] + offs
+    ys = p[1] + offs
+    out = np.empty((config.size, config.size, 2))
+    out[..., 0] = xs[:, None]
+    out[..., 1] = ys[None, :]
+    return out
+
+
+def world_to_cell(points_xy, position, config: BevConfig = BevConfig()) -> np.ndarray:
+    """(N, 2) world xy -> (N, 2) int (i, j) cell indices of the window centred on `position`.
+
+    Indices may fall outside [0, size); callers mask them.
+    """
+    p = np.asarray(position, dtype=np.float64)[:2]
+    rel = (np.asarray(points_xy, dtype=np.float64) - p + 0.5 * config.extent) / config.cell
+    return np.floor(rel).astype(np.int64)
+
+
+def rasterize(scan: Scan, position, config: BevConfig = BevConfig()) -> np.ndarray:
+    """O_t = R(o_t, x_t): (size, size) uint8 raster of UNKNOWN / FREE / OCCUPIED.
+
+    scan: one sweep (origin, rotation, directions, ranges, hit; world ENU).
+    position: (3,) UAV position, m; the window is centred here and world-aligned.
+    The part of each ray inside the vertical slab around the sensor height is projected
+    onto the xy plane; cells it crosses are FREE. A return inside the slab marks its cell
+    OCCUPIED; OCCUPIED wins over FREE. Returns outside the slab are ignored (their ray is
+    still free while inside the slab). Misses clear up to max_range if `free_on_miss`.
+    """
+    n = config.size
+    grid = np.zeros((n, n), dtype=np.uint8)
+    origin = np.asarray(scan.origin, dtype=np.float64)
+    dirs = np.asarray(scan.directions_world, dtype=np.float64)
+    ranges = np.asarray(scan.ranges, dtype=np.float64)
+    hit = np.asarray(scan.hit, dtype=bool)
+    if dirs.shape[0] == 0:
+        return grid
+    if not config.free_on_miss:
+        dirs, ranges, hit = dirs[hit], ranges[hit], hit[hit]
+    length = np.where(hit, ranges, float(scan.max_range))
+    length = np.where(np.isfinite(length), length, float(scan.max_range))
+
+    # Parameter along the ray (m) where it leaves the slab.
+    dz = dirs[:, 2]
+    with np.errstate(divide="ignore"):
+        t_exit = np.where(
+            dz > 0,
+            config.slab_above / np.where(dz > 0, dz, 1.0),
+            np.where(dz < 0, config.slab_below / np.where(dz < 0, -dz, 1.0), np.inf),
+        )
+    free_len = np.minimum(length, t_exit)
+    end_in_slab = hit & (length <= t_exit)
+
+    # Free: samples along the projected in-slab segment, variable count per ray.
+    horiz = np.linalg.norm(dirs[:, :2], axis=1)
+    proj_len = free_len * horiz  # m in the xy plane
+    step = config.sample_step * config.cell
+    counts = np.floor(proj_len / step).astype(np.int64) + 1  # includes the origin sample
+    ray_idx = np.repeat(np.arange(dirs.shape[0]), counts)
+    starts = np.cumsum(counts) - counts
+    k = np.arange(ray_idx.size) - np.repeat(starts, counts)
+    # Unit horizontal direction (zero for vertical rays: only the origin cell).
+    with np.errstate(invalid="ignore", divide="ignore"):
+        uxy = np.where(horiz[:, None] > 1e-12, dirs[:, :2] / horiz[:, None], 0.0)
+    s = np.minimum(k * step, proj_len[ray_idx])
+    pts = origin[None, :2] + uxy[ray_idx] * s[:, None]
+    # Also the exact end of each free segment (so the last partial cell is included).
+    seg_end = origin[None, :2] + uxy * proj_len[:, None]
+    pts = np.concatenate([pts, seg_end[~end_in_slab]], axis=0)
+    _paint(grid, pts, position, config, FREE)
+
+    # Occupied: returns inside the slab.
+    ends = origin[None, :] + dirs[end_in_slab] * ranges[end_in_slab, None]
+    _paint(grid, ends[:, :2], position, config, OCCUPIED)
+    return grid
+
+
+def _paint(grid: np.ndarray, pts_xy: np.ndarray, position, config: BevConfig, value: int):
+    """Set the cells containing `pts_xy` (N, 2) to `value`, in place (in-window points only)."""
+    if pts_xy.shape[0] == 0:
+        return
+    ij = world_to_cell(pts_xy, position, config)
+    n = config.size
+    ok = (ij[:, 0] >= 0) & (ij[:, 0] < n) & (ij[:, 1] >= 0) & (ij[:, 1] < n)
+    flat = np.unique(ij[ok, 0] * n + ij[ok, 1])
+    grid.reshape(-1)[flat] = value
+
+
+def action(pose_t, pose_t1) -> np.ndarray:
+    """a_t (paper eqs. 2-3): world-frame increment from pose_t to pose_t1.
+
+    pose_*: (4,) or (N, 4) = (x, y, z, yaw), m / rad, world ENU.
+    Returns (4,) or (N, 4) float32 (dx, dy, dz, wrap(dyaw)), dyaw in [-pi, pi].
+    """
+    p0 = np.asarray(pose_t, dtype=np.float64)
+    p1 = np.asarray(pose_t1, dtype=np.float64)
+    if p0.shape[-1] != 4 or p1.shape != p0.shape:
+        raise ValueError(f"poses must both be (..., 4), got {p0.shape} and {p1.shape}")
+    out = p1 - p0
+    out[..., 3] = wrap_angle(out[..., 3])
+    return out.astype(np.float32)
+
+
+def actions_from_poses(poses) -> np.ndarray:
+    """(T, 4) poses -> (T, 4) float32 actions, row t = increment t -> t+1, last row zeros."""
+    poses = np.asarray(poses, dtype=np.float64)
+    out = np.zeros(poses.shape, dtype=np.float32)
+    if poses.shape[0] > 1:
+        out[:-1] = action(poses[:-1], poses[1:])
+    return out
+
+
+def bound_action(a, d_max: float = 3.0, eps: float = 1e-6) -> np.ndarray:
+    """Candidate bound (paper eq. 12): translation scaled by min(1, d_max / max(|dp|, eps)),
+    yaw clipped to [-pi, pi]. a: (4,) or (N, 4); returns float32 of the same shape.
+    """
+    a = np.array(a, dtype=np.float64)
+    dp = a[..., :3]
+    norm = np.linalg.norm(dp, axis=-1, keepdims=True)
+    alpha = np.minimum(1.0, d_max / np.maximum(norm, eps))
+    a[..., :3] = dp * alpha
+    a[..., 3] = np.clip(a[..., 3], -np.pi, np.pi)
+    return a.astype(np.float32)
+
+
+def shift_window(grid, offset_m, config: BevConfig = BevConfig(), fill: int = UNKNOWN):
+    """Translate window content by `offset_m` = (ox, oy) metres, rounded to whole cells.
+
+    ``out[i + di, j + dj] = grid[i, j]`` with (di, dj) = round(offset / cell); vacated
+    cells get `fill`. Works on (..., size, size) arrays (e.g. (3, 96, 96) probabilities).
+    To re-express a window centred at c_from in a window centred at c_to use
+    offset = c_from - c_to (see `recentre`): aligning a prediction made for candidate
+    translation dp onto the current window is offset = +dp; "shift-last" (predicting the
+    next window from the last one) is offset = -dp.
+    """
+    g = np.asarray(grid)
+    di, dj = (int(v) for v in np.rint(np.asarray(offset_m, dtype=np.float64)[:2] / config.cell))
+    out = np.full_like(g, fill)
+    ni, nj = g.shape[-2], g.shape[-1]
+    if abs(di) >= ni or abs(dj) >= nj:
+        return out
+    src_i = slice(max(0, -di), ni - max(0, di))
+    dst_i = slice(max(0, di), ni - max(0, -di))
+    src_j = slice(max(0, -dj), nj - max(0, dj))
+    dst_j = slice(max(0, dj), nj - max(0, -dj))
+    out[..., dst_i, dst_j] = g[..., src_i, src_j]
+    return out
+
+
+def recentre(grid, from_centre, to_centre, config: BevConfig = BevConfig(), fill=UNKNOWN):
+    """Re-express a window centred at `from_centre` (xy m) in one centred at `to_centre`."""
+    off = np.asarray(from_centre, dtype=np.float64)[:2] - np.asarray(to_centre, np.float64)[:2]
+    return shift_window(grid, off, config, fill)

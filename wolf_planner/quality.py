@@ -1,0 +1,190 @@
+"""EPIC-style observation quality of measured surfaces (DESIGN.md 5.5).
+
+Surfaces are tracked on coarse cells (0.4 m, world ENU, cell (i, j, k) spans
+``[i, i+1) * cell_size`` from the world origin): a cell is a *surface cell* once a LiDAR return
+falls into it. A return observes its cell *well* when
+
+* its range is below `near_range` (4 m) and its elevation is not within `fov_border_deg` of the
+  sensor's elevation limits (EPIC distrusts returns at the FOV edge), or
+* its range is below `far_range` (12 m) and the local range image around it is smooth: the
+  ratio min/max of the ranges in its 3x3 range-image neighbourhood is >= `smooth_ratio` (0.8).
+
+A surface cell is *well observed* once any return observed it well, otherwise *poorly observed*.
+Counts per cell (returns seen, returns well seen) are kept so callers can weigh evidence.
+Storage is sparse (sorted packed int64 keys), so no map bounds are needed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from wolf_planner.types import Scan
+
+_BITS = 21
+_OFF = 1 << (_BITS - 1)  # cell index offset: +-2^20 cells (+-419 km at 0.4 m)
+_MASK = (1 << _BITS) - 1
+
+
+@dataclass(frozen=True)
+class QualityConfig:
+    """Observation-quality parameters (DESIGN.md 5.5; EPIC's surface quality rules)."""
+
+    cell_size: float = 0.4  # m, surface cell edge
+    near_range: float = 4.0  # m, closer than this is well observed (away from the FOV edge)
+    far_range: float = 12.0  # m, closer than this is well observed if the range image is smooth
+    smooth_ratio: float = 0.8  # min/max neighbour range ratio of a smooth range image
+    elev_min_deg: float = -7.0  # deg, sensor elevation FOV (Livox Mid-360, DESIGN.md 5.3)
+    elev_max_deg: float = 52.0  # deg
+    fov_border_deg: float = 3.0  # deg, returns this close to an elevation limit are "at the edge"
+    image_az_deg: float = 1.0  # deg, range-image bin width in azimuth
+    image_el_deg: float = 1.0  # deg, range-image bin height in elevation
+
+
+def _pack(idx: np.ndarray) -> np.ndarray:
+    """(N, 3) int cell indices -> (N,) int64 keys."""
+    i = idx.astype(np.int64) + _OFF
+    return (i[:, 0] << (2 * _BITS)) | (i[:, 1] << _BITS) | i[:, 2]
+
+
+def _unpack(keys: np.ndarray) -> np.ndarray:
+    """(N,) int64 keys -> (N, 3) int64 cell indices."""
+    k = np.asarray(keys, dtype=np.int64)
+    return np.stack([(k >> (2 * _BITS)) & _MASK, (k >> _BITS) & _MASK, k & _MASK], axis=1) - _OFF
+
+
+def range_image_smoothness(directions: np.ndarray, ranges: np.ndarray, config: QualityConfig):
+    """(M,) min/max range ratio over each return's 3x3 range-image neighbourhood.
+
+    directions (M, 3) sensor-frame unit rays of returns, ranges (M,) m. Rays are binned by
+    (elevation, azimuth) with the config's bin sizes (azimuth wraps); each bin keeps the min and
+    max range of its returns, and a return's ratio is min over the 9 bins / max over the 9 bins
+    (empty bins ignored; 0 when the return has no neighbour at all). 1.0 means a locally flat depth image; depth jumps and grazing
+    surfaces give small ratios.
+    """
+    el = np.degrees(np.arcsin(np.clip(directions[:, 2], -1.0, 1.0)))
+    az = np.degrees(np.arctan2(directions[:, 1], directions[:, 0]))
+    n_az = max(int(round(360.0 / config.image_az_deg)), 1)
+    ia = np.floor((az + 180.0) / (360.0 / n_az)).astype(np.int64) % n_az
+    ie = np.floor((el + 90.0) / config.image_el_deg).astype(np.int64)
+    n_el = int(np.ceil(180.0 / config.image_el_deg)) + 1
+    ie = np.clip(ie, 0, n_el - 1)
+    # Pad one row above/below so neighbour lookups never go out of range.
+    rmin = np.full((n_el + 2, n_az), np.inf)
+    rmax = np.full((n_el + 2, n_az), -np.inf)
+    count = np.zeros((n_el + 2, n_az), dtype=np.int64)
+    np.minimum.at(rmin, (ie + 1, ia), ranges)
+    np.maximum.at(rmax, (ie + 1, ia), ranges)
+    np.add.at(count, (ie + 1, ia), 1)
+    lo = np.full(len(ranges), np.inf)
+    hi = np.full(len(ranges), -np.inf)
+    n = np.zeros(len(ranges), dtype=np.int64)
+    for de in (-1, 0, 1):
+        for da in (-1, 0, 1):
+            r = ie + 1 + de
+            c = (ia + da) % n_az
+            lo = np.minimum(lo, rmin[r, c])
+            hi = np.maximum(hi, rmax[r, c])
+            n += count[r, c]
+    # A lone return has no neighbours to vouch for a smooth surface: ratio 0.
+    return np.where(n > 1, lo / np.maximum(hi, 1e-9), 0.0)
+
+
+class ObservationQuality:
+    """Per-surface-cell observation counts and the EPIC well/poorly observed split."""
+
+    def __init__(self, config: QualityConfig = QualityConfig()):  # noqa: B008 (frozen)
+        self.config = config
+        self.cell_size = float(config.cell_size)
+        self._keys = np.zeros(0, dtype=np.int64)  # sorted
+        self._seen = np.zeros(0, dtype=np.int64)
+        self._well = np.zeros(0, dtype=np.int64)
+
+    def __len__(self) -> int:
+        """Number of surface cells."""
+        return len(self._keys)
+
+    def well_mask(self, scan: Scan) -> np.ndarray:
+        """(K,) bool over the scan's returns (hit order): does each return observe its cell well."""
+        cfg = self.config
+        hit = np.asarray(scan.hit, dtype=bool)
+        d = np.asarray(scan.directions, dtype=np.float64)[hit]
+        r = np.asarray(scan.ranges, dtype=np.float64)[hit]
+        el = np.degrees(np.arcsin(np.clip(d[:, 2], -1.0, 1.0)))
+        inner = (el >= cfg.elev_min_deg + cfg.fov_border_deg) & (
+            el <= cfg.elev_max_deg - cfg.fov_border_deg
+        )
+        near = (r < cfg.near_range) & inner
+        smooth = (r < cfg.far_range) & (range_image_smoothness(d, r, cfg) >= cfg.smooth_ratio)
+        return near | smooth
+
+    def update(self, scan: Scan) -> np.ndarray:
+        """Fuse one scan's returns. Returns (C, 3) centres of the cells whose well/poor status
+        changed or that are new surface cells (for incremental consumers)."""
+        pts = scan.points_world
+        if len(pts) == 0:
+            return np.zeros((0, 3))
+        well = self.well_mask(scan)
+        keys = _pack(np.floor(pts / self.cell_size).astype(np.int64))
+        uk, inv = np.unique(keys, return_inverse=True)
+        seen_add = np.bincount(inv, minlength=len(uk))
+        well_add = np.bincount(inv, weights=well, minlength=len(uk)).astype(np.int64)
+        pos = np.searchsorted(self._keys, uk)
+        exists = pos < len(self._keys)
+        exists[exists] = self._keys[pos[exists]] == uk[exists]
+        before_well = np.zeros(len(uk), dtype=bool)
+        pe = pos[exists]
+        before_well[exists] = self._well[pe] > 0
+        self._seen[pe] += seen_add[exists]
+        self._well[pe] += well_add[exists]
+        new = ~exists
+        if new.any():
+            at = pos[new]
+            self._keys = np.insert(self._keys, at, uk[new])
+            self._seen = np.insert(self._seen, at, seen_add[new])
+            self._well = np.insert(self._well, at, well_add[new])
+        changed = new | (~before_well & (well_add > 0))
+        return self._centres(uk[changed])
+
+    def _centres(self, keys: np.ndarray) -> np.ndarray:
+        return (_unpack(keys).astype(np.float64) + 0.5) * self.cell_size
+
+    def surface_cells(self) -> np.ndarray:
+        """(N, 3) centres of all surface cells."""
+        return self._centres(self._keys)
+
+    def poorly_observed_cells(self) -> np.ndarray:
+        """(N, 3) centres of surface cells never observed well."""
+        return self._centres(self._keys[self._well == 0])
+
+    def well_observed_cells(self) -> np.ndarray:
+        """(N, 3) centres of surface cells observed well at least once."""
+        return self._centres(self._keys[self._well > 0])
+
+    def _lookup(self, points) -> tuple[np.ndarray, np.ndarray]:
+        p = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        keys = _pack(np.floor(p / self.cell_size).astype(np.int64))
+        pos = np.searchsorted(self._keys, keys)
+        found = pos < len(self._keys)
+        found[found] = self._keys[pos[found]] == keys[found]
+        return pos, found
+
+    def counts(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 3) world points -> ((N,) returns seen, (N,) returns well seen) of their cells."""
+        pos, found = self._lookup(points)
+        seen = np.zeros(len(pos), dtype=np.int64)
+        well = np.zeros(len(pos), dtype=np.int64)
+        seen[found] = self._seen[pos[found]]
+        well[found] = self._well[pos[found]]
+        return seen, well
+
+    def is_poorly_observed(self, points) -> np.ndarray:
+        """(N, 3) world points -> (N,) bool: the point's cell is a surface cell not yet well
+        observed (False for non-surface cells)."""
+        seen, well = self.counts(points)
+        return (seen > 0) & (well == 0)
+
+    def is_well_observed(self, points) -> np.ndarray:
+        """(N, 3) world points -> (N,) bool: the point's cell has been observed well."""
+        return self.counts(points)[1] > 0

@@ -1,0 +1,900 @@
+"""Local trajectory: safe corridor, minimum-jerk Bezier QP (osqp) and setpoints (ruckig).
+
+DESIGN.md 5.10. All positions world ENU (m), velocities m/s, accelerations m/s^2, time s.
+
+Pipeline: a graph path (M, 3) -> `SafeCorridor.build` grows one axis-aligned box per segment
+inside known free space (with the safety margin) -> `MinJerkQP.plan` fits a piecewise Bezier
+curve whose control points of piece i lie in box i (convex hull => the curve stays in the box),
+C2 at joints, starting at the current reference (p, v, a) and stopping at the path's end, with
+velocity/acceleration limits on the hodograph control points -> `SetpointGenerator` streams
+jerk-limited 100 Hz setpoints toward a lookahead sample of that curve with ruckig.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import lru_cache
+from itertools import combinations
+from math import comb
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+from ruckig import (
+    ControlInterface,
+    InputParameter,
+    OutputParameter,
+    Result,
+    Ruckig,
+    RuckigError,
+    Synchronization,
+)
+
+from wolf_planner.types import Setpoint, wrap_angle
+
+SafeQuery = Callable[[np.ndarray, float], np.ndarray]
+
+STATUS_OK = "OK"
+STATUS_BRAKE = "BRAKE"
+
+
+# --------------------------------------------------------------------------------------------
+# Safe corridor
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CorridorConfig:
+    """Box growth around path segments (DESIGN 5.9/5.10)."""
+
+    margin: float = 0.6  # m, clearance of every box point to occupied cells (EPIC A* safety)
+    resolution: float = 0.2  # m, growth step and sampling spacing (the map resolution)
+    max_expand: float = 2.0  # m, growth beyond the segment's bounding box per side, x and y
+    max_expand_z: float = 1.0  # m, same for z
+    max_segment: float = 4.0  # m, longer path segments are split (tighter seed boxes)
+    max_pieces: int = 8  # boxes at most; the path is cut after that many segments
+    horizon: float = 15.0  # m of path used for the local trajectory
+
+
+@dataclass(frozen=True)
+class Corridor:
+    """Boxes around consecutive path segments.
+
+    waypoints: (K+1, 3) m, the (refined, truncated) path; boxes: (K, 2, 3) [min, max] corners,
+    box i contains segment i, so consecutive boxes share waypoint i+1.
+    """
+
+    waypoints: np.ndarray
+    boxes: np.ndarray
+
+    def contains(self, points: np.ndarray, piece: int, tol: float = 1e-6) -> np.ndarray:
+        """(N,) bool: points (N, 3) inside box `piece` (within tol, m)."""
+        lo, hi = self.boxes[piece]
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        return np.all((p >= lo - tol) & (p <= hi + tol), axis=1)
+
+
+def _grid(lo: np.ndarray, hi: np.ndarray, step: float) -> np.ndarray:
+    """(K, 3) points covering the box [lo, hi] with spacing <= step, corners included."""
+    axes = [
+        np.linspace(lo[i], hi[i], max(2, int(np.ceil((hi[i] - lo[i]) / step - 1e-9)) + 1))
+        for i in range(3)
+    ]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+class SafeCorridor:
+    """Grows axis-aligned safe boxes around path segments with a map query.
+
+    is_safe(points (N, 3) m, margin m) -> (N,) bool must be True only in known free space at
+    least `margin` from occupied cells (e.g. `lambda p, m: voxel_map.is_safe(p, m)`).
+    """
+
+    def __init__(self, is_safe: SafeQuery, config: CorridorConfig | None = None):
+        self.is_safe = is_safe
+        self.config = config or CorridorConfig()
+
+    def _safe(self, points: np.ndarray) -> bool:
+        return bool(np.all(self.is_safe(points, self.config.margin)))
+
+    def _refine(self, path: np.ndarray) -> np.ndarray:
+        """Truncate the path at the horizon and split segments longer than max_segment."""
+        cfg = self.config
+        out = [path[0]]
+        travelled = 0.0
+        for a, b in zip(path[:-1], path[1:]):
+            seg = float(np.linalg.norm(b - a))
+            if seg < 1e-9:
+                continue
+            if travelled + seg > cfg.horizon:
+                b = a + (b - a) * (cfg.horizon - travelled) / seg
+                seg = cfg.horizon - travelled
+            k = max(1, int(np.ceil(seg / cfg.max_segment - 1e-9)))
+            for s in np.arange(1, k + 1) / k:
+                out.append(a + (b - a) * s)
+            travelled += seg
+            if travelled >= cfg.horizon - 1e-9:
+                break
+        return np.asarray(out)
+
+    def _grow(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Push each face outward by one resolution step while the new face is safe."""
+        cfg = self.config
+        step = cfg.resolution
+        limit = np.array([cfg.max_expand, cfg.max_expand, cfg.max_expand_z])
+        lo_lim, hi_lim = lo - limit, hi + limit
+        lo, hi = lo.copy(), hi.copy()
+        active = np.ones((2, 3), dtype=bool)  # [side (0 = min, 1 = max), axis]
+        while active.any():
+            for side in range(2):
+                for ax in range(3):
+                    if not active[side, ax]:
+                        continue
+                    if side == 0:
+                        new = max(lo[ax] - step, lo_lim[ax])
+                        if new >= lo[ax] - 1e-9:
+                            active[side, ax] = False
+                            continue
+                        f_lo, f_hi = lo.copy(), hi.copy()
+                        f_lo[ax] = f_hi[ax] = new
+                    else:
+                        new = min(hi[ax] + step, hi_lim[ax])
+                        if new <= hi[ax] + 1e-9:
+                            active[side, ax] = False
+                            continue
+                        f_lo, f_hi = lo.copy(), hi.copy()
+                        f_lo[ax] = f_hi[ax] = new
+                    if self._safe(_grid(f_lo, f_hi, step)):
+                        if side == 0:
+                            lo[ax] = new
+                        else:
+                            hi[ax] = new
+                    else:
+                        active[side, ax] = False
+        return lo, hi
+
+    def _seed(
+        self, a: np.ndarray, b: np.ndarray, depth: int = 0
+    ) -> list[tuple[np.ndarray, ...]] | None:
+        """Safe seed boxes (bounding boxes) covering segment a-b, splitting it where needed."""
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        if self._safe(_grid(lo, hi, self.config.resolution)):
+            return [(a, b, lo, hi)]
+        if np.linalg.norm(b - a) <= self.config.resolution or depth > 6:
+            return None
+        mid = 0.5 * (a + b)
+        first = self._seed(a, mid, depth + 1)
+        second = self._seed(mid, b, depth + 1) if first is not None else None
+        return None if second is None else first + second
+
+    def build(self, path: np.ndarray) -> Corridor | None:
+        """Corridor along path (M >= 2, 3); None if some part of the path is not safe."""
+        path = np.asarray(path, dtype=np.float64).reshape(-1, 3)
+        assert path.shape[0] >= 2, f"need at least 2 waypoints, got {path.shape}"
+        ref = self._refine(path)
+        if ref.shape[0] < 2:
+            return None
+        waypoints = [ref[0]]
+        boxes = []
+        for a, b in zip(ref[:-1], ref[1:]):
+            seeds = self._seed(a, b)
+            if seeds is None:
+                return None
+            for _, sb, lo, hi in seeds:
+                if len(boxes) >= self.config.max_pieces:
+                    break
+                glo, ghi = self._grow(lo, hi)
+                boxes.append(np.stack([glo, ghi]))
+                waypoints.append(sb)
+            if len(boxes) >= self.config.max_pieces:
+                break
+        return Corridor(waypoints=np.asarray(waypoints), boxes=np.asarray(boxes))
+
+
+# --------------------------------------------------------------------------------------------
+# Piecewise Bezier trajectory
+# --------------------------------------------------------------------------------------------
+
+
+@lru_cache(maxsize=16)
+def _bezier_to_power(d: int) -> np.ndarray:
+    """(d+1, d+1) M with power coefficients a = M @ c of a degree-d Bezier in s in [0, 1]."""
+    m = np.zeros((d + 1, d + 1))
+    for k in range(d + 1):
+        for i in range(k + 1):
+            m[k, i] = comb(d, k) * comb(k, i) * (-1.0) ** (k - i)
+    return m
+
+
+class PolyTrajectory:
+    """Piecewise Bezier curve: control_points (n, d+1, 3) m, durations (n,) s.
+
+    `sample(t)` takes a float or (K,) array of times from the start (clipped to
+    [0, duration]) and returns (p, v, a, j), each (3,) or (K, 3).
+    """
+
+    def __init__(self, control_points: np.ndarray, durations: np.ndarray):
+        cp = np.asarray(control_points, dtype=np.float64)
+        dur = np.asarray(durations, dtype=np.float64).reshape(-1)
+        assert cp.ndim == 3 and cp.shape[2] == 3 and cp.shape[0] == dur.shape[0], (
+            cp.shape,
+            dur.shape,
+        )
+        self.control_points = cp
+        self.durations = dur
+        self.degree = cp.shape[1] - 1
+        self.starts = np.concatenate([[0.0], np.cumsum(dur)[:-1]])
+        self.duration = float(dur.sum())
+        self._coef = np.einsum("ki,nia->nka", _bezier_to_power(self.degree), cp)  # (n, d+1, 3)
+        s = np.linspace(0.0, self.duration, 40 * dur.shape[0] + 1)
+        _, v, a, _ = self.sample(s)
+        self.max_speed = float(np.linalg.norm(v, axis=1).max())
+        self.max_accel = float(np.linalg.norm(a, axis=1).max())
+
+    @property
+    def start_position(self) -> np.ndarray:
+        return self.control_points[0, 0].copy()
+
+    @property
+    def end_position(self) -> np.ndarray:
+        return self.control_points[-1, -1].copy()
+
+    def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity, acceleration, jerk at time(s) t (s since the start)."""
+        scalar = np.ndim(t) == 0
+        tt = np.clip(np.atleast_1d(np.asarray(t, dtype=np.float64)), 0.0, self.duration)
+        piece = np.clip(
+            np.searchsorted(self.starts, tt, side="right") - 1, 0, len(self.durations) - 1
+        )
+        T = self.durations[piece]
+        s = (tt - self.starts[piece]) / T
+        d = self.degree
+        k = np.arange(d + 1)
+        coef = self._coef[piece]  # (K, d+1, 3)
+        out = []
+        for order in range(4):
+            kk = k[order:]
+            fact = np.ones_like(kk, dtype=np.float64)
+            for r in range(order):
+                fact *= kk - r
+            powers = s[:, None] ** (kk - order)[None, :] * fact[None, :]  # (K, d+1-order)
+            val = np.einsum("km,kma->ka", powers, coef[:, order:, :]) / T[:, None] ** order
+            out.append(val[0] if scalar else val)
+        return out[0], out[1], out[2], out[3]
+
+
+def brake_trajectory(p0, v0, a0, amax: float, degree: int = 5) -> PolyTrajectory:
+    """One piece from (p0, v0, a0) to rest at p0 + v0 T / 2 with T = max(1.5 |v0| / amax, 0.3).
+
+    The emergency plan when the QP fails: a straight stop along the current velocity (not
+    checked against the map; ruckig's `SetpointGenerator.brake` is the jerk-limited stop).
+    """
+    p0, v0, a0 = (np.asarray(x, dtype=np.float64).reshape(3) for x in (p0, v0, a0))
+    d = max(5, degree)
+    T = max(1.5 * float(np.linalg.norm(v0)) / amax, 0.3)
+    p_stop = p0 + 0.5 * v0 * T
+    cp = np.repeat(p_stop[None], d + 1, axis=0)
+    cp[0] = p0
+    cp[1] = p0 + v0 * T / d
+    cp[2] = a0 * T * T / (d * (d - 1)) + 2.0 * cp[1] - cp[0]
+    return PolyTrajectory(cp[None], np.array([T]))
+
+
+# --------------------------------------------------------------------------------------------
+# Minimum-jerk QP
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    """Minimum-jerk Bezier QP settings (DESIGN 5.10)."""
+
+    vmax: float = 4.0  # m/s, the paper's mission speed
+    amax: float = 3.0  # m/s^2 (the paper gives none; an EPIC/FUEL-like quadrotor value)
+    degree: int = 7  # Bezier degree per piece (>= 5 for a C2 min-jerk curve)
+    time_factor: float = 1.25  # slack on the trapezoid time allocation (polynomials are slower)
+    stretch: float = 1.5  # time multiplier after an infeasible solve
+    max_attempts: int = 4  # solves before giving up and braking
+    min_piece_time: float = 0.15  # s
+    eps: float = 1e-5  # osqp absolute/relative tolerance
+    max_iter: int = 8000  # osqp iterations
+    feas_tol: float = 1e-3  # accepted constraint violation after the solve (m, m/s, m/s^2)
+
+
+@dataclass(frozen=True)
+class TrajectoryResult:
+    """status "OK" (QP solved) or "BRAKE" (all attempts failed; trajectory is the brake plan)."""
+
+    status: str
+    trajectory: PolyTrajectory
+    attempts: int
+    build_ms: float = 0.0
+    solve_ms: float = 0.0
+    osqp_status: list[str] = field(default_factory=list)
+
+
+@lru_cache(maxsize=4)
+def _ball_polytope() -> tuple[np.ndarray, float]:
+    """13 unit normals n_k and the radius ratio r/R of {v: |n_k . v| <= r} inside |v| <= R.
+
+    Normals: the 3 axes, 6 face diagonals and 4 body diagonals of a cube. The polytope's
+    largest vertex norm is found by solving every triple of planes; a bound r = ratio * vmax
+    keeps the whole polytope (hence every velocity) inside the ball of radius vmax.
+    """
+    n = [np.eye(3)[i] for i in range(3)]
+    for i in range(3):
+        for j in range(i + 1, 3):
+            for sj in (1.0, -1.0):
+                v = np.zeros(3)
+                v[i], v[j] = 1.0, sj
+                n.append(v / np.sqrt(2.0))
+    for sy in (1.0, -1.0):
+        for sz in (1.0, -1.0):
+            n.append(np.array([1.0, sy, sz]) / np.sqrt(3.0))
+    normals = np.asarray(n)
+    full = np.vstack([normals, -normals])
+    tri = np.array(list(combinations(range(full.shape[0]), 3)))
+    mats = full[tri]  # (K, 3, 3)
+    ok = np.abs(np.linalg.det(mats)) > 1e-9
+    verts = np.linalg.solve(mats[ok], np.ones((int(ok.sum()), 3, 1)))[..., 0]
+    inside = np.all(verts @ full.T <= 1.0 + 1e-9, axis=1)
+    best = float(np.linalg.norm(verts[inside], axis=1).max())
+    return normals, 1.0 / best
+
+
+def _trapezoid_times(cum: np.ndarray, s0: float, vmax: float, amax: float) -> np.ndarray:
+    """Times (s) to reach arc lengths cum (K,) on a trapezoid profile from speed s0 to rest."""
+    L = float(cum[-1])
+    s0 = float(np.clip(s0, 0.0, vmax))
+    if s0 * s0 / (2.0 * amax) >= L:  # cannot stop in time at amax: decelerate harder
+        dec = s0 * s0 / (2.0 * L)
+        vp, acc, d1, d2 = s0, amax, 0.0, 0.0
+    else:
+        dec = acc = amax
+        vp = min(vmax, np.sqrt(amax * L + 0.5 * s0 * s0))
+        d1 = (vp * vp - s0 * s0) / (2.0 * acc)
+        d2 = max(L - d1 - vp * vp / (2.0 * dec), 0.0)
+    t1 = (vp - s0) / acc
+    t2 = d2 / vp
+    c = np.asarray(cum, dtype=np.float64)
+    ta = (-s0 + np.sqrt(s0 * s0 + 2.0 * acc * np.clip(c, 0.0, d1))) / acc
+    tc = np.clip(c - d1, 0.0, d2) / vp
+    rem = np.clip(c - d1 - d2, 0.0, None)
+    td = (vp - np.sqrt(np.maximum(vp * vp - 2.0 * dec * rem, 0.0))) / dec
+    return np.where(c <= d1, ta, np.where(c <= d1 + d2, t1 + tc, t1 + t2 + td))
+
+
+class _QPStructure:
+    """Constant parts of the QP for (#pieces n, degree d), plus a reusable osqp solver.
+
+    Variables x[(i*3 + axis)*(d+1) + k] = control point k of piece i on that axis.
+    Only the continuity rows and the cost depend on the piece times; their values are rebuilt
+    with vectorised arithmetic on cached index arrays and passed to osqp through `update`.
+    """
+
+    def __init__(self, n: int, d: int):
+        self.n, self.d = n, d
+        normals, ratio = _ball_polytope()
+        self.normals, self.ratio = normals, ratio
+        nc = d + 1
+        nv = n * 3 * nc
+        self.nv = nv
+        idx = np.arange(nv).reshape(n, 3, nc)
+        rows, cols, vals, kinds = [], [], [], []  # kinds: 0 const, 1 ratio^1, 2 ratio^2
+        row = 0
+
+        def add(r, c, v, kind=0):
+            c = np.atleast_1d(c)
+            rows.append(np.broadcast_to(r, c.shape).copy())
+            cols.append(c)
+            vals.append(np.atleast_1d(np.asarray(v, dtype=np.float64)))
+            kinds.append(np.full(np.atleast_1d(c).shape, kind))
+
+        # Start (9 rows) and end (9 rows): positions, first and second differences.
+        self.r_start = row
+        for ax in range(3):
+            i0 = idx[0, ax]
+            add(row, i0[0], 1.0)
+            add(row + 1, i0[[0, 1]], [-1.0, 1.0])
+            add(row + 2, i0[[0, 1, 2]], [1.0, -2.0, 1.0])
+            row += 3
+        self.r_end = row
+        for ax in range(3):
+            ie = idx[n - 1, ax]
+            add(row, ie[d], 1.0)
+            add(row + 1, ie[[d - 1, d]], [-1.0, 1.0])
+            add(row + 2, ie[[d - 2, d - 1, d]], [1.0, -2.0, 1.0])
+            row += 3
+        # Continuity at joints (C0, C1, C2); rows scaled by T_i and T_i^2.
+        self.r_cont = row
+        for j in range(n - 1):
+            for ax in range(3):
+                a, b = idx[j, ax], idx[j + 1, ax]
+                add(row, [a[d], b[0]], [1.0, -1.0])
+                add(row + 1, [a[d - 1], a[d]], [-1.0, 1.0])
+                add(row + 1, [b[0], b[1]], [1.0, -1.0], kind=1)
+                add(row + 2, [a[d - 2], a[d - 1], a[d]], [1.0, -2.0, 1.0])
+                add(row + 2, [b[0], b[1], b[2]], [-1.0, 2.0, -1.0], kind=2)
+                row += 3
+        self.r_box = row
+        add(np.arange(row, row + nv), np.arange(nv), np.ones(nv))
+        row += nv
+        # Velocity polytope rows: |n . (c_{k+1} - c_k)| <= r_v T_i / d, skipping the fixed V_0.
+        nn = normals.shape[0]
+        self.r_vel = row
+        vel_piece = []
+        for i in range(n):
+            for k in range(d):
+                if i == 0 and k == 0:
+                    continue
+                for q in range(nn):
+                    add(
+                        row,
+                        np.concatenate([idx[i, :, k], idx[i, :, k + 1]]),
+                        np.concatenate([-normals[q], normals[q]]),
+                    )
+                    vel_piece.append(i)
+                    row += 1
+        self.r_acc = row
+        acc_piece = []
+        for i in range(n):
+            for k in range(d - 1):
+                if i == 0 and k == 0:
+                    continue
+                for q in range(nn):
+                    c = np.concatenate([idx[i, :, k], idx[i, :, k + 1], idx[i, :, k + 2]])
+                    add(row, c, np.concatenate([normals[q], -2.0 * normals[q], normals[q]]))
+                    acc_piece.append(i)
+                    row += 1
+        self.m = row
+        self.vel_piece = np.asarray(vel_piece, dtype=np.int64)
+        self.acc_piece = np.asarray(acc_piece, dtype=np.int64)
+        r = np.concatenate(rows)
+        c = np.concatenate(cols)
+        self.a_base = np.concatenate(vals)
+        self.a_kind = np.concatenate(kinds)
+        # Joint index of every continuity entry (9 rows per joint); unused for other rows.
+        self.a_joint = np.where(r >= self.r_cont, (r - self.r_cont) // 9, 0)
+        # CSC order of the COO entries (no duplicates by construction).
+        perm_mat = sp.csc_matrix(
+            (np.arange(1, r.size + 1, dtype=np.float64), (r, c)), shape=(self.m, nv)
+        )
+        self.a_perm = perm_mat.data.astype(np.int64) - 1
+        self.a_indices, self.a_indptr = perm_mat.indices.copy(), perm_mat.indptr.copy()
+        # Cost: per (piece, axis) block Q = (d(d-1)(d-2))^2 D3^T G D3 / T^5 (upper triangle).
+        nj = d - 3
+        g = np.array(
+            [
+                [
+                    comb(nj, i) * comb(nj, j) / (comb(2 * nj, i + j) * (2 * nj + 1))
+                    for j in range(nj + 1)
+                ]
+                for i in range(nj + 1)
+            ]
+        )
+        d3 = np.diff(np.eye(nc), n=3, axis=0)  # (d-2, d+1)
+        q = (d * (d - 1) * (d - 2)) ** 2 * d3.T @ g @ d3
+        qi, qj = np.triu_indices(nc)
+        # Normalised so the largest entry is 1: osqp converges in far fewer iterations.
+        self.q_vals = q[qi, qj] / np.abs(q).max()
+        blocks = np.arange(n * 3)
+        pr = (blocks[:, None] * nc + qi[None, :]).ravel()
+        pc = (blocks[:, None] * nc + qj[None, :]).ravel()
+        p_perm_mat = sp.csc_matrix(
+            (np.arange(1, pr.size + 1, dtype=np.float64), (pr, pc)), shape=(nv, nv)
+        )
+        self.p_perm = p_perm_mat.data.astype(np.int64) - 1
+        self.p_indices, self.p_indptr = p_perm_mat.indices.copy(), p_perm_mat.indptr.copy()
+        self.p_block_piece = np.repeat(blocks // 3, qi.size)
+        self.solver: osqp.OSQP | None = None
+
+    def matrices(self, T: np.ndarray) -> tuple[sp.csc_matrix, sp.csc_matrix]:
+        """P (upper triangle) and A in CSC for piece times T (n,) s."""
+        tref = float(np.median(T))
+        pv = np.tile(self.q_vals, self.n * 3) * (tref / T[self.p_block_piece]) ** 5
+        ratio = np.ones(self.n)
+        ratio[: self.n - 1] = T[:-1] / T[1:]
+        av = self.a_base.copy()
+        k1 = self.a_kind == 1
+        k2 = self.a_kind == 2
+        av[k1] *= ratio[self.a_joint[k1]]
+        av[k2] *= ratio[self.a_joint[k2]] ** 2
+        P = sp.csc_matrix(
+            (pv[self.p_perm], self.p_indices, self.p_indptr), shape=(self.nv, self.nv)
+        )
+        A = sp.csc_matrix((av[self.a_perm], self.a_indices, self.a_indptr), shape=(self.m, self.nv))
+        return P, A
+
+    def bounds(self, T, p0, v0, a0, goal, boxes, vmax, amax) -> tuple[np.ndarray, np.ndarray]:
+        """l, u (m,) for piece times T (n,), start state, goal (3,) and boxes (n, 2, 3)."""
+        d = self.d
+        lo = np.empty(self.m)
+        hi = np.empty(self.m)
+        start = np.stack([p0, v0 * T[0] / d, a0 * T[0] ** 2 / (d * (d - 1))], axis=1).ravel()
+        lo[self.r_start : self.r_end] = start
+        hi[self.r_start : self.r_end] = start
+        end = np.stack([goal, np.zeros(3), np.zeros(3)], axis=1).ravel()
+        lo[self.r_end : self.r_cont] = end
+        hi[self.r_end : self.r_cont] = end
+        lo[self.r_cont : self.r_box] = 0.0
+        hi[self.r_cont : self.r_box] = 0.0
+        nc = d + 1
+        lo[self.r_box : self.r_vel] = np.repeat(boxes[:, 0, :].reshape(-1), nc)
+        hi[self.r_box : self.r_vel] = np.repeat(boxes[:, 1, :].reshape(-1), nc)
+        bv = self.ratio * vmax * T[self.vel_piece] / d
+        lo[self.r_vel : self.r_acc], hi[self.r_vel : self.r_acc] = -bv, bv
+        ba = self.ratio * amax * T[self.acc_piece] ** 2 / (d * (d - 1))
+        lo[self.r_acc :], hi[self.r_acc :] = -ba, ba
+        return lo, hi
+
+
+class MinJerkQP:
+    """Minimum-jerk piecewise Bezier QP in a safe corridor (osqp 1.x), with time stretching.
+
+    One `_QPStructure` (matrix pattern + osqp workspace) is cached per (#pieces, degree); later
+    plans with the same sizes only `update` the values.
+    """
+
+    def __init__(self, config: TrajectoryConfig | None = None):
+        self.config = config or TrajectoryConfig()
+        assert self.config.degree >= 5, (
+            f"degree must be >= 5 for C2 min-jerk, got {self.config.degree}"
+        )
+        self._cache: dict[tuple[int, int], _QPStructure] = {}
+
+    def allocate_times(self, waypoints: np.ndarray, start_velocity: np.ndarray) -> np.ndarray:
+        """(K,) piece times (s): a trapezoid profile (vmax, amax) over the path, x time_factor."""
+        cfg = self.config
+        seg = np.linalg.norm(np.diff(waypoints, axis=0), axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        if cum[-1] < 1e-6:
+            return np.full(seg.shape, cfg.min_piece_time)
+        direction = (waypoints[1] - waypoints[0]) / max(seg[0], 1e-9)
+        s0 = float(np.dot(start_velocity, direction))
+        t = _trapezoid_times(cum, s0, cfg.vmax, cfg.amax)
+        return np.maximum(np.diff(t) * cfg.time_factor, cfg.min_piece_time)
+
+    def plan(
+        self,
+        start_position: np.ndarray,
+        start_velocity: np.ndarray,
+        start_acceleration: np.ndarray,
+        corridor: Corridor,
+        durations: np.ndarray | None = None,
+    ) -> TrajectoryResult:
+        """Plan from the reference (p, v, a) (3,) each through corridor to rest at its end.
+
+        The start position replaces corridor.waypoints[0]; piece i stays in corridor.boxes[i].
+        durations (K,) s overrides the time allocation (tests, warm replans).
+        """
+        cfg = self.config
+        p0, v0, a0 = (
+            np.asarray(x, dtype=np.float64).reshape(3)
+            for x in (start_position, start_velocity, start_acceleration)
+        )
+        boxes = np.asarray(corridor.boxes, dtype=np.float64)
+        wps = np.asarray(corridor.waypoints, dtype=np.float64).copy()
+        wps[0] = p0
+        origin = p0.copy()  # solve in coordinates relative to the start (better conditioning)
+        boxes_rel = boxes - origin
+        n, d = boxes.shape[0], cfg.degree
+        assert wps.shape[0] == n + 1, (wps.shape, boxes.shape)
+        T = (
+            np.asarray(durations, dtype=np.float64).copy()
+            if durations is not None
+            else self.allocate_times(wps, v0)
+        )
+        t_build = 0.0
+        t_solve = 0.0
+        statuses: list[str] = []
+        tb = _time.perf_counter()
+        key = (n, d)
+        qp = self._cache.get(key)
+        if qp is None:
+            qp = _QPStructure(n, d)
+            self._cache[key] = qp
+        t_build += _time.perf_counter() - tb
+        for attempt in range(1, cfg.max_attempts + 1):
+            tb = _time.perf_counter()
+            P, A = qp.matrices(T)
+            lo, hi = qp.bounds(
+                T, np.zeros(3), v0, a0, wps[-1] - origin, boxes_rel, cfg.vmax, cfg.amax
+            )
+            if qp.solver is None:
+                qp.solver = osqp.OSQP()
+                qp.solver.setup(
+                    P, np.zeros(qp.nv), A, lo, hi, verbose=False, polishing=True,
+                    eps_abs=cfg.eps, eps_rel=cfg.eps, max_iter=cfg.max_iter, rho=0.1,
+                )  # fmt: skip
+            else:
+                qp.solver.update(Px=P.data, Ax=A.data, l=lo, u=hi)
+            t_build += _time.perf_counter() - tb
+            ts = _time.perf_counter()
+            res = qp.solver.solve()
+            t_solve += _time.perf_counter() - ts
+            statuses.append(str(res.info.status))
+            ok = res.info.status_val in (
+                osqp.SolverStatus.OSQP_SOLVED,
+                osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
+            )
+            if ok and res.x is not None and np.all(np.isfinite(res.x)):
+                ax = A @ res.x
+                viol = max(float(np.max(lo - ax)), float(np.max(ax - hi)), 0.0)
+                if viol <= cfg.feas_tol:
+                    cp = res.x.reshape(n, 3, d + 1).transpose(0, 2, 1) + origin
+                    cp = self._clip_to_boxes(cp, boxes)
+                    return TrajectoryResult(
+                        STATUS_OK,
+                        PolyTrajectory(cp, T),
+                        attempt,
+                        1e3 * t_build,
+                        1e3 * t_solve,
+                        statuses,
+                    )
+            T = T * cfg.stretch
+        brake = brake_trajectory(p0, v0, a0, cfg.amax, d)
+        return TrajectoryResult(
+            STATUS_BRAKE, brake, cfg.max_attempts, 1e3 * t_build, 1e3 * t_solve, statuses
+        )
+
+    @staticmethod
+    def _clip_to_boxes(cp: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+        """Remove solver-tolerance excursions (<= feas_tol) of control points from their boxes.
+
+        Joint control points are shared by two boxes and stay equal: both copies are clipped
+        to the intersection, which contains them within tolerance.
+        """
+        out = np.clip(cp, boxes[:, None, 0, :], boxes[:, None, 1, :])
+        if cp.shape[0] > 1:
+            lo = np.maximum(boxes[:-1, 0], boxes[1:, 0])
+            hi = np.minimum(boxes[:-1, 1], boxes[1:, 1])
+            joint = np.clip(cp[:-1, -1], lo, hi)
+            out[:-1, -1] = joint
+            out[1:, 0] = joint
+        out[0, 0] = cp[0, 0]  # the start state is exact
+        return out
+
+
+# --------------------------------------------------------------------------------------------
+# Setpoints (ruckig)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SetpointConfig:
+    """Jerk-limited setpoint streaming (DESIGN 5.10)."""
+
+    dt: float = 0.01  # s, 100 Hz
+    vmax: float = 4.0  # m/s, speed limit for go_to/brake (norm) and tracking (per axis)
+    amax: float = 3.0  # m/s^2, same
+    jmax: float = 10.0  # m/s^3, same
+    lookahead: float = 0.3  # s ahead on the QP trajectory that ruckig steers toward
+    tracking_headroom: float = (
+        1.15  # tracking limits = headroom x limits (the QP enforces the norm)
+    )
+    yaw_rate_max: float = np.deg2rad(60.0)  # rad/s (FUEL's 60 deg/s)
+    yaw_acc_max: float = 2.0  # rad/s^2
+    yaw_jerk_max: float = 8.0  # rad/s^3
+    direction_floor: float = 0.05  # minimum per-axis share of a limit for straight moves
+
+
+MODE_HOLD, MODE_TRACK, MODE_GOTO, MODE_BRAKE = "hold", "track", "goto", "brake"
+
+
+class SetpointGenerator:
+    """Streams 100 Hz jerk-limited `Setpoint`s: track a `PolyTrajectory`, go to a point, brake.
+
+    Position: a 3-dof ruckig; yaw: a separate 1-dof ruckig on the unwrapped yaw, so the shorter
+    way round is taken across +-pi. Call `step()` once per `dt`; the generator keeps its own
+    reference state (p, v, a), which is the start state for the next QP plan.
+    """
+
+    def __init__(self, initial: Setpoint, config: SetpointConfig | None = None):
+        self.config = config or SetpointConfig()
+        self._otg = Ruckig(3, self.config.dt)
+        self._inp = InputParameter(3)
+        self._out = OutputParameter(3)
+        self._yotg = Ruckig(1, self.config.dt)
+        self._yinp = InputParameter(1)
+        self._yout = OutputParameter(1)
+        self.errors = 0  # ruckig calls that failed (fallbacks taken)
+        self.reset(initial)
+
+    def reset(self, setpoint: Setpoint) -> None:
+        """Set the reference state to `setpoint` and hold there."""
+        self.time = float(setpoint.time)
+        self._p = np.array(setpoint.position, dtype=np.float64)
+        self._v = np.array(setpoint.velocity, dtype=np.float64)
+        self._a = np.array(setpoint.acceleration, dtype=np.float64)
+        self._j = np.zeros(3)
+        self._yaw = float(setpoint.yaw)  # unwrapped
+        self._yaw_rate = float(setpoint.yaw_rate)
+        self._yaw_acc = 0.0
+        self._yaw_target: float | None = None
+        self.mode = MODE_HOLD
+        self._traj: PolyTrajectory | None = None
+        self._t0 = self.time
+        self._goal = self._p.copy()
+        self._cmd_limits = self._limits(None)
+
+    # ---- commands ---------------------------------------------------------------------------
+    def follow(
+        self, trajectory: PolyTrajectory, yaw: float | None = None, t0: float | None = None
+    ) -> None:
+        """Track `trajectory` whose t = 0 is generator time t0 (default now); optional yaw target."""
+        self._traj = trajectory
+        self._t0 = self.time if t0 is None else float(t0)
+        self.mode = MODE_TRACK
+        if yaw is not None:
+            self.set_yaw(yaw)
+
+    def go_to(self, position: np.ndarray, yaw: float | None = None) -> None:
+        """Straight jerk-limited move to rest at position (3,) m, speed norm <= vmax."""
+        self._goal = np.asarray(position, dtype=np.float64).reshape(3).copy()
+        self._cmd_limits = self._limits(self._goal - self._p)
+        self.mode = MODE_GOTO
+        if yaw is not None:
+            self.set_yaw(yaw)
+
+    def brake(self) -> None:
+        """Jerk-limited stop from the current reference (target velocity and acceleration 0)."""
+        self._start_brake()
+
+    def _start_brake(self) -> None:
+        direction = self._v if np.linalg.norm(self._v) > 1e-6 else self._a
+        self._cmd_limits = self._limits(direction if np.linalg.norm(direction) > 1e-6 else None)
+        self.mode = MODE_BRAKE
+
+    def set_yaw(self, yaw: float) -> None:
+        """Turn toward heading yaw (rad, any wrap) the short way, at <= yaw_rate_max."""
+        self._yaw_target = float(yaw)
+
+    # ---- state ------------------------------------------------------------------------------
+    @property
+    def reference(self) -> Setpoint:
+        """The current reference (what the last `step` returned)."""
+        return Setpoint(
+            position=self._p.copy(), velocity=self._v.copy(), acceleration=self._a.copy(),
+            jerk=self._j.copy(), yaw=float(wrap_angle(self._yaw)), yaw_rate=self._yaw_rate, time=self.time,
+        )  # fmt: skip
+
+    @property
+    def done(self) -> bool:
+        """True when at rest at the end of the current command (or holding)."""
+        at_rest = np.linalg.norm(self._v) < 1e-3 and np.linalg.norm(self._a) < 1e-3
+        if self.mode == MODE_TRACK:
+            return bool(at_rest and self.time - self._t0 >= self._traj.duration)
+        return bool(at_rest)
+
+    def predicted_extent(self) -> tuple[np.ndarray, np.ndarray]:
+        """(min (3,), max (3,)) positions of the last ruckig plan (ruckig ignores position limits)."""
+        ext = self._out.trajectory.position_extrema
+        return np.array([e.min for e in ext]), np.array([e.max for e in ext])
+
+    # ---- stepping ---------------------------------------------------------------------------
+    def _limits(self, direction: np.ndarray | None, scale: float = 1.0) -> tuple[list, list, list]:
+        cfg = self.config
+        """Per-axis (vmax, amax, jmax) lists; with a direction, shares that keep the norms.
+
+        Axis i gets max(|u_i|, floor) / sqrt(1 + 3 floor^2) of each limit (u the unit
+        direction), so a straight move along u stays within the norm limits.
+        """
+        if direction is None:
+            share = np.ones(3)
+        else:
+            nrm = float(np.linalg.norm(direction))
+            u = np.abs(direction) / nrm if nrm > 1e-9 else np.full(3, 1.0 / np.sqrt(3.0))
+            share = np.maximum(u, cfg.direction_floor) / np.sqrt(1.0 + 3.0 * cfg.direction_floor**2)
+        return (
+            list(scale * cfg.vmax * share),
+            list(scale * cfg.amax * share),
+            list(scale * cfg.jmax * share),
+        )
+
+    def _ruckig(
+        self, target_p, target_v, target_a, limits, velocity_interface=False, min_duration=None
+    ) -> bool:
+        """One ruckig tick from the reference toward the target; False when ruckig fails."""
+        inp = self._inp
+        inp.current_position = list(self._p)
+        inp.current_velocity = list(self._v)
+        inp.current_acceleration = list(self._a)
+        inp.control_interface = (
+            ControlInterface.Velocity if velocity_interface else ControlInterface.Position
+        )
+        if not velocity_interface:
+            inp.target_position = list(target_p)
+        inp.target_velocity = list(target_v)
+        inp.target_acceleration = list(target_a)
+        inp.max_velocity, inp.max_acceleration, inp.max_jerk = limits
+        inp.minimum_duration = min_duration
+        # Phase synchronisation keeps straight moves straight (go_to, brake); tracking uses time.
+        inp.synchronization = Synchronization.Time if min_duration else Synchronization.Phase
+        try:
+            res = self._otg.update(inp, self._out)
+        except RuckigError:
+            return False
+        if res not in (Result.Working, Result.Finished):
+            return False
+        self._p = np.array(self._out.new_position)
+        self._v = np.array(self._out.new_velocity)
+        self._a = np.array(self._out.new_acceleration)
+        self._j = np.array(self._out.new_jerk)
+        return True
+
+    def _step_position(self) -> None:
+        cfg = self.config
+        if self.mode == MODE_TRACK:
+            tau = self.time - self._t0  # time on the trajectory
+            rem = self._traj.duration - tau
+            t_target = min(tau + cfg.lookahead, self._traj.duration)
+            p, v, a, _ = self._traj.sample(t_target)
+            limits = self._limits(None, cfg.tracking_headroom)
+            horizon = min(cfg.lookahead, rem) if rem > cfg.dt else None
+            if self._ruckig(p, v, a, limits, min_duration=horizon):
+                return
+            if self._ruckig(p, np.clip(v, -cfg.vmax, cfg.vmax), np.zeros(3), limits):
+                return
+            self.errors += 1
+            self._start_brake()
+        if self.mode == MODE_GOTO:
+            for scale in (1.0, 0.97):
+                lim = tuple([scale * x for x in part] for part in self._cmd_limits)
+                if self._ruckig(self._goal, np.zeros(3), np.zeros(3), lim):
+                    return
+            self.errors += 1
+            self._start_brake()
+        if self.mode == MODE_BRAKE:
+            for scale in (1.0, 0.97):
+                lim = tuple([scale * x for x in part] for part in self._cmd_limits)
+                if self._ruckig(None, np.zeros(3), np.zeros(3), lim, velocity_interface=True):
+                    return
+            self.errors += 1
+            self._v[:] = 0.0
+            self._a[:] = 0.0
+            self._j[:] = 0.0
+            return
+        # hold
+        self._v[:] = 0.0
+        self._a[:] = 0.0
+        self._j[:] = 0.0
+
+    def _step_yaw(self) -> None:
+        cfg = self.config
+        if self._yaw_target is None:
+            target = self._yaw
+        else:
+            target = self._yaw + float(wrap_angle(self._yaw_target - self._yaw))
+        inp = self._yinp
+        inp.current_position = [self._yaw]
+        inp.current_velocity = [self._yaw_rate]
+        inp.current_acceleration = [self._yaw_acc]
+        inp.target_position = [target]
+        inp.target_velocity = [0.0]
+        inp.target_acceleration = [0.0]
+        inp.max_velocity = [cfg.yaw_rate_max]
+        inp.max_acceleration = [cfg.yaw_acc_max]
+        inp.max_jerk = [cfg.yaw_jerk_max]
+        try:
+            res = self._yotg.update(inp, self._yout)
+        except RuckigError:
+            res = Result.Error
+        if res in (Result.Working, Result.Finished):
+            self._yaw = float(self._yout.new_position[0])
+            self._yaw_rate = float(self._yout.new_velocity[0])
+            self._yaw_acc = float(self._yout.new_acceleration[0])
+        else:
+            self.errors += 1
+            self._yaw_rate = self._yaw_acc = 0.0
+        # Keep the unwrapped yaw bounded so wrapping never loses precision.
+        if abs(self._yaw) > 4.0 * np.pi:
+            self._yaw = float(wrap_angle(self._yaw))
+
+    def step(self) -> Setpoint:
+        """Advance one tick (dt) and return the new setpoint (yaw wrapped to [-pi, pi])."""
+        self._step_position()
+        self._step_yaw()
+        self.time += self.config.dt
+        return self.reference

@@ -1,0 +1,82 @@
+"""`wolf explore`: fly one closed-loop exploration mission in simulation and write its run folder."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+
+def _start(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected x,y,z[,yaw], got '{text}'") from exc
+    if len(values) not in (3, 4):
+        raise argparse.ArgumentTypeError(f"expected x,y,z[,yaw], got '{text}'")
+    return values
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "explore",
+        help="fly one simulated exploration mission",
+        description="Fly one closed-loop exploration mission in a MuJoCo scene and write a run "
+        "folder (config.json, metrics.json, coverage.csv/png, trajectory.png, mission.h5, log).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "--scene", default="garage", help="scene name (see `wolf scene list`) or an MJCF file"
+    )
+    p.add_argument("--planner", default="epic", help="planner: epic, fuel, nearest")
+    p.add_argument("--seed", type=int, default=0, help="mission seed (sensor noise, tie breaks)")
+    p.add_argument("--max-time", type=float, default=2400.0, help="sim-time limit, s")
+    p.add_argument("--vmax", type=float, default=4.0, help="maximum speed, m/s")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="run folder (default runs/<scene>_<planner>_s<seed>_<time>)",
+    )
+    p.add_argument(
+        "--start", type=_start, default=None, help="start x,y,z[,yaw] (for user MJCF files)"
+    )
+    p.add_argument(
+        "--stuck-timeout",
+        type=float,
+        default=120.0,
+        help="end as 'stuck' after this many s without map growth",
+    )
+    p.add_argument("--checkpoint", default=None, help="world-model checkpoint for the wolf planner")
+    p.add_argument(
+        "--viewer", action="store_true", help="open MuJoCo's passive viewer (needs a display)"
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from wolf_sim.mission import MissionConfig, run_mission
+
+    config = MissionConfig(
+        scene=args.scene,
+        planner=args.planner,
+        seed=args.seed,
+        max_time=args.max_time,
+        vmax=args.vmax,
+        start=args.start,
+        stuck_timeout=args.stuck_timeout,
+        checkpoint=args.checkpoint,
+    )
+    out = args.out
+    if out is None:
+        stem = Path(args.scene).stem
+        out = Path("runs") / f"{stem}_{args.planner}_s{args.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
+    metrics = run_mission(config, out_dir=out, progress=not args.quiet, viewer=args.viewer)
+    print(
+        f"{metrics['termination']}: coverage {metrics['coverage_percent']:.2f} % in "
+        f"{metrics['terminal_time_s']:.1f} s, path {metrics['path_length_m']:.1f} m, "
+        f"{metrics['avg_velocity_mps']:.2f} m/s, collisions {metrics['collisions']}, "
+        f"real-time x{metrics['real_time_factor']:.2f} -> {out}"
+    )
+    return 0 if metrics["termination"] != "error" else 1

@@ -1,0 +1,106 @@
+"""`wolf scene`: list, build, show and import scenes.
+
+wolf scene list [--set eval|train]
+wolf scene build NAME|FILE.xml --out FILE.xml [--start x,y,z[,yaw]]
+wolf scene show NAME|FILE.xml --out top.png [--start x,y,z[,yaw]] [--z HEIGHT]
+wolf scene import MAP.{pcd,ply,obj,stl} --out FILE.xml [--voxel 0.2] [--start x,y,z[,yaw]]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def _out_path(text: str, suffix: str) -> Path:
+    from wolf_planner.errors import WolfError
+
+    path = Path(text)
+    if path.suffix.lower() != suffix:
+        raise WolfError(f"--out must be a {suffix} file, got '{text}'")
+    if path.exists() and path.is_dir():
+        raise WolfError(f"--out {text} is a directory")
+    return path
+
+
+def _list(args: argparse.Namespace) -> int:
+    from wolf_sim.scenes import list_scenes
+
+    specs = list_scenes(args.set)
+    print(f"{'name':<10} {'family':<10} {'set':<6} seed")
+    for s in specs:
+        print(f"{s.name:<10} {s.family:<10} {s.set:<6} {s.seed}")
+    return 0
+
+
+def _build(args: argparse.Namespace) -> int:
+    from wolf_sim.scenes import load_scene
+
+    out = _out_path(args.out, ".xml")
+    scene = load_scene(args.scene, start=args.start)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(scene.mjcf, encoding="utf-8")
+    print(
+        f"wrote {out} ({scene.name}, {scene.family}; box {scene.box_min.round(2).tolist()}.."
+        f"{scene.box_max.round(2).tolist()} m; start {scene.start.round(2).tolist()})"
+    )
+    return 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    from wolf_sim.scenes import load_scene
+    from wolf_sim.scenes.render import render_top_down
+
+    out = _out_path(args.out, ".png")
+    scene = load_scene(args.scene, start=args.start)
+    render_top_down(scene, out, z=args.z)
+    print(f"wrote {out}")
+    return 0
+
+
+def _import(args: argparse.Namespace) -> int:
+    from wolf_sim.scenes.importer import import_map
+
+    out = _out_path(args.out, ".xml")
+    scene = import_map(args.file, voxel=args.voxel, start=args.start, name=args.name)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(scene.mjcf, encoding="utf-8")
+    n_geoms = scene.mjcf.count("<geom ")
+    print(
+        f"wrote {out} ({n_geoms} boxes at {args.voxel} m; box {scene.box_min.round(2).tolist()}.."
+        f"{scene.box_max.round(2).tolist()} m; start {scene.start.round(2).tolist()})"
+    )
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add `wolf scene` and its subcommands."""
+    parser = subparsers.add_parser("scene", help="list, build, show and import scenes")
+    sub = parser.add_subparsers(dest="scene_command", metavar="ACTION")
+    parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
+    start_help = "start pose x,y,z[,yaw] (m, rad), overrides the scene's start"
+
+    p = sub.add_parser("list", help="registered scenes with family and set")
+    p.add_argument("--set", choices=("eval", "train"), default=None, help="only this set")
+    p.set_defaults(func=_list)
+
+    p = sub.add_parser("build", help="write a scene's MJCF (with box and start) to a file")
+    p.add_argument("scene", help="registered name (see `wolf scene list`) or an MJCF .xml path")
+    p.add_argument("--out", required=True, help="output .xml")
+    p.add_argument("--start", default=None, help=start_help)
+    p.set_defaults(func=_build)
+
+    p = sub.add_parser("show", help="top-down PNG of a scene with box and start")
+    p.add_argument("scene", help="registered name or an MJCF .xml path")
+    p.add_argument("--out", required=True, help="output .png")
+    p.add_argument("--start", default=None, help=start_help)
+    p.add_argument("--z", type=float, default=None, help="cut height, m (default: start height)")
+    p.set_defaults(func=_show)
+
+    p = sub.add_parser("import", help="point cloud (PCD/PLY) or mesh (OBJ/STL) -> MJCF scene")
+    p.add_argument("file", help="map file: .pcd, .ply, .obj or .stl")
+    p.add_argument("--out", required=True, help="output .xml")
+    p.add_argument("--voxel", type=float, default=0.2, help="voxel edge, m (default 0.2)")
+    p.add_argument("--start", default=None, help=start_help)
+    p.add_argument("--name", default=None, help="scene name (default: the file stem)")
+    p.set_defaults(func=_import)

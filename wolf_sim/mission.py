@@ -1,0 +1,311 @@
+"""A simulated exploration mission: scene + SimBackend + Explorer, stepped to termination.
+
+The mission owns episode logic (termination, metrics, run folder); SimBackend owns physics;
+the Explorer (wolf_planner) owns decisions and sees only poses and scans.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from wolf_planner.explorer import Explorer, ExplorerConfig
+from wolf_planner.planners import PLANNERS
+
+from wolf_planner.errors import WolfError
+from wolf_sim.backend import SimBackend, SimConfig
+
+TERMINATIONS = ("finished", "time_limit", "collision", "stuck", "error")
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """One mission = one config = one seed = one result (DESIGN 4). Paper: vmax 4 m/s, 2400 s."""
+
+    scene: str = "garage"
+    planner: str = "epic"
+    seed: int = 0
+    max_time: float = 2400.0  # s of sim time
+    vmax: float = 4.0  # m/s
+    control_dt: float = 0.01  # s, setpoint rate 100 Hz
+    stuck_timeout: float = 120.0  # s without map growth -> "stuck"
+    stuck_min_growth: int = 50  # measured-map cells that count as progress
+    checkpoint: str | None = None  # world-model checkpoint (wolf planner)
+    start: tuple[float, ...] | None = None  # user start x,y,z[,yaw] for user scenes
+    record_period: float = 0.1  # s between recorded poses
+    sim: SimConfig = field(default_factory=SimConfig)
+    explorer: ExplorerConfig = field(default_factory=ExplorerConfig)
+
+
+def _to_jsonable(obj):
+    if dataclasses.is_dataclass(obj):
+        return {k: _to_jsonable(v) for k, v in dataclasses.asdict(obj).items()}
+    if isinstance(obj, dict):
+        return {k: _to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    return obj
+
+
+@dataclass
+class MissionRecord:
+    """Time series kept during a mission (written to mission.h5 and CSV)."""
+
+    pose_t: list = field(default_factory=list)
+    pose: list = field(default_factory=list)  # x y z yaw vx vy vz
+    setpoint: list = field(default_factory=list)  # px py pz vx vy vz ax ay az yaw
+    coverage_t: list = field(default_factory=list)
+    coverage: list = field(default_factory=list)  # percent, 0.1 m voxels
+    coverage_coarse: list = field(default_factory=list)  # percent, 0.2 m voxels
+
+
+def validate(config: MissionConfig) -> None:
+    """Reject bad user input with a one-line WolfError before anything is built."""
+    if not config.vmax > 0:
+        raise WolfError(f"--vmax must be > 0 m/s, got {config.vmax}")
+    if not config.max_time > 0:
+        raise WolfError(f"--max-time must be > 0 s, got {config.max_time}")
+    if config.planner not in PLANNERS:
+        raise WolfError(f"unknown planner '{config.planner}' (choose from {', '.join(PLANNERS)})")
+
+
+def run_mission(
+    config: MissionConfig, out_dir: Path | None = None, progress: bool = True, viewer: bool = False
+) -> dict:
+    """Fly one mission to termination; write the run folder when out_dir is given; return metrics."""
+    from wolf_sim.scenes import load_scene
+
+    validate(config)
+    scene = load_scene(config.scene, start=config.start)
+    explorer_cfg = dataclasses.replace(config.explorer, vmax=config.vmax)
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "config.json").write_text(
+            json.dumps(_to_jsonable(config) | {"explorer": _to_jsonable(explorer_cfg)}, indent=2)
+        )
+    log = _make_logger(out_dir)
+    log.info(
+        "scene %s (%s, seed %d), planner %s, vmax %.1f m/s, limit %.0f s",
+        scene.name,
+        scene.family,
+        scene.seed,
+        config.planner,
+        config.vmax,
+        config.max_time,
+    )
+
+    backend = SimBackend(scene, config.sim, seed=config.seed)
+    if backend.world.in_collision():
+        raise WolfError(
+            f"the start pose {scene.start[:3].tolist()} of scene {scene.name} is inside an obstacle"
+        )
+    predictor = None
+    if PLANNERS[config.planner].needs_predictor:
+        from wolf_sim.predictor import load_predictor
+
+        predictor = load_predictor(config.checkpoint)
+    explorer = Explorer(
+        scene.box_min,
+        scene.box_max,
+        config.planner,
+        explorer_cfg,
+        rng=np.random.default_rng(config.seed),
+        predictor=predictor,
+    )
+    record = MissionRecord()
+    termination, reason = _fly(config, backend, explorer, record, log, progress, viewer)
+    metrics = _metrics(config, scene, backend, explorer, record, termination, reason)
+    log.info(
+        "termination %s%s; coverage %.2f %% at %.1f s",
+        termination,
+        f" ({reason})" if reason else "",
+        metrics["coverage_percent"],
+        metrics["terminal_time_s"],
+    )
+    if out_dir is not None:
+        _write_run_folder(out_dir, scene, config, explorer, record, metrics)
+    return metrics
+
+
+def _fly(config, backend, explorer, record, log, progress, viewer):
+    from tqdm import tqdm
+
+    wall0 = time.perf_counter()
+    bar = tqdm(
+        total=config.max_time,
+        unit="s",
+        disable=not progress,
+        dynamic_ncols=True,
+        bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}]{postfix}",
+    )
+    handle = _open_viewer(backend) if viewer else None
+    last_scan = -1
+    next_record = 0.0
+    next_cov = 0.0
+    best_known, best_known_t = -1, 0.0
+    termination, reason = "time_limit", ""
+    try:
+        while True:
+            now = backend.time()
+            if backend.collided():
+                termination, reason = "collision", f"contact at t={now:.2f} s"
+                break
+            if now >= config.max_time:
+                termination = "time_limit"
+                break
+            state = backend.state()
+            scan = None
+            if backend.scan_count != last_scan:
+                last_scan = backend.scan_count
+                scan = backend.latest_scan()
+            try:
+                setpoint = explorer.step(now, state, scan)
+            except Exception as exc:  # planner bug: end the mission, keep the folder
+                termination = "error"
+                reason = f"{type(exc).__name__}: {exc}"
+                log.error("planner exception:\n%s", traceback.format_exc())
+                break
+            if explorer.finished:
+                termination, reason = "finished", explorer.finish_reason
+                break
+            backend.send_setpoint(setpoint)
+            if now >= next_record:
+                next_record += config.record_period
+                record.pose_t.append(now)
+                record.pose.append([*state.position, state.yaw, *state.velocity])
+                record.setpoint.append(
+                    [*setpoint.position, *setpoint.velocity, *setpoint.acceleration, setpoint.yaw]
+                )
+            if now >= next_cov:
+                next_cov += 1.0
+                record.coverage_t.append(now)
+                record.coverage.append(100.0 * backend.coverage.fraction)
+                record.coverage_coarse.append(100.0 * backend.coverage_coarse.fraction)
+                bar.n = min(now, config.max_time)
+                bar.set_postfix_str(f"coverage {record.coverage[-1]:5.1f}%", refresh=True)
+            known = explorer.known_cells
+            if known > best_known + config.stuck_min_growth:
+                best_known, best_known_t = known, now
+            elif now - best_known_t > config.stuck_timeout:
+                termination = "stuck"
+                reason = f"measured map grew < {config.stuck_min_growth} cells in {config.stuck_timeout:.0f} s"
+                break
+            backend.spin(config.control_dt)
+            if handle is not None:
+                if not handle.is_running():
+                    termination, reason = "error", "viewer closed by the user"
+                    break
+                handle.sync()
+    finally:
+        bar.close()
+        if handle is not None:
+            handle.close()
+    now = backend.time()
+    record.coverage_t.append(now)
+    record.coverage.append(100.0 * backend.coverage.fraction)
+    record.coverage_coarse.append(100.0 * backend.coverage_coarse.fraction)
+    backend.wall_time = time.perf_counter() - wall0
+    return termination, reason
+
+
+def _open_viewer(backend):
+    import os
+
+    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        raise WolfError("--viewer needs a display (DISPLAY is not set)")
+    import mujoco.viewer
+
+    return mujoco.viewer.launch_passive(backend.world.model, backend.world.data)
+
+
+def _metrics(config, scene, backend, explorer, record, termination, reason) -> dict:
+    pos = np.asarray(record.pose, dtype=float).reshape(-1, 7)[:, :3]
+    path = float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum()) if len(pos) > 1 else 0.0
+    terminal = backend.time() if termination != "time_limit" else float(config.max_time)
+    terminal = min(terminal, float(config.max_time))
+    wall = float(getattr(backend, "wall_time", float("nan")))
+    return {
+        "scene": scene.name,
+        "planner": config.planner,
+        "seed": config.seed,
+        "coverage_percent": round(100.0 * backend.coverage.fraction, 3),
+        "coverage_percent_0.2m": round(100.0 * backend.coverage_coarse.fraction, 3),
+        "coverage_voxels_total": int(backend.coverage.total),
+        "coverage_voxels_covered": int(backend.coverage.covered),
+        "terminal_time_s": round(terminal, 3),
+        "path_length_m": round(path, 3),
+        "avg_velocity_mps": round(path / terminal, 4) if terminal > 0 else 0.0,
+        "collisions": int(backend.collided()),
+        "termination": termination,
+        "termination_reason": reason,
+        "wall_time_s": round(wall, 2),
+        "real_time_factor": round(backend.time() / wall, 3) if wall > 0 else math.nan,
+        "lidar_ms_per_scan": round(1000.0 * backend.lidar_seconds / max(1, backend.scan_count), 3),
+        "timing_ms": explorer.timing_means(),
+        "planning_cycles": explorer.cycles,
+    }
+
+
+def _write_run_folder(out_dir, scene, config, explorer, record, metrics) -> None:
+    import h5py
+
+    from wolf_sim.plots import plot_coverage, plot_trajectory
+
+    (out_dir / "metrics.json").write_text(json.dumps(_to_jsonable(metrics), indent=2))
+    cov = np.column_stack([record.coverage_t, record.coverage, record.coverage_coarse])
+    np.savetxt(
+        out_dir / "coverage.csv",
+        cov,
+        delimiter=",",
+        fmt="%.4f",
+        header="time_s,coverage_percent,coverage_percent_0.2m",
+        comments="",
+    )
+    title = f"{config.planner} on {scene.name} (seed {config.seed})"
+    plot_coverage(cov[:, 0], cov[:, 1], out_dir / "coverage.png", title)
+    poses = np.asarray(record.pose, dtype=float).reshape(-1, 7)
+    times = np.asarray(record.pose_t, dtype=float)
+    plot_trajectory(scene, times, poses[:, :3], out_dir / "trajectory.png", title)
+    with h5py.File(out_dir / "mission.h5", "w") as f:
+        f.attrs["scene"] = scene.name
+        f.attrs["planner"] = config.planner
+        f.attrs["seed"] = config.seed
+        f.attrs["frame"] = "world_enu"
+        f.create_dataset("time", data=times)
+        f.create_dataset("pose", data=poses, compression="gzip")
+        f["pose"].attrs["columns"] = "x,y,z,yaw,vx,vy,vz"
+        f.create_dataset(
+            "setpoint",
+            data=np.asarray(record.setpoint, dtype=float).reshape(-1, 10),
+            compression="gzip",
+        )
+        f["setpoint"].attrs["columns"] = "px,py,pz,vx,vy,vz,ax,ay,az,yaw"
+        f.create_dataset("coverage", data=cov)
+        f["coverage"].attrs["columns"] = "time_s,coverage_percent,coverage_percent_0.2m"
+        ev = explorer.events_array()
+        f.create_dataset("planning_events", data=ev)
+        f["planning_events"].attrs["columns"] = ",".join(explorer.EVENT_COLUMNS)
+
+
+def _make_logger(out_dir: Path | None) -> logging.Logger:
+    log = logging.getLogger(f"wolf.mission.{id(out_dir)}")
+    log.setLevel(logging.INFO)
+    log.handlers.clear()
+    log.propagate = False
+    if out_dir is not None:
+        h = logging.FileHandler(out_dir / "mission.log", mode="w")
+        h.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+        log.addHandler(h)
+    return log

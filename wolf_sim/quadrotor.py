@@ -1,0 +1,165 @@
+"""Quadrotor airframe parameters and the rotor mixer (collective thrust + body torques <-> rotors).
+
+Frames: body FLU (x forward, y left, z up), SI units. Rotor order (PX4 quad-X):
+0 front-right, 1 rear-left, 2 front-left, 3 rear-right; rotors 0 and 1 spin counter-clockwise
+seen from above (their drag yaws the body clockwise: yaw sign -1), rotors 2 and 3 clockwise
+(+1). This is the convention of `assets/quadrotor.xml`; `SimWorld` writes these parameters into
+the compiled model, so the mixer and the simulated drone cannot disagree.
+
+Sources: mass and tilt limit from EPIC's simulator (DESIGN.md 5.2); inertia of the PX4/RotorS
+Iris order for a ~450 mm frame; moment constant k_m = 0.016 m and a rotor time constant of
+~25 ms as in RotorS' multirotor models; drag 0.4 N s/m (DESIGN: "simple linear drag").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+GRAVITY = 9.81  # m/s^2, matches MuJoCo's default gravity magnitude
+
+
+def _default_inertia() -> tuple[float, float, float]:
+    return (0.029, 0.029, 0.055)
+
+
+@dataclass(frozen=True)
+class QuadrotorParams:
+    """Rigid-body, rotor and drag parameters of the simulated quadrotor (SI units)."""
+
+    mass: float = 1.9  # kg, EPIC's simulated quadrotor
+    inertia: tuple[float, float, float] = field(default_factory=_default_inertia)  # kg m^2, diag
+    arm_offset: float = 0.13  # m, |x| = |y| of each rotor centre (arm length 0.184 m)
+    rotor_height: float = 0.03  # m, rotor plane above the centre of mass
+    max_thrust: float = 12.0  # N per rotor (thrust-to-weight 2.6)
+    yaw_moment_coeff: float = 0.016  # m, rotor drag torque per unit thrust (RotorS k_m)
+    motor_time_constant: float = 0.025  # s, first-order rotor thrust lag
+    drag_coeff: float = 0.4  # N s/m, linear translational drag F = -c v (world frame)
+    tilt_max: float = 0.5  # rad, maximum commanded tilt (EPIC's simulator)
+    gravity: float = GRAVITY  # m/s^2
+
+    def __post_init__(self) -> None:
+        inertia = tuple(float(v) for v in self.inertia)
+        if len(inertia) != 3 or min(inertia) <= 0.0:
+            raise ValueError(f"inertia must be 3 positive diagonal entries, got {self.inertia}")
+        object.__setattr__(self, "inertia", inertia)
+        for key in ("mass", "arm_offset", "max_thrust", "yaw_moment_coeff", "tilt_max"):
+            if getattr(self, key) <= 0.0:
+                raise ValueError(
+                    f"QuadrotorParams.{key} must be positive, got {getattr(self, key)}"
+                )
+        if self.motor_time_constant < 0.0 or self.drag_coeff < 0.0:
+            raise ValueError("motor_time_constant and drag_coeff must be >= 0")
+        if 4.0 * self.max_thrust <= self.weight:
+            raise ValueError(
+                f"4 x max_thrust {4 * self.max_thrust:.1f} N cannot lift {self.weight:.1f} N"
+            )
+
+    @property
+    def weight(self) -> float:
+        """m g, N."""
+        return self.mass * self.gravity
+
+    @property
+    def hover_thrust(self) -> float:
+        """Per-rotor thrust at hover, N."""
+        return self.weight / 4.0
+
+    @property
+    def inertia_matrix(self) -> np.ndarray:
+        """(3, 3) body inertia, kg m^2."""
+        return np.diag(self.inertia)
+
+    @property
+    def rotor_positions(self) -> np.ndarray:
+        """(4, 3) rotor centres in the body frame, m, in rotor order FR, RL, FL, RR."""
+        a, h = self.arm_offset, self.rotor_height
+        return np.array([[a, -a, h], [-a, a, h], [a, a, h], [-a, -a, h]])
+
+    @property
+    def yaw_signs(self) -> np.ndarray:
+        """(4,) sign of each rotor's yaw moment about body +z (+1: counter-clockwise on body)."""
+        return np.array([-1.0, -1.0, 1.0, 1.0])
+
+    @property
+    def arm_length(self) -> float:
+        """Distance from the centre to a rotor axis, m."""
+        return float(np.hypot(self.arm_offset, self.arm_offset))
+
+
+class Mixer:
+    """Maps rotor thrusts f (4,) N to the body wrench w = (T, tau_x, tau_y, tau_z) and back.
+
+    w = A f with A rows: collective thrust (N), roll torque y_i f_i, pitch torque -x_i f_i and
+    yaw torque s_i k_m f_i (N m). For a symmetric X frame A has orthogonal rows, so with rows
+    scaled by (1, 1/a, 1/a, 1/k_m) it is a Hadamard matrix: thrust, roll, pitch and yaw separate.
+    """
+
+    def __init__(self, params: QuadrotorParams) -> None:
+        self.params = params
+        pos = params.rotor_positions
+        self.matrix = np.vstack(
+            [
+                np.ones(4),
+                pos[:, 1],
+                -pos[:, 0],
+                params.yaw_signs * params.yaw_moment_coeff,
+            ]
+        )
+        self.inverse = np.linalg.inv(self.matrix)
+        self._scale = np.array(
+            [1.0, 1.0 / params.arm_offset, 1.0 / params.arm_offset, 1.0 / params.yaw_moment_coeff]
+        )
+
+    @property
+    def condition_number(self) -> float:
+        """2-norm condition number of A with rows scaled to (N, N, N, N) units (1 = ideal)."""
+        return float(np.linalg.cond(self._scale[:, None] * self.matrix))
+
+    @property
+    def raw_condition_number(self) -> float:
+        """Condition number of A in SI units (large only because k_m << arm length << 1)."""
+        return float(np.linalg.cond(self.matrix))
+
+    def wrench(self, thrusts) -> np.ndarray:
+        """(4,) rotor thrusts N -> (4,) (T N, tau_x, tau_y, tau_z N m), body frame."""
+        return self.matrix @ np.asarray(thrusts, dtype=np.float64)
+
+    def thrusts(self, collective: float, torque) -> np.ndarray:
+        """Exact inverse: (T N, tau (3,) N m) -> (4,) rotor thrusts N, not limited."""
+        w = np.concatenate([[collective], np.asarray(torque, dtype=np.float64).reshape(3)])
+        return self.inverse @ w
+
+    def allocate(self, collective: float, torque) -> np.ndarray:
+        """Rotor thrusts in [0, max_thrust] realising the wrench, degrading it by priority.
+
+        Priority: collective thrust, then roll/pitch torque, then yaw torque. Yaw torque is
+        scaled down first until every rotor fits, then roll/pitch torque; the collective is
+        finally clipped into the feasible range. Returns (4,) N.
+        """
+        fmax = self.params.max_thrust
+        torque = np.asarray(torque, dtype=np.float64).reshape(3)
+        collective = float(np.clip(collective, 0.0, 4.0 * fmax))
+        base = self.inverse[:, 0] * collective
+        rp = self.inverse[:, 1:3] @ torque[:2]
+        yaw = self.inverse[:, 3] * torque[2]
+        with_rp = base + rp
+        if np.all((with_rp >= 0.0) & (with_rp <= fmax)):
+            f = with_rp + _max_scale(with_rp, yaw, 0.0, fmax) * yaw
+        else:
+            f = base + _max_scale(base, rp, 0.0, fmax) * rp
+        return np.clip(f, 0.0, fmax)
+
+
+def _max_scale(fixed: np.ndarray, delta: np.ndarray, lo: float, hi: float) -> float:
+    """Largest s in [0, 1] with lo <= fixed + s delta <= hi for every entry (0 if none)."""
+    if np.any(fixed < lo - 1e-9) or np.any(fixed > hi + 1e-9):
+        return 0.0
+    pos, neg = delta > 0.0, delta < 0.0
+    s = 1.0
+    if pos.any():
+        s = min(s, float(((hi - fixed[pos]) / delta[pos]).min()))
+    if neg.any():
+        s = min(s, float(((lo - fixed[neg]) / delta[neg]).min()))
+    return max(s, 0.0)
