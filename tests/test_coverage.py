@@ -70,7 +70,9 @@ def test_room_ground_truth_matches_surface_area():
     c = gts[0.1].centers()
     face = np.minimum(np.abs(c - LO), np.abs(c - HI)).min(axis=1)
     assert face.max() < 1e-9
-    # the 0.2 m truth is the 0.1 m truth coarsened (voxels nest: same box origin)
+    # the 0.2 m truth from the shared samples equals one built on its own, and nests the 0.1 m one
+    alone = CoverageGroundTruth.from_model(model, BOX_MIN, BOX_MAX, voxel=0.2, spacing=0.05)
+    np.testing.assert_array_equal(gts[0.2].keys, alone.keys)
     k02, valid = gts[0.2].point_keys(c)
     assert valid.all()
     np.testing.assert_array_equal(np.unique(k02), gts[0.2].keys)
@@ -104,7 +106,7 @@ def test_coverage_from_the_centre_reaches_the_visible_fraction():
     assert abs(tracker.fraction - expected) < 0.015
     # per voxel (elevations of its 8 corners): every voxel wholly inside the band is covered,
     # none wholly outside it
-    offsets = (np.stack(np.meshgrid(*[[-0.05, 0.05]] * 3, indexing="ij"), -1).reshape(-1, 3))
+    offsets = np.stack(np.meshgrid(*[[-0.05, 0.05]] * 3, indexing="ij"), -1).reshape(-1, 3)
     corners = tracker.gt.centers()[:, None, :] + offsets  # (N, 8, 3)
     el = elevation_deg(corners.reshape(-1, 3)).reshape(-1, 8)
     covered = tracker.covered_mask
@@ -244,7 +246,10 @@ def test_mesh_cube_matches_box_geom():
     faces = "0 2 1 0 3 2 4 5 6 4 6 7 0 1 5 0 5 4 1 2 6 1 6 5 2 3 7 2 7 6 3 0 4 3 4 7"
     asset = f'<mesh name="cube" vertex="{verts}" face="{faces}"/>'
     lo, hi = np.full(3, -2.0), np.full(3, 2.0)
-    for pose, aligned in (('pos="0.37 0.12 -0.23"', True), ('pos="0.37 0.12 -0.23" euler="10 -25 40"', False)):
+    for pose, aligned in (
+        ('pos="0.37 0.12 -0.23"', True),
+        ('pos="0.37 0.12 -0.23" euler="10 -25 40"', False),
+    ):
         mesh, _ = compile_xml(f'<geom type="mesh" mesh="cube" {pose}/>', drone=False, asset=asset)
         box, _ = compile_xml(f'<geom type="box" size="0.5 0.5 0.5" {pose}/>', drone=False)
         gt_mesh = CoverageGroundTruth.from_model(mesh, lo, hi, 0.1)
@@ -303,3 +308,46 @@ def test_user_errors():
         CoverageGroundTruth.from_model(model, [0, 0, 0], [0, 1, 1])
     with pytest.raises(WolfError):
         CoverageGroundTruth.from_model(model, BOX_MIN, BOX_MAX, voxel=0.0)
+
+
+def test_height_field_samples_match_mujoco_ray_heights():
+    # an asymmetric 3 x 4 height field; MuJoCo's own ray casts give the heights at the vertices
+    elev = "0 0.2 0.4 0.1  0.3 1.0 0.5 0.0  0.0 0.6 0.2 0.8"
+    asset = f'<hfield name="h" nrow="3" ncol="4" size="1.5 1.0 0.5 0.1" elevation="{elev}"/>'
+    model, data = compile_xml('<geom type="hfield" hfield="h" pos="0.2 -0.1 0"/>', False, asset)
+    lo, hi = np.array([-2.0, -2.0, -0.5]), np.array([2.0, 2.0, 1.0])
+    samples = surface_samples(model, lo, hi, 0.05, data=data, offset=0.0)
+    xs, ys = np.linspace(-1.5, 1.5, 4) + 0.2, np.linspace(-1.0, 1.0, 3) - 0.1
+    tree = cKDTree(samples[:, :2])
+    geomid = np.zeros(1, dtype=np.int32)
+    for y in ys:
+        for x in xs:
+            d = mujoco.mj_ray(
+                model, data, np.array([x, y, 2.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, geomid
+            )
+            dist, i = tree.query([x, y])
+            assert dist < 1e-9 and d > 0
+            assert abs(samples[i, 2] - (2.0 - d)) < 1e-6
+    assert samples[:, 2].max() == pytest.approx(0.5)
+
+
+def test_reachable_filter_keeps_only_surfaces_facing_the_start():
+    model, _ = compile_xml(ROOM)
+    lo, hi = np.array([-4.0, -4.0, -0.5]), np.array([4.0, 4.0, 3.5])  # room plus its outside
+    everything = CoverageGroundTruth.from_model(model, lo, hi, 0.1)
+    reach = CoverageGroundTruth.from_model(model, lo, hi, 0.1, reachable_from=SENSOR)
+    inner = CoverageGroundTruth.from_model(model, BOX_MIN, BOX_MAX, 0.1)
+    # from the inside only the inner faces count: the same voxels as the room-sized box gives
+    np.testing.assert_allclose(
+        np.unique(np.round(reach.centers(), 6), axis=0),
+        np.unique(np.round(inner.centers(), 6), axis=0),
+    )
+    assert everything.total > 1.8 * reach.total  # outer faces of walls, floor and ceiling
+    # from outside the room, its outer faces are what counts
+    outside = CoverageGroundTruth.from_model(model, lo, hi, 0.1, reachable_from=[3.5, 0.0, 1.5])
+    assert np.intersect1d(outside.keys, reach.keys).size == 0
+    assert outside.total + reach.total <= everything.total
+    with pytest.raises(WolfError):
+        CoverageGroundTruth.from_model(model, lo, hi, 0.1, reachable_from=[9.0, 0.0, 1.5])
+    with pytest.raises(WolfError):  # on the floor's surface
+        CoverageGroundTruth.from_model(model, lo, hi, 0.1, reachable_from=[0.0, 0.0, 0.05])

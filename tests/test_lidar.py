@@ -67,7 +67,9 @@ def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
 def box_interior_distance(origin: np.ndarray, dirs: np.ndarray, hi: np.ndarray = HI) -> np.ndarray:
     """(M,) distance from an interior origin along unit dirs (M, 3) to the room's inner faces."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(dirs > 0, (hi - origin) / dirs, np.where(dirs < 0, (LO - origin) / dirs, np.inf))
+        t = np.where(
+            dirs > 0, (hi - origin) / dirs, np.where(dirs < 0, (LO - origin) / dirs, np.inf)
+        )
     return t.min(axis=1)
 
 
@@ -127,7 +129,9 @@ def test_mid360_is_non_repetitive_and_fills_the_fov():
     # consecutive scans differ: scan 1's rays are not scan 0's rays
     assert np.median(_angular_gap(scans[0], scans[1])) > 0.1
     # uniform in solid angle: equal counts in equal bins of sin(elevation)
-    counts, _ = np.histogram(scans[0][:, 2], bins=10, range=(np.sin(np.deg2rad(-7)), np.sin(np.deg2rad(52))))
+    counts, _ = np.histogram(
+        scans[0][:, 2], bins=10, range=(np.sin(np.deg2rad(-7)), np.sin(np.deg2rad(52)))
+    )
     assert np.all(np.abs(counts - 2000) <= 2)
     # probes uniform in the band: union of 10 scans leaves much smaller holes than one scan
     s = rng.uniform(np.sin(np.deg2rad(-7)), np.sin(np.deg2rad(52)), 20_000)

@@ -126,11 +126,17 @@ def test_miss_clears_to_max_range_and_window_centred_on_uav():
 def test_out_of_window_points_dropped_and_vectorised_many_rays():
     rng = np.random.default_rng(0)
     pos = np.array([0.0, 0.0, 1.0])
-    az = rng.uniform(-np.pi, np.pi, 5000)
-    el = rng.uniform(-0.1, 0.1, 5000)
+    m = 20000  # more rays than the default 7200 azimuth bins: binning is active
+    az = rng.uniform(-np.pi, np.pi, m)
+    el = rng.uniform(-0.1, 0.1, m)
     d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], 1)
-    g = rasterize(_scan(pos, d, rng.uniform(1, 60, 5000)), pos, CFG)
+    scan = _scan(pos, d, rng.uniform(1, 60, m))
+    g = rasterize(scan, pos, CFG)
     assert g.shape == (96, 96)
+    # Azimuth binning of the free-space tracing changes (almost) nothing.
+    exact = rasterize(scan, pos, BevConfig(azimuth_bins=0))
+    assert (g != exact).sum() <= 5
+    assert np.array_equal(g == OCCUPIED, exact == OCCUPIED)
     assert (g == FREE).sum() > 1000 and (g == OCCUPIED).sum() > 100
 
 

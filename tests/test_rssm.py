@@ -91,7 +91,9 @@ def test_is_first_resets_state():
     junk = State(torch.randn(1, 64), torch.zeros(1, 8, 4))
     again = m.observe(obs[:, 2:], prev[:, 2:], first[:, 2:], junk, sample=False)[2]
     assert torch.allclose(again.h, fresh.h, atol=1e-6)
-    cont = m.observe(obs[:, 2:], prev[:, 2:], torch.zeros(1, 2, dtype=torch.bool), junk, sample=False)[2]
+    cont = m.observe(
+        obs[:, 2:], prev[:, 2:], torch.zeros(1, 2, dtype=torch.bool), junk, sample=False
+    )[2]
     assert not torch.allclose(cont.h, fresh.h)
 
 
@@ -123,3 +125,11 @@ def test_straight_through_gradient_and_seeded_sampling():
     (m.decode(states)[..., 0, :, :].mean()).backward()
     assert m.post_net[-1].weight.grad is not None
     assert m.post_net[-1].weight.grad.abs().sum() > 0
+
+
+def test_transpose_decoder_variant_shapes():
+    m = RSSM(dataclasses.replace(MICRO, decoder_upsample="transpose"))
+    s = m.initial(3)
+    assert m.decode(s).shape == (3, 3, 96, 96)
+    with pytest.raises(ModelError):
+        ModelConfig(decoder_upsample="bilinear")

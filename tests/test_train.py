@@ -270,3 +270,35 @@ def test_ddp_two_ranks_gloo_identical_parameters(tmp_path):
     ck = load_checkpoint(list_checkpoints(out)[-1])
     for k in s0:
         assert torch.equal(ck["model"][k], s0[k])
+
+
+def test_bf16_autocast_keeps_loss_terms_fp32_and_close():
+    """The GPU path runs under bf16 autocast; on CPU the same autocast checks the dtypes."""
+    torch.manual_seed(0)
+    eps = synthetic_episodes(np.random.default_rng(1), 1, 3)
+    obs = torch.from_numpy(eps[0]["obs"][None])
+    act = torch.from_numpy(eps[0]["action"][None])
+    first = torch.tensor([[True, False, False]])
+    mask = torch.ones(1, 3, dtype=torch.bool)
+    obj = WorldModelObjective(RSSM(MICRO), [1.0, 1.0, 1.0])
+    loss32, _ = obj(obs, act, first, mask, generator=torch.Generator().manual_seed(0))
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        loss16, m = obj(obs, act, first, mask, generator=torch.Generator().manual_seed(0))
+    assert loss16.dtype == torch.float32 and all(v.dtype == torch.float32 for v in m.values())
+    loss16.backward()
+    assert all(torch.isfinite(p.grad).all() for p in obj.parameters() if p.grad is not None)
+    assert loss16.item() == pytest.approx(loss32.item(), rel=0.02)
+
+
+def test_cli_train_tiny_preset_one_step(tmp_path, capsys):
+    from wolf_cli.main import main
+
+    write_synthetic_dataset(tmp_path / "data" / "d.h5", episodes=1, length=3)
+    args = ["train", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "run"),
+            "--config", "tiny-noact", "--steps", "1", "--batch", "1", "--seq", "2",
+            "--device", "cpu", "--no-progress"]  # fmt: skip
+    assert main(args) == 0
+    assert "trained to step 1" in capsys.readouterr().out
+    ck = load_checkpoint(list_checkpoints(tmp_path / "run")[-1])
+    assert ck["model_config"]["action_input"] is False
+    assert main([*args[:-1], "--batch", "0"]) == 2

@@ -26,7 +26,10 @@ class ModelConfig:
         a / max(1, |a|) (elementwise). DreamerV3 expects actions in [-1, 1]; our
         increments reach d_max = 3 m and pi rad, so they are first divided by
         (3, 3, 3, pi) m/rad, otherwise every move over 1 m would look the same.
-    action_input: False gives the no-action ablation (the action input is zeroed).
+    action_input: False gives the no-action ablation (the action input is dropped).
+    decoder_upsample: "upconv" (2x nearest upsample + conv k5, DreamerV3; DESIGN.md 6) or
+        "transpose" (ConvTranspose k4 stride 2, the paper's wording; ~6x fewer decoder
+        FLOPs, for onboard latency).
     obs_size, obs_classes, action_dim: the spaces of wolf_planner.observation.
     """
 
@@ -41,6 +44,7 @@ class ModelConfig:
     unimix: float = 0.01
     action_scale: tuple[float, ...] = (3.0, 3.0, 3.0, math.pi)
     action_input: bool = True
+    decoder_upsample: str = "upconv"
     obs_size: int = 96
     obs_classes: int = 3
     action_dim: int = 4
@@ -50,6 +54,10 @@ class ModelConfig:
             raise ModelError(f"deter {self.deter} is not divisible by blocks {self.blocks}")
         if self.obs_size % (2 ** len(self.enc_mults)):
             raise ModelError(f"obs_size {self.obs_size} must divide by 2^{len(self.enc_mults)}")
+        if self.decoder_upsample not in ("upconv", "transpose"):
+            raise ModelError(
+                f"decoder_upsample must be upconv or transpose, got {self.decoder_upsample!r}"
+            )
         if len(self.action_scale) != self.action_dim:
             raise ModelError("action_scale needs one entry per action component")
         if (self.min_res**2 * self.channels[-1]) % self.blocks:

@@ -10,7 +10,9 @@ ONNX (`.onnx`): two files `<stem>.observe.onnx` and `<stem>.predict.onnx`, N dyn
 
 from __future__ import annotations
 
+import copy
 import os
+import warnings
 from pathlib import Path
 
 import torch
@@ -25,7 +27,9 @@ class InferenceGraph(nn.Module):
 
     def __init__(self, model: RSSM) -> None:
         super().__init__()
-        self.model = model.eval()
+        self.model = copy.deepcopy(model).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)  # exported graphs are inference only
 
     def observe_step(self, h, z, prev_action, obs, is_first):
         e = self.model.encode(obs)
@@ -59,7 +63,10 @@ def example_inputs(model: RSSM, n: int = 8):
 def export_torchscript(model: RSSM, path: str | os.PathLike) -> Path:
     """Trace both methods into one TorchScript file."""
     graph = InferenceGraph(model)
-    with torch.no_grad():
+    # TorchScript is deprecated upstream (torch >= 2.9) but still the one format that loads
+    # in plain libtorch onboard; silence the notice here, ONNX is the forward path.
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
         traced = torch.jit.trace_module(graph, example_inputs(model), check_trace=False)
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)

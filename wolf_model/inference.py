@@ -59,6 +59,8 @@ class WorldModelPredictor:
         n = self.config.obs_size
         if obs.shape != (n, n):
             raise ModelError(f"obs must be ({n}, {n}), got {obs.shape}")
+        if obs.min() < 0 or obs.max() >= self.config.obs_classes:
+            raise ModelError(f"obs must hold class ids 0..{self.config.obs_classes - 1}")
         a = np.zeros(4, np.float32) if prev_action is None else np.asarray(prev_action, np.float32)
         if a.shape != (self.config.action_dim,) or not np.all(np.isfinite(a)):
             raise ModelError(

@@ -98,7 +98,7 @@ class Decoder(nn.Module):
 
     6x6 seed = block-linear(h) + MLP(z), norm, SiLU; then stages of 2x nearest upsample ->
     conv k5 -> norm -> SiLU (6->12->24->48), a final upsample to 96 and a k5 conv to the
-    class logits.
+    class logits ("upconv"); or ConvTranspose k4 s2 stages ("transpose").
     """
 
     def __init__(self, cfg: ModelConfig) -> None:
@@ -113,11 +113,17 @@ class Decoder(nn.Module):
         )
         self.seed_norm = ChannelRMSNorm(c_top)
         rev = tuple(reversed(cfg.channels))  # e.g. (32, 32, 24, 16)
-        self.convs = nn.ModuleList(
-            nn.Conv2d(rev[i], rev[i + 1], 5, padding=2) for i in range(len(rev) - 1)
-        )
+        self.transpose = cfg.decoder_upsample == "transpose"
+        outs = (*rev[1:], cfg.obs_classes)
+        if self.transpose:
+            self.convs = nn.ModuleList(
+                nn.ConvTranspose2d(rev[i], outs[i], 4, stride=2, padding=1) for i in range(len(rev))
+            )
+        else:
+            self.convs = nn.ModuleList(
+                nn.Conv2d(rev[i], outs[i], 5, padding=2) for i in range(len(rev))
+            )
         self.norms = nn.ModuleList(ChannelRMSNorm(c) for c in rev[1:])
-        self.out = nn.Conv2d(rev[-1], cfg.obs_classes, 5, padding=2)
 
     def forward(self, h: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         cfg = self.cfg
@@ -127,8 +133,11 @@ class Decoder(nn.Module):
         x1 = self.from_z(z).reshape(n, r, r, c_top)
         x = (x0 + x1).permute(0, 3, 1, 2)
         x = F.silu(self.seed_norm(x))
-        for conv, norm in zip(self.convs, self.norms):
-            x = F.interpolate(x, scale_factor=2.0, mode="nearest")
-            x = F.silu(norm(conv(x)))
-        x = F.interpolate(x, scale_factor=2.0, mode="nearest")
-        return self.out(x)
+        last = len(self.convs) - 1
+        for i, conv in enumerate(self.convs):
+            if not self.transpose:
+                x = F.interpolate(x, scale_factor=2.0, mode="nearest")
+            x = conv(x)
+            if i < last:
+                x = F.silu(self.norms[i](x))
+        return x

@@ -44,8 +44,10 @@ class GraphConfig:
     attach_radius: float = 4.5  # m, nodes considered when attaching a start/goal point
     attach_k: int = 3  # nearest nodes tried with grid A* when no straight attachment exists
     attach_max_expansions: int = 3000  # A* expansions for one attachment
-    direct_distance: float = 8.0  # m, grid A* start->goal fallback when the graph gives no route
-    max_expansions: int = 200_000  # A* expansions for a free grid search
+    # m: goals this close also get a direct grid A* (the graph route detours via region nodes)
+    direct_distance: float = 5.0
+    direct_max_expansions: int = 5000  # A* expansions for that direct search
+    max_expansions: int = 200_000  # A* expansions for `grid_path`
     escape_radius: float = 1.0  # m, search for a safe cell when start/goal lies inside the margin
     # > 1 breaks f ties toward the goal (fewer expansions); the path stays within 1e-6 of optimal
     heuristic_weight: float = 1.0 + 1e-6
@@ -481,6 +483,21 @@ class NavigationGraph:
         ]
         return [(h, q) for q in partners]
 
+    def _dirty_regions(self, changed: np.ndarray) -> np.ndarray:
+        """(D,) sorted region ids within safety_margin (+1 cell) of any changed flat cell."""
+        if changed.size == 0:
+            return np.zeros(0, dtype=np.int64)
+        idx = np.stack(np.unravel_index(changed, self._shape), axis=1)
+        m = int(np.ceil(self.config.safety_margin / self._res)) + 1
+        hi_idx = np.array(self._shape) - 1
+        lo = [self._reg_axis[a][np.clip(idx[:, a] - m, 0, hi_idx[a])] for a in range(3)]
+        hi = [self._reg_axis[a][np.clip(idx[:, a] + m, 0, hi_idx[a])] for a in range(3)]
+        mark = np.zeros(tuple(self._nreg), dtype=bool)
+        spans = [int((hi[a] - lo[a]).max()) + 1 for a in range(3)]
+        for k in product(*[range(s) for s in spans]):  # usually 2 x 2 x 2 region offsets
+            mark[tuple(np.minimum(lo[a] + k[a], hi[a]) for a in range(3))] = True
+        return np.flatnonzero(mark)
+
     # ------------------------------------------------------------------ public API
     def update(self, voxel_map, changed_flat_indices: np.ndarray | None = None) -> None:
         """Bring the graph up to date with the map.
@@ -504,28 +521,7 @@ class NavigationGraph:
             ch = np.asarray(changed_flat_indices, dtype=np.int64).reshape(-1)
             if ch.size == 0 and not self._pending_history:
                 return
-            idx = (
-                np.stack(np.unravel_index(ch, self._shape), axis=1)
-                if ch.size
-                else np.zeros((0, 3), np.int64)
-            )
-            m = int(np.ceil(cfg.safety_margin / self._res)) + 1
-            corners = []
-            # regions are wider than 2 m + 1 cells for the defaults, so the regions of the 27
-            # points {-m, 0, m}^3 around a changed cell are all regions within m cells of it
-            for sgn in product((-m, 0, m), repeat=3):
-                c = np.clip(idx + np.array(sgn), 0, np.array(self._shape) - 1)
-                corners.append(np.stack([self._reg_axis[a][c[:, a]] for a in range(3)], axis=1))
-            rc = (
-                np.unique(np.concatenate(corners), axis=0)
-                if ch.size
-                else np.zeros((0, 3), np.int64)
-            )
-            dirty = (
-                np.unique(np.ravel_multi_index(tuple(rc.T), tuple(self._nreg)))
-                if len(rc)
-                else np.zeros(0, np.int64)
-            )
+            dirty = self._dirty_regions(ch)
             for r in dirty:
                 self._refresh_block(voxel_map, self._region_block(int(r)))
 
@@ -705,9 +701,11 @@ class NavigationGraph:
                     out[i].append((j, res[1], res[0]))
         return out
 
-    def _grid_route(self, s: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, float] | None:
+    def _grid_route(
+        self, s: np.ndarray, g: np.ndarray, max_expansions: int
+    ) -> tuple[np.ndarray, float] | None:
         fa, fb = (int(x) for x in self._pad_flat(self._cell_of(np.stack([s, g]))))
-        res = self._astar.search(fa, fb, self.config.max_expansions)
+        res = self._astar.search(fa, fb, max_expansions)
         if res is None:
             return None
         return self._cells_polyline(res[0], s, g)
@@ -770,13 +768,13 @@ class NavigationGraph:
                     if best < costs[i]:
                         costs[i] = best
                         choice[i] = ("graph", bj, bpoly)
-        # grid A* fallback for close goals the graph could not serve
-        for i in np.nonzero(usable & np.isinf(costs))[0].tolist():
-            if np.linalg.norm(g_safe[i] - s) <= cfg.direct_distance:
-                res = self._grid_route(s, g_safe[i])
-                if res is not None:
-                    costs[i] = res[1]
-                    choice[i] = ("grid", res[0])
+        # close goals: a direct grid A* (graph routes detour through region nodes)
+        near = usable & ~direct & (np.linalg.norm(g_safe - s, axis=1) <= cfg.direct_distance)
+        for i in np.nonzero(near)[0].tolist():
+            res = self._grid_route(s, g_safe[i], cfg.direct_max_expansions)
+            if res is not None and res[1] < costs[i]:
+                costs[i] = res[1]
+                choice[i] = ("grid", res[0])
         costs += s_pre + g_post
 
         if want_paths:
@@ -833,7 +831,9 @@ class NavigationGraph:
     def grid_path(self, voxel_map, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
         """Plain bounded grid A* start -> goal (no graph), as a (K, 3) polyline; None if not found."""
         self._ensure(voxel_map)
-        res = self._grid_route(np.asarray(start, float), np.asarray(goal, float))
+        res = self._grid_route(
+            np.asarray(start, float), np.asarray(goal, float), self.config.max_expansions
+        )
         return None if res is None else res[0]
 
     def _ensure(self, voxel_map) -> None:

@@ -184,6 +184,14 @@ class GreedyTourSolver:
         n = c.shape[0] - 1
         if n <= 1:
             return list(range(n + 1))
+        return self.improve(c, self._nearest_neighbour(c))
+
+    def improve(self, cost: np.ndarray, tour: Sequence[int]) -> list[int]:
+        """Local search (2-opt, or-opt) from a valid open tour; returns a tour no worse."""
+        c = _open_cost(cost)
+        n = c.shape[0] - 1
+        if n <= 2:
+            return ExhaustiveTourSolver().solve(c) if n == 2 else list(range(n + 1))
         # Dummy end node D = n + 1: free to enter, never left, so the open path ends there.
         big = 1e3 * (np.abs(c).max() + 1.0) * (n + 2)
         ce = np.zeros((n + 2, n + 2))
@@ -191,7 +199,6 @@ class GreedyTourSolver:
         ce[n + 1, :] = big
         ce[:, 0] = big  # nothing returns to the start inside the path
         ce[n + 1, n + 1] = 0.0
-        tour = self._nearest_neighbour(c)
         t = np.array([*tour, n + 1], dtype=np.int64)
         for _ in range(self.max_iterations):
             if not (self._two_opt(ce, t) or self._or_opt(ce, t)):
@@ -268,13 +275,19 @@ _FIRST_SOLUTIONS = ("PATH_CHEAPEST_ARC", "SAVINGS", "CHRISTOFIDES", "LOCAL_CHEAP
 class ORToolsTourSolver:
     """OR-Tools routing, one vehicle from node 0; costs scaled to integers (x `scale`).
 
-    `metaheuristic="none"` returns the first solution (PATH_CHEAPEST_ARC, then OR-Tools' own
-    descent to a local optimum); "guided_local_search" keeps improving until `time_limit_ms`.
+    search: "guided_local_search" (GLS) stops after `solution_limit` solutions, so the result
+    does not depend on machine load (missions stay deterministic); `time_limit_ms` is only a
+    safety cap. "descent" runs OR-Tools' local search to a local optimum; "first" keeps the
+    first solution (PATH_CHEAPEST_ARC). `polish` then runs the greedy solver's 2-opt/or-opt
+    on the result (never worse). benchmarks/planner_bench.py measures the trade-off: GLS
+    needs ~100 solutions (100+ ms at 40-60 nodes) to beat 2-opt/or-opt by 2-5 %.
     """
 
     first_solution: str = "PATH_CHEAPEST_ARC"
-    metaheuristic: Literal["guided_local_search", "none"] = "guided_local_search"
-    time_limit_ms: int = 5  # ms, GLS budget (the planning cycle allows <= 10 ms for the tour)
+    search: Literal["guided_local_search", "descent", "first"] = "guided_local_search"
+    solution_limit: int = 10  # GLS solutions (a deterministic budget: ~2-14 ms, 8-60 nodes)
+    time_limit_ms: int = 100  # ms, safety cap on the OR-Tools search
+    polish: bool = True  # finish with GreedyTourSolver.improve
     scale: float = 1000.0  # cost units (s) -> integer arc costs (ms resolution)
 
     def solve(self, cost: np.ndarray) -> list[int]:
@@ -297,11 +310,18 @@ class ORToolsTourSolver:
         params.first_solution_strategy = getattr(
             routing_enums_pb2.FirstSolutionStrategy, self.first_solution
         )
-        if self.metaheuristic == "guided_local_search":
+        if self.search == "guided_local_search":
             params.local_search_metaheuristic = (
                 routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
             )
-            params.time_limit.FromMilliseconds(max(1, int(self.time_limit_ms)))
+            params.solution_limit = max(1, int(self.solution_limit))
+        elif self.search == "first":
+            params.solution_limit = 1
+        elif self.search != "descent":
+            raise WolfError(
+                f"unknown OR-Tools search {self.search!r}; use guided_local_search, descent or first"
+            )
+        params.time_limit.FromMilliseconds(max(1, int(self.time_limit_ms)))
         solution = routing.SolveWithParameters(params)
         if solution is None:
             # Cannot happen for a complete graph; fall back rather than fail a planning cycle.
@@ -311,7 +331,7 @@ class ORToolsTourSolver:
         while not routing.IsEnd(index):
             tour.append(manager.IndexToNode(index))
             index = solution.Value(routing.NextVar(index))
-        return tour
+        return GreedyTourSolver().improve(c, tour) if self.polish else tour
 
 
 @dataclass(frozen=True)

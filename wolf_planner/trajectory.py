@@ -53,9 +53,9 @@ class CorridorConfig:
     resolution: float = 0.2  # m, growth step and sampling spacing (the map resolution)
     max_expand: float = 2.0  # m, growth beyond the segment's bounding box per side, x and y
     max_expand_z: float = 1.0  # m, same for z
-    max_segment: float = 4.0  # m, longer path segments are split (tighter seed boxes)
+    max_segment: float = 5.0  # m, longer path segments are split (tighter seed boxes)
     max_pieces: int = 8  # boxes at most; the path is cut after that many segments
-    horizon: float = 15.0  # m of path used for the local trajectory
+    horizon: float = 12.0  # m of path used for the local trajectory (3 s at vmax)
 
 
 @dataclass(frozen=True)
@@ -215,7 +215,13 @@ class PolyTrajectory:
     [0, duration]) and returns (p, v, a, j), each (3,) or (K, 3).
     """
 
-    def __init__(self, control_points: np.ndarray, durations: np.ndarray):
+    def __init__(
+        self,
+        control_points: np.ndarray,
+        durations: np.ndarray,
+        boxes: np.ndarray | None = None,
+    ):
+        """boxes: optional (n, 2, 3) [min, max] corridor box of each piece (m)."""
         cp = np.asarray(control_points, dtype=np.float64)
         dur = np.asarray(durations, dtype=np.float64).reshape(-1)
         assert cp.ndim == 3 and cp.shape[2] == 3 and cp.shape[0] == dur.shape[0], (
@@ -224,6 +230,7 @@ class PolyTrajectory:
         )
         self.control_points = cp
         self.durations = dur
+        self.boxes = None if boxes is None else np.asarray(boxes, dtype=np.float64)
         self.degree = cp.shape[1] - 1
         self.starts = np.concatenate([[0.0], np.cumsum(dur)[:-1]])
         self.duration = float(dur.sum())
@@ -297,8 +304,9 @@ class TrajectoryConfig:
     time_factor: float = 1.25  # slack on the trapezoid time allocation (polynomials are slower)
     stretch: float = 1.5  # time multiplier after an infeasible solve
     max_attempts: int = 4  # solves before giving up and braking
+    split_first: float = 0.3  # first segment as two pieces (time fraction of the first); 0 = off
     min_piece_time: float = 0.15  # s
-    eps: float = 1e-5  # osqp absolute/relative tolerance
+    eps: float = 1e-4  # osqp absolute/relative tolerance (m for the box rows)
     max_iter: int = 8000  # osqp iterations
     feas_tol: float = 1e-3  # accepted constraint violation after the solve (m, m/s, m/s^2)
 
@@ -421,36 +429,39 @@ class _QPStructure:
         self.r_box = row
         add(np.arange(row, row + nv), np.arange(nv), np.ones(nv))
         row += nv
-        # Velocity polytope rows: |n . (c_{k+1} - c_k)| <= r_v T_i / d, skipping the fixed V_0.
-        nn = normals.shape[0]
+
+        # Velocity polytope rows: |n . (c_{k+1} - c_k)| <= r_v T_i / d. The start state fixes
+        # V_0 = v0 and V_1 = v0 + a0 T_0 / (d - 1) (and A_0 = a0): no rows for those, so a
+        # reference slightly over the limit (ruckig tracking headroom) is not infeasible.
+        def polytope_rows(row0: int, order: int, skip: int) -> tuple[int, np.ndarray]:
+            """Rows |n_q . (order-th difference at k)| for all pieces i, k (k < skip on piece 0
+            omitted); returns the next row and the piece of every row (vectorised)."""
+            weights = np.array([-1.0, 1.0]) if order == 1 else np.array([1.0, -2.0, 1.0])
+            ii, kk = np.meshgrid(np.arange(n), np.arange(d + 1 - len(weights) + 1), indexing="ij")
+            keep = ~((ii == 0) & (kk < skip))
+            ii, kk = ii[keep], kk[keep]  # (M,)
+            m_pairs, nn = ii.size, normals.shape[0]
+            # cols (M, nn, taps, 3): control point k + tap of piece i on each axis
+            taps = np.arange(len(weights))
+            col = idx[
+                ii[:, None, None], np.arange(3)[None, None, :], (kk[:, None] + taps)[:, :, None]
+            ]
+            col = np.broadcast_to(col[:, None], (m_pairs, nn, len(weights), 3))
+            val = weights[None, None, :, None] * normals[None, :, None, :]
+            val = np.broadcast_to(val, col.shape)
+            rr = row0 + np.arange(m_pairs * nn).reshape(m_pairs, nn)
+            rr = np.broadcast_to(rr[:, :, None, None], col.shape)
+            rows.append(rr.ravel())
+            cols.append(col.ravel())
+            vals.append(val.ravel())
+            kinds.append(np.zeros(col.size, dtype=np.int64))
+            return row0 + m_pairs * nn, np.repeat(ii, nn)
+
         self.r_vel = row
-        vel_piece = []
-        for i in range(n):
-            for k in range(d):
-                if i == 0 and k == 0:
-                    continue
-                for q in range(nn):
-                    add(
-                        row,
-                        np.concatenate([idx[i, :, k], idx[i, :, k + 1]]),
-                        np.concatenate([-normals[q], normals[q]]),
-                    )
-                    vel_piece.append(i)
-                    row += 1
+        row, self.vel_piece = polytope_rows(row, 1, 2)
         self.r_acc = row
-        acc_piece = []
-        for i in range(n):
-            for k in range(d - 1):
-                if i == 0 and k == 0:
-                    continue
-                for q in range(nn):
-                    c = np.concatenate([idx[i, :, k], idx[i, :, k + 1], idx[i, :, k + 2]])
-                    add(row, c, np.concatenate([normals[q], -2.0 * normals[q], normals[q]]))
-                    acc_piece.append(i)
-                    row += 1
+        row, self.acc_piece = polytope_rows(row, 2, 1)
         self.m = row
-        self.vel_piece = np.asarray(vel_piece, dtype=np.int64)
-        self.acc_piece = np.asarray(acc_piece, dtype=np.int64)
         r = np.concatenate(rows)
         c = np.concatenate(cols)
         self.a_base = np.concatenate(vals)
@@ -477,8 +488,7 @@ class _QPStructure:
         d3 = np.diff(np.eye(nc), n=3, axis=0)  # (d-2, d+1)
         q = (d * (d - 1) * (d - 2)) ** 2 * d3.T @ g @ d3
         qi, qj = np.triu_indices(nc)
-        # Normalised so the largest entry is 1: osqp converges in far fewer iterations.
-        self.q_vals = q[qi, qj] / np.abs(q).max()
+        self.q_vals = q[qi, qj]
         blocks = np.arange(n * 3)
         pr = (blocks[:, None] * nc + qi[None, :]).ravel()
         pc = (blocks[:, None] * nc + qj[None, :]).ravel()
@@ -490,10 +500,15 @@ class _QPStructure:
         self.p_block_piece = np.repeat(blocks // 3, qi.size)
         self.solver: osqp.OSQP | None = None
 
-    def matrices(self, T: np.ndarray) -> tuple[sp.csc_matrix, sp.csc_matrix]:
-        """P (upper triangle) and A in CSC for piece times T (n,) s."""
-        tref = float(np.median(T))
-        pv = np.tile(self.q_vals, self.n * 3) * (tref / T[self.p_block_piece]) ** 5
+    def matrices(self, T: np.ndarray, length: float) -> tuple[sp.csc_matrix, sp.csc_matrix]:
+        """P (upper triangle) and A in CSC for piece times T (n,) s and path length (m).
+
+        The jerk cost is divided by 100 x 720 L^2 / T_total^5 (720 L^2 / T^5 is a rest-to-rest
+        min-jerk move's cost), so the objective is O(0.01) whatever the scale; measured, that
+        takes osqp fewer iterations than O(1) and lets its solution polishing succeed.
+        """
+        norm = 0.01 * float(T.sum()) ** 5 / (720.0 * max(length, 0.1) ** 2)
+        pv = np.tile(self.q_vals, self.n * 3) * (norm / T[self.p_block_piece] ** 5)
         ratio = np.ones(self.n)
         ratio[: self.n - 1] = T[:-1] / T[1:]
         av = self.a_base.copy()
@@ -566,8 +581,11 @@ class MinJerkQP:
     ) -> TrajectoryResult:
         """Plan from the reference (p, v, a) (3,) each through corridor to rest at its end.
 
-        The start position replaces corridor.waypoints[0]; piece i stays in corridor.boxes[i].
-        durations (K,) s overrides the time allocation (tests, warm replans).
+        The start position replaces corridor.waypoints[0]; corridor box i holds segment i.
+        durations (K,) s overrides the time allocation (tests, warm replans). The first segment
+        is flown as two pieces in box 0 (times split_first : 1 - split_first) so the start
+        state, whose hull control points are fixed by (v, a), has room to turn around; the
+        result's `trajectory.boxes` gives every piece's box.
         """
         cfg = self.config
         p0, v0, a0 = (
@@ -578,7 +596,10 @@ class MinJerkQP:
         wps = np.asarray(corridor.waypoints, dtype=np.float64).copy()
         wps[0] = p0
         origin = p0.copy()  # solve in coordinates relative to the start (better conditioning)
-        boxes_rel = boxes - origin
+        # Boxes shrunk by the solver tolerance so tolerance-level violations stay inside.
+        half = 0.5 * (boxes[:, 1] - boxes[:, 0])
+        shrink = np.minimum(cfg.feas_tol, 0.5 * half)
+        boxes_rel = np.stack([boxes[:, 0] + shrink, boxes[:, 1] - shrink], axis=1) - origin
         n, d = boxes.shape[0], cfg.degree
         assert wps.shape[0] == n + 1, (wps.shape, boxes.shape)
         T = (
@@ -586,6 +607,16 @@ class MinJerkQP:
             if durations is not None
             else self.allocate_times(wps, v0)
         )
+        if cfg.split_first > 0.0:
+            f = cfg.split_first
+            wps = np.vstack([wps[:1], wps[:1] + f * (wps[1] - wps[0]), wps[1:]])
+            boxes = np.concatenate([boxes[:1], boxes])
+            boxes_rel = np.concatenate([boxes_rel[:1], boxes_rel])
+            T = np.concatenate([[f * T[0], (1.0 - f) * T[0]], T[1:]])
+            n += 1
+        length = float(np.linalg.norm(np.diff(wps, axis=0), axis=1).sum())
+        vlim = cfg.vmax * (1.0 - cfg.feas_tol)  # same margin for the limits
+        alim = cfg.amax * (1.0 - cfg.feas_tol)
         t_build = 0.0
         t_solve = 0.0
         statuses: list[str] = []
@@ -598,10 +629,8 @@ class MinJerkQP:
         t_build += _time.perf_counter() - tb
         for attempt in range(1, cfg.max_attempts + 1):
             tb = _time.perf_counter()
-            P, A = qp.matrices(T)
-            lo, hi = qp.bounds(
-                T, np.zeros(3), v0, a0, wps[-1] - origin, boxes_rel, cfg.vmax, cfg.amax
-            )
+            P, A = qp.matrices(T, length)
+            lo, hi = qp.bounds(T, np.zeros(3), v0, a0, wps[-1] - origin, boxes_rel, vlim, alim)
             if qp.solver is None:
                 qp.solver = osqp.OSQP()
                 qp.solver.setup(
@@ -612,7 +641,7 @@ class MinJerkQP:
                 qp.solver.update(Px=P.data, Ax=A.data, l=lo, u=hi)
             t_build += _time.perf_counter() - tb
             ts = _time.perf_counter()
-            res = qp.solver.solve()
+            res = qp.solver.solve(raise_error=False)  # the status is checked below
             t_solve += _time.perf_counter() - ts
             statuses.append(str(res.info.status))
             ok = res.info.status_val in (
@@ -624,10 +653,9 @@ class MinJerkQP:
                 viol = max(float(np.max(lo - ax)), float(np.max(ax - hi)), 0.0)
                 if viol <= cfg.feas_tol:
                     cp = res.x.reshape(n, 3, d + 1).transpose(0, 2, 1) + origin
-                    cp = self._clip_to_boxes(cp, boxes)
                     return TrajectoryResult(
                         STATUS_OK,
-                        PolyTrajectory(cp, T),
+                        PolyTrajectory(cp, T, boxes),
                         attempt,
                         1e3 * t_build,
                         1e3 * t_solve,
@@ -638,23 +666,6 @@ class MinJerkQP:
         return TrajectoryResult(
             STATUS_BRAKE, brake, cfg.max_attempts, 1e3 * t_build, 1e3 * t_solve, statuses
         )
-
-    @staticmethod
-    def _clip_to_boxes(cp: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-        """Remove solver-tolerance excursions (<= feas_tol) of control points from their boxes.
-
-        Joint control points are shared by two boxes and stay equal: both copies are clipped
-        to the intersection, which contains them within tolerance.
-        """
-        out = np.clip(cp, boxes[:, None, 0, :], boxes[:, None, 1, :])
-        if cp.shape[0] > 1:
-            lo = np.maximum(boxes[:-1, 0], boxes[1:, 0])
-            hi = np.minimum(boxes[:-1, 1], boxes[1:, 1])
-            joint = np.clip(cp[:-1, -1], lo, hi)
-            out[:-1, -1] = joint
-            out[1:, 0] = joint
-        out[0, 0] = cp[0, 0]  # the start state is exact
-        return out
 
 
 # --------------------------------------------------------------------------------------------

@@ -43,8 +43,9 @@ class MapConfig:
     occupied_clear_count: int = (
         0  # scans of pass-through needed to free an OCCUPIED cell; 0 = never
     )
-    dedupe_endpoints: bool = True  # trace one ray per distinct return cell (rays to one cell
-    # traverse nearly the same cells; cuts the work ~2x at indoor ranges)
+    dedupe_endpoints: bool = False  # trace one ray per distinct return cell: ~1.7x fewer rays
+    # indoors, but rays sharing an end cell part near grazing walls, so one 20 k-ray scan of a
+    # 10x8x3 m room frees 97.3 % instead of 99.3 % of the interior (holes fill over scans)
     skip_block: int = 2  # cells per block edge of the skip field (settled-space skipping); 0 = off
     skip_field_period: int = 5  # scans between skip-field recomputes (stale is safe, just slower)
     skip_min_step: float = 1.0  # voxels; below this skip radius the DDA takes over
@@ -386,8 +387,9 @@ class VoxelMap:
         return ok & (self.occupied_distance(p) >= margin)
 
     def _ray_cells(self, origin, targets) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Cells traversed from origin(s) to targets. Returns flat (S,), ray (S,), ok (N,),
-        where rays that leave the grid are marked not ok (their remainder is UNKNOWN)."""
+        """Cells traversed from origin(s) to targets, clipped to the grid. Returns flat (S,),
+        ray (S,) and whole (N,): False where part of the segment lies outside the grid (that
+        part counts as UNKNOWN)."""
         tg = _as_points(targets)
         org = np.broadcast_to(_as_points(origin), tg.shape)
         v = tg - org
@@ -395,10 +397,13 @@ class VoxelMap:
         dirs = np.where(length[:, None] > 0, v / np.maximum(length, 1e-12)[:, None], 0.0)
         o = (org - self.origin) / self.resolution
         lv = length / self.resolution
-        inside = self.in_bounds(self.world_to_index(org)) & self.in_bounds(self.world_to_index(tg))
-        o_c, e_c = o[inside], o[inside] + dirs[inside] * lv[inside, None]
+        t0, t1, ok = self._clip_segments(o, dirs, lv)
+        whole = ok & (t0 <= 0.0) & (t1 >= lv - 1e-5)
+        sel = np.flatnonzero(ok)
+        o_c = o[sel] + dirs[sel] * t0[sel, None]
+        e_c = o[sel] + dirs[sel] * t1[sel, None]
         flat, ray = self._traverse(o_c, e_c)
-        return flat, np.flatnonzero(inside)[ray], inside
+        return flat, sel[ray], whole
 
     def line_of_sight(self, origin, targets, allow_unknown: bool = False) -> np.ndarray:
         """(N,) bool: the straight line from origin ((3,) or (N, 3)) to each target (N, 3)
@@ -406,7 +411,7 @@ class VoxelMap:
         own cells are not tested (a target may be a surface or frontier cell). A segment that
         leaves the grid is visible only if allow_unknown."""
         tg = _as_points(targets)
-        flat, ray, inside = self._ray_cells(origin, tg)
+        flat, ray, whole = self._ray_cells(origin, tg)
         st = self.state.ravel()[flat]
         bad = st == OCCUPIED
         if not allow_unknown:
@@ -420,7 +425,7 @@ class VoxelMap:
         )
         bad &= (flat != end_flat[ray]) & (flat != start_flat[ray])
         blocked = np.bincount(ray[bad], minlength=len(tg)) > 0
-        return ~blocked & (inside | allow_unknown)
+        return ~blocked & (whole | allow_unknown)
 
     def segment_free(self, a, b, margin: float, allow_unknown: bool = False) -> bool:
         """True if every cell the segment a -> b (3,) traverses is safe at `margin` (m)."""

@@ -27,6 +27,7 @@ from wolf_planner.errors import WolfError
 SURFACE_OFFSET = 1e-3  # outward sample offset, in voxels (0.1 mm at 0.1 m)
 _INSIDE_CELL = 1.0  # m, bucket size of the point-in-solid search grid
 _CHUNK = 2_000_000  # points per vectorised block in the triangle sampler
+_BITMAP_CELLS = 400_000_000  # largest voxel grid deduplicated with a bitmap (bytes of memory)
 
 _G = mujoco.mjtGeom
 _SOLID_TYPES = (
@@ -48,22 +49,39 @@ def _grid(lo: float, hi: float, spacing: float) -> np.ndarray:
     return np.linspace(lo, hi, n)
 
 
-def _box_surface(half: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
-    """Points (N, 3) and outward normals (N, 3) on the six faces of a box of half sizes `half`."""
-    pts, nrm = [], []
+def _box_surface_world(
+    half: np.ndarray,
+    pos: np.ndarray,
+    rot: np.ndarray,
+    spacing: float,
+    offset: float,
+    box_min: np.ndarray,
+    box_max: np.ndarray,
+) -> np.ndarray:
+    """(N, 3) world points on the six faces of a box (half sizes `half`, pose pos/rot), each
+    pushed `offset` m outward. Built straight in the world frame because boxes dominate scenes:
+    faces wholly outside the exploration box are skipped and the grid rows of world-aligned
+    faces are clipped to it first (the kept samples are the same, a floor slab costs less)."""
+    pts = []
     for k in range(3):
         i, j = [a for a in range(3) if a != k]
-        u, v = np.meshgrid(
-            _grid(-half[i], half[i], spacing), _grid(-half[j], half[j], spacing), indexing="ij"
-        )
         for sign in (-1.0, 1.0):
-            p = np.empty((u.size, 3))
-            p[:, i], p[:, j], p[:, k] = u.ravel(), v.ravel(), sign * half[k]
-            n = np.zeros_like(p)
-            n[:, k] = sign
-            pts.append(p)
-            nrm.append(n)
-    return np.concatenate(pts), np.concatenate(nrm)
+            centre = pos + sign * (half[k] + offset) * rot[:, k]
+            reach = np.abs(rot[:, i]) * half[i] + np.abs(rot[:, j]) * half[j]
+            if np.any(centre - reach > box_max) or np.any(centre + reach < box_min):
+                continue
+            axes = []
+            for a_, h in ((i, half[i]), (j, half[j])):
+                g = _grid(-h, h, spacing)
+                e = rot[:, a_]
+                w = int(np.argmax(np.abs(e)))
+                if abs(e[w]) > 1.0 - 1e-12:  # world-aligned edge: clip its rows to the box
+                    x = centre[w] + g * e[w]
+                    g = g[(x >= box_min[w] - spacing) & (x <= box_max[w] + spacing)]
+                axes.append(g[:, None] * e)
+            plane = (axes[0][:, None, :] + axes[1][None, :, :]).reshape(-1, 3)
+            pts.append(plane + centre)
+    return np.concatenate(pts) if pts else np.zeros((0, 3))
 
 
 def _fibonacci_sphere(n: int) -> np.ndarray:
@@ -190,7 +208,10 @@ def _hfield_triangles(model: mujoco.MjModel, hfield_id: int) -> np.ndarray:
     p = np.stack([xx, yy, z], axis=-1)
     a, b, c, d = p[:-1, :-1], p[:-1, 1:], p[1:, 1:], p[1:, :-1]  # counter-clockwise from above
     return np.concatenate(
-        [np.stack([a, b, c], axis=2).reshape(-1, 3, 3), np.stack([a, c, d], axis=2).reshape(-1, 3, 3)]
+        [
+            np.stack([a, b, c], axis=2).reshape(-1, 3, 3),
+            np.stack([a, c, d], axis=2).reshape(-1, 3, 3),
+        ]
     )
 
 
@@ -213,8 +234,6 @@ def _plane_surface(half: np.ndarray, pos, rot, box_min, box_max, spacing):
 def _geom_surface(model, g, pos, rot, box_min, box_max, spacing):
     """Points and normals (geom frame) of geom g's surface, or None for unsupported types."""
     t, size = int(model.geom_type[g]), model.geom_size[g]
-    if t == _G.mjGEOM_BOX:
-        return _box_surface(size, spacing)
     if t == _G.mjGEOM_SPHERE:
         u = _fibonacci_sphere(_sphere_count(size[0], spacing))
         return u * size[0], u
@@ -262,19 +281,17 @@ def _inside_local(gtype: int, size: np.ndarray, p: np.ndarray, tol: float) -> np
     raise ValueError(f"no inside test for geom type {gtype}")
 
 
-def _solid_aabb(gtype: int, size: np.ndarray, rot: np.ndarray) -> np.ndarray | None:
-    """(3,) world half extents of a solid's bounding box (None: unbounded, a plane)."""
+def _solid_local_half(gtype: int, size: np.ndarray) -> np.ndarray | None:
+    """(3,) half extents of a solid's bounding box in its own frame (None: a plane)."""
     if gtype == _G.mjGEOM_BOX or gtype == _G.mjGEOM_ELLIPSOID:
-        local = size
-    elif gtype == _G.mjGEOM_SPHERE:
+        return np.asarray(size, dtype=np.float64)
+    if gtype == _G.mjGEOM_SPHERE:
         return np.full(3, size[0])
-    elif gtype == _G.mjGEOM_CAPSULE:
-        local = np.array([size[0], size[0], size[1] + size[0]])
-    elif gtype == _G.mjGEOM_CYLINDER:
-        local = np.array([size[0], size[0], size[1]])
-    else:
-        return None
-    return np.abs(rot) @ local
+    if gtype == _G.mjGEOM_CAPSULE:
+        return np.array([size[0], size[0], size[1] + size[0]])
+    if gtype == _G.mjGEOM_CYLINDER:
+        return np.array([size[0], size[0], size[1]])
+    return None
 
 
 def _hidden_mask(
@@ -298,10 +315,11 @@ def _hidden_mask(
         if gtype not in _SOLID_TYPES:
             continue
         size, rot, pos = model.geom_size[g], xmat[g].reshape(3, 3), xpos[g]
-        ext = _solid_aabb(gtype, size, rot)
-        if ext is None:
+        local_half = _solid_local_half(gtype, size)
+        if local_half is None:
             cand = np.arange(len(points))
         else:
+            ext = np.abs(rot) @ local_half
             lo = np.floor((pos - ext - box_min) / _INSIDE_CELL).astype(np.int64)
             hi = np.floor((pos + ext - box_min) / _INSIDE_CELL).astype(np.int64)
             if np.any(hi < 0) or np.any(lo >= dims):
@@ -310,7 +328,12 @@ def _hidden_mask(
             cx, cy, cz = np.meshgrid(
                 *[np.arange(lo[a], hi[a] + 1) for a in range(3)], indexing="ij"
             )
-            keys = ((cx * dims[1] + cy) * dims[2] + cz).ravel()
+            cells = np.stack([cx.ravel(), cy.ravel(), cz.ravel()], axis=1)
+            # keep the cells that meet the solid's oriented box (thin oblique walls)
+            centre_local = ((cells + 0.5) * _INSIDE_CELL + box_min - pos) @ rot
+            meets = np.all(np.abs(centre_local) <= local_half + 0.87 * _INSIDE_CELL, axis=1)
+            cells = cells[meets]
+            keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
             start = np.searchsorted(sorted_key, keys, side="left")
             end = np.searchsorted(sorted_key, keys, side="right")
             lens = end - start
@@ -336,6 +359,8 @@ def surface_samples(
     geom_group: int = 0,
     data: mujoco.MjData | None = None,
     offset: float = 1e-4,
+    reachable_from=None,
+    reach_cell: float | None = None,
 ) -> np.ndarray:
     """(N, 3) world points on the visible surfaces of the group's geoms inside the box.
 
@@ -343,6 +368,9 @@ def surface_samples(
     Poses come from `data` (after mj_kinematics/mj_forward) or from the model's qpos0.
     Hidden surfaces (strictly inside another solid geom of the group) are removed; meshes and
     height fields are sampled but do not hide other surfaces (no point-in-mesh test).
+    reachable_from: (3,) world point (the mission start) or None; if given, only surfaces that
+    face the free space connected to it are kept (see `reachable_mask`, cell `reach_cell`,
+    default 2 * spacing).
     """
     box_min = np.asarray(box_min, dtype=np.float64).reshape(3)
     box_max = np.asarray(box_max, dtype=np.float64).reshape(3)
@@ -358,20 +386,61 @@ def surface_samples(
     pts_all, src_all = [np.zeros((0, 3))], [np.zeros(0, dtype=np.int64)]
     for g in geoms:
         pos, rot = xpos[g], xmat[g].reshape(3, 3)
-        surf = _geom_surface(model, g, pos, rot, box_min, box_max, spacing)
-        if surf is None:
-            raise WolfError(
-                f"coverage: geom {g} has unsupported type {int(model.geom_type[g])} (use "
-                "box/sphere/capsule/cylinder/ellipsoid/plane/mesh/hfield)"
-            )
-        p_local, n_local = surf
-        p = (p_local + offset * n_local) @ rot.T + pos
+        if model.geom_type[g] == _G.mjGEOM_BOX:
+            p = _box_surface_world(model.geom_size[g], pos, rot, spacing, offset, box_min, box_max)
+        else:
+            surf = _geom_surface(model, g, pos, rot, box_min, box_max, spacing)
+            if surf is None:
+                raise WolfError(
+                    f"coverage: geom {g} has unsupported type {int(model.geom_type[g])} (use "
+                    "box/sphere/capsule/cylinder/ellipsoid/plane/mesh/hfield)"
+                )
+            p_local, n_local = surf
+            p = (p_local + offset * n_local) @ rot.T + pos
         inside = np.all((p >= box_min) & (p < box_max), axis=1)
         pts_all.append(p[inside])
         src_all.append(np.full(int(inside.sum()), g, dtype=np.int64))
     points, source = np.concatenate(pts_all), np.concatenate(src_all)
     hidden = _hidden_mask(model, geoms, xpos, xmat, points, source, box_min, box_max, 0.5 * offset)
-    return points[~hidden]
+    points = points[~hidden]
+    if reachable_from is not None:
+        cell = 2.0 * spacing if reach_cell is None else float(reach_cell)
+        points = points[reachable_mask(points, box_min, box_max, reachable_from, cell)]
+    return points
+
+
+def reachable_mask(samples, box_min, box_max, start, cell: float) -> np.ndarray:
+    """(N,) bool: surface samples (N, 3) that face the free space connected to `start` (3,).
+
+    The box is cut into `cell` m cells; cells holding a sample are walls. Free cells
+    6-connected to the start cell are reachable, and a sample is kept when its cell touches
+    (26-neighbourhood) a reachable cell. A 6-connected path cannot slip through a sampled
+    surface while the samples' covering radius is below cell / 2 (spacing <= cell / 2), so the
+    far faces of closed walls thicker than about one cell (a tunnel's outer wall faces, the
+    floor outside it) drop out, as in EPIC's ground-truth maps that hold only reachable surfaces.
+    """
+    from scipy import ndimage  # lazy: only this optional filter needs it
+
+    samples = np.asarray(samples, dtype=np.float64).reshape(-1, 3)
+    box_min = np.asarray(box_min, dtype=np.float64).reshape(3)
+    box_max = np.asarray(box_max, dtype=np.float64).reshape(3)
+    start = np.asarray(start, dtype=np.float64).reshape(3)
+    if cell <= 0:
+        raise WolfError(f"coverage: reachability cell must be > 0, got {cell}")
+    dims = np.maximum(1, np.ceil((box_max - box_min) / cell - 1e-9).astype(np.int64))
+    if np.any(start < box_min) or np.any(start >= box_max):
+        raise WolfError(f"coverage: start {start} lies outside the exploration box")
+    idx = np.clip(((samples - box_min) // cell).astype(np.int64), 0, dims - 1)
+    wall = np.zeros(tuple(dims), dtype=bool)
+    wall[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    s = tuple(np.minimum(((start - box_min) // cell).astype(np.int64), dims - 1))
+    if wall[s]:
+        raise WolfError(f"coverage: start {start} lies on a surface (cell {cell} m)")
+    labels, _ = ndimage.label(~wall)  # default structure: 6-connectivity
+    reach = labels == labels[s]
+    del labels
+    near = ndimage.binary_dilation(reach, structure=np.ones((3, 3, 3), dtype=bool))
+    return near[idx[:, 0], idx[:, 1], idx[:, 2]]
 
 
 @dataclass(frozen=True)
@@ -422,8 +491,16 @@ class CoverageGroundTruth:
         shape = tuple(int(n) for n in np.maximum(1, np.ceil((box_max - box_min) / voxel - 1e-9)))
         gt = cls(float(voxel), box_min, box_max, shape, np.zeros(0, dtype=np.int64))
         keys, valid = gt.point_keys(samples)
-        object.__setattr__(gt, "keys", np.unique(keys[valid]))
-        gt.keys.setflags(write=False)
+        keys = keys[valid]
+        n_cells = int(np.prod(shape))
+        if n_cells <= _BITMAP_CELLS:  # O(N) bitmap beats sorting millions of keys
+            seen = np.zeros(n_cells, dtype=bool)
+            seen[keys] = True
+            unique = np.flatnonzero(seen).astype(np.int64)
+        else:
+            unique = np.unique(keys)
+        unique.setflags(write=False)
+        object.__setattr__(gt, "keys", unique)
         return gt
 
     @classmethod
@@ -436,9 +513,16 @@ class CoverageGroundTruth:
         geom_group: int = 0,
         spacing: float | None = None,
         data: mujoco.MjData | None = None,
+        reachable_from=None,
     ) -> CoverageGroundTruth:
-        """Sample the group's surfaces (spacing default voxel/2) and voxelize at `voxel` m."""
-        return ground_truths(model, box_min, box_max, (voxel,), geom_group, spacing, data)[voxel]
+        """Sample the group's surfaces (spacing default voxel/2) and voxelize at `voxel` m.
+
+        reachable_from: (3,) start position to keep only surfaces facing free space connected
+        to it (recommended for missions: scene.start[:3]); None keeps every visible surface.
+        """
+        return ground_truths(
+            model, box_min, box_max, (voxel,), geom_group, spacing, data, reachable_from
+        )[voxel]
 
 
 def ground_truths(
@@ -449,19 +533,42 @@ def ground_truths(
     geom_group: int = 0,
     spacing: float | None = None,
     data: mujoco.MjData | None = None,
+    reachable_from=None,
 ) -> dict[float, CoverageGroundTruth]:
     """Ground truths at several voxel sizes (m) from one set of surface samples.
 
-    spacing defaults to min(voxels) / 2. Returns {voxel: CoverageGroundTruth}.
+    spacing defaults to min(voxels) / 2; reachable_from as in `CoverageGroundTruth.from_model`
+    (reachability cells of min(voxels)). Returns {voxel: CoverageGroundTruth}.
     """
     voxels = tuple(float(v) for v in voxels)
     if not voxels or min(voxels) <= 0:
         raise WolfError(f"coverage: voxel sizes must be > 0, got {voxels}")
     spacing = 0.5 * min(voxels) if spacing is None else float(spacing)
+    finest = min(voxels)
     samples = surface_samples(
-        model, box_min, box_max, spacing, geom_group, data, SURFACE_OFFSET * min(voxels)
+        model,
+        box_min,
+        box_max,
+        spacing,
+        geom_group,
+        data,
+        SURFACE_OFFSET * finest,
+        reachable_from,
+        max(finest, 2.0 * spacing),
     )
-    return {v: CoverageGroundTruth.from_samples(samples, box_min, box_max, v) for v in voxels}
+    base = CoverageGroundTruth.from_samples(samples, box_min, box_max, finest)
+    out = {}
+    for v in voxels:
+        ratio = v / finest
+        if abs(ratio - round(ratio)) < 1e-9:  # nested voxels: coarsen the fine ones (cheaper)
+            out[v] = (
+                base
+                if v == finest
+                else CoverageGroundTruth.from_samples(base.centers(), box_min, box_max, v)
+            )
+        else:
+            out[v] = CoverageGroundTruth.from_samples(samples, box_min, box_max, v)
+    return out
 
 
 class CoverageTracker:

@@ -219,7 +219,9 @@ class Lidar:
         self.model = model
         self.site_id = int(site_id)
         self.config = config
-        self.pattern = pattern if pattern is not None else make_pattern(config.pattern, config.n_rays)
+        self.pattern = (
+            pattern if pattern is not None else make_pattern(config.pattern, config.n_rays)
+        )
         self.geomgroup = np.ones(6, dtype=np.uint8)
         if exclude_geom_group is not None:
             if not 0 <= exclude_geom_group < 6:
@@ -230,7 +232,6 @@ class Lidar:
         self._geomid = np.zeros(m, dtype=np.int32)
         self._dist = np.zeros(m, dtype=np.float64)
         self.scan_index = 0
-        self.last_geomid: np.ndarray = self._geomid  # geom ids of the last cast (-1: miss)
 
     @classmethod
     def from_world(cls, world, config: LidarConfig = LidarConfig()) -> Lidar:  # noqa: B008
@@ -241,6 +242,11 @@ class Lidar:
     def n_rays(self) -> int:
         """Rays per scan."""
         return self.pattern.n_rays
+
+    @property
+    def last_geomid(self) -> np.ndarray:
+        """(n_rays,) int32 geom ids of the last cast (-1: miss); a view, overwritten per cast."""
+        return self._geomid
 
     def reset(self) -> None:
         """Restart the pattern sequence at scan 0."""
@@ -289,22 +295,9 @@ class Lidar:
         rotation = data.site_xmat[self.site_id].reshape(3, 3).copy()
         origin = data.site_xpos[self.site_id].copy()
         np.matmul(dirs, rotation.T, out=self._vec)
-        mujoco.mj_multiRay(
-            self.model,
-            data,
-            origin,
-            self._vec.reshape(-1),
-            self.geomgroup,
-            1,
-            -1,
-            self._geomid,
-            self._dist,
-            None,
-            self.n_rays,
-            cfg.max_range,
-        )
-        ranges = self._dist.copy()
-        hit = self._geomid >= 0
+        dist, geomid = self.cast(data, self._vec, origin)
+        ranges = dist.copy()
+        hit = geomid >= 0
         if cfg.range_noise_std > 0.0:
             ranges += rng.normal(0.0, cfg.range_noise_std, self.n_rays)
         hit &= (ranges >= cfg.min_range) & (ranges <= cfg.max_range)

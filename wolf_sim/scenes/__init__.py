@@ -42,4 +42,4 @@ def load_scene(name_or_path: str | Path, start: Sequence[float] | str | None = N
     )
 
 
-__all__ = ["REGISTRY", "SCENE_SETS", "Scene", "SceneSpec", "WolfError", "list_scenes", "load_scene"]
+__all__ = ["REGISTRY", "SCENE_SETS", "Scene", "SceneSpec", "list_scenes", "load_scene"]

@@ -18,7 +18,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-TILE_SIZE = 10.0  # m, edge of a spatial tile body (DESIGN 5.1)
+TILE_SIZE = 10.0  # m, smallest edge of a spatial tile body (DESIGN 5.1)
+TILE_SIZE_MAX = 25.0  # m, largest tile edge
+BOXES_PER_TILE = 20  # target boxes per tile body (DESIGN 5.1: ~25 tiles for 500 boxes)
 SLAB_THICKNESS = 0.2  # m, floor and ceiling slabs
 WALL_THICKNESS = 0.2  # m, default wall thickness
 OBSTACLE_GROUP = 0  # geom group of all scene geometry (coverage ground truth samples it)
@@ -167,6 +169,18 @@ def split_boxes(boxes: np.ndarray, max_len: float = TILE_SIZE) -> np.ndarray:
     return np.concatenate(out, axis=0) if out else boxes.reshape(0, 8)
 
 
+def auto_tile_size(boxes: np.ndarray, extent: np.ndarray) -> float:
+    """Tile edge (m) giving ~BOXES_PER_TILE boxes per tile, clipped to 10..25 m.
+
+    Measured on the eval maps (20k rays from the start, this 2-core machine): with ~100-200
+    boxes, 10 m tiles cost 10-13 ms per scan and 20 m tiles 7-9 ms; per-body overhead dominates
+    when tiles hold only a few boxes, while dense imported maps keep the 10 m tiles.
+    """
+    area = float(np.prod(np.maximum(extent, 1.0)))
+    size = np.sqrt(area * BOXES_PER_TILE / max(len(boxes), 1))
+    return float(np.clip(size, TILE_SIZE, TILE_SIZE_MAX))
+
+
 def _fmt(values: np.ndarray) -> str:
     return " ".join(f"{v:.4f}".rstrip("0").rstrip(".") if v != 0 else "0" for v in values)
 
@@ -177,21 +191,23 @@ def build_mjcf(
     family: str,
     seed: int,
     start: np.ndarray,
-    tile: float = TILE_SIZE,
+    tile: float | None = None,
 ) -> str:
     """MJCF text of the layout: floor/ceiling slabs, obstacle boxes in tile bodies, metadata.
 
-    start: (4,) x, y, z, yaw stored in the metadata. Output is deterministic for equal input.
+    start: (4,) x, y, z, yaw stored in the metadata. tile: tile edge (m); None picks one from
+    the box density (`auto_tile_size`). Output is deterministic for equal input.
     """
-    boxes = split_boxes(layout.as_array(), tile)
+    raw = layout.as_array()
+    if tile is None:
+        tile = auto_tile_size(raw, layout.box_max[:2] - layout.box_min[:2])
+    boxes = split_boxes(raw, tile)
     lo, hi = layout.box_min, layout.box_max
     margin = 1.0  # m, slabs reach past the perimeter walls
     slab_c = 0.5 * (lo[:2] + hi[:2])
     slab_h = 0.5 * (hi[:2] - lo[:2]) + margin
     lines = [
         f'<mujoco model="{name}">',
-        '  <compiler angle="radian"/>',
-        '  <option timestep="0.002"/>',
         "  <custom>",
         f'    <text name="{META_TEXT}" data="name={name};family={family};seed={int(seed)}"/>',
         f'    <numeric name="{META_BOX}" size="6" data="{_fmt(np.concatenate([lo, hi]))}"/>',
@@ -307,7 +323,7 @@ def greedy_boxes(occ: np.ndarray) -> np.ndarray:
         return np.zeros((0, 6), dtype=int)
     row = r_start[:, 0]
     x0, x1 = r_start[:, 1], r_end[:, 1]
-    y, z = row % ny, row // ny
+    y, z = row // nz, row % nz  # rows are (y, z) in C order
     runs = np.stack([x0, x1, y, z], axis=1)
 
     def merge(keys: np.ndarray, coord: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

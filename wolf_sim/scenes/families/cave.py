@@ -28,7 +28,7 @@ class CaveConfig:
     cell: float = 1.0  # m, automaton cell
     fill: float = 0.45  # initial rock fraction
     passes: int = 5  # smoothing passes
-    open_cells: int = 3  # opening kernel (cells): passages narrower than ~3 m are closed
+    open_cells: int = 3  # cells: passages narrower than this square are closed (3 m)
     boulders: float = 0.04  # boulders per free cell
     hanging: float = 0.03  # hanging rocks per free cell
 
@@ -47,12 +47,16 @@ def generate(seed: int, config: CaveConfig | None = None) -> Layout:
     for _ in range(cfg.passes):
         n = ndimage.convolve(rock.astype(int), kernel, mode="constant", cval=1)
         rock = n >= 5
-    free = ndimage.binary_opening(~rock, structure=np.ones((cfg.open_cells,) * 2))
-    labels, n_lab = ndimage.label(free)
+    # core cells: where an open_cells x open_cells square of free space fits; 4-connected core
+    # cells give passages at least open_cells wide, so keep the largest core component and
+    # grow it back by the square (free space = union of squares on connected core cells)
+    square = np.ones((cfg.open_cells,) * 2, dtype=bool)
+    core = ndimage.binary_erosion(~rock, structure=square, border_value=0)
+    labels, n_lab = ndimage.label(core)
     if n_lab == 0:
         raise RuntimeError("cave generator produced no free space")
-    sizes = ndimage.sum(free, labels, index=np.arange(1, n_lab + 1))
-    free = labels == 1 + int(np.argmax(sizes))
+    sizes = ndimage.sum(core, labels, index=np.arange(1, n_lab + 1))
+    free = ndimage.binary_dilation(labels == 1 + int(np.argmax(sizes)), structure=square)
     # start: the free cell deepest inside the main region
     depth = ndimage.distance_transform_edt(free)
     si, sj = np.unravel_index(int(np.argmax(depth)), depth.shape)
@@ -60,13 +64,19 @@ def generate(seed: int, config: CaveConfig | None = None) -> Layout:
     lay.add_enclosure()
     for i0, j0, _, i1, j1, _ in greedy_boxes(~free[:, :, None]):
         lay.add_aabb((i0 * cfg.cell, j0 * cfg.cell, 0.0), (i1 * cfg.cell, j1 * cfg.cell, h))
-    cells = np.argwhere(free & (depth >= 2))
+    # boulders and hanging rocks only where the cave is >= 3 m from rock on every side and
+    # >= 4 m from each other, so they never close a passage
+    depth = ndimage.distance_transform_edt(free)
+    cells = np.argwhere(depth >= 3.0)
     cells = cells[np.hypot(cells[:, 0] - si, cells[:, 1] - sj) > 3]
+    taken: list[np.ndarray] = []
     for kind, rate in (("boulder", cfg.boulders), ("hanging", cfg.hanging)):
-        pick = cells[rng.random(len(cells)) < rate]
-        for i, j in pick:
+        for i, j in cells[rng.random(len(cells)) < rate]:
+            if taken and np.min(np.hypot(*(np.asarray(taken) - (i, j)).T)) < 4.0:
+                continue
+            taken.append(np.array([i, j]))
             half = rng.uniform(0.3, 0.7, size=3)
-            half[2] = rng.uniform(0.2, 0.35) if kind == "boulder" else rng.uniform(0.3, 0.6)
+            half[2] = rng.uniform(0.15, 0.3) if kind == "boulder" else rng.uniform(0.3, 0.6)
             z = half[2] if kind == "boulder" else h - half[2]
             c = ((i + 0.5) * cfg.cell, (j + 0.5) * cfg.cell, z)
             lay.add_box(c, half, yaw=rng.uniform(0, np.pi))

@@ -83,7 +83,7 @@ def generate(seed: int, config: GarageConfig | None = None, jitter: bool = True)
                     pitch=-pitch,
                 )
                 continue
-            n_spaces = int((x1 - x0) // cfg.car_pitch)
+            n_spaces = int((x1 - x0) / cfg.car_pitch + 1e-6)
             xs = x0 + (np.arange(n_spaces) + 0.5) * (x1 - x0) / max(n_spaces, 1)
             for side in (-1.0, 1.0):
                 parked = rng.random(n_spaces) < cfg.occupancy

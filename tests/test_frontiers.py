@@ -1,0 +1,138 @@
+"""Measured frontiers: voxel free/unknown boundary, EPIC clustering rules, incremental updates."""
+
+import numpy as np
+
+from wolf_planner.frontiers import FrontierConfig, FrontierManager
+from wolf_planner.types import Scan
+from wolf_planner.voxel_map import FREE, UNKNOWN, VoxelMap, box_room_scan, mid360_like_directions
+
+BOX_MIN = np.array([0.0, 0.0, 0.0])
+BOX_MAX = np.array([16.0, 10.0, 3.0])
+
+
+def _brute_frontier(m: VoxelMap, zmin=None, zmax=None) -> set:
+    """Frontier cells by definition, one cell at a time (reference)."""
+    zmin = m.box_min[2] if zmin is None else zmin
+    zmax = m.box_max[2] if zmax is None else zmax
+    centres = m.index_to_world(m.flat_to_index(np.arange(m.size)))
+    in_box = np.all((centres >= m.box_min) & (centres <= m.box_max), axis=1)
+    out = set()
+    st = m.state.ravel()
+    for f in np.flatnonzero((st == FREE) & in_box):
+        c = centres[f]
+        if not (zmin <= c[2] <= zmax):
+            continue
+        i = m.flat_to_index([f])[0]
+        for d in np.vstack([np.eye(3, dtype=int), -np.eye(3, dtype=int)]):
+            n = i + d
+            if not m.in_bounds(n[None])[0]:
+                continue
+            nc = m.index_to_world(n[None])[0]
+            if np.all((nc >= m.box_min) & (nc <= m.box_max)) and m.state[tuple(n)] == UNKNOWN:
+                out.add(int(f))
+                break
+    return out
+
+
+def _half_room_map(seed: int = 0) -> VoxelMap:
+    """A room seen only towards +x from near its west wall, out to 7 m: a frontier wall inside."""
+    rng = np.random.default_rng(seed)
+    m = VoxelMap(BOX_MIN, BOX_MAX)
+    d = mid360_like_directions(6000, rng)
+    d = d[d[:, 0] > 0.2]
+    m.integrate(box_room_scan([2.0, 5.0, 1.5], BOX_MIN, BOX_MAX, d, max_range=7.0))
+    return m
+
+
+def test_frontier_cells_are_the_free_unknown_boundary():
+    m = _half_room_map()
+    fm = FrontierManager()
+    clusters = fm.update(m, None)
+    got = set(fm.frontier_cells().tolist())
+    assert got == _brute_frontier(m)
+    assert len(got) > 100
+    # The partially seen room has its frontier in the interior (range limit), not on walls
+    # backed by out-of-box unknown space.
+    p = m.flat_to_world(np.array(sorted(got)))
+    assert np.all((p >= BOX_MIN) & (p <= BOX_MAX))
+    # Clusters partition the frontier cells.
+    cells = np.concatenate([c.flat_indices for c in clusters])
+    assert len(cells) == len(set(cells.tolist())) == len(got)
+
+
+def test_z_limits_and_box_boundary_are_respected():
+    m = _half_room_map(1)
+    fm = FrontierManager(FrontierConfig(min_z=1.0, max_z=2.0))
+    fm.update(m, None)
+    got = set(fm.frontier_cells().tolist())
+    assert got == _brute_frontier(m, 1.0, 2.0)
+    z = m.flat_to_world(np.array(sorted(got)))[:, 2]
+    assert z.min() >= 1.0 and z.max() <= 2.0
+
+
+def test_clusters_obey_extent_normal_and_dormant_rules():
+    m = _half_room_map(2)
+    cfg = FrontierConfig()
+    fm = FrontierManager(cfg)
+    clusters = fm.update(m, None)
+    assert len(clusters) > 1
+    all_steps = []
+    for c in clusters:
+        assert c.extent <= cfg.max_extent + 1e-9
+        assert c.dormant == (c.extent < cfg.dormant_extent)
+        normals = fm._normals(m, m.flat_to_index(c.flat_indices))
+        assert np.all(normals @ c.normal > cfg.normal_dot)
+        assert abs(np.linalg.norm(c.normal) - 1.0) < 1e-9
+        np.testing.assert_allclose(c.centroid, c.cells.mean(axis=0))
+        # Cell normals point into unknown space: the neighbour along the dominant axis is unknown.
+        ax = np.argmax(np.abs(normals), axis=1)
+        nb = m.flat_to_index(c.flat_indices)
+        nb[np.arange(len(nb)), ax] += np.sign(normals[np.arange(len(nb)), ax]).astype(int)
+        assert np.all(m.state[tuple(nb.T)] == UNKNOWN)
+        all_steps.append(m.query(c.cells + c.normal * m.resolution) == UNKNOWN)
+    assert np.mean(np.concatenate(all_steps)) > 0.5  # and so do the cluster normals, mostly
+    assert max(c.extent for c in clusters) > cfg.dormant_extent  # some active clusters
+
+
+def _random_scan(rng, m: VoxelMap) -> Scan:
+    o = rng.uniform(BOX_MIN + 1.0, BOX_MAX - [1.0, 1.0, 1.0])
+    d = mid360_like_directions(2500, rng)
+    yaw = rng.uniform(-np.pi, np.pi)
+    d = d[(d[:, 0] * np.cos(yaw) + d[:, 1] * np.sin(yaw)) > 0.3]  # a partial view
+    return box_room_scan(o, BOX_MIN, BOX_MAX, d, max_range=rng.uniform(3.0, 8.0))
+
+
+def test_incremental_update_equals_full_recompute_on_random_sequences():
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        m = VoxelMap(BOX_MIN, BOX_MAX)
+        inc = FrontierManager()
+        inc.update(m, None)
+        for _ in range(6):
+            changed = m.integrate(_random_scan(rng, m))
+            clusters = inc.update(m, changed)
+            full = FrontierManager()
+            full.update(m, None)
+            np.testing.assert_array_equal(inc.frontier_cells(), full.frontier_cells())
+            cells = np.sort(np.concatenate([c.flat_indices for c in clusters]))
+            np.testing.assert_array_equal(cells, inc.frontier_cells())
+            for c in clusters:
+                assert c.extent <= inc.config.max_extent + 1e-9
+
+
+def test_unchanged_clusters_keep_their_ids():
+    m = _half_room_map(3)
+    fm = FrontierManager()
+    before = {c.id: c for c in fm.update(m, None)}
+    # A few rays at the far east end of the box change cells far from most clusters.
+    o = np.array([15.0, 5.0, 1.5])
+    dirs = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])
+    scan = Scan(0.0, o, np.eye(3), dirs, np.array([1.0, 1.0, 1.0]), np.ones(3, bool), 40.0)
+    changed = m.integrate(scan)
+    assert len(changed) > 0
+    after = {c.id: c for c in fm.update(m, changed)}
+    kept = set(before) & set(after)
+    assert len(kept) >= len(before) - 2 and len(kept) > 0
+    for cid in kept:
+        np.testing.assert_array_equal(before[cid].flat_indices, after[cid].flat_indices)
+    assert set(fm.frontier_cells().tolist()) == _brute_frontier(m)

@@ -1,0 +1,261 @@
+"""Navigation graph and grid A* (wolf_planner.graph): optimality against scipy's Dijkstra,
+safety margin, unreachable goals, cost/path agreement, incremental updates."""
+
+from itertools import product
+
+import numpy as np
+import pytest
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from wolf_planner.graph import GraphConfig, NavigationGraph, path_length
+from wolf_planner.voxel_map import FREE, OCCUPIED, MapConfig, VoxelMap
+
+RES = 0.2
+
+
+def make_world(box_min, box_max, obstacles=(), margin=0.2):
+    """VoxelMap whose box is FREE and whose obstacle boxes [(lo, hi), ...] (m) are OCCUPIED.
+
+    Returns (map, changed flat indices of the obstacle cells)."""
+    vm = VoxelMap(box_min, box_max, MapConfig(resolution=RES, margin=margin))
+    vm.set_cells(np.flatnonzero(vm.box_mask().ravel()), FREE)
+    changed = [np.zeros(0, dtype=np.int64)]
+    for lo, hi in obstacles:
+        changed.append(add_box(vm, lo, hi))
+    return vm, np.concatenate(changed)
+
+
+def add_box(vm, lo, hi, value=OCCUPIED):
+    """Set the cells whose centres lie in [lo, hi] (m); returns the changed flat indices."""
+    idx = np.indices(vm.shape).reshape(3, -1).T
+    c = vm.index_to_world(idx)
+    m = np.all((c >= np.asarray(lo)) & (c <= np.asarray(hi)), axis=1)
+    return vm.set_cells(vm.index_to_flat(idx[m]), value)
+
+
+def reference_distance(vm, margin, start, goal):
+    """Shortest 26-connected path length (m) between two cells through safe cells, by scipy's
+    Dijkstra over an explicitly built grid graph (independent of the A* code)."""
+    idx = np.indices(vm.shape).reshape(3, -1).T
+    safe = (vm.state.ravel() == FREE) & (vm.occupied_distance(vm.index_to_world(idx)) >= margin)
+    s_flat = vm.index_to_flat(vm.world_to_index(start))[0]
+    g_flat = vm.index_to_flat(vm.world_to_index(goal))[0]
+    safe[[s_flat, g_flat]] = True
+    rows, cols, w = [], [], []
+    shape = np.array(vm.shape)
+    for d in product((-1, 0, 1), repeat=3):
+        if d == (0, 0, 0):
+            continue
+        q = idx + np.array(d)
+        ok = np.all((q >= 0) & (q < shape), axis=1)
+        a = vm.index_to_flat(idx[ok])
+        b = vm.index_to_flat(q[ok])
+        keep = safe[a] & safe[b]
+        rows.append(a[keep])
+        cols.append(b[keep])
+        w.append(np.full(int(keep.sum()), RES * np.linalg.norm(d)))
+    n = vm.size
+    mat = coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), (n, n))
+    return float(dijkstra(mat.tocsr(), indices=s_flat)[g_flat])
+
+
+def path_is_safe(vm, path, margin):
+    """Every point sampled along the polyline lies in a FREE cell within the margin tolerance
+    (a safe cell's centre is >= margin; points inside it are within sqrt(3)/2 res of it)."""
+    pts = [
+        np.linspace(a, b, max(2, int(np.ceil(np.linalg.norm(b - a) / 0.02))))
+        for a, b in zip(path[:-1], path[1:])
+    ]
+    pts = np.concatenate(pts)
+    return bool(
+        np.all(vm.query(pts) == FREE)
+        and np.all(vm.occupied_distance(pts) >= margin - np.sqrt(3) / 2 * RES - 1e-9)
+    )
+
+
+def cell_centre(vm, p):
+    return vm.index_to_world(vm.world_to_index(p))[0]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_grid_astar_matches_bruteforce_dijkstra(seed):
+    rng = np.random.default_rng(seed)
+    obstacles = []
+    for _ in range(6):
+        lo = np.array([rng.uniform(1.0, 5.0), rng.uniform(0.0, 5.0), 0.0])
+        obstacles.append((lo, lo + np.array([rng.uniform(0.2, 0.6), rng.uniform(1.0, 3.0), 2.0])))
+    vm, _ = make_world([0, 0, 0], [6, 6, 2], obstacles)
+    g = NavigationGraph()
+    g.update(vm)
+    start = cell_centre(vm, [0.7, 0.7, 1.0])
+    goal = cell_centre(vm, [5.3, 5.3, 1.0])
+    if not (g.is_safe(start[None])[0] and g.is_safe(goal[None])[0]):
+        pytest.fail("test world must leave start and goal safe")
+    ref = reference_distance(vm, 0.6, start, goal)
+    p = g.grid_path(vm, start, goal)
+    if np.isinf(ref):
+        assert p is None
+    else:
+        assert p is not None
+        assert path_length(p) == pytest.approx(ref, rel=1e-5)
+        assert path_is_safe(vm, p, 0.6)
+
+
+def test_wall_detour_is_shortest_and_straight_when_open():
+    vm, _ = make_world([0, 0, 0], [8, 6, 2], [((3.9, 0.0, 0.0), (4.1, 4.0, 2.0))])
+    g = NavigationGraph()
+    g.update(vm)
+    start, goal = cell_centre(vm, [2.1, 1.1, 1.1]), cell_centre(vm, [6.1, 1.1, 1.1])
+    ref = reference_distance(vm, 0.6, start, goal)
+    grid = g.grid_path(vm, start, goal)
+    assert path_length(grid) == pytest.approx(ref, rel=1e-5)
+    p = g.path(vm, start, goal)
+    assert p is not None and path_is_safe(vm, p, 0.6)
+    # the detour has to go around the wall end at y = 4 + margin
+    assert p[:, 1].max() >= 4.0 + 0.6 - RES
+    assert np.linalg.norm(goal - start) < path_length(p) <= ref + 1e-9
+    # unobstructed: the straight segment
+    a, b = np.array([1.0, 5.0, 1.0]), np.array([7.0, 5.2, 1.2])
+    q = g.path(vm, a, b)
+    assert q is not None and len(q) == 2
+    assert path_length(q) == pytest.approx(np.linalg.norm(b - a))
+
+
+def test_safety_margin_blocks_narrow_gaps():
+    # a wall across y with one gap; gap 0.6 m puts the wall cell centres 1.0 m apart (< 2 x 0.6 m:
+    # blocked), gap 2.0 m puts them 2.2 m apart (passable)
+    for gap, passable in ((0.6, False), (2.0, True)):
+        y0 = 3.0 - gap / 2
+        vm, _ = make_world(
+            [0, 0, 0],
+            [6, 6, 2],
+            [
+                ((2.9, 0.0, 0.0), (3.1, y0 - 0.01, 2.0)),
+                ((2.9, y0 + gap + 0.01, 0.0), (3.1, 6.0, 2.0)),
+            ],
+        )
+        g = NavigationGraph()
+        g.update(vm)
+        start, goal = np.array([1.0, 3.0, 1.0]), np.array([5.0, 3.0, 1.0])
+        p = g.path(vm, start, goal)
+        assert (p is not None) == passable, gap
+        assert np.isfinite(g.costs_from(vm, start, goal[None])[0]) == passable
+        if passable:
+            assert path_is_safe(vm, p, 0.6)
+        # a smaller margin lets the drone through the narrow gap
+        g2 = NavigationGraph(GraphConfig(safety_margin=0.3))
+        g2.update(vm)
+        assert g2.path(vm, start, goal) is not None
+
+
+def test_enclosed_goal_is_unreachable():
+    # a 2.4 m room with walls on all sides (the box floor/ceiling are unknown, so closed)
+    shell = [((2.4, 2.4, 0.0), (5.6, 2.6, 2.0)), ((2.4, 5.4, 0.0), (5.6, 5.6, 2.0))] + [
+        ((2.4, 2.4, 0.0), (2.6, 5.6, 2.0)),
+        ((5.4, 2.4, 0.0), (5.6, 5.6, 2.0)),
+    ]
+    vm, _ = make_world([0, 0, 0], [8, 8, 2], shell)
+    g = NavigationGraph()
+    g.update(vm)
+    goal = np.array([4.0, 4.0, 1.0])
+    assert g.is_safe(goal[None])[0]
+    start = np.array([1.0, 1.0, 1.0])
+    assert g.path(vm, start, goal) is None
+    assert g.grid_path(vm, start, goal) is None
+    c = g.costs_from(vm, start, np.array([goal, [7.0, 7.0, 1.0]]))
+    assert np.isinf(c[0]) and np.isfinite(c[1])
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_costs_from_equals_individual_paths(seed):
+    rng = np.random.default_rng(seed)
+    obstacles = []
+    for _ in range(10):
+        lo = np.array([rng.uniform(0, 11), rng.uniform(0, 9), 0.0])
+        obstacles.append((lo, lo + np.array([rng.uniform(0.2, 2.0), rng.uniform(0.2, 2.0), 2.0])))
+    vm, _ = make_world([0, 0, 0], [12, 10, 2], obstacles)
+    g = NavigationGraph()
+    g.update(vm)
+    free = vm.index_to_world(np.argwhere(vm.state == FREE))
+    safe_pts = free[g.is_safe(free)]
+    pick = rng.choice(len(safe_pts), 13, replace=False)
+    start, goals = safe_pts[pick[0]], safe_pts[pick[1:]]
+    costs = g.costs_from(vm, start, goals)
+    assert costs.shape == (12,)
+    assert np.isfinite(costs).sum() >= 6
+    for goal, c in zip(goals, costs):
+        raw = g.path(vm, start, goal, shortcut=False)
+        short = g.path(vm, start, goal)
+        if np.isinf(c):
+            assert raw is None and short is None
+            continue
+        assert path_length(raw) == pytest.approx(c, rel=1e-9, abs=1e-9)
+        assert np.allclose(raw[0], start) and np.allclose(raw[-1], goal)
+        assert np.linalg.norm(goal - start) - 1e-9 <= path_length(short) <= c + 1e-9
+        assert path_is_safe(vm, short, 0.6)
+
+
+def test_incremental_update_invalidates_blocked_edge():
+    vm, _ = make_world([0, 0, 0], [10, 5, 2])
+    g = NavigationGraph()
+    g.update(vm)
+    nodes = g.nodes
+    # two horizontally adjacent regions' nodes joined by a straight edge
+    pairs = [
+        (u, v)
+        for (u, v) in g.edges()
+        if abs(nodes[u][1] - nodes[v][1]) < 1e-9 and abs(nodes[u][2] - nodes[v][2]) < 1e-9
+    ]
+    u, v = pairs[0]
+    pu, pv = nodes[u], nodes[v]
+    assert len(g.edge_points(u, v)) == 2
+    mid = 0.5 * (pu + pv)
+    # wall across the whole map between them, except a 2 m door at the far y end
+    ch = add_box(vm, (mid[0] - 0.1, 0.0, 0.0), (mid[0] + 0.1, 3.0, 2.0))
+    g.update(vm, ch)
+    pts = g.edge_points(u, v) if u in g.nodes and v in g.nodes else None
+    assert pts is None or (len(pts) > 2 and path_is_safe(vm, pts, 0.6))
+    for a, b in g.edges():
+        assert path_is_safe(vm, g.edge_points(a, b), 0.6)
+    # the incremental graph agrees with a rebuilt one on reachability and cost
+    full = NavigationGraph()
+    full.update(vm)
+    start, goals = np.array([1.0, 1.0, 1.0]), np.array([[9.0, 1.0, 1.0], [9.0, 4.0, 1.5]])
+    ci, cf = g.costs_from(vm, start, goals), full.costs_from(vm, start, goals)
+    assert np.all(np.isfinite(ci)) and np.all(np.isfinite(cf))
+    assert ci == pytest.approx(cf, rel=0.25)
+    # it has to pass the door, at y >= 2.9 (last wall cell centre) + 0.6 (margin)
+    door = np.array([mid[0], 3.5, 1.0])
+    lower = np.linalg.norm(door - start) + np.linalg.norm(goals[0] - door)
+    assert ci[0] >= lower - 2 * RES
+    # closing the door makes the far side unreachable
+    ch = add_box(vm, (mid[0] - 0.1, 2.9, 0.0), (mid[0] + 0.1, 5.0, 2.0))
+    g.update(vm, ch)
+    assert np.all(np.isinf(g.costs_from(vm, start, goals)))
+
+
+def test_history_nodes_every_spacing_and_connected():
+    vm, _ = make_world([0, 0, 0], [20, 4, 2])
+    g = NavigationGraph()
+    g.update(vm)
+    added = [g.add_history(np.array([x, 2.0, 1.0])) for x in np.arange(1.0, 19.0, 0.5)]
+    assert sum(added) == 4  # at x = 1, 6, 11, 16
+    hist = g.history_nodes
+    assert len(hist) == 4
+    edges = g.edges()
+    for h in hist:
+        assert any(h in e for e in edges)
+    pos = np.stack([g.nodes[h] for h in hist])
+    assert np.allclose(pos[:, 0], [1.0, 6.0, 11.0, 16.0])
+
+
+def test_unsafe_start_escapes_to_nearest_safe_cell():
+    vm, _ = make_world([0, 0, 0], [6, 6, 2], [((2.9, 0.0, 0.0), (3.1, 6.0, 2.0))])
+    g = NavigationGraph()
+    g.update(vm)
+    start = np.array([2.5, 3.0, 1.0])  # 0.4 m from the wall, inside the 0.6 m margin
+    assert not g.is_safe(start[None])[0]
+    p = g.path(vm, start, np.array([1.0, 1.0, 1.0]))
+    assert p is not None and np.allclose(p[0], start)
+    assert path_is_safe(vm, p[1:], 0.6)

@@ -1,0 +1,192 @@
+"""Viewpoint sampling and scoring (wolf_planner.viewpoints) on hand-built measured maps."""
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from wolf_planner.viewpoints import (
+    Viewpoint,
+    ViewpointConfig,
+    ViewpointGenerator,
+    candidate_positions,
+    choose_yaw,
+    grazing_score,
+    visibility,
+)
+from wolf_planner.voxel_map import FREE, OCCUPIED, UNKNOWN, MapConfig, VoxelMap
+
+RES = 0.2
+
+
+@dataclass(frozen=True)
+class Cluster:
+    """The FrontierCluster fields viewpoints read (docs/ARCHITECTURE.md)."""
+
+    id: int
+    cells: np.ndarray
+    normal: np.ndarray
+    centroid: np.ndarray
+    extent: float = 2.0
+    dormant: bool = False
+
+
+def set_box(vm, lo, hi, value):
+    idx = np.indices(vm.shape).reshape(3, -1).T
+    c = vm.index_to_world(idx)
+    m = np.all((c >= np.asarray(lo)) & (c <= np.asarray(hi)), axis=1)
+    return vm.set_cells(vm.index_to_flat(idx[m]), value)
+
+
+def frontier_world():
+    """12 x 10 x 4 m box: x < 8 is known free, x >= 8 unknown. The frontier is the plane of free
+    cells at x = 7.9 (y 4..6, z 0.5..3), facing +x."""
+    vm = VoxelMap([0, 0, 0], [12, 10, 4], MapConfig(resolution=RES, margin=0.2))
+    set_box(vm, (0, 0, 0), (7.95, 10, 4), FREE)
+    idx = np.indices(vm.shape).reshape(3, -1).T
+    c = vm.index_to_world(idx)
+    m = (np.abs(c[:, 0] - 7.9) < 1e-6) & (c[:, 1] >= 4) & (c[:, 1] <= 6) & (c[:, 2] >= 0.5)
+    m &= c[:, 2] <= 3.0
+    cells = c[m]
+    cl = Cluster(id=7, cells=cells, normal=np.array([1.0, 0.0, 0.0]), centroid=cells.mean(axis=0))
+    return vm, cl
+
+
+def test_epic_candidates_layout():
+    cfg = ViewpointConfig()
+    c = np.array([5.0, 5.0, 1.5])
+    p = candidate_positions(c, cfg, np.zeros(3), np.array([10.0, 10.0, 4.0]))
+    assert p.shape == (3 * 3 * 8, 3)
+    assert np.allclose(sorted(set(np.round(p[:, 2], 6))), [1.0, 1.83, 2.67])
+    r = np.round(np.hypot(p[:, 0] - 5, p[:, 1] - 5), 6)
+    assert np.allclose(sorted(set(r)), [1.5, 2.33, 3.17])
+    # centroid reference: the middle level is the centroid height; z is clamped into the box
+    p2 = candidate_positions(
+        c, ViewpointConfig(height_reference="centroid"), np.zeros(3), np.array([10, 10, 2.0])
+    )
+    assert np.allclose(sorted(set(np.round(p2[:, 2], 6))), [1.5 - 0.83, 1.5, 2.0])
+
+
+def test_fuel_candidates_layout():
+    cfg = ViewpointConfig.for_strategy("fuel")
+    c = np.array([5.0, 5.0, 1.7])
+    p = candidate_positions(c, cfg, np.zeros(3), np.array([10.0, 10.0, 4.0]))
+    assert p.shape == (3 * 24, 3)
+    assert np.allclose(p[:, 2], 1.7)
+    r = np.hypot(p[:, 0] - 5, p[:, 1] - 5)
+    assert r.min() == pytest.approx(1.5) and r.max() == pytest.approx(2.5)
+    with pytest.raises(ValueError):
+        ViewpointConfig.for_strategy("nope")
+
+
+@pytest.mark.parametrize("strategy", ["epic", "fuel"])
+def test_viewpoints_are_free_clear_visible_and_ranked(strategy):
+    vm, cl = frontier_world()
+    set_box(vm, (5.0, 6.5, 0.0), (5.4, 7.0, 4.0), OCCUPIED)  # a pillar near some candidates
+    cfg = ViewpointConfig.for_strategy(strategy, max_per_cluster=5)
+    gen = ViewpointGenerator(cfg)
+    vps = gen.for_cluster(vm, cl)
+    assert 1 <= len(vps) <= 5
+    pos = np.stack([v.position for v in vps])
+    assert np.all(vm.query(pos) == FREE)
+    assert np.all(vm.occupied_distance(pos) >= 0.9)
+    assert np.all((pos >= vm.box_min) & (pos <= vm.box_max))
+    gains = [v.gain for v in vps]
+    assert all(g > 0 for g in gains) and gains == sorted(gains, reverse=True)
+    assert all(isinstance(v, Viewpoint) and v.cluster_id == 7 for v in vps)
+    # the best gain is the largest visible count over all filtered candidates
+    cand = gen.candidates(vm, cl.centroid)
+    vis = visibility(vm, cand, cl.cells, cl.normal, cfg)
+    assert gains[0] == vis.sum(axis=1).max()  # 360 deg sensor: the yaw loses no cells
+    # the FUEL rings sit at the centroid height
+    if strategy == "fuel":
+        assert np.allclose(pos[:, 2], cl.centroid[2])
+    out = gen.generate(vm, [cl, Cluster(8, cl.cells, cl.normal, cl.centroid, dormant=True)])
+    assert list(out) == [7]
+
+
+def test_viewpoint_behind_wall_sees_nothing():
+    vm, cl = frontier_world()
+    set_box(vm, (5.9, 0.0, 0.0), (6.1, 10.0, 4.0), OCCUPIED)  # a full wall between x=4 and x=7.9
+    cfg = ViewpointConfig()
+    behind = np.array([[4.0, 5.0, 1.8], [3.0, 4.0, 1.0]])
+    front = np.array([[7.0, 5.0, 1.8]])
+    assert not visibility(vm, behind, cl.cells, cl.normal, cfg).any()
+    assert visibility(vm, front, cl.cells, cl.normal, cfg).sum() > 20
+    # every viewpoint the generator keeps is between the wall and the frontier
+    vps = ViewpointGenerator(cfg).for_cluster(vm, cl)
+    assert vps and all(v.position[0] > 6.1 for v in vps)
+
+
+def test_unknown_blocks_rays_unless_allowed():
+    vm, cl = frontier_world()
+    set_box(vm, (6.5, 0.0, 0.0), (6.7, 10.0, 4.0), UNKNOWN)  # an unobserved slab
+    o = np.array([[5.0, 5.0, 1.8]])
+    assert not visibility(vm, o, cl.cells, cl.normal, ViewpointConfig()).any()
+    allow = ViewpointConfig(rays_through_unknown=True)
+    assert visibility(vm, o, cl.cells, cl.normal, allow).sum() > 20
+
+
+def test_grazing_filter_rejects_near_parallel_views():
+    # score >= 0.8  <=>  tan t >= 4 pi / 100  <=>  t >= ~7.2 deg
+    t_min = np.arctan(4 * np.pi / 100)
+    assert grazing_score(np.sin(t_min + 1e-3)) >= 0.8 > grazing_score(np.sin(t_min - 1e-3))
+    assert grazing_score(1.0) == pytest.approx(1.0) and grazing_score(0.0) == 0.0
+    vm, cl = frontier_world()
+    cells = cl.cells[np.abs(cl.cells[:, 2] - cl.cells[:, 2].min()) < 1e-6]  # bottom row, y 4..6
+    cfg = ViewpointConfig()
+    # from x = 7.7 at y = 0.2 the rays to the x = 7.9 plane are ~3 deg off it: rejected
+    o = np.array([[7.7, 0.2, float(cells[0, 2])]])
+    assert not visibility(vm, o, cells, cl.normal, cfg).any()
+    assert visibility(vm, o, cells, cl.normal, ViewpointConfig(grazing_threshold=0.0)).all()
+    assert visibility(vm, o, cells, None, cfg).all()  # no normal: no grazing test
+    # head-on from the same distance: all seen
+    o2 = np.array([[3.0, 5.0, float(cells[0, 2])]])
+    assert visibility(vm, o2, cells, cl.normal, cfg).all()
+
+
+def test_vertical_fov_and_range():
+    vm, cl = frontier_world()
+    cfg = ViewpointConfig()
+    cell = np.array([[7.9, 5.1, 2.9]])
+    dx = 1.5
+
+    def seen(elev_deg, dist=dx, c=cfg):
+        o = np.array([[7.9 - dist, 5.1, 2.9 - dist * np.tan(np.radians(elev_deg))]])
+        return bool(visibility(vm, o, cell, cl.normal, c)[0, 0])
+
+    # the cell is 8 deg below the sensor (outside -7 deg), 6 deg below, 50 and 60 deg above
+    assert not seen(-8.0) and seen(-6.0)
+    assert seen(50.0) and not seen(60.0, dist=0.3)
+    far = np.array([[0.5, 5.1, 2.9]])
+    assert visibility(vm, far, cell, cl.normal, cfg).all()
+    assert not visibility(vm, far, cell, cl.normal, ViewpointConfig(max_range=5.0)).any()
+
+
+def test_yaw_bins_face_cluster():
+    rng = np.random.default_rng(0)
+    origins = rng.uniform(-5, 5, (20, 3))
+    cells = rng.normal([20.0, 0.0, 0.0], 0.5, (30, 3))
+    vis = np.ones((20, 30), dtype=bool)
+    centroid = cells.mean(axis=0)
+    # 360 deg sensor: every bin sees all; the tie goes to the bin facing the centroid
+    yaw, gain = choose_yaw(origins, cells, vis, centroid, ViewpointConfig())
+    assert np.all(gain == 30)
+    az_c = np.arctan2(centroid[1] - origins[:, 1], centroid[0] - origins[:, 0])
+    assert np.all(np.abs(np.angle(np.exp(1j * (yaw - az_c)))) <= np.pi / 8 + 1e-9)
+    # 90 deg horizontal FOV with cells behind the origin: the bin toward the cells wins
+    o = np.zeros((1, 3))
+    back = rng.normal([-10.0, 0.0, 0.0], 0.3, (10, 3))
+    yaw, gain = choose_yaw(
+        o,
+        back,
+        np.ones((1, 10), bool),
+        np.array([10.0, 0, 0]),
+        ViewpointConfig(horizontal_fov_deg=90.0),
+    )
+    assert yaw[0] == pytest.approx(np.pi) and gain[0] == 10
+    # FUEL mean mode: the mean direction of visible cells
+    yaw, gain = choose_yaw(
+        o, back, np.ones((1, 10), bool), back.mean(0), ViewpointConfig.for_strategy("fuel")
+    )
+    assert abs(np.angle(np.exp(1j * (yaw[0] - np.pi)))) < 0.1 and gain[0] == 10

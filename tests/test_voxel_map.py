@@ -1,0 +1,200 @@
+"""Measured map G_t: ray integration, change tracking and the distance / visibility queries."""
+
+import numpy as np
+
+from wolf_planner.types import Scan
+from wolf_planner.voxel_map import (
+    FREE,
+    OCCUPIED,
+    UNKNOWN,
+    MapConfig,
+    VoxelMap,
+    box_room_scan,
+    mid360_like_directions,
+)
+
+ROOM_MIN = np.array([0.0, 0.0, 0.0])
+ROOM_MAX = np.array([10.0, 8.0, 3.0])
+
+
+def _scan(origin, dirs, ranges, hit=None, max_range=40.0) -> Scan:
+    dirs = np.asarray(dirs, dtype=float)
+    dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    ranges = np.asarray(ranges, dtype=float)
+    hit = np.ones(len(ranges), dtype=bool) if hit is None else np.asarray(hit)
+    return Scan(0.0, np.asarray(origin, float), np.eye(3), dirs, ranges, hit, max_range)
+
+
+def _sphere_dirs(n: int, rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def _brute_cells(m: VoxelMap, a: np.ndarray, b: np.ndarray, step_vox: float = 2e-4) -> set:
+    """Cells touched by the segment a -> b, by very fine sampling."""
+    n = int(np.linalg.norm(b - a) / (m.resolution * step_vox)) + 2
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    idx = m.world_to_index(a + s * (b - a))
+    return {tuple(i) for i in idx[m.in_bounds(idx)]}
+
+
+def test_axis_aligned_rays_carve_exact_cells():
+    m = VoxelMap(ROOM_MIN, ROOM_MAX)  # 0.2 m cells, origin at -1 m
+    o = np.array([1.1, 1.1, 1.1])  # cell (10, 10, 10)
+    sc = _scan(o, [[1, 0, 0], [0, 1, 0], [0, 0, -1]], [3.0, 2.0, 0.55])
+    changed = m.integrate(sc)
+    free = {tuple(i) for i in m.flat_to_index(np.flatnonzero(m.state.ravel() == FREE))}
+    occ = {tuple(i) for i in m.flat_to_index(np.flatnonzero(m.state.ravel() == OCCUPIED))}
+    exp_free = (
+        {(i, 10, 10) for i in range(10, 25)}
+        | {(10, j, 10) for j in range(10, 20)}
+        | {(10, 10, k) for k in range(8, 11)}
+    )
+    assert free == exp_free
+    assert occ == {(25, 10, 10), (10, 20, 10), (10, 10, 7)}
+    assert set(changed.tolist()) == set(m.index_to_flat(np.array(sorted(free | occ))).tolist())
+
+
+def test_oblique_rays_match_fine_sampling():
+    rng = np.random.default_rng(3)
+    m = VoxelMap(ROOM_MIN, ROOM_MAX, MapConfig(skip_block=0))
+    o = np.array([4.03, 3.97, 1.41])
+    dirs = _sphere_dirs(6, rng)
+    ranges = rng.uniform(1.0, 3.0, 6)
+    m.integrate(_scan(o, dirs, ranges))
+    expected = set()
+    for d, r in zip(dirs, ranges):
+        expected |= _brute_cells(m, o, o + d * r)
+    ends = {tuple(i) for i in m.world_to_index(o + dirs * ranges[:, None])}
+    free = {tuple(i) for i in m.flat_to_index(np.flatnonzero(m.state.ravel() == FREE))}
+    assert free == expected - ends
+    occ = {tuple(i) for i in m.flat_to_index(np.flatnonzero(m.state.ravel() == OCCUPIED))}
+    assert occ == ends
+
+
+def test_synthetic_room_walls_occupied_interior_free_nothing_behind_walls():
+    rng = np.random.default_rng(0)
+    m = VoxelMap(ROOM_MIN, ROOM_MAX)
+    sc = box_room_scan([5.0, 4.0, 1.5], ROOM_MIN, ROOM_MAX, _sphere_dirs(20000, rng))
+    m.integrate(sc)
+    # Every return's cell is occupied.
+    assert np.all(m.query(sc.points_world) == OCCUPIED)
+    centres = m.index_to_world(m.flat_to_index(np.arange(m.size)))
+    inner = np.all((centres > ROOM_MIN + 0.3) & (centres < ROOM_MAX - 0.3), axis=1)
+    st = m.state.ravel()
+    assert np.mean(st[inner] == FREE) > 0.99
+    assert not np.any(st[inner] == OCCUPIED)
+    # Nothing carved or marked beyond the walls (more than one cell outside).
+    outside = np.any((centres < ROOM_MIN - 0.21) | (centres > ROOM_MAX + 0.21), axis=1)
+    assert np.all(st[outside] == UNKNOWN)
+
+
+def test_changed_indices_are_exactly_the_changed_cells():
+    rng = np.random.default_rng(1)
+    m = VoxelMap(ROOM_MIN, ROOM_MAX)
+    for _ in range(4):
+        before = m.state.copy()
+        o = rng.uniform(ROOM_MIN + 1.0, ROOM_MAX - 1.0)
+        dirs = mid360_like_directions(3000, rng)
+        changed = m.integrate(box_room_scan(o, ROOM_MIN, ROOM_MAX, dirs))
+        truth = np.flatnonzero(before.ravel() != m.state.ravel())
+        np.testing.assert_array_equal(changed, truth)
+
+
+def test_skipping_settled_space_gives_identical_maps():
+    rng = np.random.default_rng(2)
+    fast = VoxelMap(ROOM_MIN, ROOM_MAX, MapConfig(skip_field_period=1))
+    plain = VoxelMap(ROOM_MIN, ROOM_MAX, MapConfig(skip_block=0))
+    for _ in range(5):
+        o = rng.uniform(ROOM_MIN + 1.0, ROOM_MAX - 1.0)
+        sc = box_room_scan(o, ROOM_MIN, ROOM_MAX, mid360_like_directions(4000, rng))
+        np.testing.assert_array_equal(fast.integrate(sc), plain.integrate(sc))
+    np.testing.assert_array_equal(fast.state, plain.state)
+
+
+def test_occupied_is_sticky_by_default_and_clears_when_configured():
+    o = [1.1, 1.1, 1.1]
+    wall = _scan(o, [[1, 0, 0]], [1.0])  # occupies cell (15, 10, 10)
+    through = _scan(o, [[1, 0, 0]], [3.0])  # passes through it
+    for count, expect in ((0, OCCUPIED), (2, FREE)):
+        m = VoxelMap(ROOM_MIN, ROOM_MAX, MapConfig(occupied_clear_count=count))
+        m.integrate(wall)
+        p = [[2.1, 1.1, 1.1]]
+        assert m.query(p)[0] == OCCUPIED
+        m.integrate(through)
+        assert m.query(p)[0] == OCCUPIED  # one pass is never enough
+        m.integrate(through)
+        assert m.query(p)[0] == expect
+
+
+def test_misses_clear_only_when_configured_and_out_of_grid_returns():
+    o = [1.1, 1.1, 1.1]
+    miss = _scan(o, [[0, 1, 0]], [40.0], hit=[False])
+    m = VoxelMap(ROOM_MIN, ROOM_MAX)
+    assert len(m.integrate(miss)) == 0
+    m = VoxelMap(ROOM_MIN, ROOM_MAX, MapConfig(miss_clear_range=2.0))
+    m.integrate(miss)
+    assert m.query([[1.1, 3.0, 1.1]])[0] == FREE
+    assert m.query([[1.1, 3.3, 1.1]])[0] == UNKNOWN
+    # A return far outside the grid frees up to the grid edge and marks nothing occupied.
+    m = VoxelMap(ROOM_MIN, ROOM_MAX)
+    m.integrate(_scan(o, [[1, 0, 0]], [30.0]))
+    assert m.count(OCCUPIED) == 0
+    assert m.query([[10.9, 1.1, 1.1]])[0] == FREE
+
+
+def test_line_of_sight_blocked_by_wall_and_unknown():
+    rng = np.random.default_rng(4)
+    m = VoxelMap(ROOM_MIN, ROOM_MAX)
+    m.integrate(box_room_scan([5.0, 4.0, 1.5], ROOM_MIN, ROOM_MAX, _sphere_dirs(20000, rng)))
+    o = np.array([2.0, 4.0, 1.5])
+    targets = np.array([[8.0, 4.0, 1.5], [4.0, 2.0, 1.0], [12.0, 4.0, 1.5], [10.5, 4.0, 1.5]])
+    np.testing.assert_array_equal(m.line_of_sight(o, targets), [True, True, False, False])
+    np.testing.assert_array_equal(
+        m.line_of_sight(o, targets, allow_unknown=True), [True, True, False, False]
+    )
+    # Leaving the grid: unknown beyond it, visible only if allowed (and not through a wall).
+    up = np.array([[2.0, 4.0, 2.5], [2.0, 4.0, 9.0]])
+    np.testing.assert_array_equal(m.line_of_sight([2.0, 4.0, 2.0], up), [True, False])
+    np.testing.assert_array_equal(
+        m.line_of_sight([2.0, 4.0, 2.0], up, allow_unknown=True), [True, False]
+    )
+    # An inner wall across the room blocks the first target only.
+    wall = np.array([[i, j, k] for i in (29,) for j in range(0, 50) for k in range(0, 20)])
+    m.set_cells(m.index_to_flat(wall), OCCUPIED)  # x in [4.8, 5.0)
+    np.testing.assert_array_equal(m.line_of_sight(o, targets[:2]), [False, True])
+    assert not m.segment_free(o, targets[0], 0.3)
+    assert m.segment_free(o, [4.0, 4.0, 1.5], 0.3)
+    assert not m.segment_free(o, [4.5, 4.0, 1.5], 0.6)
+
+
+def test_occupied_distance_matches_brute_force():
+    rng = np.random.default_rng(5)
+    m = VoxelMap(ROOM_MIN, ROOM_MAX)
+    occ = rng.choice(m.size, 60, replace=False)
+    m.set_cells(occ, OCCUPIED)
+    p = rng.uniform(ROOM_MIN - 0.5, ROOM_MAX + 0.5, size=(300, 3))
+    got = m.occupied_distance(p)
+    centres = m.index_to_world(m.world_to_index(p))
+    occ_c = m.flat_to_world(occ)
+    brute = np.linalg.norm(centres[:, None, :] - occ_c[None], axis=2).min(axis=1)
+    np.testing.assert_allclose(got, brute, atol=1e-5)
+    # Cache invalidation: clearing a cell is reflected.
+    m.set_cells(occ, FREE)
+    assert np.all(np.isinf(m.occupied_distance(p)))
+    # is_safe: FREE and far enough.
+    m.set_cells(m.index_to_flat(m.world_to_index(p)), FREE)
+    m.set_cells(occ[:1], OCCUPIED)
+    d = np.linalg.norm(centres - m.flat_to_world(occ[:1]), axis=1)
+    safe = m.is_safe(p, 1.0)
+    np.testing.assert_array_equal(safe, (m.query(p) == FREE) & (d >= 1.0))
+
+
+def test_query_outside_grid_is_unknown_and_indexing_round_trips():
+    m = VoxelMap(ROOM_MIN, ROOM_MAX)
+    assert m.query([[-50.0, 0.0, 0.0]])[0] == UNKNOWN
+    rng = np.random.default_rng(6)
+    idx = np.stack([rng.integers(0, s, 50) for s in m.shape], axis=1)
+    np.testing.assert_array_equal(m.world_to_index(m.index_to_world(idx)), idx)
+    np.testing.assert_array_equal(m.flat_to_index(m.index_to_flat(idx)), idx)
+    assert m.shape == (60, 50, 25)

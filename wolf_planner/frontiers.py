@@ -1,0 +1,321 @@
+"""Measured frontiers F_cur: free/unknown boundary voxels clustered by EPIC's rules.
+
+DESIGN.md 5.9. A *frontier cell* is a FREE cell of the `VoxelMap` inside the exploration box
+(and inside [min_z, max_z]) with at least one 6-neighbour that is UNKNOWN and also inside the
+box; unknown space outside the box (the grid margin, behind the boundary) never makes a
+frontier. This is the FUEL voxel frontier; EPIC's surface frontiers (poorly observed surfaces)
+come from `wolf_planner.quality`.
+
+Clusters (EPIC): frontier cells within `grow_radius` (1.0 m) of each other are connected; each
+component is split until the cell normals agree (dot with the mean normal > 0.15) and the
+extent along the principal axis is <= 7.5 m (split at the centroid along the principal axis);
+clusters smaller than 2 m are *dormant* (kept, flagged). A cell's normal is the normalised sum
+of the unit directions to its unknown in-box neighbours, i.e. it points into unknown space.
+
+`FrontierManager.update` is incremental: only cells next to changed map cells are re-tested,
+clusters with a cell in or next to a grow_radius block holding a re-tested frontier cell are
+dissolved, and their
+cells plus the new frontier cells are re-clustered; all other clusters keep their ids.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+from wolf_planner.voxel_map import FREE, UNKNOWN, VoxelMap
+
+_NEIGHBOURS = np.array(
+    [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.int64
+)
+
+
+@dataclass(frozen=True)
+class FrontierConfig:
+    """Frontier clustering parameters (DESIGN.md 5.9, EPIC's defaults)."""
+
+    grow_radius: float = 1.0  # m, region growth radius between frontier cells
+    normal_dot: float = 0.15  # cells' normals must have dot > this with the cluster mean normal
+    max_extent: float = 7.5  # m, clusters longer than this along the principal axis are split
+    dormant_extent: float = 2.0  # m, clusters shorter than this are dormant
+    min_z: float | None = None  # m, frontier cells below are ignored (None = box floor)
+    max_z: float | None = None  # m, frontier cells above are ignored (None = box ceiling)
+    max_split_depth: int = 16  # recursion guard for splitting
+
+
+@dataclass(frozen=True)
+class FrontierCluster:
+    """One frontier cluster. cells (K, 3) world centres, flat_indices (K,) map cells,
+    centroid (3,), normal (3,) unit into unknown, extent m (principal-axis length)."""
+
+    id: int
+    cells: np.ndarray
+    centroid: np.ndarray
+    normal: np.ndarray
+    extent: float
+    dormant: bool
+    flat_indices: np.ndarray = field(repr=False)
+
+    @property
+    def size(self) -> int:
+        """Number of frontier cells."""
+        return len(self.flat_indices)
+
+
+def _principal_extent(p: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """(K, 3) points -> (extent m along the principal axis, axis (3,), projections (K,))."""
+    c = p - p.mean(axis=0)
+    if len(p) < 2:
+        return 0.0, np.array([1.0, 0.0, 0.0]), np.zeros(len(p))
+    _, vecs = np.linalg.eigh(c.T @ c)
+    axis = vecs[:, -1]
+    proj = c @ axis
+    return float(proj.max() - proj.min()), axis, proj
+
+
+class FrontierManager:
+    """Keeps the frontier cell set and its clusters in step with a VoxelMap."""
+
+    def __init__(self, config: FrontierConfig = FrontierConfig()):  # noqa: B008 (frozen)
+        self.config = config
+        self.clusters: dict[int, FrontierCluster] = {}
+        self._next_id = 0
+        self._map_shape: tuple[int, int, int] | None = None
+        self._frontier: np.ndarray | None = None  # (n,) bool, flat map cells
+        self._label: np.ndarray | None = None  # (n,) int64 cluster id or -1
+
+    # ------------------------------------------------------------------ frontier cells
+    def _setup(self, vmap: VoxelMap) -> None:
+        cfg = self.config
+        self._map_shape = vmap.shape
+        self._box_lo = vmap.world_to_index(vmap.box_min + 1e-9)[0]
+        self._box_hi = vmap.world_to_index(vmap.box_max - 1e-9)[0]
+        zlo = vmap.box_min[2] if cfg.min_z is None else cfg.min_z
+        zhi = vmap.box_max[2] if cfg.max_z is None else cfg.max_z
+        self._zlo = int(np.floor((zlo - vmap.origin[2]) / vmap.resolution + 1e-9))
+        self._zhi = int(np.floor((zhi - vmap.origin[2]) / vmap.resolution - 1e-9))
+        self._frontier = np.zeros(vmap.size, dtype=bool)
+        self._label = np.full(vmap.size, -1, dtype=np.int64)
+        self.clusters = {}
+
+    def _in_box(self, idx: np.ndarray) -> np.ndarray:
+        return np.all((idx >= self._box_lo) & (idx <= self._box_hi), axis=1)
+
+    def _unknown_dirs(self, vmap: VoxelMap, idx: np.ndarray) -> np.ndarray:
+        """(K, 3) in-box cell indices -> (K, 6) bool: neighbour k (order of _NEIGHBOURS) is
+        UNKNOWN and inside the box (the box lies inside the grid, so it is in bounds)."""
+        st = vmap.state.ravel()
+        flat = vmap.index_to_flat(idx)
+        out = np.zeros((len(idx), 6), dtype=bool)
+        for k, (axis, sgn) in enumerate(((0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1))):
+            c = idx[:, axis] + sgn
+            ok = (c >= self._box_lo[axis]) & (c <= self._box_hi[axis])
+            nb = flat[ok] + sgn * int(vmap._strides[axis])
+            out[ok, k] = st[nb] == UNKNOWN
+        return out
+
+    def frontier_status(self, vmap: VoxelMap, flat: np.ndarray) -> np.ndarray:
+        """(K,) flat map cells -> (K,) bool frontier status under the current map."""
+        idx = vmap.flat_to_index(flat)
+        cand = (
+            (vmap.state.ravel()[flat] == FREE)
+            & self._in_box(idx)
+            & (idx[:, 2] >= self._zlo)
+            & (idx[:, 2] <= self._zhi)
+        )
+        out = np.zeros(len(flat), dtype=bool)
+        if cand.any():
+            out[cand] = self._unknown_dirs(vmap, idx[cand]).any(axis=1)
+        return out
+
+    def frontier_cells(self) -> np.ndarray:
+        """(F,) sorted flat indices of all current frontier cells."""
+        if self._frontier is None:
+            return np.zeros(0, dtype=np.int64)
+        return np.flatnonzero(self._frontier)
+
+    def _full_frontier(self, vmap: VoxelMap) -> np.ndarray:
+        """(F,) flat indices of all frontier cells, computed over the whole grid."""
+        st = vmap.state
+        unk = st == UNKNOWN
+        box = np.zeros(st.shape, dtype=bool)
+        lo, hi = self._box_lo, self._box_hi
+        box[lo[0] : hi[0] + 1, lo[1] : hi[1] + 1, lo[2] : hi[2] + 1] = True
+        unk &= box
+        near = np.zeros(st.shape, dtype=bool)
+        near[:-1] |= unk[1:]
+        near[1:] |= unk[:-1]
+        near[:, :-1] |= unk[:, 1:]
+        near[:, 1:] |= unk[:, :-1]
+        near[:, :, :-1] |= unk[:, :, 1:]
+        near[:, :, 1:] |= unk[:, :, :-1]
+        zs = np.zeros(st.shape[2], dtype=bool)
+        zs[max(self._zlo, 0) : self._zhi + 1] = True
+        return np.flatnonzero((st == FREE) & box & near & zs[None, None, :])
+
+    # ------------------------------------------------------------------ clustering
+    def _normals(self, vmap: VoxelMap, idx: np.ndarray) -> np.ndarray:
+        """(K, 3) frontier cell indices -> (K, 3) unit normals into unknown space."""
+        u = self._unknown_dirs(vmap, idx).astype(np.float64)  # (K, 6)
+        n = u @ _NEIGHBOURS.astype(np.float64)
+        norm = np.linalg.norm(n, axis=1)
+        # Opposite unknown neighbours cancel: fall back to the first unknown direction.
+        first = _NEIGHBOURS[np.argmax(u, axis=1)].astype(np.float64)
+        return np.where(norm[:, None] > 1e-9, n / np.maximum(norm, 1e-12)[:, None], first)
+
+    def _components(self, p: np.ndarray) -> np.ndarray:
+        """(K, 3) points -> (K,) component labels: region growth with radius grow_radius.
+
+        Growth runs on grow_radius cubes: points are joined when their cubes are equal or
+        26-adjacent (ndimage.label on the cube grid), so points closer than grow_radius are
+        always joined (their cube indices differ by <= 1 per axis) and points up to
+        2 sqrt(3) grow_radius apart may be; the extent rule splits what grew too far.
+        """
+        if len(p) <= 1:
+            return np.zeros(len(p), dtype=np.int64)
+        q = np.floor(p / self.config.grow_radius).astype(np.int64)
+        q -= q.min(axis=0)
+        dims = tuple(int(v) for v in q.max(axis=0) + 1)
+        grid = np.zeros(dims, dtype=bool)
+        grid[q[:, 0], q[:, 1], q[:, 2]] = True
+        lab, _ = ndimage.label(grid, structure=np.ones((3, 3, 3), dtype=bool))
+        return lab[q[:, 0], q[:, 1], q[:, 2]].astype(np.int64) - 1
+
+    def _split(self, p: np.ndarray, normals: np.ndarray) -> list[np.ndarray]:
+        """Split one connected set (K, 3) into index groups obeying the normal and extent rules."""
+        cfg = self.config
+        out: list[np.ndarray] = []
+        stack = [(np.arange(len(p)), 0)]
+        while stack:
+            sel, depth = stack.pop()
+            q, nq = p[sel], normals[sel]
+            mean_n = nq.mean(axis=0)
+            mn = np.linalg.norm(mean_n)
+            mean_n = mean_n / mn if mn > 1e-9 else nq[0]
+            extent, axis, proj = _principal_extent(q)
+            agree = bool(np.all(nq @ mean_n > cfg.normal_dot))
+            if (agree and extent <= cfg.max_extent) or depth >= cfg.max_split_depth or len(sel) < 2:
+                out.append(sel)
+                continue
+            if not agree:
+                # Two groups by normal: seeds = the normals least aligned with the mean and
+                # with that one; assign each cell to the nearer seed (one k-means step).
+                a = nq[np.argmin(nq @ mean_n)]
+                b = nq[np.argmin(nq @ a)]
+                part = (nq @ a) >= (nq @ b)
+            else:
+                part = proj <= 0.0
+            if part.all() or not part.any():
+                out.append(sel)
+                continue
+            for sub in (sel[part], sel[~part]):
+                lab = self._components(p[sub])
+                for c in np.unique(lab):
+                    stack.append((sub[lab == c], depth + 1))
+        return out
+
+    def _cluster(self, vmap: VoxelMap, flat: np.ndarray) -> list[FrontierCluster]:
+        """Cluster frontier cells (K,) flat indices into new FrontierClusters with fresh ids."""
+        if len(flat) == 0:
+            return []
+        idx = vmap.flat_to_index(flat)
+        p = vmap.index_to_world(idx)
+        normals = self._normals(vmap, idx)
+        comp = self._components(p)
+        order = np.argsort(comp, kind="stable")
+        bounds = np.flatnonzero(np.diff(comp[order])) + 1
+        made = []
+        for group in np.split(order, bounds):
+            for sel in self._split(p[group], normals[group]):
+                g = group[sel]
+                n = normals[g].mean(axis=0)
+                nn = np.linalg.norm(n)
+                n = n / nn if nn > 1e-9 else normals[g[0]]
+                extent = _principal_extent(p[g])[0]
+                made.append(
+                    FrontierCluster(
+                        id=self._next_id,
+                        cells=p[g],
+                        centroid=p[g].mean(axis=0),
+                        normal=n,
+                        extent=extent,
+                        dormant=extent < self.config.dormant_extent,
+                        flat_indices=flat[g],
+                    )
+                )
+                self._next_id += 1
+        return made
+
+    # ------------------------------------------------------------------ update
+    def update(self, vmap: VoxelMap, changed: np.ndarray | None = None) -> list[FrontierCluster]:
+        """Bring frontiers up to date after `vmap.integrate` returned `changed` (K,) flat
+        indices (None: recompute everything). Returns all clusters, sorted by id."""
+        if self._map_shape != vmap.shape or self._frontier is None:
+            self._setup(vmap)
+            changed = None
+        if changed is None:
+            self._frontier[:] = False
+            self._label[:] = -1
+            self.clusters = {}
+            cells = self._full_frontier(vmap)
+            self._frontier[cells] = True
+            self._add(self._cluster(vmap, cells))
+            return self.cluster_list()
+        changed = np.asarray(changed, dtype=np.int64)
+        if len(changed) == 0:
+            return self.cluster_list()
+        # Cells whose frontier status or unknown-neighbour set can have changed.
+        idx = vmap.flat_to_index(changed)
+        nb = np.concatenate([idx, (idx[:, None, :] + _NEIGHBOURS[None]).reshape(-1, 3)])
+        nb = nb[vmap.in_bounds(nb)]
+        area = np.unique(vmap.index_to_flat(nb))
+        new = self.frontier_status(vmap, area)
+        old = self._frontier[area]
+        self._frontier[area] = new
+        affected = area[new | old]
+        if len(affected) == 0:
+            return self.cluster_list()
+        # Dissolve clusters with a cell within one growth block of an affected cell.
+        blk = max(self.config.grow_radius, vmap.resolution)
+        touched = self._block_keys(vmap.flat_to_world(affected), blk, dilate=True)
+        labelled = np.flatnonzero(self._label >= 0)
+        hit = np.isin(self._block_keys(vmap.flat_to_world(labelled), blk), touched)
+        dissolve = np.unique(self._label[labelled[hit]])
+        pool = [affected[new[np.searchsorted(area, affected)]]]
+        for cid in dissolve:
+            cl = self.clusters.pop(int(cid))
+            self._label[cl.flat_indices] = -1
+            pool.append(cl.flat_indices[self._frontier[cl.flat_indices]])
+        self._label[affected] = -1
+        cells = np.unique(np.concatenate(pool))
+        cells = cells[self._label[cells] < 0]
+        self._add(self._cluster(vmap, cells))
+        return self.cluster_list()
+
+    @staticmethod
+    def _block_keys(p: np.ndarray, size: float, dilate: bool = False) -> np.ndarray:
+        """(K, 3) world points -> (K,) int64 keys of their size-m blocks; with dilate, the
+        unique keys of those blocks and their 26 neighbours."""
+        b = np.floor(p / size).astype(np.int64) + (1 << 20)
+        keys = (b[:, 0] << 42) | (b[:, 1] << 21) | b[:, 2]
+        if not dilate:
+            return keys
+        keys = np.unique(keys)
+        d = np.arange(-1, 2, dtype=np.int64)
+        off = ((d[:, None, None] << 42) + (d[None, :, None] << 21) + d[None, None, :]).ravel()
+        return np.unique((keys[:, None] + off[None, :]).ravel())
+
+    def _add(self, made: list[FrontierCluster]) -> None:
+        for cl in made:
+            self.clusters[cl.id] = cl
+            self._label[cl.flat_indices] = cl.id
+
+    def cluster_list(self) -> list[FrontierCluster]:
+        """All clusters sorted by id."""
+        return [self.clusters[k] for k in sorted(self.clusters)]
+
+    def active_clusters(self) -> list[FrontierCluster]:
+        """Clusters that are not dormant."""
+        return [c for c in self.cluster_list() if not c.dormant]
