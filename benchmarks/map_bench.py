@@ -8,12 +8,15 @@ configuration runs in the same process on the same scans, so the numbers compare
 
 `baseline` traces every ray through every cell (plain vectorised DDA); `default` skips space
 already settled (exactly, via the block skip field); `dedupe` also traces one ray per return
-cell (slightly less free space per scan, see MapConfig).
+cell (slightly less free space per scan, see MapConfig); `numba` (only if numba is installed)
+runs the compiled per-ray DDA. Wall and process-CPU ms are both printed: on a shared machine
+the CPU time is the steadier number.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import time
 
@@ -43,16 +46,20 @@ def make_scans(n_scans: int, n_rays: int, seed: int = 0) -> list:
 def bench_map(cfg: MapConfig, scans: list) -> dict:
     """Integrate all scans; per-scan ms (first, median and p90 of the rest) and the final map."""
     m = VoxelMap(ROOM_MIN, ROOM_MAX, cfg)
-    ms, changed = [], []
+    if cfg.backend == "numba":  # compile outside the timing
+        VoxelMap(ROOM_MIN, ROOM_MAX, cfg).integrate(scans[0])
+    ms, cpu, changed = [], [], []
     for sc in scans:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         changed.append(m.integrate(sc))
         ms.append(1e3 * (time.perf_counter() - t))
+        cpu.append(1e3 * (time.process_time() - c))
     rest = np.array(ms[1:])
     return {
         "first_ms": ms[0],
         "median_ms": float(np.median(rest)),
         "p90_ms": float(np.percentile(rest, 90)),
+        "median_cpu_ms": float(np.median(cpu[1:])),
         "free_cells": m.count(1),
         "occupied_cells": m.count(2),
         "_map": m,
@@ -127,6 +134,10 @@ def main(argv: list[str] | None = None) -> dict:
         "default": MapConfig(),
         "dedupe": MapConfig(dedupe_endpoints=True),
     }
+    if importlib.util.find_spec("numba") is not None:
+        configs["numba"] = MapConfig(backend="numba")
+    else:
+        print("numba not installed: the compiled backend is not measured")
     out: dict = {"map": {}}
     ref = None
     for name, cfg in configs.items():
@@ -138,7 +149,8 @@ def main(argv: list[str] | None = None) -> dict:
         out["map"][name] = r
         print(
             f"integrate {name:9s} first {r['first_ms']:7.1f} ms  median {r['median_ms']:6.1f} ms"
-            f"  p90 {r['p90_ms']:6.1f} ms  free {r['free_cells']}  same as baseline: "
+            f" (cpu {r['median_cpu_ms']:5.1f})  p90 {r['p90_ms']:6.1f} ms  free {r['free_cells']}"
+            "  same as baseline: "
             f"{r['identical_to_baseline']}"
         )
     out["queries"] = bench_queries(ref[0])

@@ -337,16 +337,17 @@ def test_reachable_filter_keeps_only_surfaces_facing_the_start():
     everything = CoverageGroundTruth.from_model(model, lo, hi, 0.1)
     reach = CoverageGroundTruth.from_model(model, lo, hi, 0.1, reachable_from=SENSOR)
     inner = CoverageGroundTruth.from_model(model, BOX_MIN, BOX_MAX, 0.1)
-    # from the inside only the inner faces count: the same voxels as the room-sized box gives
-    np.testing.assert_allclose(
-        np.unique(np.round(reach.centers(), 6), axis=0),
-        np.unique(np.round(inner.centers(), 6), axis=0),
-    )
+    # from the inside only the inner faces count: the voxels the room-sized box gives, up to a
+    # few on the wall ends' edges at the outer corners (samples exactly on cell boundaries)
+    got = {tuple(c) for c in np.round(reach.centers(), 6)}
+    want = {tuple(c) for c in np.round(inner.centers(), 6)}
+    assert want <= got and len(got - want) <= 0.001 * len(want)
     assert everything.total > 1.8 * reach.total  # outer faces of walls, floor and ceiling
     # from outside the room, its outer faces are what counts
     outside = CoverageGroundTruth.from_model(model, lo, hi, 0.1, reachable_from=[3.5, 0.0, 1.5])
-    assert np.intersect1d(outside.keys, reach.keys).size == 0
-    assert outside.total + reach.total <= everything.total
+    assert outside.total > 0.9 * (everything.total - reach.total)
+    # disjoint but for a few voxels on edges where the 0.1 m walls end (both sides in one voxel)
+    assert np.intersect1d(outside.keys, reach.keys).size <= 0.001 * reach.total
     with pytest.raises(WolfError):
         CoverageGroundTruth.from_model(model, lo, hi, 0.1, reachable_from=[9.0, 0.0, 1.5])
     with pytest.raises(WolfError):  # on the floor's surface

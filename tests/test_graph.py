@@ -259,3 +259,24 @@ def test_unsafe_start_escapes_to_nearest_safe_cell():
     p = g.path(vm, start, np.array([1.0, 1.0, 1.0]))
     assert p is not None and np.allclose(p[0], start)
     assert path_is_safe(vm, p[1:], 0.6)
+
+
+def test_edge_search_budget_defers_and_converges():
+    rng = np.random.default_rng(5)
+    obstacles = []
+    for _ in range(25):
+        lo = np.array([rng.uniform(0, 15), rng.uniform(0, 11), 0.0])
+        obstacles.append((lo, lo + np.array([rng.uniform(0.2, 1.5), rng.uniform(0.2, 1.5), 2.0])))
+    vm, _ = make_world([0, 0, 0], [16, 12, 2], obstacles)
+    full = NavigationGraph(GraphConfig(max_edge_searches=None))
+    full.update(vm)
+    g = NavigationGraph(GraphConfig(max_edge_searches=3))
+    g.update(vm)
+    assert set(g.edges()) < set(full.edges())  # some searches were deferred
+    for _ in range(200):
+        if not g._deferred:
+            break
+        g.update(vm, np.zeros(0, dtype=np.int64))  # no map change: works off the queue
+    assert g.edges().keys() == full.edges().keys()
+    ge, fe = g.edges(), full.edges()
+    assert all(ge[k] == pytest.approx(fe[k]) for k in fe)

@@ -249,6 +249,11 @@ def test_scan_index_advances_and_resets():
     assert d0.shape == (2000, 3) and not np.allclose(d0, d1)
     lidar.reset()
     np.testing.assert_array_equal(lidar.scan(data, 0.2, rng).directions, d0)
+    # same config and seed, same scans (noise and dropout included)
+    a, b = (Lidar(model, site, LidarConfig(dropout=0.1)) for _ in range(2))
+    sa, sb = (x.scan(data, 0.0, np.random.default_rng(8)) for x in (a, b))
+    np.testing.assert_array_equal(sa.ranges, sb.ranges)
+    np.testing.assert_array_equal(sa.hit, sb.hit)
 
 
 @pytest.mark.parametrize(

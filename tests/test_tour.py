@@ -52,7 +52,9 @@ def test_every_registered_solver_returns_valid_open_tours(name):
     rng = np.random.default_rng(3)
     for n in (0, 1, 2, 5, 8):
         cost = _quasi_metric(rng, n)
-        _assert_valid(solver.solve(cost), n)
+        tour = solver.solve(cost)
+        _assert_valid(tour, n)
+        assert solver.solve(cost) == tour  # deterministic (no wall-clock search limits)
 
 
 def test_lkh_solver_needs_elkai_or_matches_exhaustive():

@@ -18,6 +18,7 @@ from wolf_model.data import (
     FORMAT_VERSION,
     SequenceDataset,
     find_dataset_files,
+    split_scenes,
     synthetic_episodes,
     validate_dataset_file,
     write_episode,
@@ -175,6 +176,10 @@ def test_sequence_dataset_windows_padding_and_scene_split(tmp_path):
     ds.close()
     with pytest.raises(ModelError):
         SequenceDataset(files, seq_len=4, scenes=["kth"])
+    train_s, val_s = split_scenes([f"s{i}" for i in range(10)], val_fraction=0.2, seed=3)
+    assert len(val_s) == 2 and not train_s & val_s and len(train_s | val_s) == 10
+    assert split_scenes([f"s{i}" for i in range(10)], 0.2, seed=3) == (train_s, val_s)
+    assert split_scenes(["only"], 0.5) == ({"only"}, set())
     with pytest.raises(ModelError):
         find_dataset_files(tmp_path / "missing")
     (tmp_path / "empty").mkdir()
@@ -203,7 +208,7 @@ def test_train_checkpoints_log_and_resume(tmp_path):
     ck = load_checkpoint(list_checkpoints(tmp_path / "run")[-1])
     assert ck["step"] == 3 and ck["model_config"]["name"] == "micro"
     assert ck["data_summary"]["episodes"] == 2 and len(ck["class_weights"]) == 3
-    r2 = train(_cfg(tmp_path, steps=5, resume=True))
+    r2 = train(_cfg(tmp_path, steps=5, resume=True, workers=2))  # forked workers reopen h5
     assert r2["step"] == 5
     rows = list(csv.DictReader(open(tmp_path / "run" / "train_log.csv")))
     assert [int(x["step"]) for x in rows] == [1, 2, 3, 4, 5]

@@ -310,3 +310,31 @@ def test_yaw_takes_the_short_way_across_pi(y0, y1):
     short = abs(np.arctan2(np.sin(y1 - y0), np.cos(y1 - y0)))
     assert total == pytest.approx(short, abs=1e-6)  # monotone, the short way round
     assert np.arctan2(np.sin(Y[-1] - y1), np.cos(Y[-1] - y1)) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_time_allocation_follows_the_trapezoid_profile():
+    cfg = TrajectoryConfig(vmax=4.0, amax=3.0, time_factor=1.0, min_piece_time=0.0)
+    qp = MinJerkQP(cfg)
+    long = np.array([[0.0, 0, 0], [10.0, 0, 0], [30.0, 0, 0]])
+    t = qp.allocate_times(long, np.zeros(3))
+    assert t.sum() == pytest.approx(30.0 / 4.0 + 4.0 / 3.0)  # accelerate, cruise, brake
+    assert t[0] == pytest.approx(4.0 / 3.0 + (10.0 - 8.0 / 3.0) / 4.0)
+    short = np.array([[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0]])
+    t = qp.allocate_times(short, np.zeros(3))
+    assert t.sum() == pytest.approx(2.0 * np.sqrt(2.0 / 3.0))  # triangle profile
+    assert t[0] == pytest.approx(t[1])  # symmetric
+    moving = qp.allocate_times(long, np.array([4.0, 0.0, 0.0]))
+    assert moving.sum() == pytest.approx(30.0 / 4.0 + 2.0 / 3.0)  # already at cruise speed
+
+
+def test_velocity_polytope_is_inside_the_ball_and_nearly_fills_it():
+    from wolf_planner.trajectory import _ball_polytope
+
+    normals, ratio = _ball_polytope()
+    u = np.random.default_rng(12).normal(size=(20000, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    # the largest speed the polytope {|n . v| <= ratio} allows along each direction u
+    reach = ratio / np.abs(u @ normals.T).max(axis=1)
+    assert reach.max() <= 1.0 + 1e-9  # never beyond the ball |v| <= 1
+    assert reach.max() > 0.99  # tight at the vertices
+    assert reach.min() >= ratio - 1e-12 and ratio > 0.85  # loses < 15 % in any direction

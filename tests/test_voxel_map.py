@@ -198,3 +198,27 @@ def test_query_outside_grid_is_unknown_and_indexing_round_trips():
     np.testing.assert_array_equal(m.world_to_index(m.index_to_world(idx)), idx)
     np.testing.assert_array_equal(m.flat_to_index(m.index_to_flat(idx)), idx)
     assert m.shape == (60, 50, 25)
+
+
+def test_numba_backend_matches_numpy_or_reports_missing_package():
+    import importlib.util
+
+    from wolf_planner.errors import WolfError
+
+    rng = np.random.default_rng(7)
+    fast = VoxelMap(ROOM_MIN, ROOM_MAX, MapConfig(backend="numba"))
+    plain = VoxelMap(ROOM_MIN, ROOM_MAX)
+    sc = box_room_scan([4.0, 3.0, 1.2], ROOM_MIN, ROOM_MAX, mid360_like_directions(3000, rng))
+    if importlib.util.find_spec("numba") is None:
+        try:
+            fast.integrate(sc)
+        except WolfError as e:
+            assert "numba" in str(e)
+        else:
+            raise AssertionError("backend='numba' without numba must raise WolfError")
+        return
+    for _ in range(3):
+        np.testing.assert_array_equal(fast.integrate(sc), plain.integrate(sc))
+        o = rng.uniform(ROOM_MIN + 1.0, ROOM_MAX - 1.0)
+        sc = box_room_scan(o, ROOM_MIN, ROOM_MAX, mid360_like_directions(3000, rng))
+    np.testing.assert_array_equal(fast.state, plain.state)

@@ -94,7 +94,9 @@ def export_onnx(model: RSSM, path: str | os.PathLike) -> list[Path]:
             return self.g.observe_step(h, z, a, o, f)
 
     outs = [p.with_suffix(".observe.onnx"), p.with_suffix(".predict.onnx")]
-    with torch.no_grad():
+    # The legacy (TorchScript-based) exporter needs no onnxscript; it warns that it is legacy.
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
         torch.onnx.export(
             _Obs(graph), ex["observe_step"], str(outs[0]),
             input_names=["h", "z", "prev_action", "obs", "is_first"], output_names=["h_out", "z_out"],

@@ -41,6 +41,12 @@ class GraphConfig:
     # m: a node that is still safe moves only if its region's best cell is this much safer
     node_hysteresis: float = 0.2
     edge_max_expansions: int = 4000  # A* expansions for one region-to-region edge
+    # region neighbours joined by edges: the 8 in-plane neighbours plus the 2 vertical ones; True
+    # adds the 16 z-diagonal ones (26 in all: ~2.6x the edge searches for slightly shorter routes)
+    connect_z_diagonals: bool = False
+    # grid A* edge searches per update; the rest (farthest from the vehicle first) wait for the next
+    # update, so a scan that reveals a large area costs a bounded time. None = no limit
+    max_edge_searches: int | None = 300
     attach_radius: float = 4.5  # m, nodes considered when attaching a start/goal point
     attach_k: int = 3  # nearest nodes tried with grid A* when no straight attachment exists
     attach_max_expansions: int = 3000  # A* expansions for one attachment
@@ -233,6 +239,8 @@ class NavigationGraph:
         self._history: list[int] = []
         self._pending_history: list[np.ndarray] = []
         self._last_history_pos: np.ndarray | None = None
+        self._focus: np.ndarray | None = None  # latest vehicle position: edge searches start here
+        self._deferred: set[tuple[int, int]] = set()  # pairs waiting for an edge search
         self._csr_cache = None
 
     # ------------------------------------------------------------------ map state
@@ -265,18 +273,21 @@ class NavigationGraph:
         ]
         rc = np.stack(np.unravel_index(np.arange(self._nreg_total), tuple(self._nreg)), axis=1)
         d = np.array([o for o in product((-1, 0, 1), repeat=3) if o != (0, 0, 0)])
-        q = rc[:, None, :] + d[None]  # (R, 26, 3)
+        if not cfg.connect_z_diagonals:
+            d = d[(d[:, 2] == 0) | np.all(d[:, :2] == 0, axis=1)]
+        q = rc[:, None, :] + d[None]  # (R, D, 3)
         ok = np.all((q >= 0) & (q < self._nreg), axis=2)
         qf = np.ravel_multi_index(
             tuple(np.clip(q, 0, self._nreg - 1).reshape(-1, 3).T), tuple(self._nreg)
         )
-        qf = qf.reshape(-1, 26)
+        qf = qf.reshape(-1, len(d))
         self._reg_nbrs = [qf[r][ok[r]].tolist() for r in range(self._nreg_total)]
         self._pos.clear()
         self._score.clear()
         self._edges.clear()
         self._adj.clear()
         self._history.clear()
+        self._deferred = set()
         self._csr_cache = None
 
     def _region_block(self, r: int) -> tuple[slice, slice, slice]:
@@ -301,6 +312,22 @@ class NavigationGraph:
         nx, ny, nz = self._shape
         for i0 in range(0, nx, 64):  # chunk along x to bound memory
             self._refresh_block(vm, (slice(i0, min(nx, i0 + 64)), slice(0, ny), slice(0, nz)))
+
+    def _refresh_regions(self, vm, regions: np.ndarray) -> None:
+        """Recompute occupied distance and safety for all cells of the given regions at once."""
+        if len(regions) == 0:
+            return
+        mark = np.zeros(self._nreg_total, dtype=bool)
+        mark[regions] = True
+        mark = mark.reshape(tuple(self._nreg))
+        rx, ry, rz = self._reg_axis
+        cells = np.flatnonzero(mark[rx[:, None, None], ry[None, :, None], rz[None, None, :]])
+        idx = np.stack(np.unravel_index(cells, self._shape), axis=1)
+        occ = np.asarray(vm.occupied_distance(self._origin + (idx + 0.5) * self._res), np.float32)
+        self._occ.reshape(-1)[cells] = occ
+        self._safe[tuple(idx.T)] = (vm.state.reshape(-1)[cells] == FREE) & (
+            occ >= self.config.safety_margin
+        )
 
     def _pick_node(self, r: int) -> tuple[np.ndarray, float] | None:
         """Safest cell of region r: max occupied distance (capped at 3 m), ties -> nearest the centre."""
@@ -437,14 +464,19 @@ class NavigationGraph:
         self._pos.pop(u, None)
         self._score.pop(u, None)
 
-    def _connect_pairs(self, pairs: list[tuple[int, int]]) -> None:
-        """(Re)compute edges for node pairs: straight segment if safe, else region-bounded A*."""
+    def _connect_pairs(self, pairs: list[tuple[int, int]], budget: int | None = None) -> None:
+        """(Re)compute edges for node pairs: straight segment if safe, else region-bounded A*.
+
+        Pairs are processed in the given order; once `budget` A* searches ran, the remaining
+        non-straight pairs are deferred to the next update (their edges stay absent meanwhile).
+        """
         if not pairs:
             return
         a = np.stack([self._pos[min(u, v)] for u, v in pairs])
         b = np.stack([self._pos[max(u, v)] for u, v in pairs])
         flat_safe = self._safe_pad.reshape(-1)
         cfg = self.config
+        searches = 0
         chunk = 2000
         for i0 in range(0, len(pairs), chunk):
             cells, valid = self._segment_samples(a[i0 : i0 + chunk], b[i0 : i0 + chunk])
@@ -456,7 +488,12 @@ class NavigationGraph:
                     e = _Edge(
                         float(np.linalg.norm(bk - ak)), np.stack([ak, bk]), cells[k][valid[k]], True
                     )
+                elif budget is not None and searches >= budget:
+                    self._set_edge(u, v, None)
+                    self._deferred.add((min(u, v), max(u, v)))
+                    continue
                 else:
+                    searches += 1
                     res = self._local_astar(ak, bk, cfg.edge_max_expansions)
                     if res is None:
                         e = None
@@ -514,16 +551,17 @@ class NavigationGraph:
             or changed_flat_indices is None
         )
         if full:
+            kept = [self._pos[h] for h in self._history if h in self._pos]
             self._setup(voxel_map)
+            self._pending_history = kept + self._pending_history  # history survives a rebuild
             self._refresh_all(voxel_map)
             dirty = np.arange(self._nreg_total)
         else:
             ch = np.asarray(changed_flat_indices, dtype=np.int64).reshape(-1)
-            if ch.size == 0 and not self._pending_history:
+            if ch.size == 0 and not self._pending_history and not self._deferred:
                 return
             dirty = self._dirty_regions(ch)
-            for r in dirty:
-                self._refresh_block(voxel_map, self._region_block(int(r)))
+            self._refresh_regions(voxel_map, dirty)
 
         moved: set[int] = set()
         for r in dirty.tolist():
@@ -535,11 +573,7 @@ class NavigationGraph:
             pos, score = pick
             if r in self._pos and not full:
                 old = self._pos[r]
-                still_safe = bool(
-                    self._safe.reshape(-1)[
-                        np.ravel_multi_index(tuple(self._cell_of(old[None])[0]), self._shape)
-                    ]
-                )
+                still_safe = bool(self.is_safe(old[None])[0])
                 if still_safe and score <= self._score[r] + cfg.node_hysteresis:
                     continue
                 self._remove_node(r)
@@ -579,8 +613,14 @@ class NavigationGraph:
                 or not self._adj.get(h)
             ):
                 pairs.update((min(a, b), max(a, b)) for a, b in self._history_pairs(h))
-        pairs = {p for p in pairs if p[0] in self._pos and p[1] in self._pos}
-        self._connect_pairs(sorted(pairs))
+        pairs |= self._deferred
+        self._deferred = set()
+        pairs = sorted(p for p in pairs if p[0] in self._pos and p[1] in self._pos)
+        if self._focus is not None and pairs:
+            mid = np.stack([self._pos[u] + self._pos[v] for u, v in pairs]) / 2.0
+            order = np.argsort(np.linalg.norm(mid - self._focus, axis=1), kind="stable")
+            pairs = [pairs[i] for i in order]
+        self._connect_pairs(pairs, budget=cfg.max_edge_searches)
         self._connect_pending()
 
     def _region_id_of(self, p: np.ndarray) -> int:
@@ -595,6 +635,7 @@ class NavigationGraph:
         map, so before the first `update` the node waits.
         """
         p = np.asarray(position, dtype=float).reshape(3)
+        self._focus = p.copy()
         if self._last_history_pos is not None:
             if np.linalg.norm(p - self._last_history_pos) < self.config.history_spacing:
                 return False

@@ -120,40 +120,32 @@ class SafeCorridor:
         return np.asarray(out)
 
     def _grow(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Push each face outward by one resolution step while the new face is safe."""
+        """Push each face outward by one resolution step, in turn, while its new face is safe.
+
+        Faces are tested one at a time against the current box, so a blocked face never holds
+        back its neighbours and every accepted slab is sampled over its full extent.
+        """
         cfg = self.config
         step = cfg.resolution
         limit = np.array([cfg.max_expand, cfg.max_expand, cfg.max_expand_z])
-        lo_lim, hi_lim = lo - limit, hi + limit
-        lo, hi = lo.copy(), hi.copy()
+        bounds = np.stack([lo - limit, hi + limit])  # (2, 3) growth limits [min side, max side]
+        box = np.stack([lo, hi]).astype(np.float64)  # (2, 3) [min corner, max corner]
+        sign = (-1.0, 1.0)
         active = np.ones((2, 3), dtype=bool)  # [side (0 = min, 1 = max), axis]
         while active.any():
-            for side in range(2):
-                for ax in range(3):
-                    if not active[side, ax]:
-                        continue
-                    if side == 0:
-                        new = max(lo[ax] - step, lo_lim[ax])
-                        if new >= lo[ax] - 1e-9:
-                            active[side, ax] = False
-                            continue
-                        f_lo, f_hi = lo.copy(), hi.copy()
-                        f_lo[ax] = f_hi[ax] = new
-                    else:
-                        new = min(hi[ax] + step, hi_lim[ax])
-                        if new <= hi[ax] + 1e-9:
-                            active[side, ax] = False
-                            continue
-                        f_lo, f_hi = lo.copy(), hi.copy()
-                        f_lo[ax] = f_hi[ax] = new
-                    if self._safe(_grid(f_lo, f_hi, step)):
-                        if side == 0:
-                            lo[ax] = new
-                        else:
-                            hi[ax] = new
-                    else:
-                        active[side, ax] = False
-        return lo, hi
+            for side, ax in zip(*np.nonzero(active)):
+                new = box[side, ax] + sign[side] * step
+                new = max(new, bounds[0, ax]) if side == 0 else min(new, bounds[1, ax])
+                if abs(new - box[side, ax]) < 1e-9:
+                    active[side, ax] = False
+                    continue
+                face = box.copy()
+                face[:, ax] = new
+                if self._safe(_grid(face[0], face[1], step)):
+                    box[side, ax] = new
+                else:
+                    active[side, ax] = False
+        return box[0], box[1]
 
     def _seed(
         self, a: np.ndarray, b: np.ndarray, depth: int = 0
@@ -300,7 +292,8 @@ class TrajectoryConfig:
 
     vmax: float = 4.0  # m/s, the paper's mission speed
     amax: float = 3.0  # m/s^2 (the paper gives none; an EPIC/FUEL-like quadrotor value)
-    degree: int = 7  # Bezier degree per piece (>= 5 for a C2 min-jerk curve)
+    degree: int = 7  # Bezier degree (>= 5 for C2); 5 is ~2x faster but its looser hull
+    # makes the trapezoid time infeasible more often (a 30 m straight: 2.5 vs 3.5+ m/s)
     time_factor: float = 1.25  # slack on the trapezoid time allocation (polynomials are slower)
     stretch: float = 1.5  # time multiplier after an infeasible solve
     max_attempts: int = 4  # solves before giving up and braking

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from wolf_planner.errors import WolfError
 from wolf_planner.types import Scan
 
 UNKNOWN, FREE, OCCUPIED = 0, 1, 2
@@ -50,6 +51,8 @@ class MapConfig:
     skip_field_period: int = 5  # scans between skip-field recomputes (stale is safe, just slower)
     skip_min_step: float = 1.0  # voxels; below this skip radius the DDA takes over
     skip_max_iters: int = 12  # sphere-tracing steps per scan before the DDA takes over
+    backend: str = "numpy"  # "numpy" (vectorised DDA) or "numba" (compiled per-ray DDA writing
+    # the grid in place; needs the optional numba package, ~5-10x faster, see map_bench.py)
 
 
 def _as_points(p) -> np.ndarray:
@@ -314,6 +317,8 @@ class VoxelMap:
             seg_len.append(np.full(int(miss.sum()), min(cfg.miss_clear_range, max_range)))
         dirs = np.concatenate(seg_dirs)
         lens = np.concatenate(seg_len)
+        if cfg.backend == "numba" and cfg.occupied_clear_count == 0:
+            return self._integrate_compiled(origin, dirs, lens, end_flat)
         if len(dirs):
             o_v, e_v, _, _ = self._segments_voxel(origin, dirs, lens)
             free_flat = self._trace_unsettled(o_v, e_v)
@@ -345,6 +350,32 @@ class VoxelMap:
         self._write(new_occ, OCCUPIED)
         self._skip_age += 1
         return np.union1d(cand, new_occ).astype(np.int64)
+
+    def _integrate_compiled(
+        self, origin: np.ndarray, dirs: np.ndarray, lens: np.ndarray, end_flat: np.ndarray
+    ) -> np.ndarray:
+        """integrate() with the compiled carving kernel (same cells, same result)."""
+        kernel = _compiled_carve()
+        state = self.state.ravel()
+        if len(dirs):
+            o_v, e_v, _, _ = self._segments_voxel(origin, dirs, lens)
+            hi = np.asarray(self.shape, dtype=np.float64) - 1e-6
+            o_v = np.ascontiguousarray(np.clip(o_v, 1e-6, hi))
+            e_v = np.ascontiguousarray(np.clip(e_v, 1e-6, hi))
+            buf = np.empty(int(self._block_unknown.sum()) + 1, dtype=np.int64)
+            n = kernel(state, self._strides, o_v, e_v, buf, UNKNOWN, FREE)
+            freed = np.sort(buf[:n])
+        else:
+            freed = np.zeros(0, dtype=np.int64)
+        # Book-keeping as in _write: block counts (all freed cells were UNKNOWN), caches.
+        if len(freed):
+            nb = len(self._block_unknown)
+            self._block_unknown -= np.bincount(self._cell_block[freed], minlength=nb)
+            self.version += 1
+        new_occ = end_flat[state[end_flat] != OCCUPIED]
+        self._write(new_occ, OCCUPIED)
+        self._skip_age += 1
+        return np.union1d(freed, new_occ).astype(np.int64)
 
     def set_cells(self, flat, value: int) -> np.ndarray:
         """Write `value` into cells (K,) flat indices (tests, imported priors). Returns the
@@ -511,6 +542,76 @@ def _dda(
                 ts.append(plane * np.repeat(inv, cnt) - np.repeat(oa * inv, cnt))
     t = np.concatenate(ts) if want_t else None
     return np.concatenate(flats), np.concatenate(rays), t
+
+
+_CARVE_KERNEL = None
+
+
+def _compiled_carve():
+    """The numba-compiled carving kernel (compiled on first use; numba is optional)."""
+    global _CARVE_KERNEL
+    if _CARVE_KERNEL is not None:
+        return _CARVE_KERNEL
+    try:
+        import numba
+    except ImportError as exc:
+        raise WolfError("MapConfig(backend='numba') needs the numba package") from exc
+
+    @numba.njit(cache=False, nogil=True)
+    def carve(state, strides, o, e, buf, unknown, free):  # pragma: no cover (compiled)
+        """Amanatides-Woo DDA per segment; UNKNOWN cells become FREE, their flat indices go
+        to buf (each once, since a freed cell is no longer UNKNOWN). Returns the count."""
+        k = 0
+        c = np.empty(3, np.int64)
+        last = np.empty(3, np.int64)
+        step = np.empty(3, np.int64)
+        tmax = np.empty(3)
+        tdel = np.empty(3)
+        for i in range(o.shape[0]):
+            n = 0
+            for a in range(3):
+                c[a] = np.int64(o[i, a])
+                last[a] = np.int64(e[i, a])
+                d = e[i, a] - o[i, a]
+                n += abs(last[a] - c[a])
+                if c[a] == last[a]:  # no crossing on this axis (also keeps c in the grid)
+                    step[a] = 0
+                    tmax[a] = np.inf
+                    tdel[a] = np.inf
+                elif d > 0:
+                    step[a] = 1
+                    tmax[a] = (c[a] + 1 - o[i, a]) / d
+                    tdel[a] = 1.0 / d
+                elif d < 0:
+                    step[a] = -1
+                    tmax[a] = (c[a] - o[i, a]) / d
+                    tdel[a] = -1.0 / d
+                else:
+                    step[a] = 0
+                    tmax[a] = np.inf
+                    tdel[a] = np.inf
+            f = c[0] * strides[0] + c[1] * strides[1] + c[2]
+            if state[f] == unknown:
+                state[f] = free
+                buf[k] = f
+                k += 1
+            for _ in range(n):
+                a = 0
+                if tmax[1] < tmax[a]:
+                    a = 1
+                if tmax[2] < tmax[a]:
+                    a = 2
+                c[a] += step[a]
+                tmax[a] = np.inf if c[a] == last[a] else tmax[a] + tdel[a]
+                f += step[a] * strides[a]
+                if state[f] == unknown:
+                    state[f] = free
+                    buf[k] = f
+                    k += 1
+        return k
+
+    _CARVE_KERNEL = carve
+    return carve
 
 
 # ---------------------------------------------------------------------- synthetic scans

@@ -13,7 +13,7 @@ import numpy as np
 
 from wolf_planner.types import Scan, Setpoint, VehicleState
 from wolf_sim.controller import SE3Controller, propagate_setpoint
-from wolf_sim.coverage import CoverageGroundTruth, CoverageTracker
+from wolf_sim.coverage import CoverageTracker, ground_truths
 from wolf_sim.lidar import Lidar, LidarConfig
 from wolf_sim.quadrotor import QuadrotorParams
 from wolf_sim.scenes.scene import Scene
@@ -42,12 +42,16 @@ class SimBackend:
         self.world = SimWorld(scene, quad=self.config.quadrotor, physics_dt=self.config.physics_dt)
         self.controller = SE3Controller(self.config.quadrotor)
         self.lidar = Lidar(self.world.model, self.world.lidar_site_id, self.config.lidar)
-        gt_fine = CoverageGroundTruth.from_model(
-            self.world.model, scene.box_min, scene.box_max, voxel=self.config.coverage_voxel
+        # EPIC's coverage: surfaces facing free space the drone can reach from its start
+        gts = ground_truths(
+            self.world.model,
+            scene.box_min,
+            scene.box_max,
+            voxels=(self.config.coverage_voxel, self.config.coverage_voxel_coarse),
+            reachable_from=scene.start[:3],
         )
-        gt_coarse = CoverageGroundTruth.from_model(
-            self.world.model, scene.box_min, scene.box_max, voxel=self.config.coverage_voxel_coarse
-        )
+        gt_fine = gts[self.config.coverage_voxel]
+        gt_coarse = gts[self.config.coverage_voxel_coarse]
         self.coverage = CoverageTracker(gt_fine)
         self.coverage_coarse = CoverageTracker(gt_coarse)
         self._scan_period = 1.0 / self.config.lidar.rate_hz
@@ -82,7 +86,9 @@ class SimBackend:
             if self._steps % self.config.control_decimation == 0:
                 # between setpoint updates, move the reference along its own derivatives
                 t = self.world.data.time
-                ref = propagate_setpoint(self._setpoint, min(0.05, max(0.0, t - self._setpoint.time)))
+                ref = propagate_setpoint(
+                    self._setpoint, min(0.05, max(0.0, t - self._setpoint.time))
+                )
                 self._motor = self.controller.compute(self.world.state(), ref)
                 self.world.apply_motor_commands(self._motor)
             self.world.step()

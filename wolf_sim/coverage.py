@@ -574,17 +574,37 @@ def ground_truths(
 class CoverageTracker:
     """Marks ground-truth voxels as covered by real LiDAR returns (never by predictions)."""
 
+    # Above this many box voxels the tracker falls back from dense per-cell flags to a sorted search.
+    DENSE_CELLS = 200_000_000
+
     def __init__(self, gt: CoverageGroundTruth) -> None:
         self.gt = gt
         self._mask = np.zeros(gt.total, dtype=bool)
         self._covered = 0
+        n_cells = int(np.prod(gt.shape))
+        # Dense flags make a per-scan update O(returns) with no sort: 1 byte per box voxel.
+        self._dense = n_cells <= self.DENSE_CELLS
+        if self._dense:
+            self._is_gt = np.zeros(n_cells, dtype=bool)
+            self._is_gt[gt.keys] = True
+            self._dense_covered = np.zeros(n_cells, dtype=bool)
 
     def update(self, points_world) -> int:
         """Add returns (K, 3) world ENU m; returns the number of newly covered voxels."""
         if self.gt.total == 0:
             return 0
         keys, valid = self.gt.point_keys(points_world)
-        keys = np.unique(keys[valid])
+        keys = keys[valid]
+        if self._dense:
+            keys = keys[self._is_gt[keys] & ~self._dense_covered[keys]]
+            if keys.size == 0:
+                return 0
+            keys = np.unique(keys)
+            self._dense_covered[keys] = True
+            self._mask[np.searchsorted(self.gt.keys, keys)] = True
+            self._covered += int(keys.size)
+            return int(keys.size)
+        keys = np.unique(keys)
         pos = np.minimum(np.searchsorted(self.gt.keys, keys), self.gt.total - 1)
         idx = pos[self.gt.keys[pos] == keys]
         new = idx[~self._mask[idx]]
@@ -600,6 +620,8 @@ class CoverageTracker:
         """Forget all coverage."""
         self._mask[:] = False
         self._covered = 0
+        if self._dense:
+            self._dense_covered[:] = False
 
     @property
     def covered(self) -> int:
