@@ -105,16 +105,34 @@ def bench_quality(scans: list) -> dict:
 
 
 def bench_queries(m: VoxelMap, seed: int = 0) -> dict:
+    """Distance-field costs after one more scan: a local query (near the sensor), the whole
+    field (capped, chunked default), the exact full-grid EDT, and 1000 line-of-sight rays."""
     rng = np.random.default_rng(seed)
-    m._edt_dirty = True
+    exact = VoxelMap(ROOM_MIN, ROOM_MAX, MapConfig(edt_cap=np.inf))
+    exact.state[...] = m.state
+    exact._edt_dirty = True
     t = time.perf_counter()
-    m.occupied_distance(np.zeros(3))
-    edt = 1e3 * (time.perf_counter() - t)
+    exact.occupied_distance(np.zeros(3))
+    full_exact = 1e3 * (time.perf_counter() - t)
+    sc = make_scans(1, 20000, seed=5)[0]
+    m.integrate(sc)
+    local = sc.origin + rng.uniform(-2.0, 2.0, size=(500, 3))
+    t = time.perf_counter()
+    m.occupied_distance(local)
+    local_ms = 1e3 * (time.perf_counter() - t)
+    t = time.perf_counter()
+    m._distance_field()
+    whole = 1e3 * (time.perf_counter() - t)
     a = rng.uniform(ROOM_MIN + 1, ROOM_MAX - 1, size=(1000, 3))
     t = time.perf_counter()
     m.line_of_sight(np.array([20.0, 15.0, 1.5]), a)
     los = 1e3 * (time.perf_counter() - t)
-    return {"edt_recompute_ms": edt, "line_of_sight_1000_ms": los}
+    return {
+        "edt_exact_full_ms": full_exact,
+        "edt_capped_local_query_ms": local_ms,
+        "edt_capped_rest_of_field_ms": whole,
+        "line_of_sight_1000_ms": los,
+    }
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -154,9 +172,12 @@ def main(argv: list[str] | None = None) -> dict:
             f"{r['identical_to_baseline']}"
         )
     out["queries"] = bench_queries(ref[0])
+    qd = out["queries"]
     print(
-        f"occupied EDT recompute {out['queries']['edt_recompute_ms']:.1f} ms, "
-        f"line_of_sight x1000 {out['queries']['line_of_sight_1000_ms']:.1f} ms"
+        f"distance field after a scan: local query (500 pts within 2 m) "
+        f"{qd['edt_capped_local_query_ms']:.1f} ms, rest of capped field "
+        f"{qd['edt_capped_rest_of_field_ms']:.1f} ms; exact full-grid EDT "
+        f"{qd['edt_exact_full_ms']:.1f} ms; line_of_sight x1000 {qd['line_of_sight_1000_ms']:.1f} ms"
     )
     out["frontiers"] = bench_frontiers(MapConfig(), scans)
     f = out["frontiers"]

@@ -62,12 +62,18 @@ def test_frontier_cells_are_the_free_unknown_boundary():
 
 def test_z_limits_and_box_boundary_are_respected():
     m = _half_room_map(1)
-    fm = FrontierManager(FrontierConfig(min_z=1.0, max_z=2.0))
+    fm = FrontierManager(FrontierConfig(min_z=1.05, max_z=2.05))
     fm.update(m, None)
     got = set(fm.frontier_cells().tolist())
-    assert got == _brute_frontier(m, 1.0, 2.0)
+    assert got == _brute_frontier(m, 1.05, 2.05)
     z = m.flat_to_world(np.array(sorted(got)))[:, 2]
-    assert z.min() >= 1.0 and z.max() <= 2.0
+    assert z.min() >= 1.05 and z.max() <= 2.05
+    # A box that is not cell-aligned: frontier cells are the cells with centres inside it.
+    m2 = VoxelMap(BOX_MIN + 0.05, BOX_MAX - 0.13)
+    m2.state[...] = m.state[: m2.shape[0], : m2.shape[1], : m2.shape[2]]
+    fm2 = FrontierManager()
+    fm2.update(m2, None)
+    assert set(fm2.frontier_cells().tolist()) == _brute_frontier(m2)
 
 
 def test_clusters_obey_extent_normal_and_dormant_rules():

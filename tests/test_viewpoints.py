@@ -190,3 +190,39 @@ def test_yaw_bins_face_cluster():
         o, back, np.ones((1, 10), bool), back.mean(0), ViewpointConfig.for_strategy("fuel")
     )
     assert abs(np.angle(np.exp(1j * (yaw[0] - np.pi)))) < 0.1 and gain[0] == 10
+
+
+def test_pipeline_scan_frontiers_viewpoints_graph():
+    """One real scan -> measured map -> frontier clusters -> viewpoints -> graph costs/paths."""
+    from wolf_planner.frontiers import FrontierManager
+    from wolf_planner.graph import NavigationGraph, path_length
+    from wolf_planner.voxel_map import box_room_scan, mid360_like_directions
+
+    rng = np.random.default_rng(0)
+    vm = VoxelMap([0, 0, 0], [24, 8, 3], MapConfig(resolution=RES))
+    start = np.array([4.0, 4.0, 1.5])
+    scan = box_room_scan(
+        start, [0, 0, 0], [24, 8, 3], mid360_like_directions(20000, rng), max_range=10.0
+    )
+    changed = vm.integrate(scan)
+    clusters = FrontierManager().update(vm, changed)
+    active = [c for c in clusters if not c.dormant]
+    assert active
+    gen = ViewpointGenerator(ViewpointConfig(max_per_cluster=2))
+    vps = gen.generate(vm, clusters)
+    assert vps and set(vps) <= {c.id for c in active}
+    flat = [v for vs in vps.values() for v in vs]
+    pos = np.stack([v.position for v in flat])
+    assert np.all(vm.query(pos) == FREE) and np.all(vm.occupied_distance(pos) >= 0.9)
+    assert all(v.gain > 0 for v in flat)
+    graph = NavigationGraph()
+    graph.update(vm, changed)
+    costs = graph.costs_from(vm, start, pos)
+    assert np.isfinite(costs).mean() >= 0.5
+    for p, c in zip(pos, costs):
+        assert c >= np.linalg.norm(p - start) - 1e-9
+        path = graph.path(vm, start, p)
+        assert (path is None) == np.isinf(c)
+        if path is not None:
+            assert path_length(path) <= c + 1e-9
+            assert np.all(graph.is_safe(path[1:]))

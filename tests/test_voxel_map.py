@@ -99,6 +99,8 @@ def test_changed_indices_are_exactly_the_changed_cells():
         changed = m.integrate(box_room_scan(o, ROOM_MIN, ROOM_MAX, dirs))
         truth = np.flatnonzero(before.ravel() != m.state.ravel())
         np.testing.assert_array_equal(changed, truth)
+        for v in (UNKNOWN, FREE, OCCUPIED):  # block book-keeping agrees with the grid
+            assert m.count(v) == int(np.count_nonzero(m.state == v))
 
 
 def test_skipping_settled_space_gives_identical_maps():
@@ -170,24 +172,33 @@ def test_line_of_sight_blocked_by_wall_and_unknown():
 
 def test_occupied_distance_matches_brute_force():
     rng = np.random.default_rng(5)
-    m = VoxelMap(ROOM_MIN, ROOM_MAX)
-    occ = rng.choice(m.size, 60, replace=False)
-    m.set_cells(occ, OCCUPIED)
-    p = rng.uniform(ROOM_MIN - 0.5, ROOM_MAX + 0.5, size=(300, 3))
-    got = m.occupied_distance(p)
-    centres = m.index_to_world(m.world_to_index(p))
-    occ_c = m.flat_to_world(occ)
-    brute = np.linalg.norm(centres[:, None, :] - occ_c[None], axis=2).min(axis=1)
-    np.testing.assert_allclose(got, brute, atol=1e-5)
-    # Cache invalidation: clearing a cell is reflected.
-    m.set_cells(occ, FREE)
-    assert np.all(np.isinf(m.occupied_distance(p)))
-    # is_safe: FREE and far enough.
-    m.set_cells(m.index_to_flat(m.world_to_index(p)), FREE)
-    m.set_cells(occ[:1], OCCUPIED)
-    d = np.linalg.norm(centres - m.flat_to_world(occ[:1]), axis=1)
-    safe = m.is_safe(p, 1.0)
-    np.testing.assert_array_equal(safe, (m.query(p) == FREE) & (d >= 1.0))
+    for cap, chunk in ((np.inf, 32), (1.5, 8), (3.0, 32)):
+        m = VoxelMap(ROOM_MIN, ROOM_MAX, MapConfig(edt_cap=cap, edt_chunk=chunk))
+        occ = rng.choice(m.size, 40, replace=False)
+        m.set_cells(occ, OCCUPIED)
+        p = rng.uniform(ROOM_MIN - 0.5, ROOM_MAX + 0.5, size=(300, 3))
+        centres = m.index_to_world(m.world_to_index(p))
+
+        def brute(cells, m=m, centres=centres):
+            c = m.flat_to_world(cells)
+            return np.linalg.norm(centres[:, None, :] - c[None], axis=2).min(axis=1)
+
+        np.testing.assert_allclose(m.occupied_distance(p[:10]), np.minimum(brute(occ), cap)[:10])
+        np.testing.assert_allclose(m.occupied_distance(p), np.minimum(brute(occ), cap), atol=1e-5)
+        # Invalidation: removing and adding occupied cells is reflected.
+        m.set_cells(occ[:20], FREE)
+        more = rng.choice(m.size, 10, replace=False)
+        m.set_cells(more, OCCUPIED)
+        now = np.setdiff1d(np.union1d(occ[20:], more), np.setdiff1d(occ[:20], more))
+        np.testing.assert_allclose(m.occupied_distance(p), np.minimum(brute(now), cap), atol=1e-5)
+        m.set_cells(now, FREE)
+        np.testing.assert_array_equal(m.occupied_distance(p), np.full(len(p), cap))
+        # is_safe: FREE and far enough.
+        m.set_cells(m.index_to_flat(m.world_to_index(p)), FREE)
+        m.set_cells(occ[:1], OCCUPIED)
+        d = np.linalg.norm(centres - m.flat_to_world(occ[:1]), axis=1)
+        safe = m.is_safe(p, 1.01)  # (not a whole number of cells: no float32 ties)
+        np.testing.assert_array_equal(safe, (m.query(p) == FREE) & (d >= 1.01))
 
 
 def test_query_outside_grid_is_unknown_and_indexing_round_trips():
@@ -222,3 +233,32 @@ def test_numba_backend_matches_numpy_or_reports_missing_package():
         o = rng.uniform(ROOM_MIN + 1.0, ROOM_MAX - 1.0)
         sc = box_room_scan(o, ROOM_MIN, ROOM_MAX, mid360_like_directions(3000, rng))
     np.testing.assert_array_equal(fast.state, plain.state)
+    for v in (UNKNOWN, FREE, OCCUPIED):
+        assert fast.count(v) == int(np.count_nonzero(fast.state == v))
+
+
+def test_sensor_rotation_is_applied():
+    rng = np.random.default_rng(8)
+    dirs = mid360_like_directions(4000, rng)
+    yaw = 0.7
+    rot = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0, 0, 1]])
+    o = [4.0, 4.0, 1.5]
+    a = VoxelMap(ROOM_MIN, ROOM_MAX)
+    a.integrate(box_room_scan(o, ROOM_MIN, ROOM_MAX, dirs, rotation=rot))
+    b = VoxelMap(ROOM_MIN, ROOM_MAX)
+    b.integrate(box_room_scan(o, ROOM_MIN, ROOM_MAX, dirs @ rot.T))
+    np.testing.assert_array_equal(a.state, b.state)
+    assert a.count(OCCUPIED) > 1000
+
+
+def test_counts_follow_set_cells():
+    rng = np.random.default_rng(9)
+    m = VoxelMap(ROOM_MIN, ROOM_MAX)
+    m.integrate(
+        box_room_scan([5.0, 4.0, 1.5], ROOM_MIN, ROOM_MAX, mid360_like_directions(2000, rng))
+    )
+    cells = rng.choice(m.size, 500, replace=False)
+    for v in (OCCUPIED, UNKNOWN, FREE, OCCUPIED):
+        m.set_cells(cells[: 100 + 100 * v], v)
+        for w in (UNKNOWN, FREE, OCCUPIED):
+            assert m.count(w) == int(np.count_nonzero(m.state == w))

@@ -90,12 +90,16 @@ class FrontierManager:
     def _setup(self, vmap: VoxelMap) -> None:
         cfg = self.config
         self._map_shape = vmap.shape
-        self._box_lo = vmap.world_to_index(vmap.box_min + 1e-9)[0]
-        self._box_hi = vmap.world_to_index(vmap.box_max - 1e-9)[0]
+        # Index ranges of the cells whose centres lie in the box / the z band (inclusive).
+        res = vmap.resolution
+        self._box_lo = np.ceil((vmap.box_min - vmap.origin) / res - 0.5 - 1e-9).astype(np.int64)
+        self._box_hi = np.floor((vmap.box_max - vmap.origin) / res - 0.5 + 1e-9).astype(np.int64)
+        self._box_lo = np.maximum(self._box_lo, 0)
+        self._box_hi = np.minimum(self._box_hi, np.asarray(vmap.shape) - 1)
         zlo = vmap.box_min[2] if cfg.min_z is None else cfg.min_z
         zhi = vmap.box_max[2] if cfg.max_z is None else cfg.max_z
-        self._zlo = int(np.floor((zlo - vmap.origin[2]) / vmap.resolution + 1e-9))
-        self._zhi = int(np.floor((zhi - vmap.origin[2]) / vmap.resolution - 1e-9))
+        self._zlo = int(np.ceil((zlo - vmap.origin[2]) / res - 0.5 - 1e-9))
+        self._zhi = int(np.floor((zhi - vmap.origin[2]) / res - 0.5 + 1e-9))
         self._frontier = np.zeros(vmap.size, dtype=bool)
         self._label = np.full(vmap.size, -1, dtype=np.int64)
         self.clusters = {}
@@ -158,12 +162,22 @@ class FrontierManager:
     # ------------------------------------------------------------------ clustering
     def _normals(self, vmap: VoxelMap, idx: np.ndarray) -> np.ndarray:
         """(K, 3) frontier cell indices -> (K, 3) unit normals into unknown space."""
-        u = self._unknown_dirs(vmap, idx).astype(np.float64)  # (K, 6)
-        n = u @ _NEIGHBOURS.astype(np.float64)
-        norm = np.linalg.norm(n, axis=1)
+        u = self._unknown_dirs(vmap, idx)  # (K, 6) in _NEIGHBOURS order: +x -x +y -y +z -z
+        n = np.stack(
+            [
+                u[:, 0].astype(np.float64) - u[:, 1],
+                u[:, 2].astype(np.float64) - u[:, 3],
+                u[:, 4].astype(np.float64) - u[:, 5],
+            ],
+            axis=1,
+        )
+        norm = np.sqrt(np.einsum("ij,ij->i", n, n))
+        out = n / np.maximum(norm, 1e-12)[:, None]
         # Opposite unknown neighbours cancel: fall back to the first unknown direction.
-        first = _NEIGHBOURS[np.argmax(u, axis=1)].astype(np.float64)
-        return np.where(norm[:, None] > 1e-9, n / np.maximum(norm, 1e-12)[:, None], first)
+        flat0 = norm < 1e-9
+        if flat0.any():
+            out[flat0] = _NEIGHBOURS[np.argmax(u[flat0], axis=1)]
+        return out
 
     def _components(self, p: np.ndarray) -> np.ndarray:
         """(K, 3) points -> (K,) component labels: region growth with radius grow_radius.
@@ -183,10 +197,14 @@ class FrontierManager:
         lab, _ = ndimage.label(grid, structure=np.ones((3, 3, 3), dtype=bool))
         return lab[q[:, 0], q[:, 1], q[:, 2]].astype(np.int64) - 1
 
-    def _split(self, p: np.ndarray, normals: np.ndarray) -> list[np.ndarray]:
-        """Split one connected set (K, 3) into index groups obeying the normal and extent rules."""
+    def _split(
+        self, p: np.ndarray, normals: np.ndarray
+    ) -> list[tuple[np.ndarray, float, np.ndarray]]:
+        """Split one connected set (K, 3) into groups obeying the normal and extent rules.
+
+        Returns (indices (M,), extent m, unit mean normal (3,)) per group."""
         cfg = self.config
-        out: list[np.ndarray] = []
+        out: list[tuple[np.ndarray, float, np.ndarray]] = []
         stack = [(np.arange(len(p)), 0)]
         while stack:
             sel, depth = stack.pop()
@@ -197,24 +215,38 @@ class FrontierManager:
             extent, axis, proj = _principal_extent(q)
             agree = bool(np.all(nq @ mean_n > cfg.normal_dot))
             if (agree and extent <= cfg.max_extent) or depth >= cfg.max_split_depth or len(sel) < 2:
-                out.append(sel)
+                out.append((sel, extent, mean_n))
                 continue
             if not agree:
                 # Two groups by normal: seeds = the normals least aligned with the mean and
                 # with that one; assign each cell to the nearer seed (one k-means step).
                 a = nq[np.argmin(nq @ mean_n)]
                 b = nq[np.argmin(nq @ a)]
-                part = (nq @ a) >= (nq @ b)
+                part = ((nq @ a) < (nq @ b)).astype(np.int64)
             else:
-                part = proj <= 0.0
-            if part.all() or not part.any():
-                out.append(sel)
+                # Equal slabs along the principal axis, each at most max_extent long on it.
+                n = int(np.ceil(extent / cfg.max_extent))
+                part = np.minimum(((proj - proj.min()) / (extent / n)).astype(np.int64), n - 1)
+            if np.all(part == part[0]):
+                out.append((sel, extent, mean_n))
                 continue
-            for sub in (sel[part], sel[~part]):
-                lab = self._components(p[sub])
-                for c in np.unique(lab):
-                    stack.append((sub[lab == c], depth + 1))
+            # Re-grow inside each part (a part can fall apart) and queue every piece.
+            lab = self._components_by_part(p[sel], part)
+            order = np.argsort(lab, kind="stable")
+            for piece in np.split(order, np.flatnonzero(np.diff(lab[order])) + 1):
+                stack.append((sel[piece], depth + 1))
         return out
+
+    def _components_by_part(self, p: np.ndarray, part: np.ndarray) -> np.ndarray:
+        """(K, 3) points, (K,) part ids -> (K,) labels of growth components within each part."""
+        lab = np.zeros(len(p), dtype=np.int64)
+        base = 0
+        order = np.argsort(part, kind="stable")
+        for grp in np.split(order, np.flatnonzero(np.diff(part[order])) + 1):
+            c = self._components(p[grp])
+            lab[grp] = c + base
+            base += int(c.max()) + 1
+        return lab
 
     def _cluster(self, vmap: VoxelMap, flat: np.ndarray) -> list[FrontierCluster]:
         """Cluster frontier cells (K,) flat indices into new FrontierClusters with fresh ids."""
@@ -228,12 +260,8 @@ class FrontierManager:
         bounds = np.flatnonzero(np.diff(comp[order])) + 1
         made = []
         for group in np.split(order, bounds):
-            for sel in self._split(p[group], normals[group]):
+            for sel, extent, n in self._split(p[group], normals[group]):
                 g = group[sel]
-                n = normals[g].mean(axis=0)
-                nn = np.linalg.norm(n)
-                n = n / nn if nn > 1e-9 else normals[g[0]]
-                extent = _principal_extent(p[g])[0]
                 made.append(
                     FrontierCluster(
                         id=self._next_id,
@@ -266,46 +294,45 @@ class FrontierManager:
         changed = np.asarray(changed, dtype=np.int64)
         if len(changed) == 0:
             return self.cluster_list()
-        # Cells whose frontier status or unknown-neighbour set can have changed.
+        # Cells whose frontier status or unknown-neighbour set can have changed: the changed
+        # cells and their 6-neighbours (marked in a grid-sized mask, no sort).
+        mark = np.zeros(vmap.size, dtype=bool)
+        mark[changed] = True
         idx = vmap.flat_to_index(changed)
-        nb = np.concatenate([idx, (idx[:, None, :] + _NEIGHBOURS[None]).reshape(-1, 3)])
-        nb = nb[vmap.in_bounds(nb)]
-        area = np.unique(vmap.index_to_flat(nb))
+        for axis in range(3):
+            st = int(vmap._strides[axis])
+            mark[changed[idx[:, axis] + 1 < vmap.shape[axis]] + st] = True
+            mark[changed[idx[:, axis] > 0] - st] = True
+        area = np.flatnonzero(mark)
         new = self.frontier_status(vmap, area)
         old = self._frontier[area]
         self._frontier[area] = new
         affected = area[new | old]
         if len(affected) == 0:
             return self.cluster_list()
-        # Dissolve clusters with a cell within one growth block of an affected cell.
-        blk = max(self.config.grow_radius, vmap.resolution)
-        touched = self._block_keys(vmap.flat_to_world(affected), blk, dilate=True)
+        # Dissolve clusters with a cell in or next to a grow_radius block of an affected cell
+        # (cells closer than grow_radius always share or neighbour a block).
+        bc = max(int(np.ceil(self.config.grow_radius / vmap.resolution - 1e-9)), 1)
+        bshape = tuple(-(-n // bc) for n in vmap.shape)
+        touched = np.zeros(bshape, dtype=bool)
+        ab = vmap.flat_to_index(affected) // bc
+        touched[ab[:, 0], ab[:, 1], ab[:, 2]] = True
+        touched = ndimage.binary_dilation(touched, structure=np.ones((3, 3, 3), dtype=bool))
         labelled = np.flatnonzero(self._label >= 0)
-        hit = np.isin(self._block_keys(vmap.flat_to_world(labelled), blk), touched)
+        lb = vmap.flat_to_index(labelled) // bc
+        hit = touched[lb[:, 0], lb[:, 1], lb[:, 2]]
         dissolve = np.unique(self._label[labelled[hit]])
-        pool = [affected[new[np.searchsorted(area, affected)]]]
+        pool = np.zeros(vmap.size, dtype=bool)
+        pool[affected[new[np.searchsorted(area, affected)]]] = True
         for cid in dissolve:
             cl = self.clusters.pop(int(cid))
             self._label[cl.flat_indices] = -1
-            pool.append(cl.flat_indices[self._frontier[cl.flat_indices]])
+            pool[cl.flat_indices] = True
         self._label[affected] = -1
-        cells = np.unique(np.concatenate(pool))
-        cells = cells[self._label[cells] < 0]
+        pool &= self._frontier
+        cells = np.flatnonzero(pool)
         self._add(self._cluster(vmap, cells))
         return self.cluster_list()
-
-    @staticmethod
-    def _block_keys(p: np.ndarray, size: float, dilate: bool = False) -> np.ndarray:
-        """(K, 3) world points -> (K,) int64 keys of their size-m blocks; with dilate, the
-        unique keys of those blocks and their 26 neighbours."""
-        b = np.floor(p / size).astype(np.int64) + (1 << 20)
-        keys = (b[:, 0] << 42) | (b[:, 1] << 21) | b[:, 2]
-        if not dilate:
-            return keys
-        keys = np.unique(keys)
-        d = np.arange(-1, 2, dtype=np.int64)
-        off = ((d[:, None, None] << 42) + (d[None, :, None] << 21) + d[None, None, :]).ravel()
-        return np.unique((keys[:, None] + off[None, :]).ravel())
 
     def _add(self, made: list[FrontierCluster]) -> None:
         for cl in made:

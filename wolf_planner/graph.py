@@ -2,15 +2,24 @@
 
 The graph has one free-space node per 2.5 x 2.5 x 2 m region of the voxel grid (the safest cell
 of the region: largest distance to an occupied cell), plus a history node every 5 m of travel.
-Edges join nodes of neighbouring regions: a straight segment when it is safe, otherwise a grid A*
-path restricted to the two regions' blocks. Paths between arbitrary points attach start and goal
-to nearby nodes (straight segments, or short grid A* where those are blocked), run Dijkstra over
-the graph, and shortcut the result with line-of-sight checks.
+Edges join nodes of neighbouring regions (the 8 in-plane and 2 vertical neighbours by default):
+the straight segment when it is safe, otherwise a grid A* path restricted to the two regions'
+blocks (skipped at C speed when a connected-component label of that box already separates them).
+Paths between arbitrary points attach start and goal to nearby nodes (straight segments, or short
+grid A* where those are blocked), run one Dijkstra over the graph, also try a direct grid A* for
+close goals, and shortcut the result with line-of-sight checks.
+
+`update(map, changed)` is incremental: regions within the safety margin of a changed cell get
+their safety mask and node refreshed (a node that is still safe only moves when a clearly safer
+cell appears), their edges are recomputed, and every stored edge is revalidated against the new
+mask (an edge through a new obstacle is dropped and searched again). Edge searches per update are
+capped (`max_edge_searches`), nearest the vehicle first; the rest are queued for later updates.
 
 Safety: a cell is *safe* when it is FREE (unknown and occupied cells are blocked) and its centre
-is at least `GraphConfig.safety_margin` from the nearest occupied cell (`occupied_distance`).
-A point inside a safe cell is then at least margin - sqrt(3)/2 * resolution from obstacles
-(0.43 m at 0.6 m / 0.2 m). Segments are checked by sampling every resolution/3.
+is at least `GraphConfig.safety_margin` from the nearest occupied cell centre (the map's
+`occupied_distance`). A point inside a safe cell is then at least margin - sqrt(3)/2 * resolution
+from obstacle centres (0.43 m at 0.6 m / 0.2 m). Segments are checked by sampling every
+resolution/3.
 
 Frames: world ENU, metres. Grid indices follow the measured map contract: cell (i, j, k) covers
 origin + [i, i+1) * resolution per axis. Internally the safe mask is padded with one blocked
@@ -238,7 +247,7 @@ class NavigationGraph:
         self._adj: dict[int, set[int]] = {}
         self._history: list[int] = []
         self._pending_history: list[np.ndarray] = []
-        self._last_history_pos: np.ndarray | None = None
+        self._travel = 0.0  # m travelled since the last history node
         self._focus: np.ndarray | None = None  # latest vehicle position: edge searches start here
         self._deferred: set[tuple[int, int]] = set()  # pairs waiting for an edge search
         self._csr_cache = None
@@ -425,8 +434,10 @@ class NavigationGraph:
 
     def _local_astar(
         self, p: np.ndarray, q: np.ndarray, max_exp: int
-    ) -> tuple[np.ndarray, float] | None:
-        """Grid A* from p to q inside the blocks of their regions; (polyline (K,3), length) or None."""
+    ) -> tuple[np.ndarray, float, np.ndarray] | None:
+        """Grid A* from p to q inside the blocks of their regions.
+
+        Returns (polyline (K,3), length m, padded flat cells (K,)) or None."""
         fa, fb = (int(x) for x in self._pad_flat(self._cell_of(np.stack([p, q]))))
         box = self._box_for(p, q)
         if not self._connected_in_box(fa, fb, box):
@@ -434,7 +445,7 @@ class NavigationGraph:
         res = self._astar.search(fa, fb, max_exp, box=box, weight=self.config.edge_heuristic_weight)
         if res is None:
             return None
-        return self._cells_polyline(res[0], p, q)
+        return (*self._cells_polyline(res[0], p, q), res[0])
 
     def _cells_polyline(self, cells: np.ndarray, p: np.ndarray, q: np.ndarray):
         pts = self._flat_to_world(cells)
@@ -498,9 +509,10 @@ class NavigationGraph:
                     if res is None:
                         e = None
                     else:
-                        pts, length = res
-                        c2, v2 = self._segment_samples(pts[:-1], pts[1:])
-                        e = _Edge(length, pts, np.unique(c2[v2]), False)
+                        # validated on the A* cells themselves: samples of a diagonal step can
+                        # clip the corner of an unsafe cell the 26-connected search may pass
+                        pts, length, cells_k = res
+                        e = _Edge(length, pts, cells_k, False)
                 self._set_edge(u, v, e)
 
     def _neighbour_regions(self, r: int) -> list[int]:
@@ -547,7 +559,7 @@ class NavigationGraph:
         cfg = self.config
         full = (
             self._shape is None
-            or vm_shape_of(voxel_map) != self._shape
+            or _grid_shape(voxel_map) != self._shape
             or changed_flat_indices is None
         )
         if full:
@@ -629,17 +641,20 @@ class NavigationGraph:
         )
 
     def add_history(self, position: np.ndarray) -> bool:
-        """Record the vehicle position; adds a history node after every history_spacing m of travel.
+        """Record the vehicle position (3,); adds a history node at the first call and then after
+        every history_spacing m of travel (summed between consecutive calls).
 
         Returns True when a node was (or will be, at the next update) added. Connection needs the
         map, so before the first `update` the node waits.
         """
         p = np.asarray(position, dtype=float).reshape(3)
+        first = self._focus is None
+        if not first:
+            self._travel += float(np.linalg.norm(p - self._focus))
         self._focus = p.copy()
-        if self._last_history_pos is not None:
-            if np.linalg.norm(p - self._last_history_pos) < self.config.history_spacing:
-                return False
-        self._last_history_pos = p.copy()
+        if not first and self._travel < self.config.history_spacing - 1e-9:
+            return False
+        self._travel = 0.0
         self._pending_history.append(p.copy())
         if self._shape is not None:
             self._connect_pending()
@@ -743,10 +758,10 @@ class NavigationGraph:
         return out
 
     def _grid_route(
-        self, s: np.ndarray, g: np.ndarray, max_expansions: int
+        self, s: np.ndarray, g: np.ndarray, max_expansions: int, weight: float | None = None
     ) -> tuple[np.ndarray, float] | None:
         fa, fb = (int(x) for x in self._pad_flat(self._cell_of(np.stack([s, g]))))
-        res = self._astar.search(fa, fb, max_expansions)
+        res = self._astar.search(fa, fb, max_expansions, weight=weight)
         if res is None:
             return None
         return self._cells_polyline(res[0], s, g)
@@ -861,7 +876,13 @@ class NavigationGraph:
     def path(
         self, voxel_map, start: np.ndarray, goal: np.ndarray, shortcut: bool = True
     ) -> np.ndarray | None:
-        """(K, 3) safe polyline from start to goal (world, m; first = start, last = goal) or None."""
+        """(K, 3) safe polyline from start to goal (world, m; first = start, last = goal) or None.
+
+        The cheapest of: the straight segment, the graph route (start/goal attached to nearby
+        nodes), a direct grid A* for goals within direct_distance. A start or goal inside the
+        safety margin first hops to the nearest safe cell within escape_radius. shortcut=False
+        returns the raw route whose length `costs_from` reports; True shortcuts it by line of sight.
+        """
         self._ensure(voxel_map)
         _, paths = self._routes(start, np.asarray(goal, dtype=float)[None], want_paths=True)
         p = paths[0]
@@ -869,19 +890,24 @@ class NavigationGraph:
             return None
         return self.shortcut(p) if shortcut else p
 
-    def grid_path(self, voxel_map, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
-        """Plain bounded grid A* start -> goal (no graph), as a (K, 3) polyline; None if not found."""
+    def grid_path(
+        self, voxel_map, start: np.ndarray, goal: np.ndarray, weight: float | None = None
+    ) -> np.ndarray | None:
+        """Plain grid A* start -> goal (no graph), bounded by max_expansions; (K, 3) polyline of
+        cell centres between the exact start and goal, or None. Start/goal cells count as free.
+        weight: heuristic weight (default heuristic_weight, near-optimal; 1.5 is much faster in
+        cluttered maps for a path at most 1.5x longer)."""
         self._ensure(voxel_map)
         res = self._grid_route(
-            np.asarray(start, float), np.asarray(goal, float), self.config.max_expansions
+            np.asarray(start, float), np.asarray(goal, float), self.config.max_expansions, weight
         )
         return None if res is None else res[0]
 
     def _ensure(self, voxel_map) -> None:
-        if self._shape is None or tuple(vm_shape_of(voxel_map)) != self._shape:
+        if self._shape is None or tuple(_grid_shape(voxel_map)) != self._shape:
             self.update(voxel_map, None)
 
 
-def vm_shape_of(voxel_map) -> tuple[int, int, int]:
+def _grid_shape(voxel_map) -> tuple[int, int, int]:
     """Grid shape of a measured map (the contract's `state` array)."""
     return tuple(int(s) for s in voxel_map.state.shape)

@@ -6,8 +6,15 @@ box plus `margin` on every side.
 
 Ray integration is an exact, vectorised 3-D DDA: a ray enters a new cell each time it crosses a
 cell plane, so the cells it traverses are its start cell plus one cell per plane crossing. The
-crossings of every ray are generated at once with numpy (no per-ray Python loop), so a 20 k-return
-scan costs a few passes over the traversed-cell list (see `benchmarks/map_bench.py`).
+crossings of every ray are generated at once with numpy (no per-ray Python loop). Space that
+cannot change is skipped exactly: a coarse block field bounds the distance to the nearest cell a
+ray could still change (UNKNOWN), and each ray is sphere-traced through it before the DDA takes
+over. `MapConfig(backend="numba")` runs the same DDA compiled per ray (optional package) with
+the same result. Costs per 20 k-return scan are in `benchmarks/map_bench.py`.
+
+`occupied_distance` is a Euclidean distance transform of the OCCUPIED mask, capped at
+`edt_cap` (3 m) and kept in chunks that are recomputed lazily, only where a query needs them and
+occupied cells changed within the cap (the cap makes the chunk + halo window exact).
 
 Update rule (documented choice): cells a return's ray crosses become FREE, the return's cell
 becomes OCCUPIED, and OCCUPIED wins. An OCCUPIED cell is freed only when
@@ -41,9 +48,7 @@ class MapConfig:
     min_range: float = 0.1  # m, returns closer than this are ignored (self/near-field noise)
     margin: float = 1.0  # m, grid padding around the exploration box
     miss_clear_range: float = 0.0  # m, rays without a return free space up to here; 0 = off
-    occupied_clear_count: int = (
-        0  # scans of pass-through needed to free an OCCUPIED cell; 0 = never
-    )
+    occupied_clear_count: int = 0  # pass-through scans that free an OCCUPIED cell; 0 = never
     dedupe_endpoints: bool = False  # trace one ray per distinct return cell: ~1.7x fewer rays
     # indoors, but rays sharing an end cell part near grazing walls, so one 20 k-ray scan of a
     # 10x8x3 m room frees 97.3 % instead of 99.3 % of the interior (holes fill over scans)
@@ -51,8 +56,11 @@ class MapConfig:
     skip_field_period: int = 5  # scans between skip-field recomputes (stale is safe, just slower)
     skip_min_step: float = 1.0  # voxels; below this skip radius the DDA takes over
     skip_max_iters: int = 12  # sphere-tracing steps per scan before the DDA takes over
+    edt_cap: float = 3.0  # m, occupied_distance is exact up to this and reports this beyond it;
+    # inf = one exact full-grid EDT (recomputed after every occupied change, ~0.1 s per 1 M cells)
+    edt_chunk: int = 32  # cells per edge of the lazily recomputed distance-field chunks
     backend: str = "numpy"  # "numpy" (vectorised DDA) or "numba" (compiled per-ray DDA writing
-    # the grid in place; needs the optional numba package, ~5-10x faster, see map_bench.py)
+    # the grid in place; needs the optional numba package; same result, see map_bench.py)
 
 
 def _as_points(p) -> np.ndarray:
@@ -108,6 +116,16 @@ class VoxelMap:
         )
         self._edt: np.ndarray | None = None
         self._edt_dirty = True
+        # Capped distance field in chunks: a chunk depends only on occupied cells within
+        # edt_cap of it, so a change dirties the chunks within that halo and queries recompute
+        # only the dirty chunks they touch (one EDT over the chunk plus its halo).
+        self._cap = float(config.edt_cap)
+        if np.isfinite(self._cap):
+            self._halo = int(np.ceil(self._cap / self.resolution)) + 1
+            c = int(config.edt_chunk)
+            self._cshape = tuple(-(-n // c) for n in self.shape)
+            self._field = np.full(self.shape, self._cap, dtype=np.float32)
+            self._chunk_dirty = np.zeros(self._cshape, dtype=bool)
         self.version = 0
 
     # ------------------------------------------------------------------ indexing
@@ -185,14 +203,13 @@ class VoxelMap:
 
     def _segments_voxel(self, origin: np.ndarray, dirs: np.ndarray, length: np.ndarray):
         """World rays origin (3,) or (N,3), unit dirs (N,3), length (N,) m -> clipped o, e voxel
-        coordinates, ok mask, and whether each end is the true end (not clipped)."""
+        coordinates of the segments that touch the grid and the (N,) mask of those."""
         o = (np.broadcast_to(origin, dirs.shape) - self.origin) / self.resolution
         lv = length / self.resolution
         t0, t1, ok = self._clip_segments(o, dirs, lv)
         o_c = o + dirs * t0[:, None]
         e_c = o + dirs * t1[:, None]
-        reached = t1 >= lv - 1e-6
-        return o_c[ok], e_c[ok], ok, reached[ok]
+        return o_c[ok], e_c[ok], ok
 
     # ------------------------------------------------------------------ integration
     def _write(self, flat: np.ndarray, value: int) -> None:
@@ -212,8 +229,10 @@ class VoxelMap:
             self._block_occupied += np.bincount(blk, minlength=nb)
             if self.config.occupied_clear_count > 0:
                 self._skip = None  # occupied blocks count as unsettled in that mode
-        if value == OCCUPIED or np.any(old == OCCUPIED):
-            self._edt_dirty = True
+        if value == OCCUPIED:
+            self._mark_edt(flat)
+        elif np.any(old == OCCUPIED):
+            self._mark_edt(flat[old == OCCUPIED])
         st[flat] = value
         self.version += 1
 
@@ -292,6 +311,8 @@ class VoxelMap:
         valid_hit = hit & np.isfinite(ranges) & (ranges >= cfg.min_range) & (ranges <= max_range)
         far = hit & np.isfinite(ranges) & (ranges > max_range)
 
+        if cfg.backend == "numba" and cfg.occupied_clear_count == 0:
+            return self._integrate_compiled(origin, dirs_w, ranges, hit, valid_hit, far, max_range)
         state = self.state.ravel()
         # Returns: endpoint cells, optionally one ray per distinct endpoint cell.
         hd = dirs_w[valid_hit]
@@ -317,10 +338,8 @@ class VoxelMap:
             seg_len.append(np.full(int(miss.sum()), min(cfg.miss_clear_range, max_range)))
         dirs = np.concatenate(seg_dirs)
         lens = np.concatenate(seg_len)
-        if cfg.backend == "numba" and cfg.occupied_clear_count == 0:
-            return self._integrate_compiled(origin, dirs, lens, end_flat)
         if len(dirs):
-            o_v, e_v, _, _ = self._segments_voxel(origin, dirs, lens)
+            o_v, e_v, _ = self._segments_voxel(origin, dirs, lens)
             free_flat = self._trace_unsettled(o_v, e_v)
         else:
             free_flat = np.zeros(0, dtype=np.int64)
@@ -351,29 +370,48 @@ class VoxelMap:
         self._skip_age += 1
         return np.union1d(cand, new_occ).astype(np.int64)
 
-    def _integrate_compiled(
-        self, origin: np.ndarray, dirs: np.ndarray, lens: np.ndarray, end_flat: np.ndarray
-    ) -> np.ndarray:
-        """integrate() with the compiled carving kernel (same cells, same result)."""
-        kernel = _compiled_carve()
+    def _integrate_compiled(self, origin, dirs_w, ranges, hit, valid_hit, far, max_range):
+        """integrate() through the compiled kernel: clipping, DDA carving and endpoint marking
+        in one pass over the rays, with the numpy path's arithmetic (same cells, same result).
+        Traces every ray (dedupe_endpoints is a numpy-path economy and is ignored here)."""
+        cfg = self.config
+        kernel = _compiled_kernels()
+        lens = np.where(valid_hit, ranges, 0.0)
+        lens = np.where(far, max_range, lens)
+        mode = np.where(valid_hit, 1, np.where(far, 2, 0)).astype(np.int8)
+        if cfg.miss_clear_range > 0.0:
+            miss = ~hit
+            lens = np.where(miss, min(cfg.miss_clear_range, max_range), lens)
+            mode[miss] = 2
         state = self.state.ravel()
-        if len(dirs):
-            o_v, e_v, _, _ = self._segments_voxel(origin, dirs, lens)
-            hi = np.asarray(self.shape, dtype=np.float64) - 1e-6
-            o_v = np.ascontiguousarray(np.clip(o_v, 1e-6, hi))
-            e_v = np.ascontiguousarray(np.clip(e_v, 1e-6, hi))
-            buf = np.empty(int(self._block_unknown.sum()) + 1, dtype=np.int64)
-            n = kernel(state, self._strides, o_v, e_v, buf, UNKNOWN, FREE)
-            freed = np.sort(buf[:n])
-        else:
-            freed = np.zeros(0, dtype=np.int64)
-        # Book-keeping as in _write: block counts (all freed cells were UNKNOWN), caches.
-        if len(freed):
-            nb = len(self._block_unknown)
-            self._block_unknown -= np.bincount(self._cell_block[freed], minlength=nb)
+        n_unknown = int(self._block_unknown.sum())
+        buf_free = np.empty(n_unknown + 1, dtype=np.int64)
+        buf_occ = np.empty(int(valid_hit.sum()) + 1, dtype=np.int64)
+        old_occ = np.empty(len(buf_occ), dtype=np.uint8)
+        nf, no = kernel(
+            state,
+            np.asarray(self.shape, dtype=np.int64),
+            self._strides,
+            self.origin,
+            self.resolution,
+            origin,
+            np.ascontiguousarray(dirs_w),
+            np.ascontiguousarray(lens),
+            np.ascontiguousarray(ranges),
+            mode,
+            buf_free,
+            buf_occ,
+            old_occ,
+        )
+        freed, new_occ, was = buf_free[:nf], buf_occ[:no], old_occ[:no]
+        nb = len(self._block_unknown)
+        self._block_unknown -= np.bincount(self._cell_block[freed], minlength=nb)
+        self._block_unknown -= np.bincount(self._cell_block[new_occ[was == UNKNOWN]], minlength=nb)
+        self._block_occupied += np.bincount(self._cell_block[new_occ], minlength=nb)
+        if no:
+            self._mark_edt(new_occ)
+        if nf or no:
             self.version += 1
-        new_occ = end_flat[state[end_flat] != OCCUPIED]
-        self._write(new_occ, OCCUPIED)
         self._skip_age += 1
         return np.union1d(freed, new_occ).astype(np.int64)
 
@@ -386,12 +424,29 @@ class VoxelMap:
         return ch
 
     # ------------------------------------------------------------------ distance queries
-    def _distance_field(self) -> np.ndarray:
-        """(nx, ny, nz) float32 m, distance from each cell centre to the nearest OCCUPIED centre.
+    def _mark_edt(self, flat: np.ndarray) -> None:
+        """Occupied cells (K,) flat changed: invalidate the distance field around them."""
+        if len(flat) == 0:
+            return
+        if not np.isfinite(self._cap):
+            self._edt_dirty = True
+            return
+        c = int(self.config.edt_chunk)
+        ci = np.unique(self.flat_to_index(flat) // c, axis=0)
+        r = -(-self._halo // c)
+        d = np.arange(-r, r + 1)
+        off = np.stack(np.meshgrid(d, d, d, indexing="ij"), -1).reshape(-1, 3)
+        allc = (ci[:, None, :] + off[None]).reshape(-1, 3)
+        allc = np.clip(allc, 0, np.asarray(self._cshape) - 1)
+        self._chunk_dirty[allc[:, 0], allc[:, 1], allc[:, 2]] = True
 
-        Euclidean distance transform of the occupied mask, recomputed lazily after occupied cells
-        changed; +inf everywhere while nothing is occupied.
-        """
+    def _distance_field(self) -> np.ndarray:
+        """(nx, ny, nz) float32 m, distance from each cell centre to the nearest OCCUPIED centre
+        (capped at edt_cap when finite), every chunk up to date. +inf (or the cap) while
+        nothing is occupied."""
+        if np.isfinite(self._cap):
+            self._refresh_chunks(np.argwhere(self._chunk_dirty))
+            return self._field
         if self._edt is None or self._edt_dirty:
             occ = self.state == OCCUPIED
             if not occ.any():
@@ -403,12 +458,55 @@ class VoxelMap:
             self._edt_dirty = False
         return self._edt
 
+    def _refresh_chunks(self, chunks: np.ndarray) -> None:
+        """Recompute the capped field of dirty chunks (M, 3); one full-grid EDT instead when
+        their windows would cover more cells than the grid."""
+        if len(chunks) == 0:
+            return
+        c, h = int(self.config.edt_chunk), self._halo
+        shape = np.asarray(self.shape)
+        lo = chunks * c
+        hi = np.minimum(lo + c, shape)
+        wlo = np.maximum(lo - h, 0)
+        whi = np.minimum(hi + h, shape)
+        if np.prod(whi - wlo, axis=1).sum() >= self.size:
+            occ = self.state == OCCUPIED
+            if occ.any():
+                edt = ndimage.distance_transform_edt(~occ, sampling=self.resolution)
+                self._field = np.minimum(edt, self._cap).astype(np.float32)
+            else:
+                self._field[...] = self._cap
+            self._chunk_dirty[...] = False
+            return
+        for k in range(len(chunks)):
+            win = tuple(slice(a, b) for a, b in zip(wlo[k], whi[k]))
+            core = tuple(slice(a, b) for a, b in zip(lo[k], hi[k]))
+            inner = tuple(slice(a - w, b - w) for a, b, w in zip(lo[k], hi[k], wlo[k]))
+            occ = self.state[win] == OCCUPIED
+            if occ.any():
+                edt = ndimage.distance_transform_edt(~occ, sampling=self.resolution)[inner]
+                self._field[core] = np.minimum(edt, self._cap)
+            else:
+                self._field[core] = self._cap
+            self._chunk_dirty[tuple(chunks[k])] = False
+
+    def _distance_at(self, flat: np.ndarray) -> np.ndarray:
+        """(K,) in-grid flat indices -> (K,) float64 m, refreshing only the chunks they touch."""
+        if not np.isfinite(self._cap):
+            return self._distance_field().ravel()[flat].astype(np.float64)
+        ci = self.flat_to_index(flat) // int(self.config.edt_chunk)
+        ci = np.unique(ci, axis=0) if len(ci) > 1 else ci
+        dirty = ci[self._chunk_dirty[ci[:, 0], ci[:, 1], ci[:, 2]]]
+        self._refresh_chunks(dirty)
+        return self._field.ravel()[flat].astype(np.float64)
+
     def occupied_distance(self, p) -> np.ndarray:
         """(N, 3) world points -> (N,) m from the point's cell centre to the nearest OCCUPIED
-        cell centre (cached EDT). Points outside the grid use the nearest boundary cell."""
+        cell centre, capped at MapConfig.edt_cap (exact below it; inf cap: exact everywhere, +inf
+        while nothing is occupied). Points outside the grid use the nearest boundary cell."""
         idx = self.world_to_index(p)
         idx = np.clip(idx, 0, np.asarray(self.shape) - 1)
-        return self._distance_field().ravel()[self.index_to_flat(idx)].astype(np.float64)
+        return self._distance_at(self.index_to_flat(idx))
 
     def is_safe(self, p, margin: float, allow_unknown: bool = False) -> np.ndarray:
         """(N, 3) -> (N,) bool: the cell is FREE (or UNKNOWN if allowed) and its centre is
@@ -471,11 +569,15 @@ class VoxelMap:
         ok = (st == FREE) | ((st == UNKNOWN) & allow_unknown)
         if not np.all(ok):
             return False
-        return bool(np.all(self._distance_field().ravel()[flat] >= margin))
+        return bool(np.all(self._distance_at(flat) >= margin))
 
     # ------------------------------------------------------------------ summaries
     def count(self, value: int) -> int:
-        """Number of cells in state `value`."""
+        """Number of cells in state `value` (UNKNOWN / OCCUPIED from the block counts, O(blocks))."""
+        if value == UNKNOWN:
+            return int(self._block_unknown.sum())
+        if value == OCCUPIED:
+            return int(self._block_occupied.sum())
         return int(np.count_nonzero(self.state == value))
 
     def box_mask(self) -> np.ndarray:
@@ -544,74 +646,119 @@ def _dda(
     return np.concatenate(flats), np.concatenate(rays), t
 
 
-_CARVE_KERNEL = None
+_KERNEL = None
 
 
-def _compiled_carve():
-    """The numba-compiled carving kernel (compiled on first use; numba is optional)."""
-    global _CARVE_KERNEL
-    if _CARVE_KERNEL is not None:
-        return _CARVE_KERNEL
+def _compiled_kernels():
+    """The numba-compiled scan kernel (compiled on first use; numba is an optional package)."""
+    global _KERNEL
+    if _KERNEL is not None:
+        return _KERNEL
     try:
         import numba
     except ImportError as exc:
         raise WolfError("MapConfig(backend='numba') needs the numba package") from exc
 
     @numba.njit(cache=False, nogil=True)
-    def carve(state, strides, o, e, buf, unknown, free):  # pragma: no cover (compiled)
-        """Amanatides-Woo DDA per segment; UNKNOWN cells become FREE, their flat indices go
-        to buf (each once, since a freed cell is no longer UNKNOWN). Returns the count."""
-        k = 0
-        c = np.empty(3, np.int64)
-        last = np.empty(3, np.int64)
-        step = np.empty(3, np.int64)
-        tmax = np.empty(3)
-        tdel = np.empty(3)
-        for i in range(o.shape[0]):
-            n = 0
-            for a in range(3):
-                c[a] = np.int64(o[i, a])
-                last[a] = np.int64(e[i, a])
-                d = e[i, a] - o[i, a]
-                n += abs(last[a] - c[a])
-                if c[a] == last[a]:  # no crossing on this axis (also keeps c in the grid)
-                    step[a] = 0
-                    tmax[a] = np.inf
-                    tdel[a] = np.inf
-                elif d > 0:
-                    step[a] = 1
-                    tmax[a] = (c[a] + 1 - o[i, a]) / d
-                    tdel[a] = 1.0 / d
-                elif d < 0:
-                    step[a] = -1
-                    tmax[a] = (c[a] - o[i, a]) / d
-                    tdel[a] = -1.0 / d
-                else:
-                    step[a] = 0
-                    tmax[a] = np.inf
-                    tdel[a] = np.inf
-            f = c[0] * strides[0] + c[1] * strides[1] + c[2]
-            if state[f] == unknown:
-                state[f] = free
-                buf[k] = f
-                k += 1
-            for _ in range(n):
-                a = 0
-                if tmax[1] < tmax[a]:
-                    a = 1
-                if tmax[2] < tmax[a]:
-                    a = 2
-                c[a] += step[a]
-                tmax[a] = np.inf if c[a] == last[a] else tmax[a] + tdel[a]
-                f += step[a] * strides[a]
-                if state[f] == unknown:
-                    state[f] = free
-                    buf[k] = f
-                    k += 1
-        return k
+    def axis_setup(o, e):  # pragma: no cover (compiled)
+        """One axis of a segment: start cell, last cell, step, first crossing t, t per cell."""
+        c = np.int64(o)
+        last = np.int64(e)
+        d = e - o
+        if c == last:
+            return c, last, 0, np.inf, np.inf
+        if d > 0:
+            return c, last, 1, (c + 1 - o) / d, 1.0 / d
+        return c, last, -1, (c - o) / d, -1.0 / d
 
-    _CARVE_KERNEL = carve
-    return carve
+    @numba.njit(cache=False, nogil=True)
+    def scan_kernel(
+        state, shape, strides, grid_origin, res, origin, dirs, lens, ranges, mode, bf, bo, old
+    ):  # pragma: no cover (compiled)
+        """Per ray (mode 1 hit, 2 free-only, 0 skip): clip to the grid (slab method, as
+        _clip_segments), Amanatides-Woo DDA turning UNKNOWN cells FREE (indices to bf); then
+        hit endpoints become OCCUPIED (indices to bo, previous states to old)."""
+        kf = 0
+        s0 = strides[0]
+        s1 = strides[1]
+        ov = np.empty(3)
+        oc = np.empty(3)
+        ec = np.empty(3)
+        for i in range(dirs.shape[0]):
+            if mode[i] == 0:
+                continue
+            lv = lens[i] / res
+            t0 = -np.inf
+            t1 = np.inf
+            skip = False
+            for a in range(3):
+                ov[a] = (origin[a] - grid_origin[a]) / res
+                d = dirs[i, a]
+                hi = np.float64(shape[a])
+                if d == 0.0:
+                    if ov[a] < 0.0 or ov[a] >= hi:
+                        skip = True
+                else:
+                    inv = 1.0 / d
+                    ta = (0.0 - ov[a]) * inv
+                    tb = (hi - ov[a]) * inv
+                    t0 = max(t0, min(ta, tb))
+                    t1 = min(t1, max(ta, tb))
+            t0 = max(t0, 0.0)
+            t1 = min(t1 - 1e-6, lv)
+            if skip or not t1 >= t0:
+                continue
+            for a in range(3):
+                hi = np.float64(shape[a]) - 1e-6
+                oc[a] = min(max(ov[a] + dirs[i, a] * t0, 1e-6), hi)
+                ec[a] = min(max(ov[a] + dirs[i, a] * t1, 1e-6), hi)
+            cx, lx, sx, tx, dx = axis_setup(oc[0], ec[0])
+            cy, ly, sy, ty, dy = axis_setup(oc[1], ec[1])
+            cz, lz, sz, tz, dz = axis_setup(oc[2], ec[2])
+            n = abs(lx - cx) + abs(ly - cy) + abs(lz - cz)
+            f = cx * s0 + cy * s1 + cz
+            if state[f] == 0:
+                state[f] = 1
+                bf[kf] = f
+                kf += 1
+            for _ in range(n):
+                if tx <= ty and tx <= tz:
+                    cx += sx
+                    f += sx * s0
+                    tx = np.inf if cx == lx else tx + dx
+                elif ty <= tz:
+                    cy += sy
+                    f += sy * s1
+                    ty = np.inf if cy == ly else ty + dy
+                else:
+                    cz += sz
+                    f += sz
+                    tz = np.inf if cz == lz else tz + dz
+                if state[f] == 0:
+                    state[f] = 1
+                    bf[kf] = f
+                    kf += 1
+        ko = 0
+        for i in range(dirs.shape[0]):
+            if mode[i] != 1:
+                continue
+            f = 0
+            inside = True
+            for a in range(3):
+                p = origin[a] + dirs[i, a] * ranges[i]
+                c = np.int64(np.floor((p - grid_origin[a]) / res))
+                if c < 0 or c >= shape[a]:
+                    inside = False
+                f += c * strides[a]
+            if inside and state[f] != 2:
+                old[ko] = state[f]
+                state[f] = 2
+                bo[ko] = f
+                ko += 1
+        return kf, ko
+
+    _KERNEL = scan_kernel
+    return scan_kernel
 
 
 # ---------------------------------------------------------------------- synthetic scans

@@ -1,0 +1,322 @@
+"""The exploration loop: scans in, setpoints out.
+
+`Explorer.step(now, state, scan)` is called at the setpoint rate (100 Hz). Each new scan
+updates the measured map G_t and observation quality; at 5 Hz a planning cycle updates frontiers
+and the navigation graph, samples viewpoints, orders them with an open ATSP (or picks the nearest)
+and, for the chosen goal, plans an osqp trajectory inside a safe corridor that a ruckig setpoint
+generator streams. The explorer never sees the simulator (DESIGN.md 2).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wolf_planner.errors import WolfError
+from wolf_planner.frontiers import FrontierCluster, FrontierConfig, FrontierManager
+from wolf_planner.graph import GraphConfig, NavigationGraph
+from wolf_planner.planners import PLANNERS, PlannerSpec
+from wolf_planner.quality import ObservationQuality, QualityConfig
+from wolf_planner.timing import ModuleTimer
+from wolf_planner.tour import TourCostConfig, build_cost_matrix, make_tour_solver
+from wolf_planner.trajectory import (
+    CorridorConfig,
+    MinJerkQP,
+    SafeCorridor,
+    SetpointConfig,
+    SetpointGenerator,
+    TrajectoryConfig,
+)
+from wolf_planner.types import Scan, Setpoint, VehicleState
+from wolf_planner.viewpoints import Viewpoint, ViewpointConfig, ViewpointGenerator
+from wolf_planner.voxel_map import UNKNOWN, MapConfig, VoxelMap
+
+
+@dataclass(frozen=True)
+class ExplorerConfig:
+    """Exploration loop settings (paper/EPIC defaults: vmax 4 m/s, replan 5 Hz, keep 1.5x)."""
+
+    vmax: float = 4.0  # m/s
+    amax: float = 3.0  # m/s^2
+    jmax: float = 10.0  # m/s^3
+    control_dt: float = 0.01  # s, setpoint period (100 Hz)
+    replan_period: float = 0.2  # s (5 Hz, EPIC)
+    goal_keep_ratio: float = 1.5  # keep the current goal unless its cost grows by more than this
+    goal_reached_radius: float = 0.6  # m: a goal this close counts as visited
+    visited_radius: float = 1.0  # m: viewpoints this close to a visited goal are dropped
+    unreachable_timeout: float = 10.0  # s a viewpoint that failed path planning is skipped
+    finish_grace: float = 2.0  # s without any viewpoint before exploration is declared finished
+    min_finish_time: float = 3.0  # s: never finish before this (the first scans build the map)
+    tour_solver: str = "ortools"
+    trajectory_margins: tuple[float, ...] = (0.6, 0.45, 0.3)  # m, corridor margins tried in turn
+    map: MapConfig = field(default_factory=MapConfig)
+    quality: QualityConfig = field(default_factory=QualityConfig)
+    frontier: FrontierConfig = field(default_factory=FrontierConfig)
+    graph: GraphConfig = field(default_factory=GraphConfig)
+    corridor: CorridorConfig = field(default_factory=CorridorConfig)
+
+
+@dataclass
+class Goal:
+    """The viewpoint being flown to and its cost when it was chosen."""
+
+    viewpoint: Viewpoint
+    cost: float
+    chosen_at: float
+
+
+class Explorer:
+    """Closed-loop exploration on a measured map built from scans (planner side of the boundary)."""
+
+    EVENT_COLUMNS = (
+        "time", "goal_x", "goal_y", "goal_z", "goal_yaw", "n_clusters", "n_viewpoints",
+        "status", "known_cells",
+    )  # fmt: skip
+    STATUS_CODES = {"plan": 0, "keep": 1, "no_target": 2, "no_path": 3, "brake": 4, "idle": 5}
+
+    def __init__(
+        self,
+        box_min,
+        box_max,
+        planner: str | PlannerSpec = "epic",
+        config: ExplorerConfig | None = None,
+        rng: np.random.Generator | None = None,
+        predictor=None,
+    ):
+        self.config = config or ExplorerConfig()
+        cfg = self.config
+        if isinstance(planner, str):
+            if planner not in PLANNERS:
+                raise WolfError(f"unknown planner '{planner}' (choose from {', '.join(PLANNERS)})")
+            planner = PLANNERS[planner]
+        if planner.needs_predictor and predictor is None:
+            raise WolfError(f"planner '{planner.name}' needs a world-model predictor")
+        self.spec = planner
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.predictor = predictor
+        self.box_min = np.asarray(box_min, dtype=float).reshape(3)
+        self.box_max = np.asarray(box_max, dtype=float).reshape(3)
+        self.map = VoxelMap(self.box_min, self.box_max, cfg.map)
+        self.quality = ObservationQuality(cfg.quality)
+        self.frontiers = FrontierManager(cfg.frontier)
+        self.graph = NavigationGraph(cfg.graph)
+        self.viewpoints = ViewpointGenerator(
+            ViewpointConfig.for_strategy(planner.viewpoints, skip_dormant=False)
+        )
+        self.tour_cost = TourCostConfig(style=planner.cost, vmax=cfg.vmax)
+        self.tour_solver = make_tour_solver(cfg.tour_solver)
+        self.qp = MinJerkQP(TrajectoryConfig(vmax=cfg.vmax, amax=cfg.amax))
+        self.setpoint_config = SetpointConfig(
+            dt=cfg.control_dt, vmax=cfg.vmax, amax=cfg.amax, jmax=cfg.jmax
+        )
+        self.timer = ModuleTimer()
+        self.events: list[list[float]] = []
+        self.cycles = 0
+        self.finished = False
+        self.finish_reason = ""
+        self._gen: SetpointGenerator | None = None
+        self._changed: list[np.ndarray] = []
+        self._next_plan = 0.0
+        self._goal: Goal | None = None
+        self._visited: list[np.ndarray] = []
+        self._unreachable: list[tuple[np.ndarray, float]] = []
+        self._no_target_since: float | None = None
+        self._start_time: float | None = None
+        self._known = 0
+        self.clusters: list[FrontierCluster] = []
+
+    # ------------------------------------------------------------------ public loop
+    @property
+    def known_cells(self) -> int:
+        """Measured cells that are FREE or OCCUPIED (progress measure for 'stuck')."""
+        return self._known
+
+    def step(self, now: float, state: VehicleState, scan: Scan | None) -> Setpoint:
+        """Take the newest scan (or None), replan when due, return the setpoint for `now`."""
+        if self._gen is None:
+            self._start_time = now
+            self._gen = SetpointGenerator(Setpoint.hold(state), self.setpoint_config)
+            self._gen.time = now
+        if scan is not None:
+            self._integrate(scan)
+        if now + 1e-9 >= self._next_plan:
+            self._next_plan = now + self.config.replan_period
+            self._plan(now, state)
+        self._gen.time = now  # follow the backend clock exactly
+        sp = self._gen.step()
+        return dataclasses.replace(sp, time=now)
+
+    def timing_means(self) -> dict[str, float]:
+        """Mean wall-clock ms per call of each module (mapping, frontiers, viewpoints, ...)."""
+        return self.timer.means()
+
+    def events_array(self) -> np.ndarray:
+        """(K, len(EVENT_COLUMNS)) planning events."""
+        return np.asarray(self.events, dtype=np.float64).reshape(-1, len(self.EVENT_COLUMNS))
+
+    # ------------------------------------------------------------------ mapping
+    def _integrate(self, scan: Scan) -> None:
+        with self.timer.section("mapping"):
+            changed = self.map.integrate(scan)
+            self.quality.update(scan)
+        if changed.size:
+            self._changed.append(changed)
+        self._known = int(self.map.state.size - self.map.count(UNKNOWN))
+
+    # ------------------------------------------------------------------ planning
+    def _plan(self, now: float, state: VehicleState) -> None:
+        cfg = self.config
+        self.cycles += 1
+        changed = np.unique(np.concatenate(self._changed)) if self._changed else None
+        self._changed = []
+        with self.timer.section("frontiers"):
+            if changed is not None or not self.clusters:
+                self.clusters = self.frontiers.update(self.map, changed)
+        with self.timer.section("graph"):
+            if changed is not None:
+                self.graph.update(self.map, changed)
+            self.graph.add_history(state.position)
+
+        ref = self._gen.reference
+        position = np.asarray(ref.position, dtype=float)
+        if self._goal is not None and (
+            np.linalg.norm(self._goal.viewpoint.position - np.asarray(state.position))
+            < cfg.goal_reached_radius
+        ):
+            self._visited.append(self._goal.viewpoint.position.copy())
+            self._goal = None
+
+        candidates = self._candidate_viewpoints(now, position)
+        if not candidates:
+            self._on_no_target(now, state)
+            return
+        self._no_target_since = None
+
+        with self.timer.section("cost_matrix"):
+            cost = self._cost_matrix(position, np.asarray(ref.velocity), ref.yaw, candidates)
+        with self.timer.section("tsp"):
+            if self.spec.ordering == "tour" and len(candidates) > 1:
+                order = self.tour_solver.solve(cost)
+                first = int(order[1]) - 1
+            else:
+                first = int(np.argmin(cost[0, 1:]))
+        choice = candidates[first]
+        choice_cost = float(cost[0, first + 1])
+
+        status = "plan"
+        if self._keep_current_goal(candidates, cost):
+            status = "keep"
+        else:
+            self._goal = Goal(choice, choice_cost, now)
+        status = self._fly_to_goal(now, status)
+        self._log_event(now, status, len(candidates))
+
+    def _candidate_viewpoints(self, now: float, position: np.ndarray) -> list[Viewpoint]:
+        """Best viewpoint per cluster, minus visited and recently unreachable ones."""
+        cfg = self.config
+        clusters = self.clusters
+        if self.spec.skip_dormant:
+            active = [c for c in clusters if not c.dormant]
+            clusters = active if active else clusters  # dormant ones still finish the job
+        if self.spec.max_clusters is not None and len(clusters) > self.spec.max_clusters:
+            d = np.array([np.linalg.norm(c.centroid - position) for c in clusters])
+            clusters = [clusters[i] for i in np.argsort(d)[: self.spec.max_clusters]]
+        self._unreachable = [
+            (p, t) for p, t in self._unreachable if now - t < cfg.unreachable_timeout
+        ]
+        blocked = [p for p in self._visited] + [p for p, _ in self._unreachable]
+        blocked_arr = np.asarray(blocked).reshape(-1, 3)
+        with self.timer.section("viewpoints"):
+            per_cluster = self.viewpoints.generate(self.map, clusters, self.box_min, self.box_max)
+        out: list[Viewpoint] = []
+        for vps in per_cluster.values():
+            for vp in vps:
+                if (
+                    blocked_arr.size
+                    and np.min(np.linalg.norm(blocked_arr - vp.position, axis=1))
+                    < cfg.visited_radius
+                ):
+                    continue
+                out.append(vp)
+                break
+        return out
+
+    def _cost_matrix(self, p0, v0, yaw0, candidates: list[Viewpoint]) -> np.ndarray:
+        """(N+1, N+1) tour costs from graph path lengths (one Dijkstra per node)."""
+        pts = np.array([vp.position for vp in candidates])
+        nodes = np.vstack([p0[None], pts])
+        n = len(nodes)
+        lengths = np.zeros((n, n))
+        lengths[0, 1:] = self.graph.costs_from(self.map, p0, pts)
+        if self.spec.ordering == "tour" and len(candidates) > 1:
+            for i in range(1, n):
+                lengths[i, 1:] = self.graph.costs_from(self.map, nodes[i], pts)
+                lengths[i, i] = 0.0
+        yaws = np.array([vp.yaw for vp in candidates])
+        return build_cost_matrix(p0, v0, yaw0, pts, yaws, lengths, self.tour_cost)
+
+    def _keep_current_goal(self, candidates: list[Viewpoint], cost: np.ndarray) -> bool:
+        """EPIC's hysteresis: keep the goal while it is still a candidate and its cost has not
+        grown by more than goal_keep_ratio since it was chosen."""
+        if self._goal is None:
+            return False
+        g = self._goal.viewpoint.position
+        for j, vp in enumerate(candidates):
+            if (
+                vp.cluster_id == self._goal.viewpoint.cluster_id
+                or np.linalg.norm(vp.position - g) < 0.3
+            ):
+                now_cost = float(cost[0, j + 1])
+                return now_cost <= self.config.goal_keep_ratio * max(self._goal.cost, 1e-3)
+        return False
+
+    def _fly_to_goal(self, now: float, status: str) -> str:
+        """Plan path + corridor + QP to the goal and hand it to the setpoint generator."""
+        goal = self._goal
+        ref = self._gen.reference
+        start = np.asarray(ref.position, dtype=float)
+        with self.timer.section("trajectory"):
+            path = self.graph.path(self.map, start, goal.viewpoint.position)
+            if path is None or len(path) < 2:
+                self._unreachable.append((goal.viewpoint.position.copy(), now))
+                self._goal = None
+                self._gen.brake()
+                return "no_path"
+            for margin in self.config.trajectory_margins:
+                corridor_cfg = dataclasses.replace(self.config.corridor, margin=margin)
+                corridor = SafeCorridor(self._is_safe, corridor_cfg).build(path)
+                if corridor is None:
+                    continue
+                result = self.qp.plan(ref.position, ref.velocity, ref.acceleration, corridor)
+                if result.status == "OK":
+                    self._gen.follow(result.trajectory, yaw=goal.viewpoint.yaw)
+                    return status
+            self._gen.brake()
+            return "brake"
+
+    def _is_safe(self, points: np.ndarray, margin: float) -> np.ndarray:
+        return self.map.is_safe(points, margin)
+
+    def _on_no_target(self, now: float, state: VehicleState) -> None:
+        cfg = self.config
+        self._goal = None
+        self._gen.brake()
+        if self._no_target_since is None:
+            self._no_target_since = now
+        if (
+            now - self._no_target_since >= cfg.finish_grace
+            and now - (self._start_time or 0.0) >= cfg.min_finish_time
+        ):
+            self.finished = True
+            self.finish_reason = "no reachable frontier viewpoints left"
+        self._log_event(now, "no_target", 0)
+
+    def _log_event(self, now: float, status: str, n_viewpoints: int) -> None:
+        g = self._goal.viewpoint if self._goal is not None else None
+        gp = g.position if g is not None else np.full(3, np.nan)
+        self.events.append(
+            [now, *gp, g.yaw if g is not None else np.nan, len(self.clusters), n_viewpoints,
+             self.STATUS_CODES[status], self._known]
+        )  # fmt: skip

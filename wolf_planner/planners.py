@@ -1,0 +1,43 @@
+"""Planner strategies by name: one exploration loop, shared parts, different rules.
+
+`epic` is the geometric planner WOLF builds on (cylinder viewpoints, EPIC's tour cost over the
+20 nearest active clusters); `fuel` uses FUEL's ring viewpoints and its cost over all clusters;
+`nearest` flies to the cheapest viewpoint (classic nearest frontier); `wolf` is `epic` plus
+predictive frontiers from the world model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    """How a named planner combines the shared parts.
+
+    viewpoints: ViewpointConfig strategy ("epic" cylinders or "fuel" rings).
+    cost: TourCostConfig style ("epic" or "fuel").
+    ordering: "tour" (open ATSP) or "nearest" (cheapest first viewpoint).
+    max_clusters: clusters considered, nearest first (EPIC: 20); None = all.
+    skip_dormant: plan only for active (>= 2 m) clusters while any exist (EPIC).
+    needs_predictor: the planner queries a world model (predictive frontiers).
+    """
+
+    name: str
+    viewpoints: str
+    cost: str
+    ordering: str
+    max_clusters: int | None
+    skip_dormant: bool
+    needs_predictor: bool = False
+    description: str = ""
+
+
+PLANNERS: dict[str, PlannerSpec] = {
+    "epic": PlannerSpec("epic", "epic", "epic", "tour", 20, True, False,
+                        "EPIC-style geometric planner (measured frontiers only)"),
+    "fuel": PlannerSpec("fuel", "fuel", "fuel", "tour", None, False, False,
+                        "FUEL's frontier, viewpoint and cost rules"),
+    "nearest": PlannerSpec("nearest", "epic", "epic", "nearest", None, False, False,
+                           "classic nearest-frontier exploration"),
+}  # fmt: skip
