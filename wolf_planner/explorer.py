@@ -31,7 +31,7 @@ from wolf_planner.trajectory import (
 )
 from wolf_planner.types import Scan, Setpoint, VehicleState
 from wolf_planner.viewpoints import Viewpoint, ViewpointConfig, ViewpointGenerator
-from wolf_planner.voxel_map import UNKNOWN, MapConfig, VoxelMap
+from wolf_planner.voxel_map import FREE, UNKNOWN, MapConfig, VoxelMap
 
 
 @dataclass(frozen=True)
@@ -50,7 +50,15 @@ class ExplorerConfig:
     finish_grace: float = 2.0  # s without any viewpoint before exploration is declared finished
     min_finish_time: float = 3.0  # s: never finish before this (the first scans build the map)
     tour_solver: str = "ortools"
+    # m: unknown cells within this radius of the vehicle become FREE at each scan. The vehicle
+    # occupies that space, but a Mid-360 (elevation >= -7 deg) never sees the cells just below
+    # it, so without this the start pose sits in an unknown bubble the planner cannot leave.
+    self_clear_radius: float = 0.7
     trajectory_margins: tuple[float, ...] = (0.6, 0.45, 0.3)  # m, corridor margins tried in turn
+    # s: while the goal is kept and the flown trajectory stays safe on the updated map, a new
+    # local trajectory is planned at most this often (the goal/tour is still revised at 5 Hz)
+    trajectory_replan_period: float = 1.0
+    trajectory_check_margin: float = 0.3  # m, clearance the remaining trajectory must keep
     map: MapConfig = field(default_factory=MapConfig)
     quality: QualityConfig = field(default_factory=QualityConfig)
     frontier: FrontierConfig = field(default_factory=FrontierConfig)
@@ -125,6 +133,10 @@ class Explorer:
         self._no_target_since: float | None = None
         self._start_time: float | None = None
         self._known = 0
+        self._bubble_offsets: np.ndarray | None = None
+        self._traj = None  # PolyTrajectory being tracked
+        self._traj_t0 = 0.0
+        self._traj_planned_at = -np.inf
         self.clusters: list[FrontierCluster] = []
 
     # ------------------------------------------------------------------ public loop
@@ -160,10 +172,31 @@ class Explorer:
     def _integrate(self, scan: Scan) -> None:
         with self.timer.section("mapping"):
             changed = self.map.integrate(scan)
+            bubble = self._clear_self_bubble(np.asarray(scan.origin, dtype=float))
+            if bubble.size:
+                changed = np.union1d(changed, bubble)
             self.quality.update(scan)
         if changed.size:
             self._changed.append(changed)
         self._known = int(self.map.state.size - self.map.count(UNKNOWN))
+
+    def _clear_self_bubble(self, position: np.ndarray) -> np.ndarray:
+        """Mark UNKNOWN cells within self_clear_radius of the vehicle FREE; changed flat indices."""
+        r = self.config.self_clear_radius
+        if r <= 0:
+            return np.zeros(0, dtype=np.int64)
+        if self._bubble_offsets is None:
+            k = int(np.ceil(r / self.map.resolution))
+            g = np.arange(-k, k + 1)
+            off = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+            self._bubble_offsets = off[np.linalg.norm(off, axis=1) * self.map.resolution <= r]
+        idx = self.map.world_to_index(position[None])[0] + self._bubble_offsets
+        idx = idx[self.map.in_bounds(idx)]
+        flat = self.map.index_to_flat(idx)
+        flat = flat[self.map.state.reshape(-1)[flat] == UNKNOWN]
+        if flat.size == 0:
+            return flat
+        return self.map.set_cells(flat, FREE)
 
     # ------------------------------------------------------------------ planning
     def _plan(self, now: float, state: VehicleState) -> None:
@@ -272,17 +305,35 @@ class Explorer:
                 return now_cost <= self.config.goal_keep_ratio * max(self._goal.cost, 1e-3)
         return False
 
+    def _trajectory_still_good(self, now: float) -> bool:
+        """The tracked trajectory is recent, has time left and is still safe on the new map."""
+        cfg = self.config
+        traj, t0 = self._traj, self._traj_t0
+        if traj is None or self._gen.mode != "track":
+            return False
+        if now - self._traj_planned_at >= cfg.trajectory_replan_period:
+            return False
+        remaining = traj.duration - (now - t0)
+        if remaining < 0.5:
+            return False
+        ts = np.arange(max(0.0, now - t0), traj.duration, 0.1)
+        p = traj.sample(ts)[0]
+        return bool(np.all(self.map.is_safe(p, cfg.trajectory_check_margin)))
+
     def _fly_to_goal(self, now: float, status: str) -> str:
         """Plan path + corridor + QP to the goal and hand it to the setpoint generator."""
         goal = self._goal
         ref = self._gen.reference
         start = np.asarray(ref.position, dtype=float)
+        if status == "keep" and self._trajectory_still_good(now):
+            return status
         with self.timer.section("trajectory"):
             path = self.graph.path(self.map, start, goal.viewpoint.position)
             if path is None or len(path) < 2:
                 self._unreachable.append((goal.viewpoint.position.copy(), now))
                 self._goal = None
                 self._gen.brake()
+                self._traj = None
                 return "no_path"
             for margin in self.config.trajectory_margins:
                 corridor_cfg = dataclasses.replace(self.config.corridor, margin=margin)
@@ -291,9 +342,11 @@ class Explorer:
                     continue
                 result = self.qp.plan(ref.position, ref.velocity, ref.acceleration, corridor)
                 if result.status == "OK":
-                    self._gen.follow(result.trajectory, yaw=goal.viewpoint.yaw)
+                    self._gen.follow(result.trajectory, yaw=goal.viewpoint.yaw, t0=now)
+                    self._traj, self._traj_t0, self._traj_planned_at = result.trajectory, now, now
                     return status
             self._gen.brake()
+            self._traj = None
             return "brake"
 
     def _is_safe(self, points: np.ndarray, margin: float) -> np.ndarray:
@@ -303,6 +356,7 @@ class Explorer:
         cfg = self.config
         self._goal = None
         self._gen.brake()
+        self._traj = None
         if self._no_target_since is None:
             self._no_target_since = now
         if (

@@ -37,6 +37,7 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from wolf_planner import astar_kernel
 from wolf_planner.voxel_map import FREE
 
 
@@ -100,7 +101,13 @@ class GridAStar:
     only touched entries are reset, so small searches cost only what they expand.
     """
 
-    def __init__(self, passable: np.ndarray, resolution: float, heuristic_weight: float = 1.0):
+    def __init__(
+        self,
+        passable: np.ndarray,
+        resolution: float,
+        heuristic_weight: float = 1.0,
+        use_compiled: bool = True,
+    ):
         assert passable.ndim == 3, passable.shape
         self.passable = passable
         self.flat = passable.reshape(-1)  # view
@@ -120,6 +127,42 @@ class GridAStar:
         ii = np.indices(self.shape, dtype=np.int32).reshape(3, -1)
         self.cx, self.cy, self.cz = ii[0], ii[1], ii[2]
         self.expansions = 0  # of the last search
+        self.compiled = use_compiled and astar_kernel.available()
+        self._touched = np.empty(0, dtype=np.int64)
+
+    def _search_compiled(self, start, goal, max_expansions, box, weight):
+        """GridAStar.search through the numba kernel (same result, ~50x faster)."""
+        flat = self.flat
+        wr = (self.w if weight is None else float(weight)) * self.res
+        need = min(flat.size, 26 * (int(max_expansions) + 2))
+        if self._touched.size < need:
+            self._touched = np.empty(need, dtype=np.int64)
+        use_box = box is not None
+        lo = np.asarray(box[0], dtype=np.int32) if use_box else np.zeros(3, dtype=np.int32)
+        hi = np.asarray(box[1], dtype=np.int32) if use_box else np.zeros(3, dtype=np.int32)
+        saved = (bool(flat[start]), bool(flat[goal]))
+        flat[start] = flat[goal] = True
+        nt = 0
+        try:
+            found, n_exp, nt = astar_kernel.kernel()(
+                flat, self.g, self.closed, self.parent, self.cx, self.cy, self.cz,
+                self.offsets, self.step_cost, int(start), int(goal), int(max_expansions),
+                use_box, lo, hi, wr, astar_kernel.SQ2M1, astar_kernel.SQ3MSQ2, self._touched,
+            )  # fmt: skip
+            self.expansions = int(n_exp)
+            if not found:
+                return None
+            length = float(self.g[goal])
+            cells = [int(goal)]
+            parent = self.parent
+            while cells[-1] != start:
+                cells.append(int(parent[cells[-1]]))
+            return np.array(cells[::-1], dtype=np.int64), length
+        finally:
+            t = self._touched[:nt]
+            self.g[t] = np.inf
+            self.closed[t] = False
+            flat[start], flat[goal] = saved
 
     def unravel(self, f) -> np.ndarray:
         """Padded flat index/indices -> (..., 3) padded grid coordinates."""
@@ -144,6 +187,8 @@ class GridAStar:
         reached within max_expansions. The heuristic is consistent, so a closed cell's g is final
         and `ng < g[nb]` alone filters neighbours (heuristic_weight > 1 only breaks ties).
         """
+        if self.compiled:
+            return self._search_compiled(start, goal, max_expansions, box, weight)
         flat, g, closed, parent = self.flat, self.g, self.closed, self.parent
         cx, cy, cz = self.cx, self.cy, self.cz
         gx, gy, gz = int(cx[goal]), int(cy[goal]), int(cz[goal])

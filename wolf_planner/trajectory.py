@@ -593,6 +593,13 @@ class MinJerkQP:
         half = 0.5 * (boxes[:, 1] - boxes[:, 0])
         shrink = np.minimum(cfg.feas_tol, 0.5 * half)
         boxes_rel = np.stack([boxes[:, 0] + shrink, boxes[:, 1] - shrink], axis=1) - origin
+        # The fixed start (first box) and goal (last box) stay inside their boxes even when they
+        # lie on a face: shrinking must not make the pinned control points infeasible.
+        goal_rel = wps[-1] - origin
+        boxes_rel[0, 0] = np.minimum(boxes_rel[0, 0], 0.0)
+        boxes_rel[0, 1] = np.maximum(boxes_rel[0, 1], 0.0)
+        boxes_rel[-1, 0] = np.minimum(boxes_rel[-1, 0], goal_rel)
+        boxes_rel[-1, 1] = np.maximum(boxes_rel[-1, 1], goal_rel)
         n, d = boxes.shape[0], cfg.degree
         assert wps.shape[0] == n + 1, (wps.shape, boxes.shape)
         T = (

@@ -59,7 +59,8 @@ class MapConfig:
     edt_cap: float = 3.0  # m, occupied_distance is exact up to this and reports this beyond it;
     # inf = one exact full-grid EDT (recomputed after every occupied change, ~0.1 s per 1 M cells)
     edt_chunk: int = 32  # cells per edge of the lazily recomputed distance-field chunks
-    backend: str = "numpy"  # "numpy" (vectorised DDA) or "numba" (compiled per-ray DDA writing
+    backend: str = "auto"  # "auto" (numba when installed), "numpy" (vectorised DDA) or "numba"
+    # (compiled per-ray DDA writing
     # the grid in place; needs the optional numba package; same result, see map_bench.py)
 
 
@@ -311,7 +312,7 @@ class VoxelMap:
         valid_hit = hit & np.isfinite(ranges) & (ranges >= cfg.min_range) & (ranges <= max_range)
         far = hit & np.isfinite(ranges) & (ranges > max_range)
 
-        if cfg.backend == "numba" and cfg.occupied_clear_count == 0:
+        if _use_numba(cfg.backend) and cfg.occupied_clear_count == 0:
             return self._integrate_compiled(origin, dirs_w, ranges, hit, valid_hit, far, max_range)
         state = self.state.ravel()
         # Returns: endpoint cells, optionally one ray per distinct endpoint cell.
@@ -495,9 +496,12 @@ class VoxelMap:
         if not np.isfinite(self._cap):
             return self._distance_field().ravel()[flat].astype(np.float64)
         ci = self.flat_to_index(flat) // int(self.config.edt_chunk)
-        ci = np.unique(ci, axis=0) if len(ci) > 1 else ci
-        dirty = ci[self._chunk_dirty[ci[:, 0], ci[:, 1], ci[:, 2]]]
-        self._refresh_chunks(dirty)
+        cs = self._cshape
+        cflat = (ci[:, 0] * cs[1] + ci[:, 1]) * cs[2] + ci[:, 2]
+        dirty = self._chunk_dirty.reshape(-1)[cflat]
+        if dirty.any():  # unique only over the few dirty chunks (axis-0 unique sorts rows: slow)
+            ids = np.unique(cflat[dirty])
+            self._refresh_chunks(np.stack(np.unravel_index(ids, cs), axis=1))
         return self._field.ravel()[flat].astype(np.float64)
 
     def occupied_distance(self, p) -> np.ndarray:
@@ -647,6 +651,19 @@ def _dda(
 
 
 _KERNEL = None
+
+
+def _use_numba(backend: str) -> bool:
+    """Resolve MapConfig.backend: "auto" takes numba when it imports (3x faster, map_bench.py)."""
+    if backend == "numba":
+        return True
+    if backend == "auto":
+        import importlib.util
+
+        return importlib.util.find_spec("numba") is not None
+    if backend != "numpy":
+        raise WolfError(f"MapConfig.backend must be auto, numpy or numba, got {backend!r}")
+    return False
 
 
 def _compiled_kernels():

@@ -1,0 +1,147 @@
+"""Compiled 26-connected grid A* (numba), used by graph.GridAStar when numba is installed.
+
+The pure-Python heapq search spends ~15-20 us per expansion (a 20 m detour around a wall:
+74 k expansions, ~1.3 s); this kernel does the same search with an array binary heap in
+well under a microsecond per expansion. Semantics are identical to GridAStar.search.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_KERNEL = None
+
+SQ2M1 = np.sqrt(2.0) - 1.0
+SQ3MSQ2 = np.sqrt(3.0) - np.sqrt(2.0)
+
+
+def available() -> bool:
+    """True when numba imports (the kernel can be compiled)."""
+    import importlib.util
+
+    return importlib.util.find_spec("numba") is not None
+
+
+def kernel():
+    """The compiled search function (compiled on first use)."""
+    global _KERNEL
+    if _KERNEL is not None:
+        return _KERNEL
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def astar(
+        flat,
+        g,
+        closed,
+        parent,
+        cx,
+        cy,
+        cz,
+        offsets,
+        step_cost,
+        start,
+        goal,
+        max_exp,
+        use_box,
+        lo,
+        hi,
+        wr,
+        sq2m1,
+        sq3msq2,
+        touched,
+    ):  # pragma: no cover (compiled)
+        """Returns (found, expansions, n_touched); touched[:n] lists cells whose g was set."""
+        cap = 1024
+        hf = np.empty(cap)
+        hi_ = np.empty(cap, dtype=np.int64)
+        n = 0
+        gx, gy, gz = cx[goal], cy[goal], cz[goal]
+        g[start] = 0.0
+        parent[start] = -1
+        nt = 0
+        touched[nt] = start
+        nt += 1
+        hf[0] = 0.0
+        hi_[0] = start
+        n = 1
+        n_exp = 0
+        found = False
+        while n > 0:
+            # pop min
+            cur = hi_[0]
+            n -= 1
+            if n > 0:
+                lf, li = hf[n], hi_[n]
+                k = 0
+                while True:
+                    c = 2 * k + 1
+                    if c >= n:
+                        break
+                    if c + 1 < n and hf[c + 1] < hf[c]:
+                        c += 1
+                    if hf[c] < lf:
+                        hf[k] = hf[c]
+                        hi_[k] = hi_[c]
+                        k = c
+                    else:
+                        break
+                hf[k] = lf
+                hi_[k] = li
+            if closed[cur]:
+                continue
+            closed[cur] = True
+            if cur == goal:
+                found = True
+                break
+            n_exp += 1
+            if n_exp > max_exp:
+                break
+            gc = g[cur]
+            for o in range(offsets.shape[0]):
+                nb = cur + offsets[o]
+                if not flat[nb]:
+                    continue
+                ng = gc + step_cost[o]
+                if ng >= g[nb]:
+                    continue
+                x, y, z = cx[nb], cy[nb], cz[nb]
+                if use_box and (
+                    x < lo[0] or x > hi[0] or y < lo[1] or y > hi[1] or z < lo[2] or z > hi[2]
+                ):
+                    continue
+                if g[nb] == np.inf:
+                    if nt >= touched.shape[0]:
+                        return False, n_exp, nt  # scratch full: give up like an exhausted bound
+                    touched[nt] = nb
+                    nt += 1
+                g[nb] = ng
+                parent[nb] = cur
+                dx, dy, dz = abs(x - gx), abs(y - gy), abs(z - gz)
+                mx = max(dx, max(dy, dz))
+                mn = min(dx, min(dy, dz))
+                md = dx + dy + dz - mx - mn
+                f = ng + wr * (mx + sq2m1 * md + sq3msq2 * mn)
+                if n >= cap:
+                    cap *= 2
+                    nf = np.empty(cap)
+                    ni = np.empty(cap, dtype=np.int64)
+                    nf[:n] = hf[:n]
+                    ni[:n] = hi_[:n]
+                    hf = nf
+                    hi_ = ni
+                k = n
+                n += 1
+                while k > 0:
+                    p = (k - 1) // 2
+                    if hf[p] <= f:
+                        break
+                    hf[k] = hf[p]
+                    hi_[k] = hi_[p]
+                    k = p
+                hf[k] = f
+                hi_[k] = nb
+        return found, n_exp, nt
+
+    _KERNEL = astar
+    return _KERNEL
