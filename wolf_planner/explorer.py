@@ -50,6 +50,7 @@ class ExplorerConfig:
     finish_grace: float = 2.0  # s without any viewpoint before exploration is declared finished
     min_finish_time: float = 3.0  # s: never finish before this (the first scans build the map)
     tour_solver: str = "ortools"
+    cost_cache_period: float = 1.0  # s, viewpoint-to-viewpoint path lengths are reused this long
     # m: unknown cells within this radius of the vehicle become FREE at each scan. The vehicle
     # occupies that space, but a Mid-360 (elevation >= -7 deg) never sees the cells just below
     # it, so without this the start pose sits in an unknown bubble the planner cannot leave.
@@ -134,6 +135,9 @@ class Explorer:
         self._start_time: float | None = None
         self._known = 0
         self._bubble_offsets: np.ndarray | None = None
+        self._vp_cache: dict[int, list[Viewpoint]] = {}
+        self._pair_cache: dict = {}
+        self._pair_cache_time = -np.inf
         self._traj = None  # PolyTrajectory being tracked
         self._traj_t0 = 0.0
         self._traj_planned_at = -np.inf
@@ -228,7 +232,7 @@ class Explorer:
         self._no_target_since = None
 
         with self.timer.section("cost_matrix"):
-            cost = self._cost_matrix(position, np.asarray(ref.velocity), ref.yaw, candidates)
+            cost = self._cost_matrix(now, position, np.asarray(ref.velocity), ref.yaw, candidates)
         with self.timer.section("tsp"):
             if self.spec.ordering == "tour" and len(candidates) > 1:
                 order = self.tour_solver.solve(cost)
@@ -262,9 +266,9 @@ class Explorer:
         blocked = [p for p in self._visited] + [p for p, _ in self._unreachable]
         blocked_arr = np.asarray(blocked).reshape(-1, 3)
         with self.timer.section("viewpoints"):
-            per_cluster = self.viewpoints.generate(self.map, clusters, self.box_min, self.box_max)
+            per_cluster = self._viewpoints_for(clusters)
         out: list[Viewpoint] = []
-        for vps in per_cluster.values():
+        for vps in per_cluster:
             for vp in vps:
                 if (
                     blocked_arr.size
@@ -276,17 +280,53 @@ class Explorer:
                 break
         return out
 
-    def _cost_matrix(self, p0, v0, yaw0, candidates: list[Viewpoint]) -> np.ndarray:
-        """(N+1, N+1) tour costs from graph path lengths (one Dijkstra per node)."""
+    def _viewpoints_for(self, clusters: list[FrontierCluster]) -> list[list[Viewpoint]]:
+        """Viewpoints per cluster, best first. A cluster keeps its id while its cells are
+        unchanged, so its viewpoints are reused (after a cheap clearance re-check) and only new
+        or changed clusters are sampled and ray-checked (the FUEL/EPIC incremental scheme)."""
+        clearance = self.viewpoints.config.clearance
+        cache, fresh = self._vp_cache, {}
+        out = []
+        for cl in clusters:
+            vps = cache.get(int(cl.id))
+            if vps is not None and vps:
+                pts = np.array([vp.position for vp in vps])
+                ok = self.map.is_safe(pts, clearance)
+                vps = [vp for vp, good in zip(vps, ok) if good]
+            if not vps:
+                vps = self.viewpoints.for_cluster(self.map, cl, self.box_min, self.box_max)
+            fresh[int(cl.id)] = vps
+            if vps:
+                out.append(vps)
+        self._vp_cache = fresh
+        return out
+
+    def _pair_lengths(self, now: float, candidates: list[Viewpoint], pts: np.ndarray) -> np.ndarray:
+        """(N, N) graph path lengths between viewpoints, reused for cost_cache_period seconds
+        (keyed by cluster id and viewpoint position: a changed viewpoint is recomputed)."""
+        n = len(candidates)
+        keys = [(vp.cluster_id, *np.round(vp.position, 2)) for vp in candidates]
+        if now - self._pair_cache_time > self.config.cost_cache_period:
+            self._pair_cache, self._pair_cache_time = {}, now
+        cache = self._pair_cache
+        lengths = np.zeros((n, n))
+        for i in range(n):
+            missing = [j for j in range(n) if j != i and (keys[i], keys[j]) not in cache]
+            if missing:
+                row = self.graph.costs_from(self.map, pts[i], pts[missing])
+                for j, value in zip(missing, row):
+                    cache[(keys[i], keys[j])] = float(value)
+            lengths[i] = [0.0 if j == i else cache[(keys[i], keys[j])] for j in range(n)]
+        return lengths
+
+    def _cost_matrix(self, now, p0, v0, yaw0, candidates: list[Viewpoint]) -> np.ndarray:
+        """(N+1, N+1) tour costs from graph path lengths (Dijkstra from the pose and per node)."""
         pts = np.array([vp.position for vp in candidates])
-        nodes = np.vstack([p0[None], pts])
-        n = len(nodes)
+        n = len(pts) + 1
         lengths = np.zeros((n, n))
         lengths[0, 1:] = self.graph.costs_from(self.map, p0, pts)
         if self.spec.ordering == "tour" and len(candidates) > 1:
-            for i in range(1, n):
-                lengths[i, 1:] = self.graph.costs_from(self.map, nodes[i], pts)
-                lengths[i, i] = 0.0
+            lengths[1:, 1:] = self._pair_lengths(now, candidates, pts)
         yaws = np.array([vp.yaw for vp in candidates])
         return build_cost_matrix(p0, v0, yaw0, pts, yaws, lengths, self.tour_cost)
 
@@ -305,6 +345,33 @@ class Explorer:
                 return now_cost <= self.config.goal_keep_ratio * max(self._goal.cost, 1e-3)
         return False
 
+    def _path_from_moving_start(self, ref: Setpoint, goal: np.ndarray) -> np.ndarray | None:
+        """Graph path to the goal that first runs straight to the vehicle's braking point.
+
+        A QP from a moving start needs room along its velocity; starting the path with the
+        segment to p + v |v| / (2 amax) (when safe) gives the first corridor box that room.
+        """
+        p0 = np.asarray(ref.position, dtype=float)
+        v0 = np.asarray(ref.velocity, dtype=float)
+        speed = float(np.linalg.norm(v0))
+        if speed > 0.3:
+            p_stop = p0 + v0 * (speed / (2.0 * self.config.amax))
+            if self.map.segment_free(p0, p_stop, self.config.trajectory_margins[-1]):
+                rest = self.graph.path(self.map, p_stop, goal)
+                if rest is not None and len(rest) >= 2:
+                    return np.vstack([p0[None], rest])
+        return self.graph.path(self.map, p0, goal)
+
+    def _trajectory_safe(self, now: float) -> bool:
+        """The rest of the tracked trajectory keeps trajectory_check_margin on the current map."""
+        traj, t0 = self._traj, self._traj_t0
+        remaining = traj.duration - (now - t0)
+        if remaining <= 0.0:
+            return False
+        ts = np.arange(max(0.0, now - t0), traj.duration, 0.1)
+        p = traj.sample(ts)[0]
+        return bool(np.all(self.map.is_safe(p, self.config.trajectory_check_margin)))
+
     def _trajectory_still_good(self, now: float) -> bool:
         """The tracked trajectory is recent, has time left and is still safe on the new map."""
         cfg = self.config
@@ -313,22 +380,18 @@ class Explorer:
             return False
         if now - self._traj_planned_at >= cfg.trajectory_replan_period:
             return False
-        remaining = traj.duration - (now - t0)
-        if remaining < 0.5:
+        if traj.duration - (now - t0) < 0.5:
             return False
-        ts = np.arange(max(0.0, now - t0), traj.duration, 0.1)
-        p = traj.sample(ts)[0]
-        return bool(np.all(self.map.is_safe(p, cfg.trajectory_check_margin)))
+        return self._trajectory_safe(now)
 
     def _fly_to_goal(self, now: float, status: str) -> str:
         """Plan path + corridor + QP to the goal and hand it to the setpoint generator."""
         goal = self._goal
         ref = self._gen.reference
-        start = np.asarray(ref.position, dtype=float)
         if status == "keep" and self._trajectory_still_good(now):
             return status
         with self.timer.section("trajectory"):
-            path = self.graph.path(self.map, start, goal.viewpoint.position)
+            path = self._path_from_moving_start(ref, goal.viewpoint.position)
             if path is None or len(path) < 2:
                 self._unreachable.append((goal.viewpoint.position.copy(), now))
                 self._goal = None
@@ -345,6 +408,8 @@ class Explorer:
                     self._gen.follow(result.trajectory, yaw=goal.viewpoint.yaw, t0=now)
                     self._traj, self._traj_t0, self._traj_planned_at = result.trajectory, now, now
                     return status
+            if self._traj is not None and self._trajectory_safe(now):
+                return "keep"  # no new plan: the old one is still safe, keep flying it
             self._gen.brake()
             self._traj = None
             return "brake"

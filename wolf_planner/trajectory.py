@@ -294,13 +294,13 @@ class TrajectoryConfig:
     amax: float = 3.0  # m/s^2 (the paper gives none; an EPIC/FUEL-like quadrotor value)
     degree: int = 7  # Bezier degree (>= 5 for C2); 5 is ~2x faster but its looser hull
     # makes the trapezoid time infeasible more often (a 30 m straight: 2.5 vs 3.5+ m/s)
-    time_factor: float = 1.25  # slack on the trapezoid time allocation (polynomials are slower)
+    time_factor: float = 1.3  # slack on the trapezoid time allocation (polynomials are slower)
     stretch: float = 1.5  # time multiplier after an infeasible solve
-    max_attempts: int = 4  # solves before giving up and braking
+    max_attempts: int = 3  # solves before giving up and braking
     split_first: float = 0.3  # first segment as two pieces (time fraction of the first); 0 = off
     min_piece_time: float = 0.15  # s
     eps: float = 1e-4  # osqp absolute/relative tolerance (m for the box rows)
-    max_iter: int = 8000  # osqp iterations
+    max_iter: int = 3000  # osqp iterations (infeasible starts otherwise burn ~100 ms)
     feas_tol: float = 1e-3  # accepted constraint violation after the solve (m, m/s, m/s^2)
 
 

@@ -56,7 +56,7 @@ class MapConfig:
     skip_field_period: int = 5  # scans between skip-field recomputes (stale is safe, just slower)
     skip_min_step: float = 1.0  # voxels; below this skip radius the DDA takes over
     skip_max_iters: int = 12  # sphere-tracing steps per scan before the DDA takes over
-    edt_cap: float = 3.0  # m, occupied_distance is exact up to this and reports this beyond it;
+    edt_cap: float = 1.2  # m, occupied_distance is exact up to this and reports this beyond it;
     # inf = one exact full-grid EDT (recomputed after every occupied change, ~0.1 s per 1 M cells)
     edt_chunk: int = 32  # cells per edge of the lazily recomputed distance-field chunks
     backend: str = "auto"  # "auto" (numba when installed), "numpy" (vectorised DDA) or "numba"
