@@ -19,7 +19,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "wolf_sim.cli.benchmark",
     "wolf_sim.cli.dataset",
     "wolf_model.cli.train",
-    "wolf_model.cli.eval_prediction",
+    "wolf_sim.cli.eval_prediction",
     "wolf_model.cli.export",
     "hardware.cli.sitl",
     "hardware.cli.fly",

@@ -21,6 +21,7 @@ from wolf_planner.planners import PLANNERS
 
 from wolf_planner.errors import WolfError
 from wolf_sim.backend import SimBackend, SimConfig
+from wolf_sim.scenes.scene import Scene
 
 TERMINATIONS = ("finished", "time_limit", "collision", "stuck", "error")
 
@@ -29,7 +30,7 @@ TERMINATIONS = ("finished", "time_limit", "collision", "stuck", "error")
 class MissionConfig:
     """One mission = one config = one seed = one result (DESIGN 4). Paper: vmax 4 m/s, 2400 s."""
 
-    scene: str = "garage"
+    scene: str | Scene = "garage"  # a registry name, an MJCF path, or a built Scene
     planner: str = "epic"
     seed: int = 0
     max_time: float = 2400.0  # s of sim time
@@ -45,8 +46,10 @@ class MissionConfig:
 
 
 def _to_jsonable(obj):
+    if isinstance(obj, Scene):
+        return {"name": obj.name, "family": obj.family, "seed": obj.seed}
     if dataclasses.is_dataclass(obj):
-        return {k: _to_jsonable(v) for k, v in dataclasses.asdict(obj).items()}
+        return {f.name: _to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
     if isinstance(obj, dict):
         return {k: _to_jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -87,7 +90,10 @@ def run_mission(
     from wolf_sim.scenes import load_scene
 
     validate(config)
-    scene = load_scene(config.scene, start=config.start)
+    if isinstance(config.scene, Scene):
+        scene = config.scene
+    else:
+        scene = load_scene(config.scene, start=config.start)
     explorer_cfg = dataclasses.replace(config.explorer, vmax=config.vmax)
     if out_dir is not None:
         out_dir = Path(out_dir)

@@ -1,0 +1,100 @@
+"""Closed-loop missions end to end on a small two-room scene: run folder, metrics, errors."""
+
+import json
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from wolf_planner.explorer import Explorer
+from wolf_sim.mission import MissionConfig, run_mission
+from wolf_sim.scenes.builder import Layout
+from wolf_sim.scenes.registry import scene_from_layout
+
+METRIC_KEYS = {
+    "coverage_percent", "terminal_time_s", "path_length_m", "avg_velocity_mps", "collisions",
+    "termination", "wall_time_s", "real_time_factor", "timing_ms",
+}  # fmt: skip
+
+
+def two_rooms():
+    """12 x 8 x 3 m, a partition at x = 0 with a 2.4 m door: the far room is hidden at the start."""
+    lay = Layout(np.array([-6.0, -4.0, 0.0]), np.array([6.0, 4.0, 3.0]), np.array([-3.0, 0.0, 1.2]))
+    lay.add_aabb((-6.3, -4.3, -0.3), (6.3, 4.3, 0.0))
+    lay.add_aabb((-6.3, -4.3, 3.0), (6.3, 4.3, 3.3))
+    lay.add_enclosure()
+    lay.add_aabb((-0.1, -4.0, 0.0), (0.1, -1.2, 3.0))
+    lay.add_aabb((-0.1, 1.2, 0.0), (0.1, 4.0, 3.0))
+    return scene_from_layout(lay, "two_rooms", "test", 0, start=np.array([-3.0, 0.0, 1.2, 0.0]))
+
+
+@pytest.fixture(scope="module")
+def epic_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    cfg = MissionConfig(scene=two_rooms(), planner="epic", max_time=60.0, vmax=2.0)
+    return out, run_mission(cfg, out_dir=out, progress=False)
+
+
+def test_mission_explores_both_rooms_without_collision(epic_run):
+    out, m = epic_run
+    assert METRIC_KEYS <= set(m)
+    assert m["collisions"] == 0
+    assert m["termination"] in ("finished", "time_limit")
+    assert m["path_length_m"] > 3.0  # it flew through the door
+    assert m["coverage_percent"] > 70.0
+    assert {"mapping", "frontiers", "viewpoints", "cost_matrix", "tsp", "trajectory"} <= set(
+        m["timing_ms"]
+    )
+
+
+def test_run_folder_contents(epic_run):
+    out, m = epic_run
+    for name in ("config.json", "metrics.json", "coverage.csv", "coverage.png", "trajectory.png",
+                 "mission.h5", "mission.log"):  # fmt: skip
+        assert (out / name).is_file(), name
+    assert json.loads((out / "metrics.json").read_text())["termination"] == m["termination"]
+    cov = np.loadtxt(out / "coverage.csv", delimiter=",", skiprows=1)
+    assert np.all(np.diff(cov[:, 1]) >= 0)  # coverage never decreases
+    with h5py.File(out / "mission.h5") as f:
+        assert f["pose"].shape[1] == 7 and len(f["pose"]) == len(f["time"])
+        assert f["planning_events"].shape[1] == len(Explorer.EVENT_COLUMNS)
+
+
+def test_planner_exception_ends_mission_as_error_and_keeps_folder(tmp_path, monkeypatch):
+    def boom(self, now, state):
+        if now > 1.0:
+            raise RuntimeError("planner blew up")
+
+    monkeypatch.setattr(Explorer, "_plan", boom)
+    cfg = MissionConfig(scene=two_rooms(), planner="nearest", max_time=10.0)
+    m = run_mission(cfg, out_dir=tmp_path, progress=False)
+    assert m["termination"] == "error"
+    assert "planner blew up" in m["termination_reason"]
+    assert (tmp_path / "metrics.json").is_file()
+
+
+def test_no_progress_ends_as_stuck(tmp_path, monkeypatch):
+    monkeypatch.setattr(Explorer, "_plan", lambda self, now, state: None)  # never plans: hovers
+    cfg = MissionConfig(scene=two_rooms(), planner="epic", max_time=30.0, stuck_timeout=3.0)
+    m = run_mission(cfg, out_dir=tmp_path, progress=False)
+    assert m["termination"] == "stuck"
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--scene", "nowhere"], "nowhere"),
+        (["--planner", "magic"], "magic"),
+        (["--vmax", "0"], "vmax"),
+        (["--scene", "kth", "--start", "0,0,1.5"], "start"),
+    ],
+)
+def test_explore_bad_input_is_one_line_error(tmp_path, args, message):
+    cmd = [sys.executable, "-m", "wolf_cli.main", "explore", "--quiet", "--out", str(tmp_path), *args]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert out.returncode != 0
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
+    assert message in lines[0]
