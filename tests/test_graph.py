@@ -280,3 +280,53 @@ def test_edge_search_budget_defers_and_converges():
     assert g.edges().keys() == full.edges().keys()
     ge, fe = g.edges(), full.edges()
     assert all(ge[k] == pytest.approx(fe[k]) for k in fe)
+
+
+def _random_world(seed, n_obs=12):
+    rng = np.random.default_rng(seed)
+    obstacles = []
+    for _ in range(n_obs):
+        lo = np.array([rng.uniform(0, 11), rng.uniform(0, 9), rng.uniform(0, 1.0)])
+        hi = lo + np.array([rng.uniform(0.2, 2.0), rng.uniform(0.2, 2.0), rng.uniform(0.5, 2.0)])
+        obstacles.append((lo, hi))
+    vm, _ = make_world([0, 0, 0], [12, 10, 2], obstacles)
+    return rng, vm
+
+
+@pytest.mark.parametrize("seed", [7, 8])
+def test_fast_paths_match_reference(seed):
+    """segments_safe, costs_from, path and incremental updates: fast paths == reference."""
+    rng, vm = _random_world(seed)
+    graphs = []
+    for fast in (False, True):
+        g = NavigationGraph()
+        g.fast_paths = fast
+        g.update(vm)
+        graphs.append(g)
+    ref, fast = graphs
+    np.testing.assert_array_equal(ref._safe_pad, fast._safe_pad)
+    a = rng.uniform(-1, 13, size=(500, 3))
+    b = rng.uniform(-1, 13, size=(500, 3))
+    b[:10] = a[:10]
+    np.testing.assert_array_equal(ref.segments_safe(a, b), fast.segments_safe(a, b))
+    free = vm.index_to_world(np.argwhere(vm.state == FREE))
+    for step in range(3):
+        pts = free[rng.choice(len(free), 15, replace=False)]
+        for i in range(3):  # repeated goals exercise the attachment cache
+            cr = ref.costs_from(vm, pts[i], pts)
+            cf = fast.costs_from(vm, pts[i], pts)
+            np.testing.assert_allclose(cf, cr, rtol=1e-12, atol=1e-12)
+        pr, pf = ref.path(vm, pts[0], pts[5]), fast.path(vm, pts[0], pts[5])
+        assert (pr is None) == (pf is None)
+        if pr is not None:
+            np.testing.assert_allclose(pf, pr)
+        # an incremental change: new obstacle box (and some cells freed again)
+        lo = np.array([rng.uniform(0, 10), rng.uniform(0, 8), 0.0])
+        ch = add_box(vm, lo, lo + np.array([1.0, 1.0, 2.0]))
+        if step == 1:
+            ch = np.union1d(ch, add_box(vm, lo, lo + np.array([0.4, 0.4, 2.0]), value=FREE))
+        ref.update(vm, ch)
+        fast.update(vm, ch)
+        np.testing.assert_array_equal(ref._safe_pad, fast._safe_pad)
+        np.testing.assert_array_equal(ref._occ, fast._occ)
+        assert ref.edges().keys() == fast.edges().keys()

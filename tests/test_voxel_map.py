@@ -262,3 +262,74 @@ def test_counts_follow_set_cells():
         m.set_cells(cells[: 100 + 100 * v], v)
         for w in (UNKNOWN, FREE, OCCUPIED):
             assert m.count(w) == int(np.count_nonzero(m.state == w))
+
+
+def _random_scene_map(seed: int, fast: bool, clear_count: int = 0) -> tuple[VoxelMap, list]:
+    """A box room with random interior boxes, scanned from a few poses (fast or reference)."""
+    rng = np.random.default_rng(seed)
+    m = VoxelMap(ROOM_MIN, ROOM_MAX, MapConfig(occupied_clear_count=clear_count))
+    m.fast_queries = fast
+    scans = []
+    dirs = mid360_like_directions(3000, np.random.default_rng(seed + 100))
+    for _ in range(4):
+        o = rng.uniform(ROOM_MIN + 1.0, ROOM_MAX - 1.0)
+        scans.append(box_room_scan(o, ROOM_MIN, ROOM_MAX, dirs))
+    for sc in scans:
+        m.integrate(sc)
+    return m, scans
+
+
+def test_fast_distance_field_is_exact_against_scipy_edt():
+    """The incremental capped field equals min(EDT, cap) of the OCCUPIED mask, through scans,
+    random additions and removals (removals fall back to chunk recomputation)."""
+    from scipy import ndimage
+
+    for seed in (0, 1, 2):
+        rng = np.random.default_rng(seed)
+        m, _ = _random_scene_map(seed, fast=True)
+        for step in range(4):
+            cells = rng.choice(m.size, 300, replace=False)
+            if step == 2:  # removals: some occupied cells become FREE again
+                occ = np.flatnonzero(m.state.ravel() == OCCUPIED)
+                m.set_cells(rng.choice(occ, 200, replace=False), FREE)
+            else:
+                m.set_cells(cells, OCCUPIED)
+            occ = m.state == OCCUPIED
+            ref = np.minimum(ndimage.distance_transform_edt(~occ, sampling=m.resolution), m._cap)
+            got = m.occupied_distance(m.index_to_world(np.indices(m.shape).reshape(3, -1).T))
+            np.testing.assert_allclose(got, ref.astype(np.float32).ravel(), rtol=0, atol=1e-6)
+
+
+def test_fast_queries_match_reference_on_random_maps():
+    """line_of_sight, is_safe, occupied_distance, segment_free: fast == reference paths."""
+    for seed in (3, 4):
+        rng = np.random.default_rng(seed)
+        fast, scans = _random_scene_map(seed, fast=True)
+        ref = VoxelMap(ROOM_MIN, ROOM_MAX, MapConfig())
+        ref.fast_queries = False
+        for sc in scans:
+            ref.integrate(sc)
+        extra = rng.choice(fast.size, 400, replace=False)
+        for m in (fast, ref):
+            m.set_cells(extra, OCCUPIED)
+        np.testing.assert_array_equal(fast.state, ref.state)
+        lo, hi = ROOM_MIN - 2.0, ROOM_MAX + 2.0  # some segments leave the grid
+        org = rng.uniform(lo, hi, size=(400, 3))
+        tg = rng.uniform(lo, hi, size=(400, 3))
+        tg[:20] = org[:20]  # zero-length segments
+        tg[20:40, 1:] = org[20:40, 1:]  # axis-aligned ones
+        for allow in (False, True):
+            np.testing.assert_array_equal(
+                fast.line_of_sight(org, tg, allow), ref.line_of_sight(org, tg, allow)
+            )
+            np.testing.assert_array_equal(
+                fast.line_of_sight(org[0], tg, allow), ref.line_of_sight(org[0], tg, allow)
+            )
+        np.testing.assert_array_equal(fast.occupied_distance(tg), ref.occupied_distance(tg))
+        for margin in (0.3, 0.61, 1.5):
+            for allow in (False, True):
+                np.testing.assert_array_equal(
+                    fast.is_safe(tg, margin, allow), ref.is_safe(tg, margin, allow)
+                )
+        for a, b in zip(org[:50], tg[:50]):
+            assert fast.segment_free(a, b, 0.4) == ref.segment_free(a, b, 0.4)

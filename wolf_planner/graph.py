@@ -37,7 +37,7 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from wolf_planner import astar_kernel
+from wolf_planner import astar_kernel, map_kernels
 from wolf_planner.voxel_map import FREE
 
 
@@ -281,7 +281,13 @@ class NavigationGraph:
     Node ids: region nodes use the region's flat index; history nodes count up from the number of
     regions. Call `update(voxel_map, changed)` after each map integration (changed=None rebuilds),
     `add_history(p)` with the vehicle position, then `path` / `costs_from` for planning.
+
+    `fast_paths` (class default True when numba imports; settable per instance) selects the
+    compiled segment checks, per-point attachment caching between map/graph changes and the
+    direct region-cell listing; False is the reference implementation (same results).
     """
+
+    fast_paths: bool = map_kernels.available()
 
     def __init__(self, config: GraphConfig | None = None):
         self.config = config if config is not None else GraphConfig()
@@ -296,6 +302,8 @@ class NavigationGraph:
         self._focus: np.ndarray | None = None  # latest vehicle position: edge searches start here
         self._deferred: set[tuple[int, int]] = set()  # pairs waiting for an edge search
         self._csr_cache = None
+        # point bytes -> attachments; valid while the node set and the safe mask are unchanged
+        self._att_cache: dict[bytes, list[tuple[int, float, np.ndarray]]] = {}
 
     # ------------------------------------------------------------------ map state
     def _setup(self, vm) -> None:
@@ -343,6 +351,7 @@ class NavigationGraph:
         self._history.clear()
         self._deferred = set()
         self._csr_cache = None
+        self._att_cache = {}
 
     def _region_block(self, r: int) -> tuple[slice, slice, slice]:
         ri = np.unravel_index(r, tuple(self._nreg))
@@ -371,11 +380,26 @@ class NavigationGraph:
         """Recompute occupied distance and safety for all cells of the given regions at once."""
         if len(regions) == 0:
             return
-        mark = np.zeros(self._nreg_total, dtype=bool)
-        mark[regions] = True
-        mark = mark.reshape(tuple(self._nreg))
-        rx, ry, rz = self._reg_axis
-        cells = np.flatnonzero(mark[rx[:, None, None], ry[None, :, None], rz[None, None, :]])
+        if self.fast_paths:
+            # the regions' cell blocks directly (no full-grid mask); order does not matter
+            rc = np.unravel_index(np.asarray(regions, dtype=np.int64), tuple(self._nreg))
+            _, sy, sz = self._shape
+            parts = []
+            for r in range(len(regions)):
+                ax = [
+                    np.arange(self._reg_lo[a][rc[a][r]], self._reg_hi[a][rc[a][r]])
+                    for a in range(3)
+                ]
+                parts.append(
+                    (ax[0][:, None, None] * (sy * sz) + ax[1][None, :, None] * sz + ax[2]).ravel()
+                )
+            cells = np.concatenate(parts)
+        else:
+            mark = np.zeros(self._nreg_total, dtype=bool)
+            mark[regions] = True
+            mark = mark.reshape(tuple(self._nreg))
+            rx, ry, rz = self._reg_axis
+            cells = np.flatnonzero(mark[rx[:, None, None], ry[None, :, None], rz[None, None, :]])
         idx = np.stack(np.unravel_index(cells, self._shape), axis=1)
         occ = np.asarray(vm.occupied_distance(self._origin + (idx + 0.5) * self._res), np.float32)
         self._occ.reshape(-1)[cells] = occ
@@ -437,6 +461,18 @@ class NavigationGraph:
         if len(a) == 0:
             return np.zeros(0, dtype=bool)
         out = np.empty(len(a), dtype=bool)
+        if self.fast_paths:
+            map_kernels.kernels()[2](
+                self._safe_pad.reshape(-1),
+                self._origin,
+                self._res,
+                np.asarray(self._shape, dtype=np.int64),
+                self._astar.strides,
+                np.ascontiguousarray(a, dtype=np.float64),
+                np.ascontiguousarray(b, dtype=np.float64),
+                out,
+            )
+            return out
         chunk = max(1, 400_000 // (int(np.linalg.norm(b - a, axis=1).max() / self._res * 3) + 2))
         for i in range(0, len(a), chunk):
             cells, valid = self._segment_samples(a[i : i + chunk], b[i : i + chunk])
@@ -514,6 +550,7 @@ class NavigationGraph:
         self._csr_cache = None
 
     def _remove_node(self, u: int) -> None:
+        self._att_cache = {}
         for v in list(self._adj.get(u, ())):
             self._set_edge(u, v, None)
         self._adj.pop(u, None)
@@ -602,6 +639,7 @@ class NavigationGraph:
         the edges of those nodes; every other edge is revalidated against the new safety mask.
         """
         cfg = self.config
+        self._att_cache = {}  # safe mask and nodes may change below
         full = (
             self._shape is None
             or _grid_shape(voxel_map) != self._shape
@@ -717,6 +755,7 @@ class NavigationGraph:
                 max(self._history) - self._nreg_total + 1 if self._history else 0
             )
             self._pos[h] = p
+            self._att_cache = {}
             self._adj.setdefault(h, set())
             self._history.append(h)
             self._connect_pairs(sorted({(min(a, b), max(a, b)) for a, b in self._history_pairs(h)}))
@@ -782,7 +821,26 @@ class NavigationGraph:
     def _attach(
         self, pts: np.ndarray, ids_pos: np.ndarray
     ) -> list[list[tuple[int, float, np.ndarray]]]:
-        """Attach safe points (N,3) to graph nodes: per point a list of (node idx, cost m, polyline point->node)."""
+        """Attach safe points (N,3) to graph nodes: per point a list of (node idx, cost m, polyline point->node).
+
+        ids_pos must be the current `_csr()` node positions. With fast_paths, results are cached
+        per point until the node set or the safe mask changes (the lists are shared: read only).
+        """
+        if not self.fast_paths:
+            return self._attach_points(pts, ids_pos)
+        cache = self._att_cache
+        keys = [p.tobytes() for p in pts]
+        out = [cache.get(k) for k in keys]
+        miss = [i for i, o in enumerate(out) if o is None]
+        if miss:
+            for i, att in zip(miss, self._attach_points(pts[miss], ids_pos)):
+                cache[keys[i]] = out[i] = att
+        return out
+
+    def _attach_points(
+        self, pts: np.ndarray, ids_pos: np.ndarray
+    ) -> list[list[tuple[int, float, np.ndarray]]]:
+        """_attach without the cache."""
         cfg = self.config
         out: list[list[tuple[int, float, np.ndarray]]] = [[] for _ in range(len(pts))]
         if len(ids_pos) == 0 or len(pts) == 0:
@@ -790,8 +848,14 @@ class NavigationGraph:
         d = np.linalg.norm(pts[:, None, :] - ids_pos[None, :, :], axis=2)  # (N, M)
         pi, nj = np.nonzero(d <= cfg.attach_radius)
         ok = self.segments_safe(pts[pi], ids_pos[nj]) if len(pi) else np.zeros(0, dtype=bool)
-        for i, j in zip(pi[ok].tolist(), nj[ok].tolist()):
-            out[i].append((j, float(d[i, j]), np.stack([pts[i], ids_pos[j]])))
+        if self.fast_paths:
+            pi, nj = pi[ok], nj[ok]
+            polys = np.stack([pts[pi], ids_pos[nj]], axis=1)  # (K, 2, 3): point -> node
+            for k, (i, j, c) in enumerate(zip(pi.tolist(), nj.tolist(), d[pi, nj].tolist())):
+                out[i].append((j, c, polys[k]))
+        else:
+            for i, j in zip(pi[ok].tolist(), nj[ok].tolist()):
+                out[i].append((j, float(d[i, j]), np.stack([pts[i], ids_pos[j]])))
         for i in range(len(pts)):
             if out[i]:
                 continue

@@ -13,8 +13,13 @@ over. `MapConfig(backend="numba")` runs the same DDA compiled per ray (optional 
 the same result. Costs per 20 k-return scan are in `benchmarks/map_bench.py`.
 
 `occupied_distance` is a Euclidean distance transform of the OCCUPIED mask, capped at
-`edt_cap` (3 m) and kept in chunks that are recomputed lazily, only where a query needs them and
-occupied cells changed within the cap (the cap makes the chunk + halo window exact).
+`edt_cap` (1.2 m by default). With numba (`VoxelMap.fast_queries`, the default) the capped field
+is kept exact incrementally: a new OCCUPIED cell can only lower distances within the cap, so it
+min()-writes a precomputed ball of centre distances (wolf_planner/map_kernels.py) and queries are
+a plain gather. Cells that stop being OCCUPIED (set_cells, occupied_clear_count > 0) instead
+dirty the chunks within the cap, which are recomputed lazily by one scipy EDT over chunk + halo
+when a query touches them (the cap makes that window exact); without numba every change does.
+`line_of_sight` runs the same DDA cells through a compiled early-exit kernel.
 
 Update rule (documented choice): cells a return's ray crosses become FREE, the return's cell
 becomes OCCUPIED, and OCCUPIED wins. An OCCUPIED cell is freed only when
@@ -33,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from wolf_planner import map_kernels
 from wolf_planner.errors import WolfError
 from wolf_planner.types import Scan
 
@@ -79,7 +85,13 @@ class VoxelMap:
     Attributes: resolution (m), origin (3,) world position of cell (0,0,0)'s min corner,
     shape (nx, ny, nz), state (nx, ny, nz) uint8 of UNKNOWN/FREE/OCCUPIED, box_min / box_max
     (3,) the exploration box, version (int, bumps on every state change).
+
+    `fast_queries` (class default True when numba imports; set it on an instance before the
+    first integration to compare) selects the compiled distance-field / visibility paths; False
+    is the reference (chunked scipy EDT, vectorised numpy DDA). Both give the same results.
     """
+
+    fast_queries: bool = map_kernels.available()
 
     def __init__(self, box_min, box_max, config: MapConfig = MapConfig()):  # noqa: B008 (frozen)
         self.config = config
@@ -127,6 +139,8 @@ class VoxelMap:
             self._cshape = tuple(-(-n // c) for n in self.shape)
             self._field = np.full(self.shape, self._cap, dtype=np.float32)
             self._chunk_dirty = np.zeros(self._cshape, dtype=bool)
+            self._any_dirty = False
+            self._ball: tuple[np.ndarray, np.ndarray] | None = None
         self.version = 0
 
     # ------------------------------------------------------------------ indexing
@@ -230,11 +244,11 @@ class VoxelMap:
             self._block_occupied += np.bincount(blk, minlength=nb)
             if self.config.occupied_clear_count > 0:
                 self._skip = None  # occupied blocks count as unsettled in that mode
+        st[flat] = value
         if value == OCCUPIED:
-            self._mark_edt(flat)
+            self._mark_edt(flat, added=True)
         elif np.any(old == OCCUPIED):
             self._mark_edt(flat[old == OCCUPIED])
-        st[flat] = value
         self.version += 1
 
     def _skip_radius(self) -> np.ndarray:
@@ -410,7 +424,7 @@ class VoxelMap:
         self._block_unknown -= np.bincount(self._cell_block[new_occ[was == UNKNOWN]], minlength=nb)
         self._block_occupied += np.bincount(self._cell_block[new_occ], minlength=nb)
         if no:
-            self._mark_edt(new_occ)
+            self._mark_edt(new_occ, added=True)
         if nf or no:
             self.version += 1
         self._skip_age += 1
@@ -425,13 +439,28 @@ class VoxelMap:
         return ch
 
     # ------------------------------------------------------------------ distance queries
-    def _mark_edt(self, flat: np.ndarray) -> None:
-        """Occupied cells (K,) flat changed: invalidate the distance field around them."""
+    def _mark_edt(self, flat: np.ndarray, added: bool = False) -> None:
+        """Occupied cells (K,) flat changed (added: they became OCCUPIED, already written to
+        state; else they stopped being OCCUPIED): update or invalidate the distance field."""
         if len(flat) == 0:
             return
         if not np.isfinite(self._cap):
             self._edt_dirty = True
             return
+        if added and self.fast_queries:
+            # Exact incremental update: min() with the new cells' balls. Dirty chunks are
+            # recomputed from state later anyway, so stamping them too is harmless.
+            if self._ball is None:
+                self._ball = map_kernels.ball_offsets(self._cap, self.resolution)
+            stamp = map_kernels.kernels()[0]
+            stamp(
+                self._field.reshape(-1),
+                np.asarray(self.shape, dtype=np.int64),
+                np.ascontiguousarray(flat, dtype=np.int64),
+                *self._ball,
+            )
+            return
+        self._any_dirty = True
         c = int(self.config.edt_chunk)
         ci = np.unique(self.flat_to_index(flat) // c, axis=0)
         r = -(-self._halo // c)
@@ -478,6 +507,7 @@ class VoxelMap:
             else:
                 self._field[...] = self._cap
             self._chunk_dirty[...] = False
+            self._any_dirty = False
             return
         for k in range(len(chunks)):
             win = tuple(slice(a, b) for a, b in zip(wlo[k], whi[k]))
@@ -490,11 +520,14 @@ class VoxelMap:
             else:
                 self._field[core] = self._cap
             self._chunk_dirty[tuple(chunks[k])] = False
+        self._any_dirty = bool(self._chunk_dirty.any())
 
     def _distance_at(self, flat: np.ndarray) -> np.ndarray:
         """(K,) in-grid flat indices -> (K,) float64 m, refreshing only the chunks they touch."""
         if not np.isfinite(self._cap):
             return self._distance_field().ravel()[flat].astype(np.float64)
+        if not self._any_dirty:
+            return self._field.ravel()[flat].astype(np.float64)
         ci = self.flat_to_index(flat) // int(self.config.edt_chunk)
         cs = self._cshape
         cflat = (ci[:, 0] * cs[1] + ci[:, 1]) * cs[2] + ci[:, 2]
@@ -515,9 +548,18 @@ class VoxelMap:
     def is_safe(self, p, margin: float, allow_unknown: bool = False) -> np.ndarray:
         """(N, 3) -> (N,) bool: the cell is FREE (or UNKNOWN if allowed) and its centre is
         >= margin (m) from every OCCUPIED cell centre."""
-        st = self.query(p)
+        if not self.fast_queries:
+            st = self.query(p)
+            ok = (st == FREE) | ((st == UNKNOWN) & allow_unknown)
+            return ok & (self.occupied_distance(p) >= margin)
+        # one index computation for both the state and the distance (same cells as above)
+        idx = self.world_to_index(p)
+        hi = np.asarray(self.shape) - 1
+        inb = np.all((idx >= 0) & (idx <= hi), axis=1)
+        flat = np.clip(idx, 0, hi) @ self._strides
+        st = np.where(inb, self.state.reshape(-1)[flat], UNKNOWN)
         ok = (st == FREE) | ((st == UNKNOWN) & allow_unknown)
-        return ok & (self.occupied_distance(p) >= margin)
+        return ok & (self._distance_at(flat) >= margin)
 
     def _ray_cells(self, origin, targets) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cells traversed from origin(s) to targets, clipped to the grid. Returns flat (S,),
@@ -544,6 +586,8 @@ class VoxelMap:
         own cells are not tested (a target may be a surface or frontier cell). A segment that
         leaves the grid is visible only if allow_unknown."""
         tg = _as_points(targets)
+        if self.fast_queries:
+            return self._line_of_sight_compiled(origin, tg, allow_unknown)
         flat, ray, whole = self._ray_cells(origin, tg)
         st = self.state.ravel()[flat]
         bad = st == OCCUPIED
@@ -558,6 +602,38 @@ class VoxelMap:
         )
         bad &= (flat != end_flat[ray]) & (flat != start_flat[ray])
         blocked = np.bincount(ray[bad], minlength=len(tg)) > 0
+        return ~blocked & (whole | allow_unknown)
+
+    def _line_of_sight_compiled(self, origin, tg: np.ndarray, allow_unknown: bool) -> np.ndarray:
+        """line_of_sight through map_kernels.los_blocked: _ray_cells' clipping, then the same
+        _dda cells tested per ray with an early exit (no (S,) cell arrays)."""
+        org = np.broadcast_to(_as_points(origin), tg.shape)
+        v = tg - org
+        length = np.linalg.norm(v, axis=1)
+        dirs = np.where(length[:, None] > 0, v / np.maximum(length, 1e-12)[:, None], 0.0)
+        o = (org - self.origin) / self.resolution
+        lv = length / self.resolution
+        t0, t1, ok = self._clip_segments(o, dirs, lv)
+        whole = ok & (t0 <= 0.0) & (t1 >= lv - 1e-5)
+        sel = np.flatnonzero(ok)
+        o_c = o[sel] + dirs[sel] * t0[sel, None]
+        e_c = o[sel] + dirs[sel] * t1[sel, None]
+        hi = np.asarray(self.shape) - 1
+        end_flat = np.clip(self.world_to_index(tg), 0, hi) @ self._strides
+        start_flat = np.clip(self.world_to_index(org), 0, hi) @ self._strides
+        blocked = np.zeros(len(tg), dtype=np.bool_)
+        map_kernels.kernels()[1](
+            self.state.reshape(-1),
+            np.asarray(self.shape, dtype=np.int64),
+            self._strides,
+            np.ascontiguousarray(o_c),
+            np.ascontiguousarray(e_c),
+            sel.astype(np.int64),
+            start_flat,
+            end_flat,
+            not allow_unknown,
+            blocked,
+        )
         return ~blocked & (whole | allow_unknown)
 
     def segment_free(self, a, b, margin: float, allow_unknown: bool = False) -> bool:

@@ -118,11 +118,6 @@ class KinematicBackend:
         """Scans taken so far."""
         return self._scan_count
 
-    def take_first_scan(self) -> None:
-        """Scan at the current pose now if no scan exists yet (t = 0 before the first spin)."""
-        if self._scan is None:
-            self._take_scan()
-
     def _place(self, sp: Setpoint) -> VehicleState:
         """Write pose (level, setpoint yaw) into the free joint and update kinematics."""
         q = self._qpos_adr

@@ -1,0 +1,171 @@
+"""Compiled (numba) kernels for the measured-map queries and the graph's segment checks.
+
+Each kernel reproduces the float arithmetic of the numpy reference it replaces operation for
+operation (same products and sums in the same order, no fast-math), so results are identical,
+not just close; tests compare them against the reference paths on seeded random maps.
+
+- `stamp_occupied`: incremental capped distance field. A newly OCCUPIED cell can only lower
+  the capped distance of cells within the cap, to exactly the centre-to-centre distance, so
+  each new cell min()-writes a precomputed ball of offsets (scipy's EDT distance formula).
+- `los_blocked`: VoxelMap.line_of_sight's per-ray test over exactly the cells `_dda` visits
+  (start cell plus one cell per plane crossing, with `_dda`'s affine plane arithmetic), with
+  an early exit at the first blocking cell.
+- `segments_safe`: NavigationGraph.segments_safe's sampling (every resolution/3) without the
+  (N, S, 3) sample arrays, exiting at the first unsafe sample.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+
+_KERNELS = None
+
+
+def available() -> bool:
+    """True when numba imports (the kernels can be compiled)."""
+    return importlib.util.find_spec("numba") is not None
+
+
+def ball_offsets(cap: float, resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    """Integer offsets (K, 3) int64 with centre distance < cap and their float32 distances (K,),
+    computed like scipy's distance_transform_edt(sampling=resolution): sqrt of the summed
+    squares of offset * resolution, in float64, then min(d, cap) cast to float32."""
+    r = int(np.ceil(cap / resolution)) + 1
+    g = np.arange(-r, r + 1)
+    off = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+    dt = off.astype(np.float64) * resolution
+    dt *= dt
+    d = np.sqrt(dt[:, 0] + dt[:, 1] + dt[:, 2])
+    keep = d < cap
+    return np.ascontiguousarray(off[keep]), np.minimum(d[keep], cap).astype(np.float32)
+
+
+def kernels():
+    """(stamp_occupied, los_blocked, segments_safe), compiled on first use."""
+    global _KERNELS
+    if _KERNELS is not None:
+        return _KERNELS
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def stamp_occupied(field, shape, flat, off, dist):  # pragma: no cover (compiled)
+        """field (nx*ny*nz,) float32 capped distance, min-updated around new occupied cells."""
+        nx, ny, nz = shape[0], shape[1], shape[2]
+        syz = ny * nz
+        for m in range(flat.shape[0]):
+            f = flat[m]
+            i = f // syz
+            j = (f - i * syz) // nz
+            k = f - i * syz - j * nz
+            for q in range(off.shape[0]):
+                a = i + off[q, 0]
+                if a < 0 or a >= nx:
+                    continue
+                b = j + off[q, 1]
+                if b < 0 or b >= ny:
+                    continue
+                c = k + off[q, 2]
+                if c < 0 or c >= nz:
+                    continue
+                g = a * syz + b * nz + c
+                if dist[q] < field[g]:
+                    field[g] = dist[q]
+
+    @numba.njit(cache=True, nogil=True)
+    def los_blocked(state, shape, strides, o_in, e_in, ray, start_flat, end_flat, unknown_bad, out):
+        # pragma: no cover (compiled)
+        """out[ray[s]] = True when segment s (voxel coords, o_in -> e_in) visits an OCCUPIED cell
+        (or UNKNOWN when unknown_bad) other than its ray's start/end cell, using _dda's cells."""
+        o = np.empty(3)
+        e = np.empty(3)
+        c0 = np.empty(3, dtype=np.int64)
+        c1 = np.empty(3, dtype=np.int64)
+        for s in range(o_in.shape[0]):
+            rid = ray[s]
+            if out[rid]:
+                continue
+            sf = start_flat[rid]
+            ef = end_flat[rid]
+            for a in range(3):
+                hi = np.float64(shape[a]) - 1e-6
+                o[a] = min(max(o_in[s, a], 1e-6), hi)
+                e[a] = min(max(e_in[s, a], 1e-6), hi)
+            for a in range(3):
+                c0[a] = np.int64(o[a])
+                c1[a] = np.int64(e[a])
+            f0 = c0[0] * strides[0] + c0[1] * strides[1] + c0[2] * strides[2]
+            blocked = False
+            if f0 != sf and f0 != ef:
+                v = state[f0]
+                if v == 2 or (unknown_bad and v == 0):
+                    blocked = True
+            for a in range(3):
+                if blocked:
+                    break
+                if a == 0:
+                    b, c = 1, 2
+                elif a == 1:
+                    b, c = 0, 2
+                else:
+                    b, c = 0, 1
+                cnt = c1[a] - c0[a]
+                if cnt == 0:
+                    continue
+                sgn = 1 if cnt > 0 else -1
+                cnt = abs(cnt)
+                inv = 1.0 / (e[a] - o[a])
+                oa = o[a]
+                rb = (e[b] - o[b]) * inv
+                rc = (e[c] - o[c]) * inv
+                kb = o[b] - oa * rb
+                kc = o[c] - oa * rc
+                for jj in range(cnt):
+                    if sgn > 0:
+                        cell_a = c0[a] + 1 + jj
+                        plane = np.float64(cell_a)
+                    else:
+                        cell_a = c0[a] - 1 - jj
+                        plane = np.float64(cell_a) + 1.0
+                    f = (
+                        cell_a * strides[a]
+                        + np.int64(plane * rb + kb) * strides[b]
+                        + np.int64(plane * rc + kc) * strides[c]
+                    )
+                    if f == sf or f == ef:
+                        continue
+                    v = state[f]
+                    if v == 2 or (unknown_bad and v == 0):
+                        blocked = True
+                        break
+            if blocked:
+                out[rid] = True
+
+    @numba.njit(cache=True, nogil=True)
+    def segments_safe(safe, origin, res, shape, strides, a, b, out):  # pragma: no cover
+        """out[i]: every sample a + t (b - a), t = k / n (k = 0..n, n = ceil(|b - a| / (res/3)),
+        at least 1) lies in a safe padded cell (out-of-grid samples map onto the border)."""
+        step = res / 3.0
+        for i in range(a.shape[0]):
+            d0 = b[i, 0] - a[i, 0]
+            d1 = b[i, 1] - a[i, 1]
+            d2 = b[i, 2] - a[i, 2]
+            length = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            n = max(1, np.int64(np.ceil(length / step)))
+            ok = True
+            for k in range(n + 1):
+                t = min(k / n, 1.0)
+                f = 0
+                for ax in range(3):
+                    p = a[i, ax] + t * (b[i, ax] - a[i, ax])
+                    c = np.int64(np.floor((p - origin[ax]) / res)) + 1
+                    c = min(max(c, 0), shape[ax] + 1)
+                    f += c * strides[ax]
+                if not safe[f]:
+                    ok = False
+                    break
+            out[i] = ok
+
+    _KERNELS = (stamp_occupied, los_blocked, segments_safe)
+    return _KERNELS

@@ -1,0 +1,142 @@
+"""`wolf dataset`: generate world-model datasets (HDF5 shards) and inspect them.
+
+wolf dataset generate --maps train --episodes N --workers W --out DIR [--mode fast|full]
+                      [--shard i/n] [--max-time S] [--transitions-per-episode K] [--seed S]
+wolf dataset inspect PATH [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected lo,hi, got '{text}'") from exc
+    return lo, hi
+
+
+def _generate(args: argparse.Namespace) -> int:
+    from wolf_planner.errors import WolfError
+    from wolf_sim.dataset import DatasetConfig, generate, parse_shard, resolve_maps
+    from wolf_sim.lidar import LidarConfig
+
+    shard = parse_shard(args.shard)
+    if args.lidar_rate is not None and not args.lidar_rate > 0:
+        raise WolfError(f"--lidar-rate must be > 0 Hz, got {args.lidar_rate}")
+    if args.rays is not None and args.rays < 1:
+        raise WolfError(f"--rays must be >= 1, got {args.rays}")
+    lidar = LidarConfig(
+        n_rays=args.rays, **({"rate_hz": args.lidar_rate} if args.lidar_rate else {})
+    )
+    config = DatasetConfig(
+        maps=resolve_maps(args.maps),
+        episodes=args.episodes,
+        mode=args.mode,
+        max_time=args.max_time,
+        transitions_per_episode=args.transitions_per_episode,
+        period=args.period,
+        planners=tuple(p.strip() for p in args.planners.split(",") if p.strip()),
+        vmax_range=args.vmax_range,
+        seed=args.seed,
+        lidar=lidar,
+    )
+    summary = generate(
+        config, args.out, shard=shard, workers=args.workers, progress=not args.quiet
+    )
+    print(
+        f"{summary['episodes']} episodes, {summary['transitions']} transitions in "
+        f"{', '.join(summary['partitions'])} under {summary['out']} "
+        f"({summary['new_episodes']} new episodes, {summary['new_transitions']} new transitions, "
+        f"{summary['transitions_per_s']:.2f} transitions/s)"
+    )
+    return 0
+
+
+def _fmt_table(table: dict) -> str:
+    return ", ".join(f"{k} {v[0]} ep / {v[1]} tr" for k, v in sorted(table.items()))
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    from wolf_sim.dataset import inspect_dataset, write_inspection_figures
+
+    info = inspect_dataset(args.path)
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        print(
+            f"files {len(info['files'])}, episodes {info['episodes']}, transitions "
+            f"{info['transitions']} (episode length {info['episode_length']['min']}.."
+            f"{info['episode_length']['max']}, mean {info['episode_length']['mean']:.1f}), "
+            f"{info['bytes'] / 1e6:.2f} MB"
+        )
+        if info["incomplete_episodes"]:
+            print(f"incomplete episodes (skipped): {info['incomplete_episodes']}")
+        print(f"per scene: {_fmt_table(info['per_scene'])}")
+        print(f"per planner: {_fmt_table(info['per_planner'])}")
+        print(f"per mode: {_fmt_table(info['per_mode'])}")
+        print(f"terminations: {info['terminations']}")
+        fr = info["class_frequencies"]
+        print(f"class frequencies: unknown {fr[0]:.4f}, free {fr[1]:.4f}, occupied {fr[2]:.4f}")
+        for name, st in info["action_stats"].items():
+            print(
+                f"  {name:>4}: mean {st['mean']:+.3f} std {st['std']:.3f} "
+                f"min {st['min']:+.3f} max {st['max']:+.3f}"
+            )
+        if info["dp_percentiles"]:
+            pct = ", ".join(f"{k} {v:.2f}" for k, v in info["dp_percentiles"].items())
+            print(f"|dp| m: {pct}; fraction <= 3 m: {info['dp_fraction_le_3m']:.3f}")
+    if args.out is not None:
+        for p in write_inspection_figures(args.path, args.out):
+            print(f"wrote {p}")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add `wolf dataset` with `generate` and `inspect`."""
+    parser = subparsers.add_parser(
+        "dataset", help="generate and inspect world-model datasets (HDF5)"
+    )
+    sub = parser.add_subparsers(dest="dataset_command", metavar="ACTION")
+    parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
+
+    g = sub.add_parser(
+        "generate",
+        help="record exploration episodes into HDF5 shards (parallel, resumable)",
+        description="Fly exploration episodes on training maps with varied planners, speeds, "
+        "seeds and starts, and record (obs, action, pose, is_first) per DESIGN 6 into "
+        "DIR/shard-PPP-of-NNN.h5. Rerunning the same command resumes.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    g.add_argument("--maps", default="train", help="scene set (train, eval) or comma list")
+    g.add_argument("--episodes", type=int, required=True, help="total episodes (all shards)")
+    g.add_argument("--workers", type=int, default=1, help="processes on this machine")
+    g.add_argument("--out", type=Path, required=True, help="output directory")
+    g.add_argument("--mode", default="fast", help="fast (kinematic) or full (rigid-body)")
+    g.add_argument("--shard", default="0/1", help="this machine's share i/n (k %% n == i)")
+    g.add_argument("--max-time", type=float, default=200.0, help="sim s per episode")
+    g.add_argument(
+        "--transitions-per-episode", type=int, default=None, help="stop an episode after K"
+    )
+    g.add_argument("--period", type=float, default=0.5, help="sim s between transitions")
+    g.add_argument("--seed", type=int, default=0, help="dataset seed")
+    g.add_argument("--planners", default="epic,fuel,nearest", help="planners drawn from")
+    g.add_argument("--vmax-range", type=_pair, default=(1.5, 4.0), help="lo,hi m/s")
+    g.add_argument("--lidar-rate", type=float, default=None, help="scans per s (default 10)")
+    g.add_argument("--rays", type=int, default=None, help="rays per scan (default: pattern's)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_generate)
+
+    i = sub.add_parser(
+        "inspect",
+        help="counts, class frequencies, action statistics, sample frames",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    i.add_argument("path", help="a dataset file or a directory of *.h5")
+    i.add_argument("--out", type=Path, default=None, help="write samples.png and actions.png")
+    i.add_argument("--json", action="store_true", help="print the statistics as JSON")
+    i.set_defaults(func=_inspect)
