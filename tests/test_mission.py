@@ -92,7 +92,16 @@ def test_no_progress_ends_as_stuck(tmp_path, monkeypatch):
     ],
 )
 def test_explore_bad_input_is_one_line_error(tmp_path, args, message):
-    cmd = [sys.executable, "-m", "wolf_cli.main", "explore", "--quiet", "--out", str(tmp_path), *args]
+    cmd = [
+        sys.executable,
+        "-m",
+        "wolf_cli.main",
+        "explore",
+        "--quiet",
+        "--out",
+        str(tmp_path),
+        *args,
+    ]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert out.returncode != 0
     lines = out.stderr.strip().splitlines()

@@ -253,15 +253,16 @@ def test_align_by_translation_whole_cells():
     # Branch 0: window centred 10 cells east: its cell i sits at current cell i + 10.
     np.testing.assert_array_equal(al[0, :, 10:, :], p[0, :, :-10, :])
     assert not valid[0, :10].any() and valid[0, 10:].all()
-    np.testing.assert_array_equal(al[0, :, :10], np.broadcast_to([[1.0], [0.0], [0.0]], (3, 10 * S)).reshape(3, 10, S))
+    # Uncovered cells hold certain UNKNOWN (1, 0, 0).
+    assert np.all(al[0, UNKNOWN, :10] == 1.0) and np.all(al[0, 1:, :10] == 0.0)
     # Branch 1: 7 cells south (negative y).
     np.testing.assert_array_equal(al[1, :, :, : S - 7], p[1, :, :, 7:])
     assert not valid[1, :, S - 7 :].any() and valid[1, :, : S - 7].all()
     # Same as observation.shift_window with offset +dp.
     for b in range(3):
-        np.testing.assert_array_equal(
-            al[b], shift_window(p[b], actions[b, :2].astype(np.float64), BEV, fill=0) + (~valid[b])[None] * np.array([1.0, 0, 0])[:, None, None]
-        )
+        want = shift_window(p[b], actions[b, :2].astype(np.float64), BEV, fill=0)
+        want[UNKNOWN][~valid[b]] = 1.0
+        np.testing.assert_array_equal(al[b], want)
     # 10 m is 19.2 cells: it rounds to 19.
     al, valid = align_predictions(p[:1], np.array([[10.0, 0, 0, 0]], np.float32), BEV)
     np.testing.assert_array_equal(al[0, :, 19:], p[0, :, :-19])
@@ -322,7 +323,9 @@ def test_oracle_predictor_end_to_end_alignment():
     R = np.zeros((S, S), bool)
     gen = PredictiveFrontierGenerator(PredictiveFrontierConfig(rho=2.0, n_directional=4))
     # Viewpoint 6 m east (scaled to 3 m, rounded to 6 cells) and one 2 cells north (exact).
-    vp = np.array([[position[0] + 6.0, position[1], 1.5], [position[0], position[1] + 2 * CELL, 1.5]])
+    vp = np.array(
+        [[position[0] + 6.0, position[1], 1.5], [position[0], position[1] + 2 * CELL, 1.5]]
+    )
     step = gen.step(oracle, L, position, 0.0, vp, np.zeros(2), H, R, np.zeros((S, S), bool))
     assert len(oracle.calls) == 1 and oracle.calls[0].shape == (6, 4)  # one batched call
     fused = step.fusion
@@ -351,12 +354,12 @@ def test_candidate_scaling_and_yaw():
     assert np.all(np.abs(a[:, 3]) <= np.pi)
     d = a[4:]
     np.testing.assert_allclose(np.linalg.norm(d[:, :3], axis=1), 3.0, atol=1e-6)
-    np.testing.assert_allclose(np.arctan2(d[:, 1], d[:, 0]) % (2 * np.pi), np.arange(8) * np.pi / 4, atol=1e-6)
+    np.testing.assert_allclose(
+        np.arctan2(d[:, 1], d[:, 0]) % (2 * np.pi), np.arange(8) * np.pi / 4, atol=1e-6
+    )
     assert np.all(d[:, 2] == 0.0)
     # Directional yaw faces the motion: yaw + dyaw = heading.
-    np.testing.assert_allclose(
-        np.cos(0.5 + d[:, 3]), np.cos(np.arange(8) * np.pi / 4), atol=1e-6
-    )
+    np.testing.assert_allclose(np.cos(0.5 + d[:, 3]), np.cos(np.arange(8) * np.pi / 4), atol=1e-6)
     # No viewpoints and no directions: empty.
     assert candidate_actions(pos, 0.0, np.zeros((0, 3)), np.zeros(0), 0).shape == (0, 4)
 
@@ -394,9 +397,7 @@ def test_extract_frontier_cells_branches_and_summary():
     # Everything accepted (45 cells), budget 1440: all written.
     assert fusion.n_written == 45
     pos = np.array([5.0, -3.0, 1.2])
-    fr = extract_predictive_frontiers(
-        fusion, H, R, np.zeros((S, S), bool), p, valid, pos, cfg, BEV
-    )
+    fr = extract_predictive_frontiers(fusion, H, R, np.zeros((S, S), bool), p, valid, pos, cfg, BEV)
     assert len(fr) == 1
     f = fr[0]
     # M_t: written free cells in H that touch unknown: the strip's east column i = 32 and its
@@ -428,15 +429,33 @@ def test_extract_frontier_cells_branches_and_summary():
     np.testing.assert_array_equal(f2[0].branches, [0, 2])
     # The same component in R instead of H is found as well; outside both, nothing.
     fr_r = extract_predictive_frontiers(
-        fuse_predictions(L, p, valid, np.zeros_like(H), H, cfg), np.zeros_like(H), H,
-        np.zeros((S, S), bool), p, valid, pos, cfg, BEV,
+        fuse_predictions(L, p, valid, np.zeros_like(H), H, cfg),
+        np.zeros_like(H),
+        H,
+        np.zeros((S, S), bool),
+        p,
+        valid,
+        pos,
+        cfg,
+        BEV,
     )
     assert len(fr_r) == 1
     none = fuse_predictions(L, p, valid, np.zeros_like(H), np.zeros_like(H), cfg)
     assert none.n_written == 45
-    assert extract_predictive_frontiers(
-        none, np.zeros_like(H), np.zeros_like(H), np.zeros((S, S), bool), p, valid, pos, cfg, BEV
-    ) == []
+    assert (
+        extract_predictive_frontiers(
+            none,
+            np.zeros_like(H),
+            np.zeros_like(H),
+            np.zeros((S, S), bool),
+            p,
+            valid,
+            pos,
+            cfg,
+            BEV,
+        )
+        == []
+    )
 
 
 def test_extract_needs_written_cells_and_unknown_neighbours():
@@ -446,14 +465,18 @@ def test_extract_needs_written_cells_and_unknown_neighbours():
     cfg1 = PredictiveFrontierConfig(rho=1.0)
     f1 = fuse_predictions(L, p, valid, H, R, cfg1)
     assert f1.accepted.sum() == 45 and f1.n_written == 0
-    assert extract_predictive_frontiers(f1, H, R, np.zeros_like(H), p, valid, np.zeros(3), cfg1) == []
+    assert (
+        extract_predictive_frontiers(f1, H, R, np.zeros_like(H), p, valid, np.zeros(3), cfg1) == []
+    )
     # Surround the strip with measured occupied cells: no unknown neighbour, no frontier.
     L2 = L.copy()
     L2[33, 39:51] = OCCUPIED
     L2[30:33, 39] = OCCUPIED
     L2[30:33, 50] = OCCUPIED
     f2 = fuse_predictions(L2, p, valid, H, R, cfg)
-    assert extract_predictive_frontiers(f2, H, R, np.zeros_like(H), p, valid, np.zeros(3), cfg) == []
+    assert (
+        extract_predictive_frontiers(f2, H, R, np.zeros_like(H), p, valid, np.zeros(3), cfg) == []
+    )
 
 
 def test_components_min_size_and_connectivity():
@@ -499,7 +522,6 @@ def test_duplicates_of_measured_frontiers_removed():
     meas = np.zeros((S, S), bool)
     meas[33, 40:46] = True
     assert run(meas) == []
-    # j = 40..44: (32, 40..45) and (30/31, 40) -> 8? Compute by definition below.
     meas = np.zeros((S, S), bool)
     meas[34, 40:50] = True  # two cells away: not within 1 cell
     fr = run(meas)
@@ -573,7 +595,7 @@ def test_measured_frontier_mask_projects_cluster_cells():
     cl = FrontierCluster(0, cells, cells.mean(0), np.array([1.0, 0, 0]), 1.0, False, np.arange(4))
     F = measured_frontier_mask([cl], pos, BEV)
     ref = np.zeros((S, S), bool)
-    for x, y, z in cells[:3]:
+    for x, y, _z in cells[:3]:
         ref[int(np.floor((x - 10.0 + 25.0) / CELL)), int(np.floor((y - 10.0 + 25.0) / CELL))] = True
     np.testing.assert_array_equal(F, ref)
     assert F.sum() == 2
@@ -707,7 +729,11 @@ def test_random_fusion_matches_reference_and_invariants(seed):
             assert pad[i : i + 3, j : j + 3].any()
             assert (i, j) not in seen
             seen.add((i, j))
-        want = [b for b in range(len(P)) if np.any((arg[b] == FREE)[tuple(f.cells.T)] & V[b][tuple(f.cells.T)])]
+        want = [
+            b
+            for b in range(len(P))
+            if np.any((arg[b] == FREE)[tuple(f.cells.T)] & V[b][tuple(f.cells.T)])
+        ]
         assert f.branches.tolist() == want
         assert len(f.branches) >= 1
         assert np.linalg.norm(f.normal) == pytest.approx(1.0)

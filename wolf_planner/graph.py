@@ -38,7 +38,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from wolf_planner import astar_kernel, map_kernels
-from wolf_planner.voxel_map import FREE
+from wolf_planner.voxel_map import FREE, VoxelMap
 
 
 @dataclass(frozen=True)
@@ -384,7 +384,8 @@ class NavigationGraph:
             # the regions' cell blocks directly (no full-grid mask); order does not matter
             rc = np.unravel_index(np.asarray(regions, dtype=np.int64), tuple(self._nreg))
             _, sy, sz = self._shape
-            parts = []
+            ps = self._astar.strides
+            parts, pparts = [], []
             for r in range(len(regions)):
                 ax = [
                     np.arange(self._reg_lo[a][rc[a][r]], self._reg_hi[a][rc[a][r]])
@@ -393,13 +394,33 @@ class NavigationGraph:
                 parts.append(
                     (ax[0][:, None, None] * (sy * sz) + ax[1][None, :, None] * sz + ax[2]).ravel()
                 )
+                pparts.append(
+                    (
+                        (ax[0][:, None, None] + 1) * ps[0]
+                        + (ax[1][None, :, None] + 1) * ps[1]
+                        + (ax[2] + 1)
+                    ).ravel()
+                )
             cells = np.concatenate(parts)
-        else:
-            mark = np.zeros(self._nreg_total, dtype=bool)
-            mark[regions] = True
-            mark = mark.reshape(tuple(self._nreg))
-            rx, ry, rz = self._reg_axis
-            cells = np.flatnonzero(mark[rx[:, None, None], ry[None, :, None], rz[None, None, :]])
+            if isinstance(vm, VoxelMap):
+                # the cells' own distances (a cell centre maps back onto its cell exactly, so
+                # this is occupied_distance(centres) without the world round trip)
+                occ = vm._distance_at(cells).astype(np.float32)
+            else:
+                idx = np.stack(np.unravel_index(cells, self._shape), axis=1)
+                occ = np.asarray(
+                    vm.occupied_distance(self._origin + (idx + 0.5) * self._res), np.float32
+                )
+            self._occ.reshape(-1)[cells] = occ
+            self._safe_pad.reshape(-1)[np.concatenate(pparts)] = (
+                vm.state.reshape(-1)[cells] == FREE
+            ) & (occ >= self.config.safety_margin)
+            return
+        mark = np.zeros(self._nreg_total, dtype=bool)
+        mark[regions] = True
+        mark = mark.reshape(tuple(self._nreg))
+        rx, ry, rz = self._reg_axis
+        cells = np.flatnonzero(mark[rx[:, None, None], ry[None, :, None], rz[None, None, :]])
         idx = np.stack(np.unravel_index(cells, self._shape), axis=1)
         occ = np.asarray(vm.occupied_distance(self._origin + (idx + 0.5) * self._res), np.float32)
         self._occ.reshape(-1)[cells] = occ

@@ -342,7 +342,7 @@ def fuse_predictions(
     n_star = np.where(pick_free, n_free, n_occ)
     tau = np.where(pick_free, cfg.tau_free, cfg.tau_occ)
     tau_poor = np.where(pick_free, cfg.tau_poor_free, cfg.tau_poor_occ)
-    strict = s_star >= tau - tol
+    strict = s_star > tau
     relaxed = R & (n_star >= cfg.k) & (s_star >= tau_poor - tol)
     accepted = (L == UNKNOWN) & (pick_free | pick_occ) & ~conflict & (strict | relaxed)
 

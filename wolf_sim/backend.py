@@ -25,7 +25,8 @@ class SimConfig:
     """Simulation settings. physics_dt s; coverage_voxel m (EPIC's 0.1 m; 0.2 m also reported)."""
 
     physics_dt: float = 0.002
-    control_decimation: int = 1  # controller runs every N physics steps
+    control_decimation: int = 2  # controller every N physics steps (250 Hz, as PX4 rate loops;
+    # every step costs ~18x real time instead of ~32x on 2 cores: benchmarks/sim_bench.py)
     lidar: LidarConfig = field(default_factory=LidarConfig)
     coverage_voxel: float = 0.1
     coverage_voxel_coarse: float = 0.2

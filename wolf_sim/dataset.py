@@ -613,16 +613,18 @@ def generate(
     counts = {"transitions": 0, "new_transitions": 0, "new_episodes": 0}
 
     def on_event(event: str, part: int, value) -> None:
+        done = 0
         if event == "skipped":
-            bar.update(int(value))
+            done = int(value)
         elif event == "skipped_transitions":
             counts["transitions"] += int(value)
         elif event == "episode":
             counts["transitions"] += int(value)
             counts["new_transitions"] += int(value)
             counts["new_episodes"] += 1
-            bar.update(1)
+            done = 1
         bar.set_postfix_str(f"{counts['transitions']} transitions", refresh=False)
+        bar.update(done)
 
     wall0 = time.perf_counter()
     try:

@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from wolf_planner.explorer import Explorer, ExplorerConfig
-from wolf_planner.planners import PLANNERS
 
 from wolf_planner.errors import WolfError
+from wolf_planner.explorer import Explorer, ExplorerConfig
+from wolf_planner.planners import PLANNERS
 from wolf_sim.backend import SimBackend, SimConfig
 from wolf_sim.scenes.scene import Scene
 

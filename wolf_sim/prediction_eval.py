@@ -342,6 +342,9 @@ class MapCompletionConfig:
         cell's class (continuation of free space and walls past the observed edge).
     n_rays: azimuths of the 2-D projection rays (0.25 deg at 1440: 0.15 m apart at 35 m).
     max_range: m, projection range (the LiDAR's, 40 m by default).
+    free_on_miss: rays without a return add free evidence to the global map. Off by default:
+        a dropped return (LidarConfig.dropout) would otherwise clear a line through a wall,
+        and a map, unlike one raster, keeps that line for good.
     """
 
     cells_per_bev_cell: int = 2
@@ -352,6 +355,7 @@ class MapCompletionConfig:
     propagate: float = 1.0  # m
     n_rays: int = 1440
     max_range: float = 40.0  # m
+    free_on_miss: bool = False
 
 
 class MapCompletionBaseline:
@@ -400,7 +404,7 @@ class MapCompletionBaseline:
             slab_below=bev.slab_below,
             slab_above=bev.slab_above,
             sample_step=bev.sample_step,
-            free_on_miss=bev.free_on_miss,
+            free_on_miss=config.free_on_miss,
             azimuth_bins=bev.azimuth_bins,
         )
         self.reset()
