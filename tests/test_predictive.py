@@ -184,7 +184,8 @@ def test_measured_labels_never_change():
 def test_spatial_budget_eq17():
     assert spatial_budget(10, S * S, 1.5) == 5
     assert spatial_budget(11, S * S, 1.5) == 5  # floor(16.5) - 11
-    assert spatial_budget(20, S * S, 1.15) == 3  # 1.15 * 20 = 22.999999999999996 in floats
+    assert spatial_budget(100, S * S, 1.15) == 15  # 1.15 * 100 = 114.99999999999999
+    assert spatial_budget(45, S * S, 1.4) == 18  # 1.4 * 45 = 62.99999999999999
     assert spatial_budget(10, S * S, 1.0) == 0
     assert spatial_budget(0, S * S, 2.0) == 0
     assert spatial_budget(9000, S * S, 2.0) == S * S - 9000  # capped at HW

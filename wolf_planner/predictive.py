@@ -275,8 +275,8 @@ class FusionResult:
 def spatial_budget(known: int, n_cells: int, rho: float) -> int:
     """B_t = max(0, min(HW, floor(rho K_t)) - K_t) (paper eq. 17).
 
-    floor is taken after adding 1e-9 so that products such as 1.15 * 20 = 22.999999999999996
-    give the intended 23.
+    floor is taken after adding 1e-9 so that products such as 1.15 * 100 = 114.99999999999999
+    give the intended 115.
     """
     return max(0, min(int(n_cells), math.floor(rho * known + 1e-9)) - int(known))
 
@@ -342,7 +342,7 @@ def fuse_predictions(
     n_star = np.where(pick_free, n_free, n_occ)
     tau = np.where(pick_free, cfg.tau_free, cfg.tau_occ)
     tau_poor = np.where(pick_free, cfg.tau_poor_free, cfg.tau_poor_occ)
-    strict = s_star > tau
+    strict = s_star >= tau - tol
     relaxed = R & (n_star >= cfg.k) & (s_star >= tau_poor - tol)
     accepted = (L == UNKNOWN) & (pick_free | pick_occ) & ~conflict & (strict | relaxed)
 
