@@ -44,3 +44,36 @@ def test_compiled_respects_expansion_bound_and_box():
     assert astar.search(start, goal, 100_000, box=box) is None
     # scratch arrays are reset: a repeated search gives the same answer
     assert astar.search(start, goal, 100_000)[1] == pytest.approx(39 * 0.2)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_compiled_flood_fill_matches_component_labels(seed):
+    """NavigationGraph's compiled box connectivity == the scipy label reference."""
+    from wolf_planner.graph import NavigationGraph
+    from wolf_planner.voxel_map import FREE, MapConfig, VoxelMap
+
+    rng = np.random.default_rng(seed)
+    vm = VoxelMap([0, 0, 0], [8, 6, 2], MapConfig(margin=0.2))
+    vm.set_cells(np.flatnonzero(vm.box_mask().ravel()), FREE)
+    g = NavigationGraph()
+    g.update(vm)
+    g._safe_pad[...] = False
+    g._safe_pad[1:-1, 1:-1, 1:-1] = rng.random(g._safe.shape) < 0.45  # sparse: many components
+    n = g._safe_pad.size
+    hits = 0
+    for k in range(300):
+        lo = rng.integers(1, 10, 3)
+        hi = lo + rng.integers(0, 25, 3)
+        hi = np.minimum(hi, np.array(g._safe_pad.shape) - 2)
+        if k % 10 == 0:  # sometimes outside the box
+            fa, fb = (int(x) for x in rng.integers(0, n, 2))
+        else:
+            ca, cb = (np.array([rng.integers(lo[a], hi[a] + 1) for a in range(3)]) for _ in "ab")
+            fa, fb = int(ca @ g._astar.strides), int(cb @ g._astar.strides)
+        g.fast_paths = False
+        ref = g._connected_in_box(fa, fb, (lo, hi))
+        g.fast_paths = True
+        assert g._connected_in_box(fa, fb, (lo, hi)) == ref
+        hits += ref
+    assert not g._bfs_seen.any()
+    assert 20 < hits < 280  # both answers exercised

@@ -329,4 +329,48 @@ def test_fast_paths_match_reference(seed):
         fast.update(vm, ch)
         np.testing.assert_array_equal(ref._safe_pad, fast._safe_pad)
         np.testing.assert_array_equal(ref._occ, fast._occ)
+        nr, nf = ref.nodes, fast.nodes
+        assert nr.keys() == nf.keys()
+        assert all(np.array_equal(nr[k], nf[k]) for k in nr)
         assert ref.edges().keys() == fast.edges().keys()
+        np.testing.assert_allclose(list(fast.edges().values()), list(ref.edges().values()))
+    regions = np.arange(fast._nreg_total)
+    for r, pick in zip(regions, fast._pick_nodes(regions)):
+        want = ref._pick_node(r)
+        assert (want is None) == (pick is None)
+        if want is not None:
+            assert np.array_equal(want[0], pick[0]) and want[1] == pick[1]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_compiled_dijkstra_matches_scipy(seed):
+    from wolf_planner import map_kernels
+
+    rng = np.random.default_rng(seed)
+    m = 300
+    u = rng.integers(0, m, 900)
+    v = rng.integers(0, m, 900)
+    keep = u < v
+    key = np.unique(np.stack([u[keep], v[keep]], axis=1), axis=0)
+    u, v = key[:, 0], key[:, 1]
+    w = rng.uniform(0.1, 5.0, len(u))
+    seeds = rng.choice(m, 4, replace=False)
+    sw = rng.uniform(0.0, 3.0, 4)
+    mat = coo_matrix(
+        (np.concatenate([w, sw]), (np.concatenate([u, np.full(4, m)]), np.concatenate([v, seeds]))),
+        shape=(m + 1, m + 1),
+    ).tocsr()
+    ref = dijkstra(mat, directed=False, indices=m)[:m]
+    g = NavigationGraph()
+    g._csr_cache = (list(range(m)), None, u, v, w, None)
+    indptr, indices, weights = g._adjacency()
+    dist, pred = np.empty(m), np.empty(m, dtype=np.int64)
+    map_kernels.kernels()[4](indptr, indices, weights, seeds, sw, dist, pred)
+    np.testing.assert_allclose(dist, ref, rtol=1e-12)
+    assert np.array_equal(np.isinf(dist), pred == -9999)
+    # predecessors are consistent with the distances
+    sym = (mat + mat.T).toarray()
+    ok = (pred >= 0) & (pred < m)
+    nodes = np.flatnonzero(ok)
+    np.testing.assert_allclose(dist[nodes], dist[pred[ok]] + sym[pred[ok], nodes], rtol=1e-12)
+    assert np.all(pred[seeds[dist[seeds] == sw]] == m)

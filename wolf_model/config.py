@@ -27,9 +27,9 @@ class ModelConfig:
         increments reach d_max = 3 m and pi rad, so they are first divided by
         (3, 3, 3, pi) m/rad, otherwise every move over 1 m would look the same.
     action_input: False gives the no-action ablation (the action input is dropped).
-    decoder_upsample: "upconv" (2x nearest upsample + conv k5, DreamerV3; DESIGN.md 6) or
-        "transpose" (ConvTranspose k4 stride 2, the paper's wording; ~6x fewer decoder
-        FLOPs, for onboard latency).
+    decoder_upsample: "transpose" (default: ConvTranspose k4 stride 2, the paper's "transposed
+        convolutions"; ~6x fewer decoder FLOPs, which keeps a 16-candidate prediction within
+        the planner's budget on a CPU) or "upconv" (2x nearest upsample + conv k5, DreamerV3).
     obs_size, obs_classes, action_dim: the spaces of wolf_planner.observation.
     """
 
@@ -44,7 +44,7 @@ class ModelConfig:
     unimix: float = 0.01
     action_scale: tuple[float, ...] = (3.0, 3.0, 3.0, math.pi)
     action_input: bool = True
-    decoder_upsample: str = "upconv"
+    decoder_upsample: str = "transpose"
     obs_size: int = 96
     obs_classes: int = 3
     action_dim: int = 4

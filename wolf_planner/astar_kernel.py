@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 _KERNEL = None
+_CONNECTED = None
 
 SQ2M1 = np.sqrt(2.0) - 1.0
 SQ3MSQ2 = np.sqrt(3.0) - np.sqrt(2.0)
@@ -145,3 +146,52 @@ def kernel():
 
     _KERNEL = astar
     return _KERNEL
+
+
+def connected_kernel():
+    """Compiled box-restricted 26-connected flood fill (compiled on first use).
+
+    connected(flat, seen, cx, cy, cz, offsets, start, goal, lo, hi, queue) -> bool: is goal
+    reachable from start through passable cells whose padded coordinates lie in [lo, hi]
+    (inclusive)? The same answer as labelling the box's components (scipy.ndimage.label with a
+    3x3x3 structure) and comparing the two labels, but it stops as soon as the goal is reached.
+    The caller makes start and goal passable; `seen` (bool, all False) is restored on return;
+    `queue` needs room for every cell of the box.
+    """
+    global _CONNECTED
+    if _CONNECTED is not None:
+        return _CONNECTED
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def connected(flat, seen, cx, cy, cz, offsets, start, goal, lo, hi, queue):
+        # pragma: no cover (compiled)
+        if start == goal:
+            return True
+        head = 0
+        tail = 1
+        queue[0] = start
+        seen[start] = True
+        found = False
+        while head < tail and not found:
+            cur = queue[head]
+            head += 1
+            for o in range(offsets.shape[0]):
+                nb = cur + offsets[o]
+                if seen[nb] or not flat[nb]:
+                    continue
+                x, y, z = cx[nb], cy[nb], cz[nb]
+                if x < lo[0] or x > hi[0] or y < lo[1] or y > hi[1] or z < lo[2] or z > hi[2]:
+                    continue
+                if nb == goal:
+                    found = True
+                    break
+                seen[nb] = True
+                queue[tail] = nb
+                tail += 1
+        for i in range(tail):
+            seen[queue[i]] = False
+        return found
+
+    _CONNECTED = connected
+    return _CONNECTED

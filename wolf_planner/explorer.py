@@ -17,7 +17,16 @@ import numpy as np
 from wolf_planner.errors import WolfError
 from wolf_planner.frontiers import FrontierCluster, FrontierConfig, FrontierManager
 from wolf_planner.graph import GraphConfig, NavigationGraph
+from wolf_planner.observation import BevConfig, action, rasterize
 from wolf_planner.planners import PLANNERS, PlannerSpec
+from wolf_planner.predictive import (
+    PredictiveFrontierConfig,
+    PredictiveFrontierGenerator,
+    history_unknown_mask,
+    measured_frontier_mask,
+    poor_mask,
+    to_frontier_cluster,
+)
 from wolf_planner.quality import ObservationQuality, QualityConfig
 from wolf_planner.timing import ModuleTimer
 from wolf_planner.tour import TourCostConfig, build_cost_matrix, make_tour_solver
@@ -60,6 +69,11 @@ class ExplorerConfig:
     # local trajectory is planned at most this often (the goal/tour is still revised at 5 Hz)
     trajectory_replan_period: float = 1.0
     trajectory_check_margin: float = 0.3  # m, clearance the remaining trajectory must keep
+    # world model (wolf planner): posterior update period and candidate budget
+    wm_observe_period: float = 0.5  # s between posterior updates (the dataset transition period)
+    max_prediction_candidates: int = 16  # viewpoint candidates + directional samples, N
+    predictive: PredictiveFrontierConfig = field(default_factory=PredictiveFrontierConfig)
+    bev: BevConfig = field(default_factory=BevConfig)
     map: MapConfig = field(default_factory=MapConfig)
     quality: QualityConfig = field(default_factory=QualityConfig)
     frontier: FrontierConfig = field(default_factory=FrontierConfig)
@@ -135,6 +149,21 @@ class Explorer:
         self._start_time: float | None = None
         self._known = 0
         self._bubble_offsets: np.ndarray | None = None
+        # world model state: the raster and pose of the last posterior update
+        self.predictive = (
+            PredictiveFrontierGenerator(cfg.predictive, cfg.bev)
+            if planner.needs_predictor
+            else None
+        )
+        self.predictive_viewpoints = ViewpointGenerator(
+            ViewpointConfig.for_strategy(planner.viewpoints, skip_dormant=False,
+                                         rays_through_unknown=True)
+        )  # fmt: skip
+        self._wm_raster: np.ndarray | None = None
+        self._wm_pose: np.ndarray | None = None  # x, y, z, yaw of the last observe
+        self._wm_time = -np.inf
+        self.predicted_frontiers = 0  # total predictive frontiers proposed (for diagnostics)
+        self.predicted_goals = 0  # goals chosen from predictive viewpoints
         self._vp_cache: dict[int, list[Viewpoint]] = {}
         self._pair_cache: dict = {}
         self._pair_cache_time = -np.inf
@@ -180,9 +209,68 @@ class Explorer:
             if bubble.size:
                 changed = np.union1d(changed, bubble)
             self.quality.update(scan)
+        if (
+            self.predictor is not None
+            and scan.time - self._wm_time >= self.config.wm_observe_period - 1e-9
+        ):
+            self._observe_world_model(scan)
         if changed.size:
             self._changed.append(changed)
         self._known = int(self.map.state.size - self.map.count(UNKNOWN))
+
+    def _observe_world_model(self, scan: Scan) -> None:
+        """Posterior update with O_t = R(o_t, x_t) and the realized increment a_{t-1}."""
+        with self.timer.section("world_model"):
+            pose = np.array([*np.asarray(scan.origin, dtype=float), scan.yaw])
+            raster = rasterize(scan, pose[:3], self.config.bev)
+            prev = None if self._wm_pose is None else action(self._wm_pose, pose)
+            self.predictor.observe(raster, prev)
+        self._wm_raster, self._wm_pose, self._wm_time = raster, pose, scan.time
+
+    def _predictive_candidates(self, measured: list[Viewpoint]) -> list[Viewpoint]:
+        """WOLF: one batched prior step over candidate motions -> predictive frontiers ->
+        viewpoints on the measured map (Algorithm 1 + Closed-Loop Exploration Planning)."""
+        if self.predictive is None or self._wm_raster is None:
+            return []
+        cfg = self.config
+        pose = self._wm_pose
+        n_dir = cfg.predictive.n_directional
+        if measured:
+            vp_pos = np.array([vp.position for vp in measured])
+            order = np.argsort(np.linalg.norm(vp_pos - pose[:3], axis=1))
+            keep = order[: max(0, cfg.max_prediction_candidates - n_dir)]
+            vp_pos = vp_pos[keep]
+            vp_yaw = np.array([measured[i].yaw for i in keep])
+        else:
+            vp_pos, vp_yaw = np.zeros((0, 3)), np.zeros(0)
+        with self.timer.section("world_model"):
+            H = history_unknown_mask(self.map, pose[:3], cfg.bev)
+            R = poor_mask(self.quality.poorly_observed_cells(), pose[:3], cfg.bev)
+            F = measured_frontier_mask(self.clusters, pose[:3], cfg.bev)
+            step = self.predictive.step(
+                self.predictor, self._wm_raster, pose[:3], pose[3], vp_pos, vp_yaw, H, R, F
+            )
+        with self.timer.section("predictive_viewpoints"):
+            self.predicted_frontiers += len(step.frontiers)
+            taken = [vp.position for vp in measured] + list(self._visited)
+            taken_arr = np.asarray(taken).reshape(-1, 3)
+            out: list[Viewpoint] = []
+            for k, pf in enumerate(step.frontiers):
+                cluster = to_frontier_cluster(pf, -(k + 1))
+                vps = self.predictive_viewpoints.for_cluster(
+                    self.map, cluster, self.box_min, self.box_max
+                )
+                for vp in vps:
+                    if (
+                        taken_arr.size
+                        and np.min(np.linalg.norm(taken_arr - vp.position, axis=1))
+                        < cfg.visited_radius
+                    ):
+                        continue  # overlaps an existing viewpoint or a visited target
+                    out.append(vp)
+                    taken_arr = np.vstack([taken_arr, vp.position[None]])
+                    break
+        return out
 
     def _clear_self_bubble(self, position: np.ndarray) -> np.ndarray:
         """Mark UNKNOWN cells within self_clear_radius of the vehicle FREE; changed flat indices."""
@@ -226,6 +314,8 @@ class Explorer:
             self._goal = None
 
         candidates = self._candidate_viewpoints(now, position)
+        n_measured = len(candidates)
+        candidates = candidates + self._predictive_candidates(candidates)
         if not candidates:
             self._on_no_target(now, state)
             return
@@ -247,6 +337,7 @@ class Explorer:
             status = "keep"
         else:
             self._goal = Goal(choice, choice_cost, now)
+            self.predicted_goals += int(first >= n_measured)
         status = self._fly_to_goal(now, status)
         self._log_event(now, status, len(candidates))
 

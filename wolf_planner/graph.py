@@ -24,6 +24,13 @@ resolution/3.
 Frames: world ENU, metres. Grid indices follow the measured map contract: cell (i, j, k) covers
 origin + [i, i+1) * resolution per axis. Internally the safe mask is padded with one blocked
 cell per side, so 26-neighbour offsets never leave the array; "padded flat" indices refer to it.
+
+Speed (`NavigationGraph.fast_paths`, default on with numba; the reference paths stay selectable
+and give the same results, compared in tests and benchmarks/loop_bench.py): segment checks,
+region node picks, box connectivity pre-checks and costs_from's Dijkstra are compiled kernels
+(wolf_planner/map_kernels.py, astar_kernel.py); start/goal attachments are cached per point until
+the node set or safe mask changes (costs_from is called once per cost-matrix row with the same
+goals); region refreshes read the map's distance field per cell without a full-grid mask.
 """
 
 from __future__ import annotations
@@ -304,6 +311,7 @@ class NavigationGraph:
         self._csr_cache = None
         # point bytes -> attachments; valid while the node set and the safe mask are unchanged
         self._att_cache: dict[bytes, list[tuple[int, float, np.ndarray]]] = {}
+        self._adj_cache: tuple = (None,)  # (_csr() tuple it was built from, indptr, indices, w)
 
     # ------------------------------------------------------------------ map state
     def _setup(self, vm) -> None:
@@ -317,6 +325,8 @@ class NavigationGraph:
         self._safe = self._safe_pad[1:-1, 1:-1, 1:-1]  # view into the padded mask
         self._occ = np.zeros(self._shape, dtype=np.float32)
         self._astar = GridAStar(self._safe_pad, self._res, cfg.heuristic_weight)
+        self._bfs_seen = np.zeros(self._safe_pad.size, dtype=bool)  # flood-fill scratch
+        self._bfs_queue = np.empty(0, dtype=np.int64)
         rs = np.asarray(cfg.region_size, dtype=float)
         # region of each cell along each axis, by cell centre
         self._reg_axis = [
@@ -443,6 +453,20 @@ class NavigationGraph:
         cell = loc[k] + base
         return self._origin + (cell + 0.5) * self._res, float(occ[tuple(loc[k])])
 
+    def _pick_nodes(self, regions: np.ndarray) -> list[tuple[np.ndarray, float] | None]:
+        """_pick_node for many regions through one compiled call (same picks)."""
+        regions = np.asarray(regions, dtype=np.int64)
+        if len(regions) == 0:
+            return []
+        rc = np.unravel_index(regions, tuple(self._nreg))
+        lo = np.stack([self._reg_lo[a][rc[a]] for a in range(3)], axis=1).astype(np.int64)
+        hi = np.stack([self._reg_hi[a][rc[a]] for a in range(3)], axis=1).astype(np.int64)
+        cell = np.empty((len(regions), 3), dtype=np.int64)
+        score = np.zeros(len(regions))
+        map_kernels.kernels()[3](self._safe_pad, self._occ, lo, hi, cell, score)
+        pos = self._origin + (cell + 0.5) * self._res
+        return [None if cell[k, 0] < 0 else (pos[k], float(score[k])) for k in range(len(regions))]
+
     # ------------------------------------------------------------------ geometry helpers
     def _cell_of(self, p: np.ndarray) -> np.ndarray:
         """(N, 3) world points -> (N, 3) unpadded cell indices (may be out of bounds)."""
@@ -526,6 +550,8 @@ class NavigationGraph:
     def _connected_in_box(self, fa: int, fb: int, box: tuple[np.ndarray, np.ndarray]) -> bool:
         """Cheap C-speed pre-check: are two padded cells in one safe component of the box?"""
         lo, hi = box
+        if self.fast_paths:
+            return self._connected_compiled(fa, fb, lo, hi)
         sub = self._safe_pad[lo[0] : hi[0] + 1, lo[1] : hi[1] + 1, lo[2] : hi[2] + 1].copy()
         ca, cb = self._astar.unravel(fa) - lo, self._astar.unravel(fb) - lo
         if np.any(ca < 0) or np.any(cb < 0) or np.any(ca > hi - lo) or np.any(cb > hi - lo):
@@ -534,14 +560,61 @@ class NavigationGraph:
         lab, _ = ndimage.label(sub, structure=np.ones((3, 3, 3), dtype=bool))
         return lab[tuple(ca)] != 0 and lab[tuple(ca)] == lab[tuple(cb)]
 
+    def _connected_compiled(self, fa: int, fb: int, lo: np.ndarray, hi: np.ndarray) -> bool:
+        """_connected_in_box by an early-exit compiled flood fill (same answer)."""
+        st = self._astar
+        for f in (fa, fb):
+            c = (st.cx[f], st.cy[f], st.cz[f])
+            if any(c[a] < lo[a] or c[a] > hi[a] for a in range(3)):
+                return False
+        n = int(np.prod(np.asarray(hi) - np.asarray(lo) + 1))
+        if self._bfs_queue.size < n:
+            self._bfs_queue = np.empty(n, dtype=np.int64)
+        flat = st.flat
+        saved = (bool(flat[fa]), bool(flat[fb]))
+        flat[fa] = flat[fb] = True
+        try:
+            return bool(
+                astar_kernel.connected_kernel()(
+                    flat,
+                    self._bfs_seen,
+                    st.cx,
+                    st.cy,
+                    st.cz,
+                    st.offsets,
+                    int(fa),
+                    int(fb),
+                    np.asarray(lo, dtype=np.int32),
+                    np.asarray(hi, dtype=np.int32),
+                    self._bfs_queue,
+                )  # fmt: skip
+            )
+        finally:
+            flat[fa], flat[fb] = saved
+
     def _local_astar(
         self, p: np.ndarray, q: np.ndarray, max_exp: int
     ) -> tuple[np.ndarray, float, np.ndarray] | None:
         """Grid A* from p to q inside the blocks of their regions.
 
         Returns (polyline (K,3), length m, padded flat cells (K,)) or None."""
-        fa, fb = (int(x) for x in self._pad_flat(self._cell_of(np.stack([p, q]))))
-        box = self._box_for(p, q)
+        if self.fast_paths:
+            # _pad_flat and _box_for from one cell computation, in plain ints
+            c = self._cell_of(np.stack([p, q])).tolist()
+            shp, ps = self._shape, self._astar.strides
+            fa, fb = (
+                sum(min(max(ci[a] + 1, 0), shp[a] + 1) * int(ps[a]) for a in range(3)) for ci in c
+            )
+            rr = [
+                [int(self._reg_axis[a][min(max(ci[a], 0), shp[a] - 1)]) for a in range(3)]
+                for ci in c
+            ]
+            lo = np.array([int(self._reg_lo[a][min(rr[0][a], rr[1][a])]) + 1 for a in range(3)])
+            hi = np.array([int(self._reg_hi[a][max(rr[0][a], rr[1][a])]) for a in range(3)])
+            box = (lo, hi)
+        else:
+            fa, fb = (int(x) for x in self._pad_flat(self._cell_of(np.stack([p, q]))))
+            box = self._box_for(p, q)
         if not self._connected_in_box(fa, fb, box):
             return None
         res = self._astar.search(fa, fb, max_exp, box=box, weight=self.config.edge_heuristic_weight)
@@ -680,8 +753,14 @@ class NavigationGraph:
             self._refresh_regions(voxel_map, dirty)
 
         moved: set[int] = set()
-        for r in dirty.tolist():
-            pick = self._pick_node(r)
+        picks = self._pick_nodes(dirty) if self.fast_paths else None
+        if self.fast_paths and not full:
+            # the old nodes' safety, all at once (the loop below only touches region r itself)
+            had = [r for r in dirty.tolist() if r in self._pos]
+            pts = np.array([self._pos[r] for r in had]).reshape(-1, 3)
+            safe_old = dict(zip(had, self.is_safe(pts).tolist())) if had else {}
+        for n_r, r in enumerate(dirty.tolist()):
+            pick = self._pick_node(r) if picks is None else picks[n_r]
             if pick is None:
                 if r in self._pos:
                     self._remove_node(r)
@@ -689,7 +768,10 @@ class NavigationGraph:
             pos, score = pick
             if r in self._pos and not full:
                 old = self._pos[r]
-                still_safe = bool(self.is_safe(old[None])[0])
+                if self.fast_paths:
+                    still_safe = bool(safe_old[r])
+                else:
+                    still_safe = bool(self.is_safe(old[None])[0])
                 if still_safe and score <= self._score[r] + cfg.node_hysteresis:
                     continue
                 self._remove_node(r)
@@ -818,6 +900,21 @@ class NavigationGraph:
             self._csr_cache = (ids, index, u, v, w, pos)
         return self._csr_cache
 
+    def _adjacency(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Symmetric CSR (indptr, indices, weights) of the `_csr()` graph, cached with it."""
+        csr = self._csr()
+        if self._adj_cache[0] is not csr:
+            ids, _, u, v, w, _ = csr
+            m = len(ids)
+            rows = np.concatenate([u, v])
+            order = np.argsort(rows, kind="stable")
+            indices = np.concatenate([v, u])[order]
+            weights = np.concatenate([w, w])[order]
+            indptr = np.zeros(m + 1, dtype=np.int64)
+            np.cumsum(np.bincount(rows, minlength=m), out=indptr[1:])
+            self._adj_cache = (csr, indptr, indices.astype(np.int64), weights)
+        return self._adj_cache[1:]
+
     def _escape(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray | None] | None:
         """Move p onto a safe cell: (safe point, hop polyline or None) or None if none within escape_radius."""
         c = self._cell_of(p[None])[0]
@@ -940,11 +1037,22 @@ class NavigationGraph:
                 vu = np.full(len(s_att), m, dtype=np.int64)
                 vv = np.array([a[0] for a in s_att], dtype=np.int64)
                 vw = np.array([max(a[1], 1e-9) for a in s_att])
-                mat = coo_matrix(
-                    (np.concatenate([w, vw]), (np.concatenate([u, vu]), np.concatenate([v, vv]))),
-                    shape=(m + 1, m + 1),
-                ).tocsr()
-                dist, pred = dijkstra(mat, directed=False, indices=m, return_predecessors=True)
+                if self.fast_paths and not want_paths:
+                    # compiled Dijkstra on the cached adjacency (costs only; path() keeps
+                    # scipy's predecessors so its polylines are bit-identical)
+                    indptr, indices, weights = self._adjacency()
+                    dist = np.empty(m)
+                    pred = np.empty(m, dtype=np.int64)
+                    map_kernels.kernels()[4](indptr, indices, weights, vv, vw, dist, pred)
+                else:
+                    mat = coo_matrix(
+                        (
+                            np.concatenate([w, vw]),
+                            (np.concatenate([u, vu]), np.concatenate([v, vv])),
+                        ),
+                        shape=(m + 1, m + 1),
+                    ).tocsr()
+                    dist, pred = dijkstra(mat, directed=False, indices=m, return_predecessors=True)
                 g_att = self._attach(g_safe[rest], pos)
                 for i, atts in zip(rest.tolist(), g_att):
                     best, bj, bpoly = np.inf, -1, None

@@ -12,6 +12,10 @@ not just close; tests compare them against the reference paths on seeded random 
   an early exit at the first blocking cell.
 - `segments_safe`: NavigationGraph.segments_safe's sampling (every resolution/3) without the
   (N, S, 3) sample arrays, exiting at the first unsafe sample.
+- `pick_nodes`: NavigationGraph._pick_node for many regions in one call.
+- `dijkstra_seeded`: single-source Dijkstra from a virtual source joined to seed nodes, on a
+  symmetric CSR adjacency (costs_from; the same distances as scipy's csgraph.dijkstra up to
+  the summation order of equal-length routes).
 """
 
 from __future__ import annotations
@@ -43,7 +47,8 @@ def ball_offsets(cap: float, resolution: float) -> tuple[np.ndarray, np.ndarray]
 
 
 def kernels():
-    """(stamp_occupied, los_blocked, segments_safe), compiled on first use."""
+    """(stamp_occupied, los_blocked, segments_safe, pick_nodes, dijkstra_seeded), compiled on
+    first use."""
     global _KERNELS
     if _KERNELS is not None:
         return _KERNELS
@@ -167,5 +172,121 @@ def kernels():
                     break
             out[i] = ok
 
-    _KERNELS = (stamp_occupied, los_blocked, segments_safe)
+    @numba.njit(cache=True, nogil=True)
+    def pick_nodes(safe_pad, occ, lo, hi, out_cell, out_score):  # pragma: no cover (compiled)
+        """Per region r (cells lo[r] <= c < hi[r], unpadded): the safe cell maximising
+        min(occ, 3) - 1e-3 |c - lo - centre| (first in C order on ties), its capped occ;
+        out_cell[r, 0] = -1 when the region has no safe cell."""
+        for r in range(lo.shape[0]):
+            c0 = (hi[r, 0] - lo[r, 0] - 1) / 2.0
+            c1 = (hi[r, 1] - lo[r, 1] - 1) / 2.0
+            c2 = (hi[r, 2] - lo[r, 2] - 1) / 2.0
+            best = -np.inf
+            out_cell[r, 0] = -1
+            for i in range(lo[r, 0], hi[r, 0]):
+                dx = np.float64(i - lo[r, 0]) - c0
+                for j in range(lo[r, 1], hi[r, 1]):
+                    dy = np.float64(j - lo[r, 1]) - c1
+                    for k in range(lo[r, 2], hi[r, 2]):
+                        if not safe_pad[i + 1, j + 1, k + 1]:
+                            continue
+                        dz = np.float64(k - lo[r, 2]) - c2
+                        o = min(np.float64(occ[i, j, k]), 3.0)
+                        score = o - 1e-3 * np.sqrt(dx * dx + dy * dy + dz * dz)
+                        if out_cell[r, 0] < 0 or score > best:
+                            best = score
+                            out_cell[r, 0] = i
+                            out_cell[r, 1] = j
+                            out_cell[r, 2] = k
+                            out_score[r] = o
+
+    @numba.njit(cache=True, nogil=True)
+    def dijkstra_seeded(indptr, indices, weights, seeds, seed_w, dist, pred):
+        # pragma: no cover (compiled)
+        """dist (m,) from a virtual source m with edges m -> seeds[s] of length seed_w[s];
+        pred like scipy's (m for seeds reached directly, -9999 when unreachable)."""
+        m = dist.shape[0]
+        for i in range(m):
+            dist[i] = np.inf
+            pred[i] = -9999
+        done = np.zeros(m, dtype=np.bool_)
+        cap = max(16, 2 * seeds.shape[0])
+        hk = np.empty(cap)
+        hv = np.empty(cap, dtype=np.int64)
+        n = 0
+        for q in range(seeds.shape[0]):
+            sd, key = seeds[q], seed_w[q]
+            if not key < dist[sd]:
+                continue
+            dist[sd] = key
+            pred[sd] = m
+            if n >= cap:
+                cap *= 2
+                nk = np.empty(cap)
+                nv = np.empty(cap, dtype=np.int64)
+                nk[:n] = hk[:n]
+                nv[:n] = hv[:n]
+                hk, hv = nk, nv
+            k = n
+            n += 1
+            while k > 0:
+                p = (k - 1) // 2
+                if hk[p] <= key:
+                    break
+                hk[k] = hk[p]
+                hv[k] = hv[p]
+                k = p
+            hk[k] = key
+            hv[k] = sd
+        while n > 0:
+            u = hv[0]
+            n -= 1
+            if n > 0:
+                lk, lv = hk[n], hv[n]
+                k = 0
+                while True:
+                    c = 2 * k + 1
+                    if c >= n:
+                        break
+                    if c + 1 < n and hk[c + 1] < hk[c]:
+                        c += 1
+                    if hk[c] < lk:
+                        hk[k] = hk[c]
+                        hv[k] = hv[c]
+                        k = c
+                    else:
+                        break
+                hk[k] = lk
+                hv[k] = lv
+            if done[u]:
+                continue
+            done[u] = True
+            du = dist[u]
+            for e in range(indptr[u], indptr[u + 1]):
+                v = indices[e]
+                nd = du + weights[e]
+                if done[v] or not nd < dist[v]:
+                    continue
+                dist[v] = nd
+                pred[v] = u
+                if n >= cap:
+                    cap *= 2
+                    nk = np.empty(cap)
+                    nv = np.empty(cap, dtype=np.int64)
+                    nk[:n] = hk[:n]
+                    nv[:n] = hv[:n]
+                    hk, hv = nk, nv
+                k = n
+                n += 1
+                while k > 0:
+                    p = (k - 1) // 2
+                    if hk[p] <= nd:
+                        break
+                    hk[k] = hk[p]
+                    hv[k] = hv[p]
+                    k = p
+                hk[k] = nd
+                hv[k] = v
+
+    _KERNELS = (stamp_occupied, los_blocked, segments_safe, pick_nodes, dijkstra_seeded)
     return _KERNELS

@@ -40,4 +40,6 @@ PLANNERS: dict[str, PlannerSpec] = {
                         "FUEL's frontier, viewpoint and cost rules"),
     "nearest": PlannerSpec("nearest", "epic", "epic", "nearest", None, False, False,
                            "classic nearest-frontier exploration"),
+    "wolf": PlannerSpec("wolf", "epic", "epic", "tour", 20, True, True,
+                        "EPIC plus predictive frontiers from the world model (the paper)"),
 }  # fmt: skip

@@ -447,11 +447,13 @@ class VoxelMap:
         if not np.isfinite(self._cap):
             self._edt_dirty = True
             return
-        if added and self.fast_queries:
+        if added and self.fast_queries and self._ball is None:
+            self._ball = map_kernels.ball_offsets(self._cap, self.resolution)
+        # Stamping costs |ball| per new cell (905 at 1.2 m / 0.2 m); past ~8 writes per grid
+        # cell (huge caps or bulk imports) the lazy chunked EDT below is cheaper.
+        if added and self.fast_queries and len(flat) * len(self._ball[1]) <= 8 * self.size:
             # Exact incremental update: min() with the new cells' balls. Dirty chunks are
             # recomputed from state later anyway, so stamping them too is harmless.
-            if self._ball is None:
-                self._ball = map_kernels.ball_offsets(self._cap, self.resolution)
             stamp = map_kernels.kernels()[0]
             stamp(
                 self._field.reshape(-1),

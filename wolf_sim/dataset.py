@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -422,40 +423,49 @@ def _write_progress(path: Path, complete: Sequence[str], transitions: int, assig
     os.replace(tmp, path)
 
 
-def prepare_shard(path: Path, config: DatasetConfig, part: int, parts: int) -> dict[str, int]:
-    """Open (or create) a shard for resuming; return {episode id: length} of complete episodes.
-
-    Deletes incomplete episode groups and recomputes the class counts. Raises WolfError if the
-    file was made with other settings or is not a dataset shard of this generator.
-    """
-    import h5py
-
+def _check_and_stamp(f, path: Path, config: DatasetConfig, part: int, parts: int) -> None:
+    """Refuse a shard made by other settings or another tool; write the generator attrs."""
     identity = config.identity()
-    if path.exists():
-        try:
-            f = h5py.File(path, "a")
-        except OSError:
-            aside = path.with_suffix(f".corrupt-{int(time.time())}")
-            os.replace(path, aside)
-            print(f"wolf dataset: {path.name} was unreadable (killed mid-write?); moved to {aside}")
-            return prepare_shard(path, config, part, parts)
-    else:
-        f = h5py.File(path, "w")
-    with f:
-        stored = f.attrs.get("generator_config")
-        if stored is None and len(f.keys()) + len(f.attrs.keys()) > 0:
-            raise WolfError(f"{path} exists and is not a `wolf dataset generate` shard")
-        if stored is not None and str(stored) != identity:
-            raise WolfError(
-                f"{path} was generated with other settings (maps, mode, seed, times, planners, "
-                "sensor); use the same options or another --out"
-            )
+    stored = f.attrs.get("generator_config")
+    if stored is None and len(f.keys()) + len(f.attrs.keys()) > 0:
+        raise WolfError(f"{path} exists and is not a `wolf dataset generate` shard")
+    if stored is not None and str(stored) != identity:
+        raise WolfError(
+            f"{path} was generated with other settings (maps, mode, seed, times, planners, "
+            "sensor); use the same options or another --out"
+        )
+    if stored is None:
         f.attrs["generator_config"] = identity
         f.attrs["generator"] = GENERATOR_VERSION
         f.attrs["mode"] = config.mode
         f.attrs["maps"] = ",".join(config.maps)
         f.attrs["partition"] = f"{part}/{parts}"
         f.attrs["period"] = config.period
+
+
+def prepare_shard(path: Path, config: DatasetConfig, part: int, parts: int) -> dict[str, int]:
+    """Make an existing shard ready for resuming; return {episode id: length} of its complete
+    episodes (empty if the file does not exist yet: it is created with the first episode).
+
+    Deletes incomplete episode groups and recomputes the class counts; moves an unreadable
+    file aside. Raises WolfError if the file was made with other settings or by another tool.
+    """
+    import h5py
+
+    if not path.exists():
+        return {}
+    try:
+        f = h5py.File(path, "a")
+    except OSError:
+        aside = path.with_suffix(f".corrupt-{int(time.time())}")
+        os.replace(path, aside)
+        print(
+            f"wolf dataset: {path.name} was unreadable (killed mid-write?); moved to {aside.name}",
+            file=sys.stderr,
+        )
+        return {}
+    with f:
+        _check_and_stamp(f, path, config, part, parts)
         eps = f.require_group("episodes")
         complete: dict[str, int] = {}
         for name in list(eps.keys()):
@@ -474,13 +484,16 @@ def prepare_shard(path: Path, config: DatasetConfig, part: int, parts: int) -> d
     return complete
 
 
-def append_episode(path: Path, result: EpisodeResult, config: DatasetConfig) -> None:
+def append_episode(
+    path: Path, result: EpisodeResult, config: DatasetConfig, part: int = 0, parts: int = 1
+) -> None:
     """Write one episode with wolf_model.data.write_episode, flush, then mark it complete."""
     import h5py
 
     from wolf_model.data import write_episode
 
     with h5py.File(path, "a") as f:
+        _check_and_stamp(f, path, config, part, parts)
         write_episode(
             f,
             result.spec.episode_id,
@@ -531,7 +544,14 @@ def generate_partition(
     for k in todo:
         spec = episode_spec(config, k, cache)
         result = run_episode(config, spec, cache, abort=abort)
-        append_episode(path, result, config)
+        if result.attrs["termination"] == "error":
+            print(
+                f"wolf dataset: episode {spec.episode_id} ({spec.planner} on {spec.scene}) ended "
+                f"by a planner error at t={result.attrs['sim_time']:.2f} s: "
+                f"{result.attrs['termination_reason']}",
+                file=sys.stderr,
+            )
+        append_episode(path, result, config, part, parts)
         complete[spec.episode_id] = result.transitions
         transitions += result.transitions
         new_transitions += result.transitions
@@ -556,8 +576,8 @@ def _worker(config, out_dir, part, parts, queue, parent_pid) -> None:
         queue.put((event, p, value))
 
     def abort() -> None:
-        if os.getppid() != parent_pid:
-            raise SystemExit(3)  # parent gone (killed): stop instead of writing on as an orphan
+        if os.getppid() != parent_pid:  # parent killed: stop now instead of running on as an
+            os._exit(3)  # orphan (no shard is open between episodes, so nothing is left half)
 
     try:
         summary = generate_partition(config, out_dir, part, parts, report, abort)
@@ -736,7 +756,11 @@ def inspect_dataset(path: str | os.PathLike) -> dict:
                 episodes += 1
                 transitions += t
                 lengths.append(t)
-                for table, key in ((per_scene, "scene"), (per_planner, "planner"), (per_mode, "mode")):
+                for table, key in (
+                    (per_scene, "scene"),
+                    (per_planner, "planner"),
+                    (per_mode, "mode"),
+                ):
                     k = str(g.attrs.get(key, f.attrs.get(key, "unknown")))
                     row = table.setdefault(k, [0, 0])
                     row[0] += 1

@@ -261,6 +261,8 @@ def _metrics(config, scene, backend, explorer, record, termination, reason) -> d
         "lidar_ms_per_scan": round(1000.0 * backend.lidar_seconds / max(1, backend.scan_count), 3),
         "timing_ms": explorer.timing_means(),
         "planning_cycles": explorer.cycles,
+        "predicted_frontiers": explorer.predicted_frontiers,
+        "predicted_goals": explorer.predicted_goals,
     }
 
 

@@ -73,9 +73,10 @@ TABLE_ORDER: tuple[str, ...] = ("map_completion", "no_action", "full", "copy_las
 class TrajectoryConfig:
     """Seeded evaluation trajectory through the reachable free space at the start height.
 
-    min_step / max_step: arc length between consecutive poses, m, drawn uniformly (DESIGN.md 6:
-        transitions are taken at planning steps, increments mostly <= 3 m; the candidate bound
-        d_max = 3 m of paper eq. 12).
+    min_step / max_step: arc length along the path between consecutive poses, m, drawn
+        uniformly (DESIGN.md 6: transitions are taken at planning steps, increments mostly
+        <= 3 m; the candidate bound d_max = 3 m of paper eq. 12). The straight increment is at
+        most the arc length, shorter where the path turns back at a waypoint.
     inflate: obstacle inflation of the reachability slice, m (drone radius 0.5 m + margin).
     clearance: every pose keeps at least this much free space to all geometry, m (checked).
     min_leg: a new waypoint is at least this far (straight line) from the current one, m.
@@ -299,14 +300,21 @@ class WorldModelMethod:
     """The RSSM world model: observe(O_t, a_{t-1}) then predict(a_t) (prior mode), argmax.
 
     predictor: a wolf_model.inference.WorldModelPredictor (or anything with its observe /
-    predict / reconstruct / reset). `last_reconstruction` holds the posterior reconstruction
-    (argmax) of the latest O_t for the figure.
+    predict / reconstruct / reset). With `reconstruct`, `last_reconstruction` holds the
+    posterior reconstruction (argmax) of the latest O_t for the figure.
     """
 
-    def __init__(self, predictor, name: str = "full", action_conditioned: bool = True) -> None:
+    def __init__(
+        self,
+        predictor,
+        name: str = "full",
+        action_conditioned: bool = True,
+        reconstruct: bool = True,
+    ) -> None:
         self.predictor = predictor
         self.name = name
         self.action_conditioned = action_conditioned
+        self.reconstruct = reconstruct
         self.last_reconstruction: np.ndarray | None = None
 
     def reset(self) -> None:
@@ -316,7 +324,8 @@ class WorldModelMethod:
     def observe_only(self, obs, prev_action) -> None:
         """Posterior update without a prediction (the trajectory's last observation)."""
         self.predictor.observe(np.asarray(obs, np.uint8), prev_action)
-        self.last_reconstruction = self.predictor.reconstruct().argmax(0).astype(np.uint8)
+        if self.reconstruct:
+            self.last_reconstruction = self.predictor.reconstruct().argmax(0).astype(np.uint8)
 
     def step(self, obs, scan, pose, prev_action, action) -> np.ndarray:
         self.observe_only(obs, prev_action)
@@ -342,6 +351,9 @@ class MapCompletionConfig:
         cell's class (continuation of free space and walls past the observed edge).
     n_rays: azimuths of the 2-D projection rays (0.25 deg at 1440: 0.15 m apart at 35 m).
     max_range: m, projection range (the LiDAR's, 40 m by default).
+    own_radius: m; the projection treats the disk the vehicle occupies as free (it flies
+        there): under a doorway lintel inside the slab, its own cell is OCCUPIED in the map
+        and every ray would otherwise stop at once.
     free_on_miss: rays without a return add free evidence to the global map. Off by default:
         a dropped return (LidarConfig.dropout) would otherwise clear a line through a wall,
         and a map, unlike one raster, keeps that line for good.
@@ -356,6 +368,7 @@ class MapCompletionConfig:
     n_rays: int = 1440
     max_range: float = 40.0  # m
     free_on_miss: bool = False
+    own_radius: float = 0.5  # m
 
 
 class MapCompletionBaseline:
@@ -372,7 +385,8 @@ class MapCompletionBaseline:
       3. unknown cells within `propagate` m of a known cell take the nearest known class.
     Project through the sensor model: from the next position x_t + a_t, `n_rays` horizontal
     rays sampled every half global cell up to `max_range`: cells are FREE until the
-    first completed-map OCCUPIED cell (which is OCCUPIED), a ray stops at an UNKNOWN cell, and
+    first completed-map OCCUPIED cell beyond `own_radius` (which is OCCUPIED), a ray stops at
+    an UNKNOWN cell, and
     everything else (behind hits, beyond range or unknown) stays UNKNOWN. Occupied wins over
     free within a window cell, as in `rasterize`. The result has O_t's visibility semantics.
     """
@@ -486,7 +500,7 @@ class MapCompletionBaseline:
         inside = np.all((gij >= 0) & (gij < self.size), axis=-1)
         cls = np.full(inside.shape, UNKNOWN, np.uint8)
         cls[inside] = completed[gij[inside][:, 0], gij[inside][:, 1]]
-        not_free = cls != FREE
+        not_free = (cls != FREE) & (r >= cfg.own_radius)[None, :]
         stop = np.where(not_free.any(axis=1), not_free.argmax(axis=1), r.size)  # (R,)
         k = np.arange(r.size)[None, :]
         free_mask = k < stop[:, None]
@@ -607,7 +621,8 @@ def evaluate_prediction(
     metrics = {k: PredictionMetrics() for k in active}
     preds = {k: np.zeros((t_max, *obs.shape[1:]), np.uint8) for k in active}
     full = active.get("full")
-    recon = np.zeros_like(obs) if isinstance(full, WorldModelMethod) else None
+    keep = isinstance(full, WorldModelMethod) and full.reconstruct
+    recon = np.zeros_like(obs) if keep else None
     for m in active.values():
         m.reset()
     for t in range(t_max):
@@ -789,3 +804,122 @@ def write_report(result: PredictionEvalResult, out_dir: str | Path, n_examples: 
     (d / "table3.md").write_text(table3_markdown(table))
     plot_examples(result, d / "prediction.png", n_examples)
     return table
+
+
+# --------------------------------------------------------------------------------------------
+# The command
+# --------------------------------------------------------------------------------------------
+def load_world_model(
+    path: str | Path,
+    device: str = "cpu",
+    action_input: bool = True,
+    bev: BevConfig = BevConfig(),  # noqa: B008 (frozen)
+):
+    """(WorldModelPredictor, info dict) from a training checkpoint.
+
+    action_input: True for the full model, False for the no-action ablation (config
+    ``*-noact``); a checkpoint of the other kind is a ModelError, as is a missing, corrupt or
+    foreign file, or a model whose spaces differ from the evaluation raster.
+    """
+    import torch
+
+    from wolf_model.errors import ModelError
+    from wolf_model.inference import WorldModelPredictor
+    from wolf_model.train import load_checkpoint, model_from_checkpoint
+
+    ck = load_checkpoint(path)
+    try:
+        model = model_from_checkpoint(ck)
+    except (KeyError, RuntimeError, TypeError, ValueError) as exc:
+        raise ModelError(
+            f"{path}: checkpoint weights do not match its model config ({type(exc).__name__})"
+        ) from None
+    cfg = model.cfg
+    if cfg.action_input != action_input:
+        kind = "a no-action ablation" if not cfg.action_input else "an action-conditioned model"
+        want = "--checkpoint (the full model)" if action_input else "--noact-checkpoint"
+        raise ModelError(f"{path} holds {kind} (config {cfg.name}); it cannot be {want}")
+    if (cfg.obs_size, cfg.obs_classes, cfg.action_dim) != (bev.size, 3, 4):
+        raise ModelError(
+            f"{path}: model spaces obs {cfg.obs_size}x{cfg.obs_size}, {cfg.obs_classes} classes, "
+            f"action {cfg.action_dim} do not match the {bev.size}x{bev.size} 3-class raster"
+        )
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ModelError("device cuda asked for, but no CUDA device is available")
+    info = {"path": str(path), "config": cfg.name, "train_step": int(ck.get("step", 0))}
+    return WorldModelPredictor(model, device), info
+
+
+def run_table3(
+    checkpoint: str | Path,
+    noact_checkpoint: str | Path | None = None,
+    scene: str | Scene = "kth",
+    steps: int = 100,
+    trajectory: str | Path | None = None,
+    seed: int = 0,
+    config: EvalConfig = EvalConfig(),  # noqa: B008 (frozen)
+    device: str = "cpu",
+    out: str | Path | None = None,
+    trajectory_config: TrajectoryConfig = TrajectoryConfig(),  # noqa: B008 (frozen)
+) -> dict:
+    """The whole Table III evaluation; returns the table dict (table3_dict), and writes the
+    report into `out` when given. Raises WolfError / ModelError on bad input."""
+    from wolf_sim.scenes import load_scene
+    from wolf_sim.world import SimWorld
+
+    if steps < 1:
+        raise WolfError(f"steps must be >= 1, got {steps}")
+    full, full_info = load_world_model(checkpoint, device, True, config.bev)
+    noact, noact_info = None, None
+    if noact_checkpoint is not None:
+        noact, noact_info = load_world_model(noact_checkpoint, device, False, config.bev)
+    scene_obj = scene if isinstance(scene, Scene) else load_scene(scene)
+    world = SimWorld(scene_obj)
+    if trajectory is None:
+        poses = evaluation_trajectory(
+            world.model, scene_obj, steps + 1, np.random.default_rng(seed), trajectory_config
+        )
+        source = f"seeded (seed {seed})"
+    else:
+        poses = mission_trajectory(trajectory, scene_obj.name)[: steps + 1]
+        source = str(trajectory)
+    methods: dict[str, NextObservationMethod | None] = {
+        "full": WorldModelMethod(full, "full", True),
+        "no_action": (
+            None if noact is None else WorldModelMethod(noact, "no_action", False, False)
+        ),
+        "map_completion": MapCompletionBaseline(scene_obj, config.bev),
+        "copy_last": CopyLast(),
+        "shift_last": ShiftLast(config.bev),
+    }
+    missing = {} if noact is not None else {"no_action": "no --noact-checkpoint given"}
+    result = evaluate_prediction(scene_obj, poses, methods, config, missing, world=world)
+    step_len = np.linalg.norm(np.diff(poses[:, :3], axis=0), axis=1)
+    parts = [f"full = {full_info['config']} at training step {full_info['train_step']}"]
+    if noact_info is not None:
+        parts.append(f"no_action = {noact_info['config']} at step {noact_info['train_step']}")
+    result.meta = {
+        "checkpoints": {"full": full_info, "no_action": noact_info},
+        "trajectory": {
+            "source": source,
+            "poses": int(len(poses)),
+            "step_m": {
+                "min": float(step_len.min()),
+                "mean": float(step_len.mean()),
+                "max": float(step_len.max()),
+            },
+        },
+        "lidar": {
+            "pattern": config.lidar.pattern,
+            "range_noise_std_m": config.lidar.range_noise_std,
+            "dropout": config.lidar.dropout,
+            "seed": config.seed,
+        },
+        "note": (
+            f"Checkpoints: {'; '.join(parts)}. Trajectory: {source}, {len(poses)} poses, "
+            f"steps {step_len.min():.2f}-{step_len.max():.2f} m (mean {step_len.mean():.2f})."
+        ),
+    }
+    if out is not None:
+        return write_report(result, out, config.n_examples)
+    return table3_dict(result)

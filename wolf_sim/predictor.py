@@ -10,9 +10,19 @@ from wolf_sim.paths import MODELS_DIR
 BUNDLED_CHECKPOINT = MODELS_DIR / "wolf_tiny.pt"
 
 
-def load_predictor(checkpoint: str | Path | None = None, device: str = "cpu"):
-    """A `wolf_planner.predictive.Predictor` from a checkpoint (default: the bundled one)."""
+def load_predictor(checkpoint: str | Path | None = None, device: str = "cpu", threads: int = 1):
+    """A `wolf_planner.predictive.Predictor` from a checkpoint (default: the bundled one).
+
+    threads: torch intra-op threads. One thread is several times faster for these small
+    batched calls when the simulator and planner share the same cores (measured 105 vs 480 ms
+    for 16 candidates on a loaded 2-core machine).
+    """
+    import torch
+
     from wolf_model.errors import ModelError
+
+    if threads > 0:
+        torch.set_num_threads(threads)
     from wolf_model.inference import WorldModelPredictor
 
     path = Path(checkpoint) if checkpoint is not None else BUNDLED_CHECKPOINT

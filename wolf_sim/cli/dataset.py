@@ -45,9 +45,7 @@ def _generate(args: argparse.Namespace) -> int:
         seed=args.seed,
         lidar=lidar,
     )
-    summary = generate(
-        config, args.out, shard=shard, workers=args.workers, progress=not args.quiet
-    )
+    summary = generate(config, args.out, shard=shard, workers=args.workers, progress=not args.quiet)
     print(
         f"{summary['episodes']} episodes, {summary['transitions']} transitions in "
         f"{', '.join(summary['partitions'])} under {summary['out']} "

@@ -1,0 +1,99 @@
+"""`wolf eval-prediction`: next-observation prediction on a fixed trajectory (paper Table III).
+
+wolf eval-prediction --checkpoint CKPT [--noact-checkpoint CKPT2] --scene kth [--steps N]
+                     [--trajectory mission.h5] [--seed S] [--out DIR]
+
+Methods: the full world model, the no-action ablation (a separately trained ``*-noact``
+checkpoint; reported as missing without one), a MapEx-style map-completion baseline, copy-last
+and shift-last. With --out: table3.md, table3.json and prediction.png in DIR.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "eval-prediction",
+        help="next-observation mIoU on a fixed trajectory (paper Table III)",
+        description="Score the world model, its no-action ablation, a MapEx-style map "
+        "completion and the copy-last / shift-last baselines at predicting the next BEV "
+        "observation along a fixed, seeded trajectory (or a recorded mission's poses).",
+    )
+    p.add_argument("--checkpoint", required=True, help="world-model checkpoint (wolf train)")
+    p.add_argument(
+        "--noact-checkpoint",
+        default=None,
+        help="no-action ablation checkpoint (trained with --config <preset>-noact)",
+    )
+    p.add_argument("--scene", default="kth", help="scene name or MJCF file (default kth)")
+    p.add_argument("--steps", type=int, default=100, help="predictions to score (default 100)")
+    p.add_argument(
+        "--trajectory",
+        default=None,
+        help="mission.h5 whose recorded poses to follow (subsampled to ~2 m steps) instead "
+        "of the seeded trajectory",
+    )
+    p.add_argument("--seed", type=int, default=0, help="trajectory and LiDAR noise seed")
+    p.add_argument(
+        "--lidar-dropout",
+        type=float,
+        default=None,
+        help="LiDAR dropout probability (default: LidarConfig's, as in the datasets)",
+    )
+    p.add_argument(
+        "--lidar-noise",
+        type=float,
+        default=None,
+        help="LiDAR range noise std, m (default: LidarConfig's)",
+    )
+    p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch CPU threads (default 1: one 96x96 frame at a time runs fastest on one)",
+    )
+    p.add_argument("--out", default=None, help="folder for table3.md/.json and prediction.png")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from wolf_planner.errors import WolfError
+    from wolf_sim.lidar import LidarConfig
+    from wolf_sim.prediction_eval import EvalConfig, run_table3, table3_markdown
+
+    if args.steps < 1:
+        raise WolfError(f"--steps must be >= 1, got {args.steps}")
+    if args.threads < 1:
+        raise WolfError(f"--threads must be >= 1, got {args.threads}")
+    import torch
+
+    torch.set_num_threads(args.threads)
+    lidar = LidarConfig()
+    if args.lidar_dropout is not None:
+        if not 0.0 <= args.lidar_dropout < 1.0:
+            raise WolfError(f"--lidar-dropout must be in [0, 1), got {args.lidar_dropout}")
+        lidar = dataclasses.replace(lidar, dropout=args.lidar_dropout)
+    if args.lidar_noise is not None:
+        if args.lidar_noise < 0.0:
+            raise WolfError(f"--lidar-noise must be >= 0, got {args.lidar_noise}")
+        lidar = dataclasses.replace(lidar, range_noise_std=args.lidar_noise)
+    table = run_table3(
+        checkpoint=args.checkpoint,
+        noact_checkpoint=args.noact_checkpoint,
+        scene=args.scene,
+        steps=args.steps,
+        trajectory=args.trajectory,
+        seed=args.seed,
+        config=EvalConfig(lidar=lidar, seed=args.seed),
+        device=args.device,
+        out=args.out,
+    )
+    print(table3_markdown(table), end="")
+    if args.out:
+        print(f"wrote {args.out}/table3.md, table3.json, prediction.png")
+    return 0
