@@ -1,5 +1,7 @@
 """BEV raster and action space (wolf_planner/observation.py) on hand-built scans."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -109,18 +111,27 @@ def test_returns_outside_slab_excluded():
     assert g2[_cell([6.0, 0.0], pos)] == OCCUPIED
 
 
-def test_miss_clears_to_max_range_and_window_centred_on_uav():
+def test_miss_leaves_unknown_by_default():
     pos = np.array([100.0, 50.0, 1.0])
     scan = _scan(pos, [[0, 1, 0]], [0.0], hit=[False], max_range=10.0)
     g = rasterize(scan, pos, CFG)
+    i0, j0 = _cell(pos[:2], pos)
+    assert np.all(g[i0, j0 + 2 :] == UNKNOWN)  # a ray without a return is no evidence
+
+
+def test_miss_clears_to_max_range_and_window_centred_on_uav():
+    cfg = dataclasses.replace(CFG, free_on_miss=True)
+    pos = np.array([100.0, 50.0, 1.0])
+    scan = _scan(pos, [[0, 1, 0]], [0.0], hit=[False], max_range=10.0)
+    g = rasterize(scan, pos, cfg)
     assert not np.any(g == OCCUPIED)
     i0, j0 = _cell(pos[:2], pos)
     assert (i0, j0) == (48, 48)
     assert np.all(g[i0, j0 : _cell(pos[:2] + [0, 9.9], pos)[1]] == FREE)
     assert g[i0, _cell(pos[:2] + [0, 10.6], pos)[1]] == UNKNOWN
     # Sensor offset from the window centre: the window follows `position`, not the sensor.
-    g_off = rasterize(scan, pos + [5.2083333, 0, 0], CFG)
-    assert np.array_equal(g_off, shift_window(g, [-5.2083333, 0.0], CFG))
+    g_off = rasterize(scan, pos + [5.2083333, 0, 0], cfg)
+    assert np.array_equal(g_off, shift_window(g, [-5.2083333, 0.0], cfg))
 
 
 def test_out_of_window_points_dropped_and_vectorised_many_rays():

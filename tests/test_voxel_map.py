@@ -288,7 +288,8 @@ def test_fast_distance_field_is_exact_against_scipy_edt():
         rng = np.random.default_rng(seed)
         m, _ = _random_scene_map(seed, fast=True)
         for step in range(4):
-            cells = rng.choice(m.size, 300, replace=False)
+            # step 3 is a bulk import: past the stamping budget it takes the chunked EDT path
+            cells = rng.choice(m.size, 2000 if step == 3 else 300, replace=False)
             if step == 2:  # removals: some occupied cells become FREE again
                 occ = np.flatnonzero(m.state.ravel() == OCCUPIED)
                 m.set_cells(rng.choice(occ, 200, replace=False), FREE)

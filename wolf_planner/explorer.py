@@ -139,6 +139,7 @@ class Explorer:
         self.cycles = 0
         self.finished = False
         self.finish_reason = ""
+        self.finish_diagnostics: dict = {}
         self._gen: SetpointGenerator | None = None
         self._changed: list[np.ndarray] = []
         self._next_plan = 0.0
@@ -521,7 +522,26 @@ class Explorer:
         ):
             self.finished = True
             self.finish_reason = "no reachable frontier viewpoints left"
+            self.finish_diagnostics = self._frontier_diagnostics()
         self._log_event(now, "no_target", 0)
+
+    def _frontier_diagnostics(self) -> dict:
+        """Why no viewpoint is left: frontier clusters and what happened to their viewpoints."""
+        n_cand = n_vps = 0
+        for cl in self.clusters:
+            n_cand += len(
+                self.viewpoints.candidates(self.map, cl.centroid, self.box_min, self.box_max)
+            )
+            n_vps += len(self.viewpoints.for_cluster(self.map, cl, self.box_min, self.box_max))
+        return {
+            "clusters": len(self.clusters),
+            "dormant": int(sum(bool(c.dormant) for c in self.clusters)),
+            "frontier_cells": int(sum(len(c.cells) for c in self.clusters)),
+            "free_clear_candidates": n_cand,
+            "viewpoints_with_gain": n_vps,
+            "visited": len(self._visited),
+            "unreachable": len(self._unreachable),
+        }
 
     def _log_event(self, now: float, status: str, n_viewpoints: int) -> None:
         g = self._goal.viewpoint if self._goal is not None else None

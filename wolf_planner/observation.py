@@ -40,6 +40,8 @@ class BevConfig:
     sample_step: spacing of the samples taken along each projected ray, as a fraction of a
     cell (0.5 => no cell a ray crosses is skipped by more than a corner).
     free_on_miss: rays without a return clear space up to `Scan.max_range` (inside the slab).
+        Off by default: a ray without a return is ambiguous (out of range, or a dropped return
+        from a wall), and clearing it paints free streaks through walls.
     azimuth_bins: free-space tracing keeps, per azimuth bin (0.05 deg by default), only the
     ray with the longest projected in-slab segment: the others lie within 3 cm of it at 35 m
     (a 6 % of a cell), so the raster is the same up to cell-boundary ties and 2-3x cheaper
@@ -51,7 +53,7 @@ class BevConfig:
     slab_below: float = 1.0  # m below the sensor
     slab_above: float = 1.0  # m above the sensor
     sample_step: float = 0.5  # cells
-    free_on_miss: bool = True
+    free_on_miss: bool = False
     azimuth_bins: int = 7200
 
     @property

@@ -263,6 +263,7 @@ def _metrics(config, scene, backend, explorer, record, termination, reason) -> d
         "planning_cycles": explorer.cycles,
         "predicted_frontiers": explorer.predicted_frontiers,
         "predicted_goals": explorer.predicted_goals,
+        "finish_diagnostics": explorer.finish_diagnostics,
     }
 
 
