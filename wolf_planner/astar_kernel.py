@@ -51,8 +51,12 @@ def kernel():
         sq2m1,
         sq3msq2,
         touched,
+        doff,
     ):  # pragma: no cover (compiled)
-        """Returns (found, expansions, n_touched); touched[:n] lists cells whose g was set."""
+        """Returns (found, expansions, n_touched); touched[:n] lists cells whose g was set.
+
+        doff (26, 3) int32: the coordinate steps of `offsets`, so a neighbour's coordinates
+        come from the expanded cell's (the same values as cx/cy/cz[nb], fewer memory reads)."""
         cap = 1024
         hf = np.empty(cap)
         hi_ = np.empty(cap, dtype=np.int64)
@@ -99,6 +103,7 @@ def kernel():
             if n_exp > max_exp:
                 break
             gc = g[cur]
+            ux, uy, uz = cx[cur], cy[cur], cz[cur]
             for o in range(offsets.shape[0]):
                 nb = cur + offsets[o]
                 if not flat[nb]:
@@ -106,7 +111,7 @@ def kernel():
                 ng = gc + step_cost[o]
                 if ng >= g[nb]:
                     continue
-                x, y, z = cx[nb], cy[nb], cz[nb]
+                x, y, z = ux + doff[o, 0], uy + doff[o, 1], uz + doff[o, 2]
                 if use_box and (
                     x < lo[0] or x > hi[0] or y < lo[1] or y > hi[1] or z < lo[2] or z > hi[2]
                 ):

@@ -125,6 +125,7 @@ class GridAStar:
         self.strides = np.array([sx, sy, 1], dtype=np.int64)
         d = np.array([o for o in product((-1, 0, 1), repeat=3) if o != (0, 0, 0)], dtype=np.int64)
         self.offsets = d @ self.strides  # (26,) flat offsets
+        self.doff = d.astype(np.int32)  # (26, 3) coordinate steps of the offsets
         self.step_cost = self.res * np.linalg.norm(d, axis=1)  # (26,) m
         n = self.flat.size
         self.g = np.full(n, np.inf)
@@ -155,6 +156,7 @@ class GridAStar:
                 flat, self.g, self.closed, self.parent, self.cx, self.cy, self.cz,
                 self.offsets, self.step_cost, int(start), int(goal), int(max_expansions),
                 use_box, lo, hi, wr, astar_kernel.SQ2M1, astar_kernel.SQ3MSQ2, self._touched,
+                self.doff,
             )  # fmt: skip
             self.expansions = int(n_exp)
             if not found:
