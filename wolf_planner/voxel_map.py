@@ -754,7 +754,7 @@ def _compiled_kernels():
     except ImportError as exc:
         raise WolfError("MapConfig(backend='numba') needs the numba package") from exc
 
-    @numba.njit(cache=False, nogil=True)
+    @numba.njit(cache=True, nogil=True)
     def axis_setup(o, e):  # pragma: no cover (compiled)
         """One axis of a segment: start cell, last cell, step, first crossing t, t per cell."""
         c = np.int64(o)
@@ -766,7 +766,7 @@ def _compiled_kernels():
             return c, last, 1, (c + 1 - o) / d, 1.0 / d
         return c, last, -1, (c - o) / d, -1.0 / d
 
-    @numba.njit(cache=False, nogil=True)
+    @numba.njit(cache=True, nogil=True)
     def scan_kernel(
         state, shape, strides, grid_origin, res, origin, dirs, lens, ranges, mode, bf, bo, old
     ):  # pragma: no cover (compiled)
