@@ -60,6 +60,7 @@ class ExplorerConfig:
     min_finish_time: float = 3.0  # s: never finish before this (the first scans build the map)
     tour_solver: str = "ortools"
     cost_cache_period: float = 1.0  # s, viewpoint-to-viewpoint path lengths are reused this long
+    empty_viewpoint_retry: float = 2.0  # s before a cluster without viewpoints is resampled
     # m: unknown cells within this radius of the vehicle become FREE at each scan. The vehicle
     # occupies that space, but a Mid-360 (elevation >= -7 deg) never sees the cells just below
     # it, so without this the start pose sits in an unknown bubble the planner cannot leave.
@@ -165,7 +166,8 @@ class Explorer:
         self._wm_time = -np.inf
         self.predicted_frontiers = 0  # total predictive frontiers proposed (for diagnostics)
         self.predicted_goals = 0  # goals chosen from predictive viewpoints
-        self._vp_cache: dict[int, list[Viewpoint]] = {}
+        self._vp_cache: dict[int, tuple[list[Viewpoint], float]] = {}
+        self._now = 0.0
         self._pair_cache: dict = {}
         self._pair_cache_time = -np.inf
         self._traj = None  # PolyTrajectory being tracked
@@ -295,6 +297,7 @@ class Explorer:
     def _plan(self, now: float, state: VehicleState) -> None:
         cfg = self.config
         self.cycles += 1
+        self._now = now
         changed = np.unique(np.concatenate(self._changed)) if self._changed else None
         self._changed = []
         with self.timer.section("frontiers"):
@@ -343,55 +346,73 @@ class Explorer:
         self._log_event(now, status, len(candidates))
 
     def _candidate_viewpoints(self, now: float, position: np.ndarray) -> list[Viewpoint]:
-        """Best viewpoint per cluster, minus visited and recently unreachable ones."""
+        """Best viewpoint per cluster for the nearest clusters that have one (EPIC: 20), minus
+        visited and recently unreachable ones. Active clusters first; dormant (< 2 m) clusters
+        only when no active cluster offers a viewpoint, so they still finish the job."""
         cfg = self.config
-        clusters = self.clusters
-        if self.spec.skip_dormant:
-            active = [c for c in clusters if not c.dormant]
-            clusters = active if active else clusters  # dormant ones still finish the job
-        if self.spec.max_clusters is not None and len(clusters) > self.spec.max_clusters:
-            d = np.array([np.linalg.norm(c.centroid - position) for c in clusters])
-            clusters = [clusters[i] for i in np.argsort(d)[: self.spec.max_clusters]]
         self._unreachable = [
             (p, t) for p, t in self._unreachable if now - t < cfg.unreachable_timeout
         ]
-        blocked = [p for p in self._visited] + [p for p, _ in self._unreachable]
-        blocked_arr = np.asarray(blocked).reshape(-1, 3)
-        with self.timer.section("viewpoints"):
-            per_cluster = self._viewpoints_for(clusters)
+        blocked = np.asarray(
+            [p for p in self._visited] + [p for p, _ in self._unreachable]
+        ).reshape(-1, 3)
+        live = {int(c.id) for c in self.clusters}
+        self._vp_cache = {k: v for k, v in self._vp_cache.items() if k in live}
+        if self.spec.skip_dormant:
+            groups = [
+                [c for c in self.clusters if not c.dormant],
+                [c for c in self.clusters if c.dormant],
+            ]
+        else:
+            groups = [list(self.clusters)]
+        limit = self.spec.max_clusters or len(self.clusters)
         out: list[Viewpoint] = []
-        for vps in per_cluster:
-            for vp in vps:
-                if (
-                    blocked_arr.size
-                    and np.min(np.linalg.norm(blocked_arr - vp.position, axis=1))
-                    < cfg.visited_radius
-                ):
+        with self.timer.section("viewpoints"):
+            for group in groups:
+                if not group:
                     continue
-                out.append(vp)
-                break
+                d = np.array([np.linalg.norm(c.centroid - position) for c in group])
+                for i in np.argsort(d, kind="stable"):
+                    vp = self._first_unblocked(self._viewpoints_of(group[i]), blocked)
+                    if vp is not None:
+                        out.append(vp)
+                        if len(out) >= limit:
+                            break
+                if out:
+                    break
         return out
 
-    def _viewpoints_for(self, clusters: list[FrontierCluster]) -> list[list[Viewpoint]]:
-        """Viewpoints per cluster, best first. A cluster keeps its id while its cells are
+    def _first_unblocked(self, vps: list[Viewpoint], blocked: np.ndarray) -> Viewpoint | None:
+        for vp in vps:
+            if (
+                blocked.size
+                and np.min(np.linalg.norm(blocked - vp.position, axis=1))
+                < self.config.visited_radius
+            ):
+                continue
+            return vp
+        return None
+
+    def _viewpoints_of(self, cluster: FrontierCluster) -> list[Viewpoint]:
+        """Viewpoints of one cluster, best first. A cluster keeps its id while its cells are
         unchanged, so its viewpoints are reused (after a cheap clearance re-check) and only new
         or changed clusters are sampled and ray-checked (the FUEL/EPIC incremental scheme)."""
-        clearance = self.viewpoints.config.clearance
-        cache, fresh = self._vp_cache, {}
-        out = []
-        for cl in clusters:
-            vps = cache.get(int(cl.id))
-            if vps is not None and vps:
-                pts = np.array([vp.position for vp in vps])
-                ok = self.map.is_safe(pts, clearance)
-                vps = [vp for vp, good in zip(vps, ok) if good]
-            if not vps:
-                vps = self.viewpoints.for_cluster(self.map, cl, self.box_min, self.box_max)
-            fresh[int(cl.id)] = vps
+        key = int(cluster.id)
+        cached = self._vp_cache.get(key)
+        vps: list[Viewpoint] = []
+        if cached is not None:
+            vps, when = cached
+            if not vps and self._now - when < self.config.empty_viewpoint_retry:
+                return []  # nothing seen from here recently: do not resample every cycle
             if vps:
-                out.append(vps)
-        self._vp_cache = fresh
-        return out
+                pts = np.array([vp.position for vp in vps])
+                ok = self.map.is_safe(pts, self.viewpoints.config.clearance)
+                vps = [vp for vp, good in zip(vps, ok) if good]
+                if vps:
+                    return vps
+        vps = self.viewpoints.for_cluster(self.map, cluster, self.box_min, self.box_max)
+        self._vp_cache[key] = (vps, self._now)
+        return vps
 
     def _pair_lengths(self, now: float, candidates: list[Viewpoint], pts: np.ndarray) -> np.ndarray:
         """(N, N) graph path lengths between viewpoints, reused for cost_cache_period seconds
