@@ -38,3 +38,40 @@ def test_hover_and_tracking_at_default_control_rate():
     assert np.sqrt(np.mean(np.square(errs))) < 0.15
     assert np.linalg.norm(b.state().position - (s0.position + [5.0, 3.0, 0.5])) < 0.1
     assert not b.collided()
+
+
+def test_replanned_qp_trajectories_track_within_centimetres():
+    """Explorer-like use: a new min-jerk plan every second, streamed through ruckig at 100 Hz."""
+    import dataclasses
+
+    from wolf_planner.trajectory import CorridorConfig, MinJerkQP, SafeCorridor
+
+    b = SimBackend(box_room_scene((40.0, 40.0, 6.0)), seed=1)
+    gen = SetpointGenerator(Setpoint.hold(b.state()), SetpointConfig(vmax=4.0, amax=3.0))
+    gen.time = b.time()
+    qp = MinJerkQP()
+    corridor = SafeCorridor(lambda p, m: np.ones(len(p), dtype=bool), CorridorConfig())
+    rng = np.random.default_rng(0)
+    errs = []
+    for _ in range(6):
+        ref = gen.reference
+        goal = np.clip(
+            ref.position + rng.uniform(-8, 8, 3) * [1, 1, 0.1], [-15, -15, 1], [15, 15, 4]
+        )
+        mid = 0.5 * (ref.position + goal) + rng.uniform(-2, 2, 3) * [1, 1, 0]
+        plan = qp.plan(
+            ref.position,
+            ref.velocity,
+            ref.acceleration,
+            corridor.build(np.array([ref.position, mid, goal])),
+        )
+        assert plan.status == "OK"
+        gen.follow(plan.trajectory, yaw=float(rng.uniform(-3, 3)), t0=b.time())
+        for _ in range(100):
+            sp = gen.step()
+            b.send_setpoint(dataclasses.replace(sp, time=b.time()))
+            b.spin(0.01)
+            errs.append(np.linalg.norm(b.state().position - sp.position))
+    assert np.median(errs) < 0.05
+    assert np.max(errs) < 0.25
+    assert not b.collided()
