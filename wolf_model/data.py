@@ -144,7 +144,10 @@ def validate_dataset_file(path: str | os.PathLike) -> dict:
         if "episodes" not in f:
             raise ModelError(f"{p}: no 'episodes' group")
         lengths = {}
+        generated = "generator_config" in f.attrs
         for name, g in f["episodes"].items():
+            if generated and not bool(g.attrs.get("complete", False)):
+                continue  # unfinished by the generator: skipped, and resumed by rerunning it
             try:
                 o, a, q, s = g["obs"], g["action"], g["pose"], g["is_first"]
             except KeyError as exc:
@@ -229,7 +232,10 @@ class SequenceDataset(torch.utils.data.Dataset):
         for fi, p in enumerate(self.paths):
             validate_dataset_file(p)
             with h5py.File(p, "r") as f:
+                generated = "generator_config" in f.attrs
                 for name, g in f["episodes"].items():
+                    if generated and not bool(g.attrs.get("complete", False)):
+                        continue  # an episode the generator never finished (killed mid-write)
                     scene = str(g.attrs.get("scene", f.attrs["scene"]))
                     if (keep is not None and scene not in keep) or scene in drop:
                         continue
