@@ -107,3 +107,28 @@ def test_explore_bad_input_is_one_line_error(tmp_path, args, message):
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
     assert message in lines[0]
+
+
+def test_wolf_planner_runs_with_a_checkpoint_and_times_the_world_model(tmp_path):
+    """The full WOLF loop: posterior updates, batched candidate prediction, predictive frontiers."""
+    from wolf_model.data import write_synthetic_dataset
+    from wolf_model.train import TrainConfig, train
+
+    write_synthetic_dataset(tmp_path / "d.h5", 2, 24)
+    train(TrainConfig(data=str(tmp_path), out=str(tmp_path / "wm"), steps=1, batch=2, seq=8,
+                      warmup=1, progress=False, ckpt_every=1))  # fmt: skip
+    ckpt = sorted((tmp_path / "wm").glob("ckpt_*.pt"))[-1]
+    cfg = MissionConfig(scene=two_rooms(), planner="wolf", max_time=8.0, checkpoint=str(ckpt))
+    m = run_mission(cfg, out_dir=tmp_path / "run", progress=False)
+    assert m["termination"] in ("finished", "time_limit")
+    assert m["collisions"] == 0
+    assert m["timing_ms"]["world_model"] > 0
+    assert m["planning_cycles"] > 10
+
+
+def test_wolf_planner_without_checkpoint_is_a_clear_error(tmp_path):
+    cmd = [sys.executable, "-m", "wolf_cli.main", "explore", "--quiet", "--planner", "wolf",
+           "--checkpoint", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "run")]  # fmt: skip
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert "checkpoint not found" in out.stderr and "Traceback" not in out.stderr
