@@ -28,7 +28,11 @@ def register(subparsers) -> None:
     p.add_argument(
         "--scene", default="garage", help="scene name (see `wolf scene list`) or an MJCF file"
     )
-    p.add_argument("--planner", default="wolf", help="planner: wolf (default: world model + EPIC, bundled checkpoint), epic, fuel, nearest")
+    p.add_argument(
+        "--planner",
+        default="wolf",
+        help="planner: wolf (default: world model + EPIC, bundled checkpoint), epic, fuel, nearest",
+    )
     p.add_argument("--seed", type=int, default=0, help="mission seed (sensor noise, tie breaks)")
     p.add_argument("--max-time", type=float, default=2400.0, help="sim-time limit, s")
     p.add_argument("--vmax", type=float, default=4.0, help="maximum speed, m/s")
