@@ -567,7 +567,14 @@ class VoxelMap:
         """Cells traversed from origin(s) to targets, clipped to the grid. Returns flat (S,),
         ray (S,) and whole (N,): False where part of the segment lies outside the grid (that
         part counts as UNKNOWN)."""
-        tg = _as_points(targets)
+        _, o_c, e_c, sel, whole = self._clipped_segments(origin, _as_points(targets))
+        flat, ray = self._traverse(o_c, e_c)
+        return flat, sel[ray], whole
+
+    def _clipped_segments(self, origin, tg: np.ndarray):
+        """Segments origin -> tg (N, 3) in cell units, clipped to the grid: (origins (N, 3)
+        broadcast, clipped starts (M, 3), clipped ends (M, 3), sel (M,) indices of the segments
+        that touch the grid, whole (N,): the segment lies entirely inside the grid)."""
         org = np.broadcast_to(_as_points(origin), tg.shape)
         v = tg - org
         length = np.linalg.norm(v, axis=1)
@@ -579,8 +586,7 @@ class VoxelMap:
         sel = np.flatnonzero(ok)
         o_c = o[sel] + dirs[sel] * t0[sel, None]
         e_c = o[sel] + dirs[sel] * t1[sel, None]
-        flat, ray = self._traverse(o_c, e_c)
-        return flat, sel[ray], whole
+        return org, o_c, e_c, sel, whole
 
     def line_of_sight(self, origin, targets, allow_unknown: bool = False) -> np.ndarray:
         """(N,) bool: the straight line from origin ((3,) or (N, 3)) to each target (N, 3)
@@ -609,17 +615,7 @@ class VoxelMap:
     def _line_of_sight_compiled(self, origin, tg: np.ndarray, allow_unknown: bool) -> np.ndarray:
         """line_of_sight through map_kernels.los_blocked: _ray_cells' clipping, then the same
         _dda cells tested per ray with an early exit (no (S,) cell arrays)."""
-        org = np.broadcast_to(_as_points(origin), tg.shape)
-        v = tg - org
-        length = np.linalg.norm(v, axis=1)
-        dirs = np.where(length[:, None] > 0, v / np.maximum(length, 1e-12)[:, None], 0.0)
-        o = (org - self.origin) / self.resolution
-        lv = length / self.resolution
-        t0, t1, ok = self._clip_segments(o, dirs, lv)
-        whole = ok & (t0 <= 0.0) & (t1 >= lv - 1e-5)
-        sel = np.flatnonzero(ok)
-        o_c = o[sel] + dirs[sel] * t0[sel, None]
-        e_c = o[sel] + dirs[sel] * t1[sel, None]
+        org, o_c, e_c, sel, whole = self._clipped_segments(origin, tg)
         hi = np.asarray(self.shape) - 1
         end_flat = np.clip(self.world_to_index(tg), 0, hi) @ self._strides
         start_flat = np.clip(self.world_to_index(org), 0, hi) @ self._strides
