@@ -30,6 +30,10 @@ def kernel():
         return _KERNEL
     import numba
 
+    from wolf_planner.map_kernels import heap
+
+    heap_push, heap_pop = heap()
+
     @numba.njit(cache=True, nogil=True)
     def astar(
         flat,
@@ -73,26 +77,7 @@ def kernel():
         n_exp = 0
         found = False
         while n > 0:
-            # pop min
-            cur = hi_[0]
-            n -= 1
-            if n > 0:
-                lf, li = hf[n], hi_[n]
-                k = 0
-                while True:
-                    c = 2 * k + 1
-                    if c >= n:
-                        break
-                    if c + 1 < n and hf[c + 1] < hf[c]:
-                        c += 1
-                    if hf[c] < lf:
-                        hf[k] = hf[c]
-                        hi_[k] = hi_[c]
-                        k = c
-                    else:
-                        break
-                hf[k] = lf
-                hi_[k] = li
+            cur, n = heap_pop(hf, hi_, n)
             if closed[cur]:
                 continue
             closed[cur] = True
@@ -128,25 +113,7 @@ def kernel():
                 mn = min(dx, min(dy, dz))
                 md = dx + dy + dz - mx - mn
                 f = ng + wr * (mx + sq2m1 * md + sq3msq2 * mn)
-                if n >= cap:
-                    cap *= 2
-                    nf = np.empty(cap)
-                    ni = np.empty(cap, dtype=np.int64)
-                    nf[:n] = hf[:n]
-                    ni[:n] = hi_[:n]
-                    hf = nf
-                    hi_ = ni
-                k = n
-                n += 1
-                while k > 0:
-                    p = (k - 1) // 2
-                    if hf[p] <= f:
-                        break
-                    hf[k] = hf[p]
-                    hi_[k] = hi_[p]
-                    k = p
-                hf[k] = f
-                hi_[k] = nb
+                hf, hi_, n = heap_push(hf, hi_, n, f, nb)
         return found, n_exp, nt
 
     _KERNEL = astar

@@ -201,6 +201,52 @@ def kernels():
                             out_score[r] = o
 
     @numba.njit(cache=True, nogil=True)
+    def heap_push(hk, hv, n, key, val):  # pragma: no cover (compiled)
+        """Push (key, val) on the array min-heap hk/hv of size n; returns (hk, hv, n + 1)
+        (the arrays double when full)."""
+        if n >= hk.shape[0]:
+            nk = np.empty(2 * hk.shape[0])
+            nv = np.empty(2 * hk.shape[0], dtype=np.int64)
+            nk[:n] = hk[:n]
+            nv[:n] = hv[:n]
+            hk, hv = nk, nv
+        k = n
+        while k > 0:
+            p = (k - 1) // 2
+            if hk[p] <= key:
+                break
+            hk[k] = hk[p]
+            hv[k] = hv[p]
+            k = p
+        hk[k] = key
+        hv[k] = val
+        return hk, hv, n + 1
+
+    @numba.njit(cache=True, nogil=True)
+    def heap_pop(hk, hv, n):  # pragma: no cover (compiled)
+        """Pop the minimum of the array min-heap of size n > 0; returns (val, n - 1)."""
+        top = hv[0]
+        n -= 1
+        if n > 0:
+            lk, lv = hk[n], hv[n]
+            k = 0
+            while True:
+                c = 2 * k + 1
+                if c >= n:
+                    break
+                if c + 1 < n and hk[c + 1] < hk[c]:
+                    c += 1
+                if hk[c] < lk:
+                    hk[k] = hk[c]
+                    hv[k] = hv[c]
+                    k = c
+                else:
+                    break
+            hk[k] = lk
+            hv[k] = lv
+        return top, n
+
+    @numba.njit(cache=True, nogil=True)
     def dijkstra_seeded(indptr, indices, weights, seeds, seed_w, dist, pred):
         # pragma: no cover (compiled)
         """dist (m,) from a virtual source m with edges m -> seeds[s] of length seed_w[s];
@@ -220,44 +266,9 @@ def kernels():
                 continue
             dist[sd] = key
             pred[sd] = m
-            if n >= cap:
-                cap *= 2
-                nk = np.empty(cap)
-                nv = np.empty(cap, dtype=np.int64)
-                nk[:n] = hk[:n]
-                nv[:n] = hv[:n]
-                hk, hv = nk, nv
-            k = n
-            n += 1
-            while k > 0:
-                p = (k - 1) // 2
-                if hk[p] <= key:
-                    break
-                hk[k] = hk[p]
-                hv[k] = hv[p]
-                k = p
-            hk[k] = key
-            hv[k] = sd
+            hk, hv, n = heap_push(hk, hv, n, key, sd)
         while n > 0:
-            u = hv[0]
-            n -= 1
-            if n > 0:
-                lk, lv = hk[n], hv[n]
-                k = 0
-                while True:
-                    c = 2 * k + 1
-                    if c >= n:
-                        break
-                    if c + 1 < n and hk[c + 1] < hk[c]:
-                        c += 1
-                    if hk[c] < lk:
-                        hk[k] = hk[c]
-                        hv[k] = hv[c]
-                        k = c
-                    else:
-                        break
-                hk[k] = lk
-                hv[k] = lv
+            u, n = heap_pop(hk, hv, n)
             if done[u]:
                 continue
             done[u] = True
@@ -269,24 +280,18 @@ def kernels():
                     continue
                 dist[v] = nd
                 pred[v] = u
-                if n >= cap:
-                    cap *= 2
-                    nk = np.empty(cap)
-                    nv = np.empty(cap, dtype=np.int64)
-                    nk[:n] = hk[:n]
-                    nv[:n] = hv[:n]
-                    hk, hv = nk, nv
-                k = n
-                n += 1
-                while k > 0:
-                    p = (k - 1) // 2
-                    if hk[p] <= nd:
-                        break
-                    hk[k] = hk[p]
-                    hv[k] = hv[p]
-                    k = p
-                hk[k] = nd
-                hv[k] = v
+                hk, hv, n = heap_push(hk, hv, n, nd, v)
 
     _KERNELS = (stamp_occupied, los_blocked, segments_safe, pick_nodes, dijkstra_seeded)
+    global _HEAP
+    _HEAP = (heap_push, heap_pop)
     return _KERNELS
+
+
+_HEAP = None
+
+
+def heap():
+    """The compiled array min-heap (heap_push, heap_pop), shared with astar_kernel."""
+    kernels()
+    return _HEAP
