@@ -41,6 +41,7 @@ from wolf_planner.errors import WolfError
 from wolf_planner.explorer import Explorer, ExplorerConfig
 from wolf_planner.observation import BevConfig, actions_from_poses, rasterize
 from wolf_planner.planners import PLANNERS
+from wolf_planner.progress import ProgressWatchdog
 from wolf_sim.lidar import LidarConfig
 from wolf_sim.scenes.scene import Scene
 
@@ -300,7 +301,7 @@ def run_episode(
     poses: list[list[float]] = []
     next_record = 0.0
     last_scan_time: float | None = None
-    best_known, best_known_t = -1, 0.0
+    watchdog = ProgressWatchdog(config.stuck_timeout, config.stuck_min_growth)
     termination, reason = "time_limit", ""
     limit = config.transitions_per_episode
     while True:
@@ -335,12 +336,8 @@ def run_episode(
             termination, reason = "finished", explorer.finish_reason
             break
         backend.send_setpoint(setpoint)
-        known = explorer.known_cells
-        if known > best_known + config.stuck_min_growth:
-            best_known, best_known_t = known, now
-        elif now - best_known_t > config.stuck_timeout:
-            termination = "stuck"
-            reason = f"measured map grew < {config.stuck_min_growth} cells in {config.stuck_timeout:.0f} s"
+        if watchdog.stuck(explorer.known_cells, now):
+            termination, reason = "stuck", watchdog.reason
             break
         backend.spin(config.control_dt)
     if not obs:  # ended before the first scan (collision at the start): record the start pose

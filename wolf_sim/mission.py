@@ -20,6 +20,7 @@ import numpy as np
 from wolf_planner.errors import WolfError
 from wolf_planner.explorer import Explorer, ExplorerConfig
 from wolf_planner.planners import PLANNERS
+from wolf_planner.progress import ProgressWatchdog
 from wolf_sim.backend import SimBackend, SimConfig
 from wolf_sim.scenes.scene import Scene
 
@@ -160,7 +161,7 @@ def _fly(config, backend, explorer, record, log, progress, viewer):
     last_scan = -1
     next_record = 0.0
     next_cov = 0.0
-    best_known, best_known_t = -1, 0.0
+    watchdog = ProgressWatchdog(config.stuck_timeout, config.stuck_min_growth)
     termination, reason = "time_limit", ""
     try:
         while True:
@@ -201,12 +202,8 @@ def _fly(config, backend, explorer, record, log, progress, viewer):
                 record.coverage_coarse.append(100.0 * backend.coverage_coarse.fraction)
                 bar.n = min(now, config.max_time)
                 bar.set_postfix_str(f"coverage {record.coverage[-1]:5.1f}%", refresh=True)
-            known = explorer.known_cells
-            if known > best_known + config.stuck_min_growth:
-                best_known, best_known_t = known, now
-            elif now - best_known_t > config.stuck_timeout:
-                termination = "stuck"
-                reason = f"measured map grew < {config.stuck_min_growth} cells in {config.stuck_timeout:.0f} s"
+            if watchdog.stuck(explorer.known_cells, now):
+                termination, reason = "stuck", watchdog.reason
                 break
             backend.spin(config.control_dt)
             if handle is not None:
