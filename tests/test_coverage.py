@@ -352,3 +352,29 @@ def test_reachable_filter_keeps_only_surfaces_facing_the_start():
         CoverageGroundTruth.from_model(model, lo, hi, 0.1, reachable_from=[9.0, 0.0, 1.5])
     with pytest.raises(WolfError):  # on the floor's surface
         CoverageGroundTruth.from_model(model, lo, hi, 0.1, reachable_from=[0.0, 0.0, 0.05])
+
+
+def test_noisy_returns_on_a_voxel_boundary_floor_cover_it():
+    """A floor at z = 0 (a voxel boundary) seen at grazing angles: range noise puts half of the
+    returns below z = 0, outside the box; the along-ray tolerance still credits the floor voxel."""
+    rng = np.random.default_rng(0)
+    centers = np.arange(5.05, 15.0, 0.1)
+    xy = np.stack(np.meshgrid(centers, centers), -1).reshape(-1, 2)  # one return per voxel
+    xy += rng.uniform(-0.005, 0.005, size=xy.shape)
+    samples = np.column_stack([xy, np.full(len(xy), 1e-4)])  # floor samples, nudged upward
+    gt = CoverageGroundTruth.from_samples(samples, [0, 0, 0], [20, 20, 3], 0.1)
+    origin = np.array([0.0, 0.0, 1.2])
+    target = np.column_stack([xy, np.zeros(len(xy))])
+    ray = target - origin
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    noisy = target + ray * rng.normal(0.0, 0.02, size=(len(xy), 1))
+    strict = CoverageTracker(gt)
+    strict.update(noisy)
+    tolerant = CoverageTracker(gt)
+    tolerant.update(noisy, origin)
+    assert strict.fraction < 0.7  # about half the returns fall through the boundary
+    assert tolerant.fraction > 0.95
+    # the tolerance never credits a voxel that no return came near
+    far = CoverageTracker(gt)
+    far.update(np.array([[1.0, 1.0, 0.0]]), origin)
+    assert far.covered == 0

@@ -114,5 +114,5 @@ class SimBackend:
         self._scan_count += 1
         self._next_scan_time += self._scan_period
         pts = scan.points_world
-        self.coverage.update(pts)
-        self.coverage_coarse.update(pts)
+        self.coverage.update(pts, scan.origin)
+        self.coverage_coarse.update(pts, scan.origin)

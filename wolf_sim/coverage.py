@@ -4,8 +4,8 @@ Ground truth: the visible surfaces of the scene's geoms (geom group 0) are sampl
 (spacing voxel/2 by default), samples outside the exploration box or strictly inside another
 solid geom (the hidden faces of touching or overlapping boxes, a box's base on a floor plane)
 are dropped, and the rest is voxelized at `voxel` (0.1 m; 0.2 m is also reported). A
-ground-truth voxel is covered once any real LiDAR return falls into it; predictions never count.
-Coverage rate = covered / total.
+ground-truth voxel is covered once any real LiDAR return falls into it (or, within the range-noise
+tolerance, just in front of it along its ray); predictions never count. Coverage = covered / total.
 
 Every sample is pushed a hair (`SURFACE_OFFSET` voxels) along the surface's outward normal: a
 face lying exactly on a voxel boundary then belongs to the voxel on its visible side, where
@@ -25,6 +25,7 @@ import numpy as np
 from wolf_planner.errors import WolfError
 
 SURFACE_OFFSET = 1e-3  # outward sample offset, in voxels (0.1 mm at 0.1 m)
+RETURN_TOLERANCE = 0.04  # m back along the ray a return also covers (2 sigma of 2 cm noise)
 _INSIDE_CELL = 1.0  # m, bucket size of the point-in-solid search grid
 _CHUNK = 2_000_000  # points per vectorised block in the triangle sampler
 _BITMAP_CELLS = 400_000_000  # largest voxel grid deduplicated with a bitmap (bytes of memory)
@@ -589,11 +590,24 @@ class CoverageTracker:
             self._is_gt[gt.keys] = True
             self._dense_covered = np.zeros(n_cells, dtype=bool)
 
-    def update(self, points_world) -> int:
-        """Add returns (K, 3) world ENU m; returns the number of newly covered voxels."""
+    def update(self, points_world, origin=None, tolerance: float = RETURN_TOLERANCE) -> int:
+        """Add returns (K, 3) world ENU m seen from `origin` (3,); newly covered voxel count.
+
+        With an origin, each return also covers the voxel `tolerance` m back along its ray: range
+        noise scatters returns of a surface lying on a voxel boundary to both sides, and the
+        point pulled toward the sensor lands on the visible side, where the ground-truth sample
+        of that face lives (see SURFACE_OFFSET). Without it, a floor at a voxel boundary loses
+        about half its returns to the voxel below it.
+        """
         if self.gt.total == 0:
             return 0
-        keys, valid = self.gt.point_keys(points_world)
+        points = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+        if origin is not None and tolerance > 0 and len(points):
+            ray = points - np.asarray(origin, dtype=np.float64).reshape(1, 3)
+            norm = np.linalg.norm(ray, axis=1, keepdims=True)
+            back = points - ray * (tolerance / np.maximum(norm, 1e-9))
+            points = np.concatenate([points, back])
+        keys, valid = self.gt.point_keys(points)
         keys = keys[valid]
         if self._dense:
             keys = keys[self._is_gt[keys] & ~self._dense_covered[keys]]
@@ -614,7 +628,7 @@ class CoverageTracker:
 
     def update_scan(self, scan) -> int:
         """Add a `wolf_planner.types.Scan`'s returns; newly covered count."""
-        return self.update(scan.points_world)
+        return self.update(scan.points_world, scan.origin)
 
     def reset(self) -> None:
         """Forget all coverage."""
