@@ -1,39 +1,20 @@
-"""Loading the world model for the `wolf` planner (the harness wires wolf_model to wolf_planner)."""
+"""The world model for the `wolf` planner in simulation: wolf_model's loader, user errors as WolfError."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from wolf_model.errors import ModelError
+from wolf_model.loading import BUNDLED_CHECKPOINT
+from wolf_model.loading import load_predictor as _load
 from wolf_planner.errors import WolfError
-from wolf_sim.paths import MODELS_DIR
 
-BUNDLED_CHECKPOINT = MODELS_DIR / "wolf_tiny.pt"
+__all__ = ["BUNDLED_CHECKPOINT", "load_predictor"]
 
 
 def load_predictor(checkpoint: str | Path | None = None, device: str = "cpu", threads: int = 1):
-    """A `wolf_planner.predictive.Predictor` from a checkpoint (default: the bundled one).
-
-    threads: torch intra-op threads. One thread is several times faster for these small
-    batched calls when the simulator and planner share the same cores (measured 105 vs 480 ms
-    for 16 candidates on a loaded 2-core machine).
-    """
-    import torch
-
-    from wolf_model.errors import ModelError
-
-    if threads > 0:
-        torch.set_num_threads(threads)
-    from wolf_model.inference import WorldModelPredictor
-
-    path = Path(checkpoint) if checkpoint is not None else BUNDLED_CHECKPOINT
-    if not path.is_file():
-        hint = (
-            ""
-            if checkpoint is not None
-            else " (the bundled checkpoint is missing; pass --checkpoint)"
-        )
-        raise WolfError(f"world-model checkpoint not found: {path}{hint}")
+    """`wolf_model.loading.load_predictor`, raising WolfError for a missing or bad checkpoint."""
     try:
-        return WorldModelPredictor.load(path, device=device)
+        return _load(checkpoint, device=device, threads=threads)
     except ModelError as exc:
-        raise WolfError(f"cannot load world-model checkpoint {path}: {exc}") from exc
+        raise WolfError(str(exc)) from exc

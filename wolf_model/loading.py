@@ -1,0 +1,36 @@
+"""Loading a world-model checkpoint as a planner `Predictor` (shared by simulation and flight)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from wolf_model.errors import ModelError
+
+BUNDLED_CHECKPOINT = Path(__file__).resolve().parents[1] / "assets" / "models" / "wolf_tiny.pt"
+
+
+def load_predictor(checkpoint: str | Path | None = None, device: str = "cpu", threads: int = 1):
+    """A `wolf_planner.predictive.Predictor` from a checkpoint (default: the bundled one).
+
+    threads: torch intra-op threads. One thread is several times faster for these small
+    batched calls when the simulator and planner share the same cores (measured 105 vs 480 ms
+    for 16 candidates on a loaded 2-core machine). Raises ModelError for a missing or bad file.
+    """
+    import torch
+
+    if threads > 0:
+        torch.set_num_threads(threads)
+    from wolf_model.inference import WorldModelPredictor
+
+    path = Path(checkpoint) if checkpoint is not None else BUNDLED_CHECKPOINT
+    if not path.is_file():
+        hint = (
+            ""
+            if checkpoint is not None
+            else " (the bundled checkpoint is missing; pass --checkpoint)"
+        )
+        raise ModelError(f"world-model checkpoint not found: {path}{hint}")
+    try:
+        return WorldModelPredictor.load(path, device=device)
+    except ModelError as exc:
+        raise ModelError(f"cannot load world-model checkpoint {path}: {exc}") from exc
