@@ -300,7 +300,15 @@ class TrajectoryConfig:
     split_first: float = 0.3  # first segment as two pieces (time fraction of the first); 0 = off
     min_piece_time: float = 0.15  # s
     eps: float = 1e-4  # osqp absolute/relative tolerance (m for the box rows)
-    max_iter: int = 3000  # osqp iterations (infeasible starts otherwise burn ~100 ms)
+    # osqp iterations on the last attempt; earlier attempts stop sooner and stretch time
+    # instead: mission QPs that are infeasible for their times hit the cap, and 295 captured
+    # kth/garage plans took 89 ms each with 3000/3000 and no unconverged iterates, 36 ms with
+    # these defaults (400 early: 29 ms but 6 % slower trajectories); benchmarks/qp_replay.py
+    max_iter: int = 3000
+    early_max_iter: int = 800
+    # an iterate that stopped at the cap but meets feas_tol is a valid (if not optimal)
+    # trajectory: accepting it cut brake fallbacks from 42 to 17 of the 295 plans
+    accept_unconverged: bool = True
     feas_tol: float = 1e-3  # accepted constraint violation after the solve (m, m/s, m/s^2)
 
 
@@ -639,6 +647,8 @@ class MinJerkQP:
                 )  # fmt: skip
             else:
                 qp.solver.update(Px=P.data, Ax=A.data, l=lo, u=hi)
+            last = attempt == cfg.max_attempts
+            qp.solver.update_settings(max_iter=cfg.max_iter if last else cfg.early_max_iter)
             t_build += _time.perf_counter() - tb
             ts = _time.perf_counter()
             res = qp.solver.solve(raise_error=False)  # the status is checked below
@@ -647,6 +657,9 @@ class MinJerkQP:
             ok = res.info.status_val in (
                 osqp.SolverStatus.OSQP_SOLVED,
                 osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
+            ) or (
+                cfg.accept_unconverged
+                and res.info.status_val == osqp.SolverStatus.OSQP_MAX_ITER_REACHED
             )
             if ok and res.x is not None and np.all(np.isfinite(res.x)):
                 ax = A @ res.x
