@@ -3,7 +3,8 @@
 `epic` is the geometric planner WOLF builds on (cylinder viewpoints, EPIC's tour cost over the
 20 nearest active clusters); `fuel` uses FUEL's ring viewpoints and its cost over all clusters;
 `nearest` flies to the cheapest viewpoint (classic nearest frontier); `wolf` is `epic` plus
-predictive frontiers from the world model.
+predictive frontiers from the world model; `wolf-oracle` is `wolf` fed the true next scans
+by the simulator, to separate the planner's use of predictions from the model's quality.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ class PlannerSpec:
     max_clusters: clusters considered, nearest first (EPIC: 20); None = all.
     skip_dormant: plan only for active (>= 2 m) clusters while any exist (EPIC).
     needs_predictor: the planner queries a world model (predictive frontiers).
+    predictor: where predictions come from: "model" (the world model checkpoint) or "oracle"
+        (the simulator renders the true next scan: an upper bound, simulation only).
     """
 
     name: str
@@ -31,6 +34,7 @@ class PlannerSpec:
     skip_dormant: bool
     needs_predictor: bool = False
     description: str = ""
+    predictor: str = "model"
 
 
 PLANNERS: dict[str, PlannerSpec] = {
@@ -42,4 +46,7 @@ PLANNERS: dict[str, PlannerSpec] = {
                            "classic nearest-frontier exploration"),
     "wolf": PlannerSpec("wolf", "epic", "epic", "tour", 20, True, True,
                         "EPIC plus predictive frontiers from the world model (the paper)"),
+    "wolf-oracle": PlannerSpec("wolf-oracle", "epic", "epic", "tour", 20, True, True,
+                               "wolf with perfect next-scan predictions (simulation only: an "
+                               "upper bound on what better world models can give)", "oracle"),
 }  # fmt: skip

@@ -119,7 +119,12 @@ def run_mission(
             f"the start pose {scene.start[:3].tolist()} of scene {scene.name} is inside an obstacle"
         )
     predictor = None
-    if PLANNERS[config.planner].needs_predictor:
+    spec = PLANNERS[config.planner]
+    if spec.needs_predictor and spec.predictor == "oracle":
+        from wolf_sim.oracle import OraclePredictor
+
+        predictor = OraclePredictor(backend, config.explorer.bev, seed=config.seed)
+    elif spec.needs_predictor:
         from wolf_sim.predictor import load_predictor
 
         predictor = load_predictor(config.checkpoint)
