@@ -602,12 +602,17 @@ class CoverageTracker:
         if self.gt.total == 0:
             return 0
         points = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
-        if origin is not None and tolerance > 0 and len(points):
-            ray = points - np.asarray(origin, dtype=np.float64).reshape(1, 3)
-            norm = np.linalg.norm(ray, axis=1, keepdims=True)
-            back = points - ray * (tolerance / np.maximum(norm, 1e-9))
-            points = np.concatenate([points, back])
         keys, valid = self.gt.point_keys(points)
+        if origin is not None and tolerance > 0 and len(points):
+            # only returns that missed every ground-truth voxel need the pulled-back check
+            missed = ~self._in_gt(keys, valid)
+            ray = points[missed] - np.asarray(origin, dtype=np.float64).reshape(1, 3)
+            norm = np.linalg.norm(ray, axis=1, keepdims=True)
+            back_keys, back_valid = self.gt.point_keys(
+                points[missed] - ray * (tolerance / np.maximum(norm, 1e-9))
+            )
+            keys = np.concatenate([keys, back_keys])
+            valid = np.concatenate([valid, back_valid])
         keys = keys[valid]
         if self._dense:
             keys = keys[self._is_gt[keys] & ~self._dense_covered[keys]]
@@ -625,6 +630,17 @@ class CoverageTracker:
         self._mask[new] = True
         self._covered += int(new.size)
         return int(new.size)
+
+    def _in_gt(self, keys: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """(K,) bool: the key (from `point_keys`) is valid and a ground-truth voxel."""
+        out = np.zeros(keys.shape, dtype=bool)
+        k = keys[valid]
+        if self._dense:
+            out[valid] = self._is_gt[k]
+        else:
+            pos = np.minimum(np.searchsorted(self.gt.keys, k), self.gt.total - 1)
+            out[valid] = self.gt.keys[pos] == k
+        return out
 
     def update_scan(self, scan) -> int:
         """Add a `wolf_planner.types.Scan`'s returns; newly covered count."""
