@@ -214,3 +214,26 @@ def test_cli_export_torchscript_and_onnx_parity(checkpoint, tmp_path):
     (probs,) = pred_sess.run(None, {"h": h, "z": z, "actions": acts})
     assert probs.shape == (11, 3, 96, 96)
     assert np.abs(probs - pred.predict(acts)).max() <= 1e-4
+
+
+def test_load_predictor_takes_a_torchscript_export_with_the_same_predictions(checkpoint, tmp_path):
+    """`wolf fly --checkpoint model.pt` runs an exported file: same numbers as the checkpoint."""
+    from wolf_model.inference import TorchScriptPredictor, WorldModelPredictor
+    from wolf_model.loading import is_torchscript, load_predictor
+
+    (path,) = export(checkpoint, tmp_path / "model.pt")
+    assert is_torchscript(path) and not is_torchscript(checkpoint)
+    ts, ref = load_predictor(path), load_predictor(checkpoint)
+    assert isinstance(ts, TorchScriptPredictor) and isinstance(ref, WorldModelPredictor)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-2, 2, size=(5, 4)).astype(np.float32)
+    for step in range(3):
+        obs = rng.integers(0, 3, size=(96, 96)).astype(np.uint8)
+        prev = None if step == 0 else actions[step]
+        ts.observe(obs, prev)
+        ref.observe(obs, prev)
+    np.testing.assert_allclose(ts.predict(actions), ref.predict(actions), atol=1e-4)
+    plain = tmp_path / "plain.pt"
+    torch.jit.save(torch.jit.script(torch.nn.Linear(2, 2)), str(plain))
+    with pytest.raises(ModelError, match="not a `wolf export`"):
+        load_predictor(plain)

@@ -11,6 +11,7 @@ ONNX (`.onnx`): two files `<stem>.observe.onnx` and `<stem>.predict.onnx`, N dyn
 from __future__ import annotations
 
 import copy
+import json
 import os
 import warnings
 from pathlib import Path
@@ -20,6 +21,8 @@ from torch import nn
 
 from wolf_model.errors import ModelError
 from wolf_model.rssm import RSSM, State
+
+EXPORT_META = "wolf_model.json"  # extra file in a TorchScript export: state and space sizes
 
 
 class InferenceGraph(nn.Module):
@@ -70,7 +73,16 @@ def export_torchscript(model: RSSM, path: str | os.PathLike) -> Path:
         traced = torch.jit.trace_module(graph, example_inputs(model), check_trace=False)
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    traced.save(str(p))
+    cfg = model.cfg
+    spaces = {
+        "deter": cfg.deter,
+        "stoch": cfg.stoch,
+        "classes": cfg.classes,
+        "obs_size": cfg.obs_size,
+        "obs_classes": cfg.obs_classes,
+        "action_dim": cfg.action_dim,
+    }
+    traced.save(str(p), _extra_files={EXPORT_META: json.dumps(spaces)})
     return p
 
 

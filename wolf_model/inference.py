@@ -102,3 +102,71 @@ class WorldModelPredictor:
         if self._state is None:
             raise ModelError("reconstruct() before any observe()")
         return torch.softmax(self.model.decode(self._state).float(), 1)[0].cpu().numpy()
+
+
+class TorchScriptPredictor:
+    """The same numpy API as WorldModelPredictor over a `wolf export` TorchScript file.
+
+    What a companion computer runs: no training code, no checkpoint format, one traced graph.
+    """
+
+    def __init__(self, module, spaces: dict, device: str | torch.device = "cpu") -> None:
+        self.module = module
+        self.spaces = spaces
+        self.device = torch.device(device)
+        self._h: torch.Tensor | None = None
+        self._z: torch.Tensor | None = None
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, device: str = "cpu") -> TorchScriptPredictor:
+        """Load a TorchScript export of `wolf export` (it carries its space sizes)."""
+        import json
+
+        from wolf_model.export import EXPORT_META
+
+        extra = {EXPORT_META: ""}
+        try:
+            module = torch.jit.load(str(path), map_location=device, _extra_files=extra)
+        except RuntimeError as exc:
+            raise ModelError(f"{path} is not a TorchScript file: {exc}") from exc
+        if not extra[EXPORT_META]:
+            raise ModelError(f"{path} is TorchScript but not a `wolf export` of the world model")
+        return cls(module.eval(), json.loads(extra[EXPORT_META]), device)
+
+    def reset(self) -> None:
+        """Forget the history (next observe starts a new sequence)."""
+        self._h = self._z = None
+
+    @torch.no_grad()
+    def observe(self, obs: np.ndarray, prev_action: np.ndarray | None = None) -> None:
+        """Posterior update with a new raster and the increment since the previous one."""
+        sp = self.spaces
+        obs = np.asarray(obs)
+        if obs.shape != (sp["obs_size"], sp["obs_size"]):
+            raise ModelError(f"obs must be ({sp['obs_size']}, {sp['obs_size']}), got {obs.shape}")
+        first = self._h is None
+        if first:
+            self._h = torch.zeros(1, sp["deter"], device=self.device)
+            self._z = torch.zeros(1, sp["stoch"], sp["classes"], device=self.device)
+        a = np.zeros(4, np.float32) if prev_action is None else np.asarray(prev_action, np.float32)
+        self._h, self._z = self.module.observe_step(
+            self._h,
+            self._z,
+            torch.from_numpy(a.reshape(1, -1)).to(self.device),
+            torch.from_numpy(obs.astype(np.int64))[None].to(self.device),
+            torch.tensor([first], device=self.device),
+        )
+
+    @torch.no_grad()
+    def predict(self, actions: np.ndarray) -> np.ndarray:
+        """(N, 4) candidate increments -> (N, 3, 96, 96) float32 class probabilities."""
+        if self._h is None:
+            raise ModelError("predict() before any observe()")
+        a = np.asarray(actions, np.float32)
+        if a.ndim != 2 or a.shape[1] != self.spaces["action_dim"]:
+            raise ModelError(f"actions must be (N, {self.spaces['action_dim']}), got {a.shape}")
+        if a.shape[0] == 0:
+            size = self.spaces["obs_size"]
+            return np.zeros((0, self.spaces["obs_classes"], size, size), np.float32)
+        probs = self.module.predict(self._h, self._z, torch.from_numpy(a).to(self.device))
+        return probs.float().cpu().numpy()

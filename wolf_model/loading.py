@@ -10,7 +10,8 @@ BUNDLED_CHECKPOINT = Path(__file__).resolve().parents[1] / "assets" / "models" /
 
 
 def load_predictor(checkpoint: str | Path | None = None, device: str = "cpu", threads: int = 1):
-    """A `wolf_planner.predictive.Predictor` from a checkpoint (default: the bundled one).
+    """A `wolf_planner.predictive.Predictor` from a training checkpoint (default: the bundled
+    one) or a TorchScript file from `wolf export`.
 
     threads: torch intra-op threads. One thread is several times faster for these small
     batched calls when the simulator and planner share the same cores (measured 105 vs 480 ms
@@ -20,7 +21,7 @@ def load_predictor(checkpoint: str | Path | None = None, device: str = "cpu", th
 
     if threads > 0:
         torch.set_num_threads(threads)
-    from wolf_model.inference import WorldModelPredictor
+    from wolf_model.inference import TorchScriptPredictor, WorldModelPredictor
 
     path = Path(checkpoint) if checkpoint is not None else BUNDLED_CHECKPOINT
     if not path.is_file():
@@ -31,6 +32,19 @@ def load_predictor(checkpoint: str | Path | None = None, device: str = "cpu", th
         )
         raise ModelError(f"world-model checkpoint not found: {path}{hint}")
     try:
+        if is_torchscript(path):
+            return TorchScriptPredictor.load(path, device=device)
         return WorldModelPredictor.load(path, device=device)
     except ModelError as exc:
         raise ModelError(f"cannot load world-model checkpoint {path}: {exc}") from exc
+
+
+def is_torchscript(path: str | Path) -> bool:
+    """True for a TorchScript archive (a zip with code/ and constants.pkl), not a checkpoint."""
+    import zipfile
+
+    if not zipfile.is_zipfile(path):
+        return False
+    with zipfile.ZipFile(path) as z:
+        names = z.namelist()
+    return any(n.endswith("/constants.pkl") for n in names) and any("/code/" in n for n in names)
