@@ -1,0 +1,131 @@
+"""`wolf fly`: fly the WOLF exploration loop on a PX4 quadrotor (or `wolf sitl`) and write its
+run folder."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+EPILOG = """\
+examples:
+  wolf sitl --scene garage &     # the MuJoCo test vehicle (PX4 SITL ports)
+  wolf fly --box=-2,-2,0,18,12,3 --planner epic --max-time 120
+  wolf fly --connect serial:///dev/ttyACM0:921600 --lidar velodyne://0.0.0.0:2368 \\
+           --box 0,0,0,20,10,3 --dry-run
+
+The run folder holds config.json, metrics.json, mission.h5, trajectory.png (over the measured
+map), decisions.jsonl (every safety decision), scans.h5, vehicle.tlog and mission.log.
+Box coordinates are world ENU metres in PX4's local frame (x east, y north, z up, origin at the
+EKF origin, usually the takeoff point). The vehicle must be on the ground, disarmed, in Position
+or Hold mode; WOLF arms it, takes off, explores, lands. Switching modes on the RC at any time
+hands the vehicle back to the pilot (WOLF stops sending).
+"""
+
+
+def register(subparsers) -> None:
+    """Add the `fly` subcommand."""
+    p = subparsers.add_parser(
+        "fly",
+        help="explore with a PX4 quadrotor (or `wolf sitl`) through MAVLink",
+        description="Run the WOLF exploration loop on a PX4 quadrotor through MAVSDK or "
+        "pymavlink, with a LiDAR on the companion computer, the companion-side safety layer "
+        "(geofence, watchdogs, abort ladder) and the same run folder as `wolf explore`.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--connect",
+        default="udpin://0.0.0.0:14540",
+        help="MAVLink connection: udpin://HOST:PORT, udpout://HOST:PORT or "
+        "serial:///dev/ttyX:BAUD (default: %(default)s, where PX4 SITL and `wolf sitl` send)",
+    )
+    p.add_argument(
+        "--lidar",
+        default="velodyne://0.0.0.0:2368",
+        help="LiDAR source: velodyne://HOST:PORT (live VLP-16 packets) or replay://FILE "
+        "(default: %(default)s)",
+    )
+    p.add_argument(
+        "--box",
+        required=True,
+        help="exploration box xmin,ymin,zmin,xmax,ymax,zmax in m (local ENU); also the "
+        "geofence, plus a 1 m margin. Write --box=-2,-2,0,... when it starts with a minus",
+    )
+    p.add_argument(
+        "--planner",
+        default="wolf",
+        help="wolf (world model + EPIC, bundled checkpoint), epic, fuel or nearest "
+        "(default: %(default)s)",
+    )
+    p.add_argument("--checkpoint", default=None, help="world-model checkpoint for --planner wolf")
+    p.add_argument(
+        "--backend",
+        default="mavsdk",
+        help="MAVLink client: mavsdk or pymavlink (default: %(default)s)",
+    )
+    p.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="plan on live telemetry and scans, log the setpoints it would send; send nothing, "
+        "never arm",
+    )
+    p.add_argument(
+        "--vmax", type=float, default=2.0, help="maximum speed, m/s (default: %(default)s)"
+    )
+    p.add_argument(
+        "--takeoff-alt",
+        type=float,
+        default=None,
+        help="takeoff height above the start, m (default 1.5, kept inside the box)",
+    )
+    p.add_argument(
+        "--max-time",
+        type=float,
+        default=600.0,
+        help="exploration time limit, s; then WOLF lands (default: %(default)s)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="planner seed (tie breaks)")
+    p.add_argument(
+        "--out", type=Path, default=None, help="run folder (default runs/fly_<planner>_<time>)"
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    """Build the FlightConfig from the arguments, fly, print a one-line summary."""
+    from hardware.backends import parse_connection_url
+    from hardware.flight import FlightConfig, fly, parse_box, validate
+
+    box_min, box_max = parse_box(args.box)
+    config = FlightConfig(
+        box_min=box_min,
+        box_max=box_max,
+        connect=args.connect,
+        lidar=args.lidar,
+        backend=args.backend,
+        planner=args.planner,
+        checkpoint=args.checkpoint,
+        seed=args.seed,
+        vmax=args.vmax,
+        takeoff_altitude=args.takeoff_alt,
+        max_time=args.max_time,
+        dry_run=args.dry_run,
+    )
+    validate(config)
+    parse_connection_url(config.connect)
+    out = args.out
+    if out is None:
+        kind = "dryrun" if args.dry_run else "fly"
+        out = Path("runs") / f"{kind}_{args.planner}_{time.strftime('%Y%m%d-%H%M%S')}"
+    metrics = fly(config, out, progress=not args.quiet)
+    v = metrics["vehicle"]
+    print(
+        f"{metrics['termination']}"
+        f"{': ' + metrics['termination_reason'] if metrics['termination_reason'] else ''}; "
+        f"{metrics['known_cells']} known cells, path {metrics['path_length_m']:.1f} m in "
+        f"{metrics['terminal_time_s']:.1f} s; vehicle {'armed' if v['armed'] else 'disarmed'}, "
+        f"{'landed' if v['landed'] else 'in the air'}, mode {v['flight_mode']} -> {out}"
+    )
+    return 0 if metrics["termination"] in ("finished", "time_limit", "stuck") else 1

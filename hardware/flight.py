@@ -1,0 +1,827 @@
+"""Flying the WOLF exploration loop on a PX4 quadrotor (or `wolf sitl`): `wolf fly`.
+
+Sequence (DESIGN 7): preflight gate (telemetry, first LiDAR sweep, `PreflightGate`) -> arm ->
+PX4 Takeoff to a height inside the box -> OFFBOARD seeded at the current pose -> the same
+exploration loop as a simulated mission -> on finish, time limit or stuck: brake, land, wait for
+disarm. Two threads: the planner thread runs `ExplorationLoop.tick` (Explorer.step with the
+newest scan) at 100 Hz real time; the main thread is the safety loop at 50 Hz: it feeds the
+`SafetySupervisor` (link, state, planner and LiDAR freshness, fence), passes every planner
+setpoint through the `SetpointFilter`, sends it, and executes the supervisor's decisions
+through `VehicleControl` (hold = a brake setpoint in OFFBOARD, land / return / kill commands,
+yield = send nothing, the pilot owns the vehicle). A hung planner therefore cannot stall the
+safety loop: its setpoints go stale and the supervisor holds.
+
+Dry run (`dry_run=True`): the same planning on live telemetry and scans, every setpoint filtered
+and recorded as "would send", the supervisor's decisions logged; nothing is sent, nothing is
+commanded, the vehicle is never armed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hardware.backends.base import BACKEND_NAMES, BackendConfig
+from hardware.decision_log import DecisionLog
+from hardware.safety import (
+    COMMAND_METHODS,
+    CONTINUE,
+    HOLD,
+    YIELD,
+    Geofence,
+    PreflightGate,
+    SafetyConfig,
+    SafetySupervisor,
+    SetpointFilter,
+)
+from wolf_planner.errors import WolfError
+from wolf_planner.explorer import Explorer, ExplorerConfig
+from wolf_planner.loop import ExplorationLoop, LoopRecord
+from wolf_planner.planners import PLANNERS
+from wolf_planner.types import Setpoint, VehicleState
+
+TERMINATIONS = (
+    "finished",  # the explorer found nothing left to explore
+    "time_limit",  # max_time of exploration passed
+    "stuck",  # the measured map stopped growing
+    "collision",  # the backend detected a crash
+    "aborted",  # the safety layer landed / returned / killed, or a flight step was refused
+    "yielded",  # the pilot (or PX4) took the vehicle over: WOLF stopped sending
+    "preflight_failed",  # never armed: a preflight check failed
+    "interrupted",  # Ctrl-C: landed
+    "error",  # a planner exception (landed)
+)
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """One flight = one config (the run folder keeps it). Units: m, s, m/s; world ENU.
+
+    box_min/box_max: the exploration box (also the geofence, plus `safety.fence_margin`).
+    takeoff_altitude: m above the start point; None = 1.5 m, kept 0.3 m inside the box's height.
+    max_time: s of exploration (from OFFBOARD to the landing command).
+    """
+
+    box_min: tuple[float, float, float] = (-5.0, -5.0, 0.0)
+    box_max: tuple[float, float, float] = (5.0, 5.0, 3.0)
+    connect: str = "udpin://0.0.0.0:14540"  # PX4 SITL sends to 14540
+    lidar: str = "velodyne://0.0.0.0:2368"
+    backend: str = "mavsdk"
+    planner: str = "wolf"
+    checkpoint: str | None = None  # world-model checkpoint (wolf planner); None = bundled
+    seed: int = 0
+    vmax: float = 2.0  # m/s, conservative for a real vehicle indoors (paper sim: 4)
+    takeoff_altitude: float | None = None
+    max_time: float = 600.0
+    dry_run: bool = False
+    control_dt: float = 0.01  # s, planner tick (100 Hz, as in simulation)
+    safety_dt: float = 0.02  # s, safety loop and setpoint sending (50 Hz)
+    record_period: float = 0.1  # s between recorded poses
+    stuck_timeout: float = 120.0  # s without map growth -> 'stuck'
+    stuck_min_growth: int = 50
+    preflight_timeout: float = 20.0  # s for the preflight checks to pass
+    first_scan_timeout: float = 10.0  # s for the first LiDAR sweep
+    takeoff_timeout: float = 30.0  # s to reach the takeoff height
+    landing_timeout: float = 60.0  # s from the landing command to disarmed on the ground
+    brake_time: float = 1.0  # s of braking in place before the final landing command
+    blind_landing_wait: float = 5.0  # s on the ground with the link down before the flight
+    # ends without a disarm confirmation (PX4 auto-disarms 2 s after landing, COM_DISARM_LAND)
+    resync_distance: float = 1.0  # m: after a hold, a planner setpoint this far from the
+    # vehicle restarts the planner's setpoints at the vehicle
+    speed_margin: float = 1.25  # the filter clamps speeds above vmax times this (the planner's
+    # smoothed setpoints overshoot vmax by a few percent)
+    scan_record_period: float = 1.0  # s between scans kept in scans.h5 (0: none; a VLP-16
+    # sweep is ~0.5 MB, so every sweep would be ~5 MB/s)
+    # A VLP-16 sees +-15 deg: the cones above and below the vehicle stay unknown much farther
+    # out than a Mid-360's, and a corridor with margin m needs d * tan(15 deg) >= m; 1.2 m of
+    # self-clearing bridges the smallest margin (0.3 m needs d >= 1.12 m). Measured on
+    # `wolf sitl`: with the simulator's 0.7 m every planning cycle at a steady hover braked.
+    explorer: ExplorerConfig = field(default_factory=lambda: ExplorerConfig(self_clear_radius=1.2))
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    link: BackendConfig = field(default_factory=BackendConfig)
+
+
+def parse_box(text: str) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """'xmin,ymin,zmin,xmax,ymax,zmax' (m, world ENU) -> (box_min, box_max); WolfError if bad."""
+    parts = [p for p in str(text).replace(" ", "").split(",") if p]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError as exc:
+        raise WolfError(
+            f"--box: expected 6 numbers xmin,ymin,zmin,xmax,ymax,zmax, got '{text}'"
+        ) from exc
+    if len(values) != 6:
+        raise WolfError(f"--box: expected 6 numbers xmin,ymin,zmin,xmax,ymax,zmax, got '{text}'")
+    lo, hi = tuple(values[:3]), tuple(values[3:])
+    if not all(math.isfinite(v) for v in values) or not all(a < b for a, b in zip(lo, hi)):
+        raise WolfError(f"--box: need finite values with min < max on every axis, got '{text}'")
+    return lo, hi  # type: ignore[return-value]
+
+
+def validate(config: FlightConfig) -> None:
+    """Reject bad user input with a one-line WolfError before anything connects."""
+    Geofence(config.box_min, config.box_max)  # raises WolfError for a bad box
+    if config.planner not in PLANNERS:
+        raise WolfError(f"unknown planner '{config.planner}' (choose from {', '.join(PLANNERS)})")
+    if config.backend not in BACKEND_NAMES:
+        raise WolfError(
+            f"unknown backend '{config.backend}' (choose from {', '.join(BACKEND_NAMES)})"
+        )
+    if not (math.isfinite(config.vmax) and config.vmax > 0):
+        raise WolfError(f"--vmax must be > 0 m/s, got {config.vmax}")
+    if not (math.isfinite(config.max_time) and config.max_time > 0):
+        raise WolfError(f"--max-time must be > 0 s, got {config.max_time}")
+    if config.takeoff_altitude is not None and not (
+        math.isfinite(config.takeoff_altitude) and config.takeoff_altitude > 0
+    ):
+        raise WolfError(f"--takeoff-alt must be > 0 m, got {config.takeoff_altitude}")
+    if not 0 < config.safety_dt <= 0.5 or not 0 < config.control_dt <= 0.1:
+        raise WolfError("control_dt must be in (0, 0.1] s and safety_dt in (0, 0.5] s")
+
+
+def takeoff_target(config: FlightConfig, start_z: float) -> float:
+    """World z (m, ENU) the takeoff climbs to: start + takeoff_altitude (default 1.5 m), kept
+    0.3 m inside the box's height; WolfError when the box leaves no room above the start."""
+    lo, hi = config.box_min[2] + 0.3, config.box_max[2] - 0.3
+    alt = 1.5 if config.takeoff_altitude is None else float(config.takeoff_altitude)
+    target = float(np.clip(start_z + alt, lo, hi))
+    if hi < lo or target - start_z < 0.3:
+        raise WolfError(
+            f"the box's height {config.box_min[2]:g}..{config.box_max[2]:g} m leaves no room to "
+            f"take off from z = {start_z:.2f} m"
+        )
+    return target
+
+
+class FlightExplorer(Explorer):
+    """The Explorer plus `resync`: on a real vehicle the planner's open-loop setpoint stream and
+    the vehicle can part (a safety hold, a hung planner whose clock jumps on return), so after
+    one the stream restarts from where the vehicle is."""
+
+    def resync(self, state: VehicleState, now: float) -> None:
+        """Restart the setpoint stream braking at `state` and replan at the next step."""
+        if self._gen is None:
+            return  # the first step starts from the state anyway
+        self._gen.reset(dataclasses.replace(Setpoint.hold(state), time=now))
+        self._traj = None
+        self._next_plan = now
+
+
+class PlannerThread:
+    """Runs `ExplorationLoop.tick` at `dt` real time on a daemon thread, publishing the newest
+    setpoint and the backend time the planner last returned (the watchdog's input)."""
+
+    def __init__(self, loop: ExplorationLoop, backend, dt: float, log) -> None:
+        self.loop = loop
+        self.backend = backend
+        self.dt = float(dt)
+        self.log = log
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._setpoint: Setpoint | None = None
+        self._plan_time: float | None = None
+        self._resync = threading.Event()
+        self.ticks = 0
+        self.resyncs = 0
+        self._thread = threading.Thread(target=self._run, name="wolf-planner", daemon=True)
+
+    def start(self) -> None:
+        """Start planning."""
+        self._thread.start()
+
+    def stop(self, timeout: float = 1.0) -> bool:
+        """Ask the thread to stop; True if it ended within `timeout` s (a hung planner does not)."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    def request_resync(self) -> None:
+        """Ask the planner to restart its setpoints from the vehicle before its next step."""
+        self._resync.set()
+
+    def latest(self) -> tuple[Setpoint | None, float | None]:
+        """(newest setpoint, backend time the planner last returned)."""
+        with self._lock:
+            return self._setpoint, self._plan_time
+
+    def _run(self) -> None:
+        backend, loop = self.backend, self.loop
+        last_count = -1
+        next_t = backend.time()
+        try:
+            while not self._stop.is_set() and not loop.done:
+                now = backend.time()
+                state = backend.state()
+                scan = None
+                count = backend.scan_count
+                if count != last_count:
+                    last_count = count
+                    scan = backend.latest_scan()
+                if np.all(np.isfinite(state.position)):
+                    if self._resync.is_set():
+                        self._resync.clear()
+                        loop.explorer.resync(state, now)
+                        self.resyncs += 1
+                    setpoint = loop.tick(now, state, scan)
+                    with self._lock:
+                        if setpoint is not None:
+                            self._setpoint = setpoint
+                        self._plan_time = backend.time()
+                    self.ticks += 1
+                next_t += self.dt
+                wait = next_t - backend.time()
+                if wait > 0:
+                    self._stop.wait(wait)
+                elif wait < -self.dt:
+                    next_t = backend.time()  # planning took long: do not try to catch up
+        except Exception as exc:  # noqa: BLE001 (the safety loop sees loop.termination)
+            if loop.termination is None:
+                loop.termination, loop.reason = "error", f"{type(exc).__name__}: {exc}"
+            self.log.exception("planner thread failed")
+
+
+class _Flight:
+    """The state of one run_flight call (kept out of the public API)."""
+
+    def __init__(self, config: FlightConfig, backend, lidar, out_dir: Path | None, progress, log):
+        from hardware.lidar.recording import ScanRecorder
+
+        self.config = config
+        self.backend = backend
+        self.lidar = lidar
+        self.out_dir = out_dir
+        self.progress = progress
+        self.log = log
+        self.safety = dataclasses.replace(config.safety, vmax=config.vmax * config.speed_margin)
+        self.fence = Geofence.from_config(config.box_min, config.box_max, self.safety)
+        self.dlog = DecisionLog(out_dir / "decisions.jsonl" if out_dir is not None else None)
+        self.filter = SetpointFilter(self.fence, self.safety)
+        self.gate = PreflightGate(self.safety)
+        self.supervisor = SafetySupervisor(self.fence, self.safety, self.dlog)
+        self.recorder = ScanRecorder(out_dir / "scans.h5") if out_dir is not None else None
+        self.record = LoopRecord(config.record_period)
+        self.sent: list[bool] = []
+        self.planner: PlannerThread | None = None
+        self.loop: ExplorationLoop | None = None
+        self.explorer: FlightExplorer | None = None
+        self.make_explorer = None
+        self.predictor = None
+        self.warmup_s = 0.0
+        self._last_resync = -math.inf
+        self.preflight_failed: list[str] = []
+        self.setpoints_planned = 0
+        self.setpoints_sent = 0
+        self.setpoints_would_send = 0
+        self.filter_results: dict[str, int] = {}
+        self.scans_recorded = 0
+        self.t_explore_start: float | None = None
+        self.t_explore_end: float | None = None
+        self.hold_time = 0.0
+        self.holds = 0
+        self._last_count = -1
+        self._next_scan_record = -math.inf
+        self._last_filter = "accepted"
+        self._last_filter_log = -math.inf
+
+    # ------------------------------------------------------------------ helpers
+    def note(self, event: str, action: str | None = None, reason: str = "", **extra) -> None:
+        """Decision log + mission.log in one call."""
+        self.dlog.write(self.backend.time(), event, action, reason, **extra)
+        self.log.info(
+            "%s%s%s", event, f" {action}" if action else "", f": {reason}" if reason else ""
+        )
+
+    def _record_scan(self) -> None:
+        period = self.config.scan_record_period
+        if self.recorder is None or period <= 0:
+            return
+        count = self.backend.scan_count
+        if count == self._last_count:
+            return
+        self._last_count = count
+        scan = self.backend.latest_scan()
+        if scan is not None and scan.time >= self._next_scan_record:
+            self._next_scan_record = scan.time + period
+            self.recorder.append(scan)
+            self.scans_recorded += 1
+
+    def _send(self, setpoint: Setpoint, state: VehicleState) -> Setpoint:
+        """Filter and send (or, in dry run, count) one setpoint; returns what was (to be) sent."""
+        if np.all(np.isfinite(state.position)) and np.all(np.isfinite(state.quaternion)):
+            setpoint, result = self.filter.apply(setpoint, state)
+            self.filter_results[result.status] = self.filter_results.get(result.status, 0) + 1
+            now = self.backend.time()
+            if result.status != self._last_filter and now - self._last_filter_log >= 1.0:
+                self.dlog.write(now, "setpoint_filter", result.status, result.reason)
+                self._last_filter, self._last_filter_log = result.status, now
+        if self.config.dry_run:
+            self.setpoints_would_send += 1
+        else:
+            self.backend.send_setpoint(setpoint)
+            self.setpoints_sent += 1
+        return setpoint
+
+    def _request_resync(self, now: float) -> None:
+        """Restart the planner's setpoints at the vehicle (at most once a second)."""
+        if self.planner is not None and now - self._last_resync >= 1.0:
+            self._last_resync = now
+            self.planner.request_resync()
+
+    # ------------------------------------------------------------------ phases
+    def preflight(self) -> bool:
+        """Telemetry, the first LiDAR sweep and the preflight gate. False: do not fly."""
+        cfg = self.config
+        try:
+            self.backend.wait_for_telemetry()
+        except WolfError as exc:
+            self.preflight_failed = [f"telemetry: {exc}"]
+            return False
+        deadline = time.monotonic() + cfg.first_scan_timeout
+        while self.backend.scan_count == 0:
+            if time.monotonic() > deadline:
+                self.preflight_failed = [
+                    f"lidar: no sweep from {cfg.lidar} within {cfg.first_scan_timeout:.0f} s"
+                ]
+                return False
+            time.sleep(0.05)
+        self.warm_up()
+        deadline = time.monotonic() + cfg.preflight_timeout
+        last: list[str] | None = None
+        while True:
+            failed = self.gate.check(self.backend.status(), self.backend.state(), self.fence)
+            if failed != last:
+                self.note("preflight", None, "go" if not failed else "; ".join(failed))
+                last = failed
+            if not failed or cfg.dry_run or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
+        if cfg.dry_run:
+            return True  # shadow mode: the checks are informative, nothing will be commanded
+        self.preflight_failed = list(failed)
+        return not failed
+
+    def warm_up(self, cycles: int = 3) -> None:
+        """Plan a few cycles with a throwaway explorer on the first scan, on the ground: the
+        compiled kernels load and the world model runs once before the flight depends on them
+        (a first planning cycle far beyond the 0.5 s planner watchdog would make it hold)."""
+        t0 = time.perf_counter()
+        warm = self.make_explorer()
+        now, state, scan = self.backend.time(), self.backend.state(), self.backend.latest_scan()
+        if scan is None or not np.all(np.isfinite(state.position)):
+            return
+        for i in range(cycles):
+            warm.step(now + i * warm.config.replan_period, state, scan if i == 0 else None)
+        if self.predictor is not None:
+            self.predictor.reset()
+        self.warmup_s = time.perf_counter() - t0
+        self.log.info("planner warm-up: %d cycles in %.2f s", cycles, self.warmup_s)
+
+    def take_off(self) -> tuple[bool, str]:
+        """Arm, climb in PX4 Takeoff, enter OFFBOARD at the current pose. (ok, why not)."""
+        cfg, backend = self.config, self.backend
+        start = backend.state()
+        target = takeoff_target(cfg, float(start.position[2]))
+        ok = backend.arm()
+        self.note("command", "arm", "accepted" if ok else "refused", accepted=ok)
+        if not ok:
+            return False, "arming refused"
+        ok = backend.takeoff(target - float(start.position[2]))
+        self.note("command", "takeoff", f"to z = {target:.2f} m", accepted=ok)
+        if not ok:
+            return False, "takeoff refused"
+        deadline = time.monotonic() + cfg.takeoff_timeout
+        while True:
+            st, state = backend.status(), backend.state()
+            if float(state.position[2]) >= target - 0.25 and abs(float(state.velocity[2])) < 0.5:
+                break
+            if not st.link_alive:
+                return False, "link lost during takeoff"
+            if time.monotonic() > deadline:
+                return (
+                    False,
+                    f"takeoff did not reach z = {target:.2f} m in {cfg.takeoff_timeout:.0f} s",
+                )
+            time.sleep(0.05)
+        ok = backend.start_offboard(Setpoint.hold(backend.state()))
+        self.note("command", "offboard", "confirmed" if ok else "not confirmed", accepted=ok)
+        if not ok:
+            return False, "OFFBOARD not entered"
+        return True, ""
+
+    def explore(self, bar) -> tuple[str, str]:
+        """The exploration with the safety loop; returns (termination, reason). Lands at the end
+        (not in dry run) and returns once disarmed, yielded, or the landing timed out."""
+        cfg, backend, sup = self.config, self.backend, self.supervisor
+        self.planner = PlannerThread(self.loop, backend, cfg.control_dt, self.log)
+        self.t_explore_start = backend.time()
+        self.planner.start()
+        termination, reason = None, ""
+        ending_since: float | None = None
+        brake: Setpoint | None = None
+        landing_since: float | None = None
+        disarm_sent = False
+        landed_blind: float | None = None
+        next_progress = 0.0
+        next_tick = time.monotonic()
+        prev_action = CONTINUE
+        try:
+            while True:
+                now = backend.time()
+                status, state = backend.status(), backend.state()
+                setpoint, plan_time = self.planner.latest()
+                if ending_since is not None:
+                    plan_time = now  # the runner's own brake setpoint is the plan now
+                self._record_scan()
+                decision = sup.update(now, status, state, plan_time, backend.last_scan_time())
+                action = decision.action
+                if action == CONTINUE and prev_action == HOLD and setpoint is not None:
+                    apart = float(np.linalg.norm(setpoint.position - state.position))
+                    if apart > cfg.resync_distance:
+                        self._request_resync(now)
+                if action == HOLD and prev_action != HOLD:
+                    self.holds += 1
+                if action == HOLD:
+                    self.hold_time += cfg.safety_dt
+                prev_action = action
+                out, sent = setpoint, False
+                if cfg.dry_run:
+                    if setpoint is not None and action == CONTINUE:
+                        out = self._send(setpoint, state)
+                elif action == CONTINUE:
+                    if ending_since is not None:
+                        brake = brake or Setpoint.hold(state)
+                        out, sent = self._send(brake, state), True
+                    elif setpoint is not None:
+                        jumps = self.filter.rejected_jump
+                        out, sent = self._send(setpoint, state), True
+                        if self.filter.rejected_jump > jumps:
+                            self._request_resync(now)
+                elif action == YIELD:
+                    pass
+                else:
+                    if decision.hold is not None and (
+                        action == HOLD or status.flight_mode == "offboard"
+                    ):
+                        out, sent = self._send(decision.hold, state), True
+                    if decision.command and not cfg.dry_run:
+                        method = getattr(backend, COMMAND_METHODS[action])
+                        ok = bool(method())
+                        sup.report_command(action, ok, backend.time())
+                        if landing_since is None:
+                            landing_since = backend.time()
+                if setpoint is not None:
+                    self.setpoints_planned = self.planner.ticks
+                    if self.record.maybe_add(now, state, out if out is not None else setpoint):
+                        self.sent.append(sent)
+
+                # ---- terminations
+                if action == YIELD:
+                    termination = termination or "yielded"
+                    reason = reason or decision.reason
+                    break
+                if decision.terminal and termination is None:
+                    termination, reason = "aborted", decision.reason
+                    self.note("abort", action, decision.reason)
+                    self.planner.stop(0.0)
+                if cfg.dry_run and termination is not None:
+                    break
+                if termination is None:
+                    if self.loop.done:
+                        termination, reason = self.loop.termination, self.loop.reason
+                        if termination == "error":
+                            self.log.error("planner exception:\n%s", self.loop.error_traceback)
+                    elif backend.collided():
+                        termination, reason = "collision", f"crash detected at t={now:.1f} s"
+                    elif now - self.t_explore_start >= cfg.max_time:
+                        termination, reason = "time_limit", f"{cfg.max_time:.0f} s of exploration"
+                    if termination is not None:
+                        self.note("end", termination, reason)
+                        self.t_explore_end = now
+                        self.planner.stop(0.0)
+                        if cfg.dry_run:
+                            break
+                        ending_since = now
+                if ending_since is not None and not decision.terminal:
+                    if now - ending_since >= cfg.brake_time:
+                        sup.request("land", now, f"{termination}: {reason}")
+                if not cfg.dry_run and landing_since is not None:
+                    if not status.armed and status.landed:
+                        self.note(
+                            "landed", None, f"disarmed on the ground, mode {status.flight_mode}"
+                        )
+                        break
+                    if status.landed and not status.link_alive:
+                        landed_blind = landed_blind if landed_blind is not None else now
+                        if now - landed_blind > cfg.blind_landing_wait:
+                            self.note(
+                                "landed",
+                                None,
+                                "on the ground (EXTENDED_SYS_STATE); no heartbeat, so the "
+                                "disarm cannot be confirmed",
+                            )
+                            break
+                    else:
+                        landed_blind = None
+                    if status.landed and status.armed and not disarm_sent:
+                        if backend.time() - landing_since > 10.0:
+                            disarm_sent = True
+                            ok = backend.disarm()
+                            self.note("command", "disarm", "landed but armed", accepted=ok)
+                    if backend.time() - landing_since > cfg.landing_timeout:
+                        self.note(
+                            "landing_timeout",
+                            None,
+                            f"not disarmed after {cfg.landing_timeout:.0f} s",
+                        )
+                        break
+                if now >= next_progress and bar is not None:
+                    next_progress = now + 1.0
+                    elapsed = now - self.t_explore_start
+                    bar.n = min(elapsed, cfg.max_time)
+                    p = state.position
+                    bar.set_postfix_str(
+                        f"{self.explorer.known_cells} cells, z {p[2]:.1f} m, {status.flight_mode}, "
+                        f"{action}",
+                        refresh=True,
+                    )
+                next_tick += cfg.safety_dt
+                wait = next_tick - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                else:
+                    next_tick = time.monotonic()
+        except KeyboardInterrupt:
+            termination, reason = "interrupted", "Ctrl-C"
+            self.note("end", termination, reason)
+            self.planner.stop(0.0)
+            if not cfg.dry_run:
+                self._emergency_land()
+        if self.t_explore_end is None:
+            self.t_explore_end = backend.time()
+        self.planner.stop(1.0)
+        return termination or "error", reason
+
+    def land_now(self, why: str) -> None:
+        """Outside the safety loop (before OFFBOARD): land if flying, disarm if on the ground."""
+        backend = self.backend
+        st = backend.status()
+        if not st.armed:
+            return
+        if st.landed:
+            ok = backend.disarm()
+            self.note("command", "disarm", why, accepted=ok)
+            return
+        ok = backend.land()
+        self.note("command", "land", why, accepted=ok)
+        ok = backend.wait_for(lambda s: s.landed and not s.armed, self.config.landing_timeout)
+        self.note("landed" if ok else "landing_timeout", None, why)
+
+    def _emergency_land(self) -> None:
+        try:
+            self.land_now("interrupted")
+        except KeyboardInterrupt:
+            self.note("end", "interrupted", "second Ctrl-C: the vehicle is left to PX4's failsafe")
+
+
+def run_flight(
+    config: FlightConfig,
+    backend,
+    lidar,
+    out_dir: str | Path | None,
+    progress: bool = True,
+    predictor=None,
+) -> dict:
+    """Fly (or dry-run) one exploration with a connected backend and LiDAR; write the run folder.
+
+    backend: a `hardware.backends` backend (Backend + VehicleControl) built with `lidar`;
+    lidar: its `LidarSource` (started here, stopped by the caller); predictor: a world-model
+    predictor for the wolf planner (None: load `config.checkpoint` or the bundled one).
+    Returns the metrics dict that metrics.json holds.
+    """
+    from hardware import run_folder
+
+    validate(config)
+    wall0 = time.perf_counter()
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        run_folder.write_json(out / "config.json", config)
+    log = run_folder.make_logger(out)
+    log.info(
+        "%s: planner %s, backend %s on %s, lidar %s, box %s..%s, vmax %.1f m/s, limit %.0f s",
+        "dry run" if config.dry_run else "flight",
+        config.planner,
+        config.backend,
+        config.connect,
+        config.lidar,
+        config.box_min,
+        config.box_max,
+        config.vmax,
+        config.max_time,
+    )
+    if predictor is None and PLANNERS[config.planner].needs_predictor:
+        from wolf_model.loading import load_predictor
+
+        predictor = load_predictor(config.checkpoint)
+    flight = _Flight(config, backend, lidar, out, progress, log)
+    explorer_cfg = dataclasses.replace(
+        config.explorer, vmax=config.vmax, control_dt=config.control_dt
+    )
+    flight.make_explorer = lambda: FlightExplorer(
+        config.box_min,
+        config.box_max,
+        config.planner,
+        explorer_cfg,
+        rng=np.random.default_rng(config.seed),
+        predictor=predictor,
+    )
+    flight.predictor = predictor
+    flight.explorer = flight.make_explorer()
+    flight.loop = ExplorationLoop(
+        flight.explorer, config.stuck_timeout, config.stuck_min_growth, catch_up=1.0
+    )
+    bar = None
+    termination, reason = "error", ""
+    try:
+        if lidar is not None:
+            lidar.start()
+        if not flight.preflight():
+            termination, reason = "preflight_failed", "; ".join(flight.preflight_failed)
+            flight.note("end", termination, reason)
+        else:
+            ok, why = (True, "") if config.dry_run else flight.take_off()
+            if not ok:
+                termination, reason = "aborted", why
+                flight.note("abort", None, why)
+                flight.land_now(why)
+            else:
+                if progress:
+                    from tqdm import tqdm
+
+                    bar = tqdm(
+                        total=config.max_time,
+                        unit="s",
+                        dynamic_ncols=True,
+                        bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s [{elapsed}]{postfix}",
+                    )
+                termination, reason = flight.explore(bar)
+    except KeyboardInterrupt:
+        termination, reason = "interrupted", "Ctrl-C before exploration"
+        flight.note("end", termination, reason)
+        if not config.dry_run:
+            flight._emergency_land()
+    finally:
+        if bar is not None:
+            bar.close()
+        metrics = _metrics(flight, termination, reason, time.perf_counter() - wall0)
+        log.info(
+            "termination %s%s; %d known cells, path %.1f m in %.1f s",
+            termination,
+            f" ({reason})" if reason else "",
+            metrics["known_cells"],
+            metrics["path_length_m"],
+            metrics["terminal_time_s"],
+        )
+        for line in metrics["link"].get("mavsdk_log", []):
+            log.info("mavsdk: %s", line)
+        if out is not None:
+            _write_run_folder(flight, out, metrics)
+        if flight.recorder is not None:
+            flight.recorder.close()
+        flight.dlog.close()
+        run_folder.close_logger(log)
+    return metrics
+
+
+def _metrics(flight: _Flight, termination: str, reason: str, wall: float) -> dict:
+    cfg, backend, explorer = flight.config, flight.backend, flight.explorer
+    t0 = flight.t_explore_start
+    terminal = 0.0 if t0 is None else float((flight.t_explore_end or backend.time()) - t0)
+    path = flight.record.path_length()
+    st, state = backend.status(), backend.state()
+    _, poses, _ = flight.record.arrays()
+    pos = poses[:, :3]
+    pos = pos[np.all(np.isfinite(pos), axis=1)]
+    outside = (
+        float(
+            np.max(
+                np.linalg.norm(
+                    pos - np.clip(pos, flight.fence.box_min, flight.fence.box_max), axis=1
+                )
+            )
+        )
+        if len(pos)
+        else 0.0
+    )
+    stats = flight.lidar.stats() if flight.lidar is not None else None
+    sup = flight.supervisor
+    return {
+        "mode": "dry_run" if cfg.dry_run else "flight",
+        "planner": cfg.planner,
+        "seed": cfg.seed,
+        "backend": cfg.backend,
+        "connect": cfg.connect,
+        "lidar_url": cfg.lidar,
+        "box_min": list(cfg.box_min),
+        "box_max": list(cfg.box_max),
+        "termination": termination,
+        "termination_reason": reason,
+        "abort_reason": reason if termination == "aborted" else "",
+        "terminal_time_s": round(terminal, 3),
+        "path_length_m": round(path, 3),
+        "avg_velocity_mps": round(path / terminal, 4) if terminal > 0 else 0.0,
+        "known_cells": int(explorer.known_cells) if explorer is not None else 0,
+        "collisions": int(backend.collided()),
+        "max_distance_outside_box_m": round(outside, 3),
+        "wall_time_s": round(wall, 2),
+        "timing_ms": explorer.timing_means() if explorer is not None else {},
+        "planning_cycles": explorer.cycles if explorer is not None else 0,
+        "predicted_frontiers": explorer.predicted_frontiers if explorer is not None else 0,
+        "predicted_goals": explorer.predicted_goals if explorer is not None else 0,
+        "finish_diagnostics": explorer.finish_diagnostics if explorer is not None else {},
+        "setpoints": {
+            "planner_ticks": flight.setpoints_planned,
+            "sent": flight.setpoints_sent,
+            "would_send": flight.setpoints_would_send,
+            "filter": dict(flight.filter_results),
+        },
+        "safety": {
+            "final_action": sup.action,
+            "final_reason": sup.reason,
+            "holds": flight.holds,
+            "hold_time_s": round(flight.hold_time, 2),
+            "decisions": len(flight.dlog.records),
+            "state_rejected": sup.guard.rejected,
+            "filter": flight.filter.counts(),
+            "preflight_failed": list(flight.preflight_failed),
+        },
+        "lidar": {
+            **(dataclasses.asdict(stats) if stats is not None else {}),
+            "scans_recorded": flight.scans_recorded,
+            "scans_planned": flight.loop.scans if flight.loop is not None else 0,
+        },
+        "planner_warmup_s": round(flight.warmup_s, 2),
+        "planner_resyncs": flight.planner.resyncs if flight.planner is not None else 0,
+        "planner_catch_up_steps": flight.loop.catch_up_steps if flight.loop is not None else 0,
+        "link": backend.link_stats(),
+        "vehicle": {
+            "armed": st.armed,
+            "landed": st.landed,
+            "flight_mode": st.flight_mode,
+            "link_alive": st.link_alive,
+            "position": [round(float(v), 3) for v in state.position],
+        },
+    }
+
+
+def _write_run_folder(flight: _Flight, out: Path, metrics: dict) -> None:
+    from hardware import run_folder
+
+    cfg = flight.config
+    run_folder.write_json(out / "metrics.json", metrics)
+    times, poses, _ = flight.record.arrays()
+    title = f"{cfg.planner} {'dry run' if cfg.dry_run else 'flight'} ({metrics['termination']})"
+    if flight.explorer is not None:
+        run_folder.write_mission_h5(
+            out / "mission.h5",
+            flight.record,
+            flight.sent,
+            flight.explorer,
+            {"planner": cfg.planner, "seed": cfg.seed, "mode": metrics["mode"]},
+        )
+        run_folder.plot_measured_map(
+            out / "trajectory.png", flight.explorer.map, times, poses[:, :3], title
+        )
+
+
+def fly(config: FlightConfig, out_dir: str | Path | None, progress: bool = True) -> dict:
+    """Open the LiDAR and the backend named in `config`, run the flight, close both."""
+    from hardware.backends import open_backend
+    from hardware.lidar import open_lidar
+
+    validate(config)
+    lidar = open_lidar(config.lidar)  # a bad URL fails here; nothing is bound until start()
+    predictor = None
+    if PLANNERS[config.planner].needs_predictor:  # fail on a bad checkpoint before connecting
+        from wolf_model.loading import load_predictor
+
+        predictor = load_predictor(config.checkpoint)
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    try:
+        tlog = out / "vehicle.tlog" if out is not None else None
+        backend = open_backend(config.backend, config.connect, lidar, config.link, tlog=tlog)
+        try:
+            return run_flight(config, backend, lidar, out, progress=progress, predictor=predictor)
+        finally:
+            backend.close()
+    finally:
+        lidar.stop()

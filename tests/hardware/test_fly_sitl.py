@@ -1,0 +1,505 @@
+"""`wolf fly` end to end against `wolf sitl` launched as a process (issue 6, section 6).
+
+Each test starts `python -m wolf_cli.main sitl` on free loopback ports with a small scene, flies
+through the real MAVSDK client (in process, so a planner can be made to misbehave), and asserts
+what the VEHICLE did: its own event lines (arming, modes, touchdown, disarm, failsafes) and the
+telemetry the companion received, beside the companion's decision log. The sitl is always
+stopped in a finally block.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from hardware.flight import FlightConfig, FlightExplorer, fly
+from hardware.lidar import PACKET_SIZE
+from hardware.safety import SafetyConfig
+from wolf_planner.explorer import Explorer
+from wolf_planner.types import Setpoint
+from wolf_planner.voxel_map import box_room_scan, mid360_like_directions
+
+pytestmark = pytest.mark.slow
+
+READY_TIMEOUT = 120.0  # s for `wolf sitl` to load MuJoCo and bind (a loaded 2-core machine)
+EVENT = re.compile(r"^\[\s*([0-9.]+)\]\s+(.*)$")
+
+
+def free_udp_port() -> int:
+    """A loopback UDP port that nobody is bound to right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def rooms_scene(path: Path, rooms: int = 2) -> Path:
+    """`rooms` 6 x 8 x 3 m rooms in a row along x, 2.4 m doors between them, start in the first
+    room at (-3, 0, 1.2) m; written as a WOLF MJCF (box and start in its metadata)."""
+    from wolf_sim.scenes.builder import Layout
+    from wolf_sim.scenes.registry import scene_from_layout
+
+    x1 = -6.0 + 6.0 * rooms
+    lay = Layout(np.array([-6.0, -4.0, 0.0]), np.array([x1, 4.0, 3.0]), np.array([-3.0, 0.0, 1.2]))
+    lay.add_aabb((-6.3, -4.3, -0.3), (x1 + 0.3, 4.3, 0.0))
+    lay.add_aabb((-6.3, -4.3, 3.0), (x1 + 0.3, 4.3, 3.3))
+    lay.add_enclosure()
+    for k in range(1, rooms):
+        x = -6.0 + 6.0 * k
+        lay.add_aabb((x - 0.1, -4.0, 0.0), (x + 0.1, -1.2, 3.0))
+        lay.add_aabb((x - 0.1, 1.2, 0.0), (x + 0.1, 4.0, 3.0))
+    scene = scene_from_layout(lay, f"rooms{rooms}", "test", 0, start=np.array([-3.0, 0, 1.2, 0]))
+    path.write_text(scene.mjcf)
+    return path
+
+
+class Sitl:
+    """`wolf sitl` as a subprocess on free ports; `lines` collects its output as it comes."""
+
+    def __init__(self, scene: Path, *extra: str, duration: float = 240.0) -> None:
+        self.mavlink_port = free_udp_port()  # where the vehicle sends (the client listens)
+        self.lidar_port = free_udp_port()
+        cmd = [
+            sys.executable, "-m", "wolf_cli.main", "sitl", "--scene", str(scene),
+            "--mavlink-target", f"127.0.0.1:{self.mavlink_port}",
+            "--mavlink-bind", "127.0.0.1:0",
+            "--lidar", f"127.0.0.1:{self.lidar_port}",
+            "--duration", str(duration), *extra,
+        ]  # fmt: skip
+        self.lines: list[str] = []
+        self.proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
+        )
+        self._ready = threading.Event()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        self._ready.wait(READY_TIMEOUT)
+        ready = next((line for line in self.lines if "wolf sitl: ready" in line), None)
+        if ready is None or self.proc.poll() is not None:
+            self.stop()
+            raise AssertionError("wolf sitl did not start:\n" + "\n".join(self.lines[-20:]))
+        self.vehicle_port = int(re.search(r"MAVLink [0-9.]+:(\d+) ->", ready).group(1))
+        self.t_ready = time.monotonic()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+            if "wolf sitl: ready" in line:
+                self._ready.set()
+        self._ready.set()
+
+    @property
+    def connect(self) -> str:
+        return f"udpin://127.0.0.1:{self.mavlink_port}"
+
+    @property
+    def lidar(self) -> str:
+        return f"velodyne://127.0.0.1:{self.lidar_port}"
+
+    def events(self) -> list[tuple[float, str]]:
+        """(vehicle time s, text) of the vehicle's event lines so far."""
+        out = []
+        for line in list(self.lines):
+            m = EVENT.match(line)
+            if m:
+                out.append((float(m.group(1)), m.group(2)))
+        return out
+
+    def first(self, pattern: str) -> tuple[float, str] | None:
+        """The first event whose text matches the regex `pattern`."""
+        for t, text in self.events():
+            if re.search(pattern, text):
+                return t, text
+        return None
+
+    def stop(self) -> str:
+        """SIGTERM, wait, kill if needed; returns the final summary line ('' if none)."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(10)
+        self._reader.join(10)
+        ends = [
+            line for line in self.lines if line.startswith("wolf sitl: ") and "ready" not in line
+        ]
+        return ends[-1] if ends else ""
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    d = tmp_path_factory.mktemp("scenes")
+    return {"two": rooms_scene(d / "two.xml", 2), "four": rooms_scene(d / "four.xml", 4)}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def warm_planner():
+    """Load the planner's compiled kernels once (the numba cache) before any vehicle runs, so the
+    flights' own warm-up is short and their timing does not depend on a cold cache."""
+    rng = np.random.default_rng(0)
+    scan = box_room_scan(
+        np.array([0.0, 0.0, 1.2]), (-4.0, -3.0, 0.0), (4.0, 3.0, 3.0),
+        mid360_like_directions(4000, rng),
+    )  # fmt: skip
+    ex = Explorer((-4.0, -3.0, 0.0), (4.0, 3.0, 3.0), "epic")
+    from wolf_planner.types import VehicleState
+
+    state = VehicleState(0.0, np.array([0.0, 0.0, 1.2]), np.zeros(3))
+    for i in range(3):
+        ex.step(0.2 * i, state, scan if i == 0 else None)
+    import mavsdk  # noqa: F401 (load the library once)
+
+
+def flight_config(sitl: Sitl, box, **kw) -> FlightConfig:
+    """A short flight with the geometric planner (the world model is not the point here)."""
+    base = dict(
+        box_min=box[0], box_max=box[1], connect=sitl.connect, lidar=sitl.lidar,
+        planner="epic", vmax=1.5, max_time=40.0,
+    )  # fmt: skip
+    base.update(kw)
+    return FlightConfig(**base)
+
+
+def decisions(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "decisions.jsonl").read_text().splitlines()]
+
+
+def transitions(out: Path) -> list[tuple[str, str]]:
+    return [(r["action"], r["reason"]) for r in decisions(out) if r["event"] == "transition"]
+
+
+def offboard_time(sitl: Sitl) -> float:
+    """Vehicle time at which the vehicle entered OFFBOARD (the exploration's start)."""
+    ev = sitl.first(r"mode \w+ -> offboard")
+    assert ev is not None, "the vehicle never entered OFFBOARD:\n" + "\n".join(sitl.lines)
+    return ev[0]
+
+
+def assert_landed_and_disarmed(sitl: Sitl, after: float = 0.0) -> tuple[float, np.ndarray]:
+    """The vehicle's own events show a touchdown and a disarm after vehicle time `after`;
+    returns (disarm time, touchdown position)."""
+    events = [(t, e) for t, e in sitl.events() if t >= after]
+    touch = [(t, e) for t, e in events if e.startswith("touchdown at")]
+    disarm = [(t, e) for t, e in events if e.startswith("disarmed")]
+    log = "\n".join(sitl.lines[-40:])
+    assert touch, f"no touchdown after t={after:.1f}:\n{log}"
+    assert disarm and disarm[-1][0] >= touch[0][0], f"not disarmed after landing:\n{log}"
+    pos = np.array([float(v) for v in re.findall(r"-?[0-9.]+", touch[-1][1].split("at", 1)[1])])
+    return disarm[-1][0], pos
+
+
+# ----------------------------------------------------------------------------- the must-shows
+
+
+def test_fly_explores_the_small_scene_and_lands_despite_garbage(scenes, tmp_path):
+    """(a) + (e): a short exploration through MAVSDK completes and lands, while garbage UDP hits
+    the LiDAR port and malformed MAVLink hits the vehicle's port."""
+    sitl = Sitl(scenes["two"])
+    out = tmp_path / "run"
+    stop = threading.Event()
+    sent = {"lidar": 0, "vehicle": 0}
+
+    def garbage() -> None:
+        rng = np.random.default_rng(1)
+        good = b"\xfd\x09\x00\x00\x07\xff\xbe\x00\x00\x00"  # a MAVLink 2 header, then junk
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            while not stop.wait(0.05):
+                n = int(rng.choice([PACKET_SIZE, 17, 600, 1500]))
+                s.sendto(rng.bytes(n), ("127.0.0.1", sitl.lidar_port))
+                sent["lidar"] += 1
+                junk = good + rng.bytes(int(rng.integers(1, 40)))
+                s.sendto(junk, ("127.0.0.1", sitl.vehicle_port))
+                sent["vehicle"] += 1
+
+    injector = threading.Thread(target=garbage, daemon=True)
+    try:
+        cfg = flight_config(sitl, ((-6, -4, 0), (6, 4, 3)))
+        t0 = time.monotonic()
+        injector.start()
+        metrics = fly(cfg, out, progress=False)
+        wall = time.monotonic() - t0
+        stop.set()
+        injector.join(5)
+        disarm_t, touchdown = assert_landed_and_disarmed(sitl, offboard_time(sitl))
+    finally:
+        stop.set()
+        summary = sitl.stop()
+    print(f"flight wall time {wall:.1f} s, metrics {metrics['termination']}")
+    assert metrics["termination"] in ("finished", "time_limit"), metrics["termination_reason"]
+    assert metrics["path_length_m"] > 3.0  # it flew (through the door to the second room)
+    assert metrics["known_cells"] > 10000
+    v = metrics["vehicle"]  # what the companion last heard
+    assert v["landed"] and not v["armed"]
+    assert touchdown[2] < 0.2 and metrics["collisions"] == 0
+    # the vehicle's own record: armed once, took off, OFFBOARD, a LAND command, disarmed
+    assert sitl.first(r"^armed") and sitl.first(r"mode hold -> takeoff")
+    assert sitl.first(r"mode offboard -> land")
+    assert not sitl.first(r"failsafe|COLLISION")
+    # garbage was dropped and counted on both sides, and the flight went on
+    assert metrics["lidar"]["bad_packets"] >= 0.5 * sent["lidar"] > 0
+    assert metrics["lidar"]["sweeps"] > 50
+    malformed = int(re.search(r"malformed datagrams (\d+)", summary).group(1))
+    assert malformed >= 0.5 * sent["vehicle"] > 0
+    # the run folder
+    for name in ("config.json", "metrics.json", "mission.h5", "trajectory.png", "decisions.jsonl",
+                 "scans.h5", "vehicle.tlog", "mission.log"):  # fmt: skip
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    with h5py.File(out / "mission.h5") as f:
+        assert f["pose"].shape[1] == 7 and f["setpoint"].shape[1] == 10
+        assert f["pose"].shape[0] > 100 and f["setpoint_sent"][:].any()
+        assert f["planning_events"].shape[0] > 10
+        assert np.nanmax(f["pose"][:, 2]) > 1.0  # flew at height
+    from pymavlink import mavutil  # the MAVSDK backend's tlog reads back as a standard tlog
+
+    tlog = mavutil.mavlink_connection(str(out / "vehicle.tlog"))
+    kinds = set()
+    while (msg := tlog.recv_msg()) is not None:
+        kinds.add(msg.get_type())
+    assert {"HEARTBEAT", "LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED"} <= kinds, kinds
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["termination"] == metrics["termination"]
+    assert set(saved["timing_ms"]) >= {"mapping", "frontiers", "trajectory"}
+
+
+def test_heartbeat_loss_holds_then_lands(scenes, tmp_path):
+    """(b): the vehicle stops sending HEARTBEATs mid-exploration (telemetry goes on): the
+    companion holds (brake in OFFBOARD), then commands a landing; the vehicle lands and disarms."""
+    stop_after = 16.0
+    sitl = Sitl(scenes["four"], "--heartbeat-stop-after", str(stop_after))
+    out = tmp_path / "run"
+    try:
+        safety = SafetyConfig(hold_before_land=3.0)
+        cfg = flight_config(sitl, ((-6, -4, 0), (18, 4, 3)), max_time=120.0, safety=safety)
+        metrics = fly(cfg, out, progress=False)
+        t_offboard = offboard_time(sitl)
+        disarm_t, touchdown = assert_landed_and_disarmed(sitl, stop_after)
+    finally:
+        sitl.stop()
+    assert t_offboard < stop_after - 3.0, "the flight reached OFFBOARD too late for this test"
+    assert metrics["termination"] == "aborted"
+    tr = transitions(out)
+    holds = [i for i, (a, r) in enumerate(tr) if a == "hold" and ("heartbeat" in r or "link" in r)]
+    lands = [i for i, (a, _) in enumerate(tr) if a == "land"]
+    assert holds and lands and holds[0] < lands[0], tr
+    land_t = sitl.first(r"-> land")[0]
+    assert land_t > stop_after + 3.0  # held first (the link counts as lost after 3 s)
+    # while holding, the vehicle stayed near where the hold began
+    with h5py.File(out / "mission.h5") as f:
+        t, pose = f["time"][:], f["pose"][:]
+    rec = decisions(out)
+    t_hold = next(
+        r["time"]
+        for r in rec
+        if r["event"] == "transition"
+        and r["action"] == "hold"
+        and r["time"] > 5.0
+        and ("heartbeat" in r["reason"] or "link" in r["reason"])
+    )
+    t_land = next(r["time"] for r in rec if r["event"] == "transition" and r["action"] == "land")
+    during = pose[(t > t_hold + 1.0) & (t < t_land)]
+    assert len(during) > 10
+    assert np.ptp(during[:, 0]) < 1.0 and np.ptp(during[:, 1]) < 1.0
+    assert touchdown[2] < 0.2
+
+
+def test_lidar_stream_stop_holds_then_lands(scenes, tmp_path):
+    """(d): the LiDAR goes silent mid-exploration: the companion holds in place (the map would go
+    stale), then lands; the vehicle lands and disarms."""
+    stop_after = 16.0
+    sitl = Sitl(scenes["four"], "--lidar-stop-after", str(stop_after))
+    out = tmp_path / "run"
+    try:
+        safety = SafetyConfig(hold_before_land=3.0)
+        cfg = flight_config(sitl, ((-6, -4, 0), (18, 4, 3)), max_time=120.0, safety=safety)
+        metrics = fly(cfg, out, progress=False)
+        t_offboard = offboard_time(sitl)
+        _, touchdown = assert_landed_and_disarmed(sitl, stop_after)
+    finally:
+        sitl.stop()
+    assert t_offboard < stop_after - 3.0, "the flight reached OFFBOARD too late for this test"
+    assert metrics["termination"] == "aborted" and "no scan" in metrics["abort_reason"]
+    tr = transitions(out)
+    hold = next(i for i, (a, r) in enumerate(tr) if a == "hold" and "no scan" in r)
+    assert tr[hold + 1][0] == "land", tr
+    # the vehicle: OFFBOARD until our LAND (no PX4 failsafe), then down and disarmed
+    land_t, text = sitl.first(r"mode offboard -> land")
+    assert land_t > stop_after + 2.0 and not sitl.first(r"failsafe")
+    assert metrics["vehicle"]["landed"] and not metrics["vehicle"]["armed"]
+    rec = decisions(out)
+    t_hold = next(r["time"] for r in rec if r["event"] == "transition" and "no scan" in r["reason"])
+    t_land = next(r["time"] for r in rec if r["event"] == "transition" and r["action"] == "land")
+    with h5py.File(out / "mission.h5") as f:
+        t, pose = f["time"][:], f["pose"][:]
+    during = pose[(t > t_hold + 1.0) & (t < t_land)]
+    assert len(during) > 5 and np.ptp(during[:, :3], axis=0).max() < 0.6
+    assert touchdown[2] < 0.2
+
+
+def test_planner_hang_holds_and_fence_clamps(scenes, tmp_path, monkeypatch):
+    """(c) + (f): a planner that first pushes setpoints out through the geofence, then blocks for
+    2 s. The filter clamps onto the fence (the vehicle stays inside it; the vehicle's own,
+    wider geofence never trips); the hang makes the companion hold in place in OFFBOARD; the
+    flight then resumes and lands."""
+    box = ((-6.0, -2.5, 0.0), (18.0, 2.5, 3.0))
+    margin = 0.5
+    fence_y = box[1][1] + margin  # 3.0 m, 1 m from the walls at y = +-4
+    sitl = Sitl(scenes["four"], f"--geofence=-7,{-fence_y - 0.5},-1,19,{fence_y + 0.5},4")
+    out = tmp_path / "run"
+    real_step = FlightExplorer.step
+    phase = {"hung": False}
+    first_step: dict[int, float] = {}  # per explorer (the flight's warm-up uses its own)
+
+    def misbehaving_step(self, now, state, scan):
+        sp = real_step(self, now, state, scan)
+        t = now - first_step.setdefault(id(self), now)
+        if 3.0 <= t < 7.0:  # run away to +y, 2.5 m ahead of the vehicle
+            p = np.asarray(state.position, dtype=float) + np.array([0.0, 2.5, 0.0])
+            return Setpoint(position=p, velocity=np.array([0.0, 1.0, 0.0]), yaw=sp.yaw, time=now)
+        if t >= 10.0 and not phase["hung"]:
+            phase["hung"] = True
+            phase["hang"] = (now, now + 2.0)
+            time.sleep(2.0)  # the planner blocks (MAVSDK keeps resending the last setpoint)
+        return sp
+
+    monkeypatch.setattr(FlightExplorer, "step", misbehaving_step)
+    try:
+        safety = SafetyConfig(fence_margin=margin)
+        cfg = flight_config(sitl, box, max_time=22.0, safety=safety)
+        metrics = fly(cfg, out, progress=False)
+        assert_landed_and_disarmed(sitl, offboard_time(sitl))
+    finally:
+        sitl.stop()
+    assert phase["hung"]
+    assert metrics["termination"] in ("time_limit", "finished"), metrics["termination_reason"]
+    # fence: setpoints were clamped onto it and the vehicle never left it
+    assert metrics["safety"]["filter"]["clamped_fence"] > 10
+    with h5py.File(out / "mission.h5") as f:
+        t, pose, sent = f["time"][:], f["pose"][:], f["setpoint"][:]
+    assert np.max(sent[:, 1]) <= fence_y + 1e-6  # every sent setpoint inside the fence
+    assert np.max(pose[:, 1]) > fence_y - 0.5  # the vehicle did go to the fence...
+    assert np.max(pose[:, 1]) < fence_y + 0.3  # ...and not through it
+    assert metrics["max_distance_outside_box_m"] < margin + 0.3
+    assert not sitl.first(r"failsafe|geofence")
+    # hang: a hold for a stale planner while it blocked, in OFFBOARD, in place; then resumed
+    rec = decisions(out)
+    h0, h1 = phase["hang"]
+    holds = [r for r in rec if r["event"] == "transition" and r["action"] == "hold"
+             and "no plan for" in r["reason"] and h0 - 0.1 <= r["time"] <= h1 + 0.1]  # fmt: skip
+    assert holds, [(r["time"], r["action"], r["reason"]) for r in rec]
+    resumed = [r for r in rec if r["event"] == "transition" and r["action"] == "continue"
+               and r["time"] > holds[0]["time"]]  # fmt: skip
+    assert resumed and resumed[0]["time"] < h1 + 1.0
+    during = pose[(t > holds[0]["time"] + 0.5) & (t < h1)]
+    assert len(during) > 5 and np.ptp(during[:, :3], axis=0).max() < 0.5
+    modes = [text for tv, text in sitl.events() if "mode" in text and tv > 0]
+    assert modes.index(next(m for m in modes if m.endswith("-> offboard"))) == len(modes) - 2
+    assert modes[-1] == "mode offboard -> land"  # OFFBOARD all along, until our landing
+
+
+def test_pymavlink_backend_flies_the_sitl(scenes):
+    """The pymavlink backend on the real test vehicle: arm, take off, OFFBOARD, move 1.5 m, land."""
+    from hardware.backends import BackendConfig, open_backend
+
+    sitl = Sitl(scenes["two"], "--no-lidar")
+    try:
+        backend = open_backend("pymavlink", sitl.connect, None, BackendConfig(connect_timeout=20))
+        try:
+            backend.wait_for_telemetry(10.0)
+            assert backend.wait_for(lambda s: s.armable and s.home_position_ok, 20.0)
+            start = backend.state().position.copy()
+            assert backend.arm() and backend.wait_for(lambda s: s.armed, 5.0)
+            assert backend.takeoff(1.5)
+            assert backend.wait_for(lambda s: not s.landed, 10.0)
+            deadline = time.monotonic() + 15.0
+            while backend.state().position[2] < start[2] + 1.2 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            hover = backend.state()
+            assert hover.position[2] > start[2] + 1.2
+            assert backend.start_offboard(Setpoint.hold(hover))
+            goal = hover.position + np.array([1.5, 0.0, 0.0])
+            for k in range(1, 61):  # 3 s ramp at 20 Hz
+                p = hover.position + (goal - hover.position) * min(1.0, k / 40)
+                backend.send_setpoint(Setpoint(position=p, yaw=hover.yaw))
+                time.sleep(0.05)
+            deadline = time.monotonic() + 10.0
+            while np.linalg.norm(backend.state().position - goal) > 0.2:
+                assert time.monotonic() < deadline, backend.state().position
+                time.sleep(0.05)
+            assert backend.status().flight_mode == "offboard"
+            assert backend.land()
+            assert backend.wait_for(lambda s: s.landed and not s.armed, 30.0)
+            final = backend.state().position
+            stats = backend.link_stats()
+        finally:
+            backend.close()
+    finally:
+        sitl.stop()
+    assert np.linalg.norm(final[:2] - goal[:2]) < 0.3  # landed where it was sent
+    assert stats["setpoints_sent"] > 40 and stats["bad_messages"] == 0
+    assert sitl.first(r"mode hold -> offboard") and sitl.first(r"-> land")
+    assert sitl.first(r"^disarmed")
+
+
+def test_dry_run_plans_on_live_data_and_sends_nothing(scenes, tmp_path):
+    """`wolf fly --dry-run` (the CLI, as a user runs it): plans on the vehicle's telemetry and
+    scans and logs what it would send; the vehicle is never armed, never changes mode."""
+    sitl = Sitl(scenes["two"])
+    out = tmp_path / "dry"
+    try:
+        cmd = [
+            sys.executable, "-m", "wolf_cli.main", "fly", "--dry-run", "--quiet",
+            "--connect", sitl.connect, "--lidar", sitl.lidar, "--box=-6,-4,0,6,4,3",
+            "--planner", "nearest", "--max-time", "6", "--out", str(out),
+        ]  # fmt: skip
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+        time.sleep(0.5)
+    finally:
+        sitl.stop()
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "time_limit" in res.stdout and "disarmed" in res.stdout
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["mode"] == "dry_run"
+    assert metrics["setpoints"]["sent"] == 0 and metrics["setpoints"]["would_send"] > 50
+    assert metrics["known_cells"] > 1000 and metrics["planning_cycles"] > 5
+    assert not metrics["vehicle"]["armed"] and metrics["vehicle"]["landed"]
+    assert not [r for r in decisions(out) if r["event"] == "command"]
+    with h5py.File(out / "mission.h5") as f:
+        assert f["setpoint"].shape[0] > 20 and not f["setpoint_sent"][:].any()
+    # the vehicle itself: no arming, no mode change, still on the ground where it started
+    assert not sitl.first(r"armed|mode |liftoff|takeoff")
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--box", "1,2,3"], "--box: expected 6 numbers"),
+        (["--box=0,0,0,-1,1,1"], "min < max"),
+        (["--box=0,0,0,1,1,1", "--connect", "udp://x:1"], "bad connection URL"),
+        (["--box=0,0,0,1,1,1", "--planner", "astar"], "unknown planner 'astar'"),
+        (["--box=0,0,0,1,1,1", "--backend", "ros"], "unknown backend 'ros'"),
+        (["--box=0,0,0,1,1,1", "--lidar", "laser://x"], "lidar URL"),
+        (["--box=0,0,0,1,1,1", "--vmax", "0"], "--vmax must be > 0"),
+    ],
+)
+def test_fly_user_mistakes_are_one_line_errors(args, message, capsys):
+    from wolf_cli.main import main
+
+    try:
+        code = main(["fly", *args])
+    except SystemExit as exc:  # argparse's own usage errors
+        code = exc.code
+    assert code == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines[-1].startswith("wolf fly: error: ") and message in lines[-1], lines
+    assert not any("Traceback" in line for line in lines)
