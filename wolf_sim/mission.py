@@ -11,7 +11,6 @@ import json
 import logging
 import math
 import time
-import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,8 +18,8 @@ import numpy as np
 
 from wolf_planner.errors import WolfError
 from wolf_planner.explorer import Explorer, ExplorerConfig
+from wolf_planner.loop import POSE_COLUMNS, SETPOINT_COLUMNS, ExplorationLoop, LoopRecord
 from wolf_planner.planners import PLANNERS
-from wolf_planner.progress import ProgressWatchdog
 from wolf_sim.backend import SimBackend, SimConfig
 from wolf_sim.scenes.scene import Scene
 
@@ -64,14 +63,19 @@ def _to_jsonable(obj):
 
 @dataclass
 class MissionRecord:
-    """Time series kept during a mission (written to mission.h5 and CSV)."""
+    """Time series kept during a mission (written to mission.h5 and CSV): the sampled path
+    (`wolf_planner.loop.LoopRecord`, as flights keep it) and ground-truth coverage."""
 
-    pose_t: list = field(default_factory=list)
-    pose: list = field(default_factory=list)  # x y z yaw vx vy vz
-    setpoint: list = field(default_factory=list)  # px py pz vx vy vz ax ay az yaw
+    path: LoopRecord
     coverage_t: list = field(default_factory=list)
     coverage: list = field(default_factory=list)  # percent, 0.1 m voxels
     coverage_coarse: list = field(default_factory=list)  # percent, 0.2 m voxels
+
+    def add_coverage(self, now: float, backend: SimBackend) -> None:
+        """Sample both coverage rates (percent) at sim time `now`."""
+        self.coverage_t.append(now)
+        self.coverage.append(100.0 * backend.coverage.fraction)
+        self.coverage_coarse.append(100.0 * backend.coverage_coarse.fraction)
 
 
 def validate(config: MissionConfig) -> None:
@@ -136,7 +140,7 @@ def run_mission(
         rng=np.random.default_rng(config.seed),
         predictor=predictor,
     )
-    record = MissionRecord()
+    record = MissionRecord(LoopRecord(config.record_period))
     termination, reason = _fly(config, backend, explorer, record, log, progress, viewer)
     metrics = _metrics(config, scene, backend, explorer, record, termination, reason)
     log.info(
@@ -163,10 +167,9 @@ def _fly(config, backend, explorer, record, log, progress, viewer):
         bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}]{postfix}",
     )
     handle = _open_viewer(backend) if viewer else None
+    loop = ExplorationLoop(explorer, config.stuck_timeout, config.stuck_min_growth)
     last_scan = -1
-    next_record = 0.0
     next_cov = 0.0
-    watchdog = ProgressWatchdog(config.stuck_timeout, config.stuck_min_growth)
     termination, reason = "time_limit", ""
     try:
         while True:
@@ -182,33 +185,21 @@ def _fly(config, backend, explorer, record, log, progress, viewer):
             if backend.scan_count != last_scan:
                 last_scan = backend.scan_count
                 scan = backend.latest_scan()
-            try:
-                setpoint = explorer.step(now, state, scan)
-            except Exception as exc:  # planner bug: end the mission, keep the folder
-                termination = "error"
-                reason = f"{type(exc).__name__}: {exc}"
-                log.error("planner exception:\n%s", traceback.format_exc())
-                break
-            if explorer.finished:
-                termination, reason = "finished", explorer.finish_reason
+            setpoint = loop.tick(now, state, scan)
+            if setpoint is None:  # finished, or a planner exception: keep the folder
+                termination, reason = loop.termination, loop.reason
+                if termination == "error":
+                    log.error("planner exception:\n%s", loop.error_traceback)
                 break
             backend.send_setpoint(setpoint)
-            if now >= next_record:
-                next_record += config.record_period
-                record.pose_t.append(now)
-                record.pose.append([*state.position, state.yaw, *state.velocity])
-                record.setpoint.append(
-                    [*setpoint.position, *setpoint.velocity, *setpoint.acceleration, setpoint.yaw]
-                )
+            record.path.maybe_add(now, state, setpoint)
             if now >= next_cov:
                 next_cov += 1.0
-                record.coverage_t.append(now)
-                record.coverage.append(100.0 * backend.coverage.fraction)
-                record.coverage_coarse.append(100.0 * backend.coverage_coarse.fraction)
+                record.add_coverage(now, backend)
                 bar.n = min(now, config.max_time)
                 bar.set_postfix_str(f"coverage {record.coverage[-1]:5.1f}%", refresh=True)
-            if watchdog.stuck(explorer.known_cells, now):
-                termination, reason = "stuck", watchdog.reason
+            if loop.done:  # stuck
+                termination, reason = loop.termination, loop.reason
                 break
             backend.spin(config.control_dt)
             if handle is not None:
@@ -220,10 +211,7 @@ def _fly(config, backend, explorer, record, log, progress, viewer):
         bar.close()
         if handle is not None:
             handle.close()
-    now = backend.time()
-    record.coverage_t.append(now)
-    record.coverage.append(100.0 * backend.coverage.fraction)
-    record.coverage_coarse.append(100.0 * backend.coverage_coarse.fraction)
+    record.add_coverage(backend.time(), backend)
     backend.wall_time = time.perf_counter() - wall0
     return termination, reason
 
@@ -239,8 +227,7 @@ def _open_viewer(backend):
 
 
 def _metrics(config, scene, backend, explorer, record, termination, reason) -> dict:
-    pos = np.asarray(record.pose, dtype=float).reshape(-1, 7)[:, :3]
-    path = float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum()) if len(pos) > 1 else 0.0
+    path = record.path.path_length()
     terminal = backend.time() if termination != "time_limit" else float(config.max_time)
     terminal = min(terminal, float(config.max_time))
     wall = float(getattr(backend, "wall_time", float("nan")))
@@ -286,8 +273,7 @@ def _write_run_folder(out_dir, scene, config, explorer, record, metrics) -> None
     )
     title = f"{config.planner} on {scene.name} (seed {config.seed})"
     plot_coverage(cov[:, 0], cov[:, 1], out_dir / "coverage.png", title)
-    poses = np.asarray(record.pose, dtype=float).reshape(-1, 7)
-    times = np.asarray(record.pose_t, dtype=float)
+    times, poses, setpoints = record.path.arrays()
     plot_trajectory(scene, times, poses[:, :3], out_dir / "trajectory.png", title)
     with h5py.File(out_dir / "mission.h5", "w") as f:
         f.attrs["scene"] = scene.name
@@ -296,13 +282,9 @@ def _write_run_folder(out_dir, scene, config, explorer, record, metrics) -> None
         f.attrs["frame"] = "world_enu"
         f.create_dataset("time", data=times)
         f.create_dataset("pose", data=poses, compression="gzip")
-        f["pose"].attrs["columns"] = "x,y,z,yaw,vx,vy,vz"
-        f.create_dataset(
-            "setpoint",
-            data=np.asarray(record.setpoint, dtype=float).reshape(-1, 10),
-            compression="gzip",
-        )
-        f["setpoint"].attrs["columns"] = "px,py,pz,vx,vy,vz,ax,ay,az,yaw"
+        f["pose"].attrs["columns"] = ",".join(POSE_COLUMNS)
+        f.create_dataset("setpoint", data=setpoints, compression="gzip")
+        f["setpoint"].attrs["columns"] = ",".join(SETPOINT_COLUMNS)
         f.create_dataset("coverage", data=cov)
         f["coverage"].attrs["columns"] = "time_s,coverage_percent,coverage_percent_0.2m"
         ev = explorer.events_array()
