@@ -159,20 +159,6 @@ def takeoff_target(config: FlightConfig, start_z: float) -> float:
     return target
 
 
-class FlightExplorer(Explorer):
-    """The Explorer plus `resync`: on a real vehicle the planner's open-loop setpoint stream and
-    the vehicle can part (a safety hold, a hung planner whose clock jumps on return), so after
-    one the stream restarts from where the vehicle is."""
-
-    def resync(self, state: VehicleState, now: float) -> None:
-        """Restart the setpoint stream braking at `state` and replan at the next step."""
-        if self._gen is None:
-            return  # the first step starts from the state anyway
-        self._gen.reset(dataclasses.replace(Setpoint.hold(state), time=now))
-        self._traj = None
-        self._next_plan = now
-
-
 class PlannerThread:
     """Runs `ExplorationLoop.tick` at `dt` real time on a daemon thread, publishing the newest
     setpoint and the backend time the planner last returned (the watchdog's input)."""
@@ -270,7 +256,7 @@ class _Flight:
         self.sent: list[bool] = []
         self.planner: PlannerThread | None = None
         self.loop: ExplorationLoop | None = None
-        self.explorer: FlightExplorer | None = None
+        self.explorer: Explorer | None = None
         self.make_explorer = None
         self.predictor = None
         self.warmup_s = 0.0
@@ -634,7 +620,7 @@ def run_flight(
     explorer_cfg = dataclasses.replace(
         config.explorer, vmax=config.vmax, control_dt=config.control_dt
     )
-    flight.make_explorer = lambda: FlightExplorer(
+    flight.make_explorer = lambda: Explorer(
         config.box_min,
         config.box_max,
         config.planner,

@@ -41,6 +41,7 @@ back, and PX4's offboard-loss failsafe (COM_OF_LOSS_T, COM_OBL_RC_ACT) acts on i
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -629,7 +630,9 @@ class SafetySupervisor:
             self._set_hold_point(good, on_fence=breach == SOFT_BREACH)
             self._hold_since = now
         elif reason != self._reason:
-            self.log.write(now, "hold_reason", HOLD, reason)
+            # log when the causes change, not each tick a cause's age ("0.52 s") ticks up
+            if _cause_kinds(reason) != _cause_kinds(self._reason):
+                self.log.write(now, "hold_reason", HOLD, reason)
             self._reason = reason
         if breach == SOFT_BREACH and not self._hold_on_fence:
             self._set_hold_point(good, on_fence=True)
@@ -759,3 +762,8 @@ class SafetySupervisor:
         if status.flight_mode in allowed:
             return ""
         return f"the vehicle switched to '{status.flight_mode}' without the companion asking"
+
+
+def _cause_kinds(reason: str) -> str:
+    """A hold reason with its numbers blanked: 'no plan for 0.52 s' -> 'no plan for # s'."""
+    return re.sub(r"-?\d+(\.\d+)?", "#", reason)

@@ -196,6 +196,16 @@ class Explorer:
         sp = self._gen.step()
         return dataclasses.replace(sp, time=now)
 
+    def resync(self, state: VehicleState, now: float) -> None:
+        """Restart the setpoint stream braking at `state` and replan at the next step: on a
+        real vehicle the open-loop stream and the vehicle can part (a safety hold, a planner
+        whose clock jumped after a hang)."""
+        if self._gen is None:
+            return  # the first step starts from the state anyway
+        self._gen.reset(dataclasses.replace(Setpoint.hold(state), time=now))
+        self._traj = None
+        self._next_plan = now
+
     def timing_means(self) -> dict[str, float]:
         """Mean wall-clock ms per call of each module (mapping, frontiers, viewpoints, ...)."""
         return self.timer.means()

@@ -129,6 +129,12 @@ def register(subparsers) -> None:
         "--lidar-garble", action="store_true", help="send random bytes instead of LiDAR packets"
     )
     f.add_argument("--unhealthy", action="store_true", help="fail preflight checks (no arming)")
+    f.add_argument(
+        "--fault-clock",
+        choices=("boot", "offboard"),
+        default="boot",
+        help="the *-stop-after times count from the vehicle start or from the first OFFBOARD",
+    )
     p.add_argument("--duration", type=float, default=None, help="exit after T s (for tests)")
     p.add_argument("--log", type=Path, default=None, help="write the event log to this file")
     p.add_argument("--quiet", action="store_true", help="print only the ready and end lines")
@@ -166,6 +172,7 @@ def run(args) -> int:
         lidar_stop_after=args.lidar_stop_after,
         lidar_garble=args.lidar_garble,
         unhealthy=args.unhealthy,
+        fault_clock=args.fault_clock,
     )
     if args.duration is not None and args.duration <= 0:
         raise WolfError(f"--duration must be > 0 s, got {args.duration}")

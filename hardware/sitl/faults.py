@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from hardware import px4
 from wolf_planner.errors import WolfError
 
+FAULT_CLOCKS = ("boot", "offboard")
+
 
 @dataclass(frozen=True)
 class SitlFaults:
@@ -26,7 +28,9 @@ class SitlFaults:
     name the HEARTBEAT claims whatever the real mode. lidar_stop_after: s, then no more LiDAR
     packets. lidar_garble: send random bytes of random lengths instead of LiDAR packets.
     unhealthy: preflight checks fail (SYS_STATUS clears the PREARM_CHECK health bit, arming is
-    denied).
+    denied). fault_clock: what the *_stop_after times count from: "boot" (the vehicle start) or
+    "offboard" (the first entry into OFFBOARD: a fault mid-exploration however long the client
+    took to get there).
     """
 
     drop_acks: float = 0.0
@@ -38,6 +42,7 @@ class SitlFaults:
     lidar_stop_after: float | None = None
     lidar_garble: bool = False
     unhealthy: bool = False
+    fault_clock: str = "boot"
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.drop_acks) and 0.0 <= self.drop_acks <= 1.0):
@@ -47,6 +52,10 @@ class SitlFaults:
             value = getattr(self, key)
             if value is not None and not (math.isfinite(value) and value >= 0.0):
                 raise WolfError(f"{key} must be >= 0 s, got {value}")
+        if self.fault_clock not in FAULT_CLOCKS:
+            raise WolfError(
+                f"fault_clock must be one of {', '.join(FAULT_CLOCKS)}, got '{self.fault_clock}'"
+            )
         if self.misreport_mode is not None and self.misreport_mode not in px4.MODES:
             raise WolfError(
                 f"misreport_mode must be one of {', '.join(px4.MODES)}, got '{self.misreport_mode}'"
@@ -56,15 +65,23 @@ class SitlFaults:
         """True if MAV_CMD `command` is to be answered DENIED without running."""
         return self.deny_all or int(command) in self.deny_commands
 
-    def heartbeat_on(self, t: float) -> bool:
-        """True if a HEARTBEAT may go out at vehicle time t (s)."""
+    def heartbeat_on(self, t: float, t_offboard: float | None = None) -> bool:
+        """True if a HEARTBEAT may go out at vehicle time t (s); t_offboard: when the vehicle
+        first entered OFFBOARD (None: not yet)."""
         if not self.heartbeats:
             return False
-        return self.heartbeat_stop_after is None or t < self.heartbeat_stop_after
+        return self._before(self.heartbeat_stop_after, t, t_offboard)
 
-    def lidar_on(self, t: float) -> bool:
+    def lidar_on(self, t: float, t_offboard: float | None = None) -> bool:
         """True if LiDAR packets (real or garbage) may go out at vehicle time t (s)."""
-        return self.lidar_stop_after is None or t < self.lidar_stop_after
+        return self._before(self.lidar_stop_after, t, t_offboard)
+
+    def _before(self, stop_after: float | None, t: float, t_offboard: float | None) -> bool:
+        if stop_after is None:
+            return True
+        if self.fault_clock == "offboard":
+            return t_offboard is None or t - t_offboard < stop_after
+        return t < stop_after
 
 
 def parse_deny(text: str) -> tuple[bool, tuple[int, ...]]:

@@ -333,6 +333,7 @@ class SitlVehicle:
         self.armed = False
         self.landed = True
         self.mode = "hold"
+        self.t_offboard: float | None = None  # vehicle time of the first OFFBOARD entry
         self._mode_after_disarm = "hold"
         self._took_off = False
         self._armed_at = 0.0
@@ -663,6 +664,8 @@ class SitlVehicle:
     def _enter_mode(self, name: str) -> None:
         state = self.backend.state()
         self.mode = name
+        if name == "offboard" and self.t_offboard is None:
+            self.t_offboard = self.t  # the "offboard" fault clock starts here
         if self.landed or not self.armed:
             self._reset_reference()
         else:  # in flight the new mode ramps on from the old reference (no jump)
@@ -1143,7 +1146,7 @@ class SitlVehicle:
         return flags
 
     def _send_heartbeat(self) -> None:
-        if not self.faults.heartbeat_on(self.t):
+        if not self.faults.heartbeat_on(self.t, self.t_offboard):
             return
         mode = self.faults.misreport_mode or self.mode
         if self._failsafe is not None:
@@ -1310,7 +1313,7 @@ class SitlVehicle:
         if stream is None or enc is None:
             return
         faults = self.faults
-        stream.pump(self.t, faults.lidar_on(self.t), faults.lidar_garble)
+        stream.pump(self.t, faults.lidar_on(self.t, self.t_offboard), faults.lidar_garble)
         if self.t < self._next_rotation:
             return
         t0 = self._next_rotation
@@ -1319,7 +1322,7 @@ class SitlVehicle:
         packets = enc.encode_rotation(ranges, self._epoch + t0)
         stream.queue(packets, t0, enc.packet_interval)
         self.lidar_rotations += 1
-        stream.pump(self.t, faults.lidar_on(self.t), faults.lidar_garble)
+        stream.pump(self.t, faults.lidar_on(self.t, self.t_offboard), faults.lidar_garble)
 
     def _cast_rotation(self) -> np.ndarray:
         """(F, 16) ranges (m, NaN = no return) of one rotation from the current sensor pose."""

@@ -22,7 +22,7 @@ import h5py
 import numpy as np
 import pytest
 
-from hardware.flight import FlightConfig, FlightExplorer, fly
+from hardware.flight import FlightConfig, fly
 from hardware.lidar import PACKET_SIZE
 from hardware.safety import SafetyConfig
 from wolf_planner.explorer import Explorer
@@ -275,25 +275,26 @@ def test_fly_explores_the_small_scene_and_lands_despite_garbage(scenes, tmp_path
 def test_heartbeat_loss_holds_then_lands(scenes, tmp_path):
     """(b): the vehicle stops sending HEARTBEATs mid-exploration (telemetry goes on): the
     companion holds (brake in OFFBOARD), then commands a landing; the vehicle lands and disarms."""
-    stop_after = 16.0
-    sitl = Sitl(scenes["four"], "--heartbeat-stop-after", str(stop_after))
+    stop_after = 8.0  # s after the vehicle first enters OFFBOARD, however long that takes
+    sitl = Sitl(
+        scenes["four"], "--fault-clock", "offboard", "--heartbeat-stop-after", str(stop_after)
+    )
     out = tmp_path / "run"
     try:
         safety = SafetyConfig(hold_before_land=3.0)
         cfg = flight_config(sitl, ((-6, -4, 0), (18, 4, 3)), max_time=120.0, safety=safety)
         metrics = fly(cfg, out, progress=False)
-        t_offboard = offboard_time(sitl)
-        disarm_t, touchdown = assert_landed_and_disarmed(sitl, stop_after)
+        t_fault = offboard_time(sitl) + stop_after
+        disarm_t, touchdown = assert_landed_and_disarmed(sitl, t_fault)
     finally:
         sitl.stop()
-    assert t_offboard < stop_after - 3.0, "the flight reached OFFBOARD too late for this test"
     assert metrics["termination"] == "aborted"
     tr = transitions(out)
     holds = [i for i, (a, r) in enumerate(tr) if a == "hold" and ("heartbeat" in r or "link" in r)]
     lands = [i for i, (a, _) in enumerate(tr) if a == "land"]
     assert holds and lands and holds[0] < lands[0], tr
     land_t = sitl.first(r"-> land")[0]
-    assert land_t > stop_after + 3.0  # held first (the link counts as lost after 3 s)
+    assert land_t > t_fault + 3.0  # held first (the link counts as lost after 3 s)
     # while holding, the vehicle stayed near where the hold began
     with h5py.File(out / "mission.h5") as f:
         t, pose = f["time"][:], f["pose"][:]
@@ -316,25 +317,24 @@ def test_heartbeat_loss_holds_then_lands(scenes, tmp_path):
 def test_lidar_stream_stop_holds_then_lands(scenes, tmp_path):
     """(d): the LiDAR goes silent mid-exploration: the companion holds in place (the map would go
     stale), then lands; the vehicle lands and disarms."""
-    stop_after = 16.0
-    sitl = Sitl(scenes["four"], "--lidar-stop-after", str(stop_after))
+    stop_after = 8.0  # s after the vehicle first enters OFFBOARD, however long that takes
+    sitl = Sitl(scenes["four"], "--fault-clock", "offboard", "--lidar-stop-after", str(stop_after))
     out = tmp_path / "run"
     try:
         safety = SafetyConfig(hold_before_land=3.0)
         cfg = flight_config(sitl, ((-6, -4, 0), (18, 4, 3)), max_time=120.0, safety=safety)
         metrics = fly(cfg, out, progress=False)
-        t_offboard = offboard_time(sitl)
-        _, touchdown = assert_landed_and_disarmed(sitl, stop_after)
+        t_fault = offboard_time(sitl) + stop_after
+        _, touchdown = assert_landed_and_disarmed(sitl, t_fault)
     finally:
         sitl.stop()
-    assert t_offboard < stop_after - 3.0, "the flight reached OFFBOARD too late for this test"
     assert metrics["termination"] == "aborted" and "no scan" in metrics["abort_reason"]
     tr = transitions(out)
     hold = next(i for i, (a, r) in enumerate(tr) if a == "hold" and "no scan" in r)
     assert tr[hold + 1][0] == "land", tr
     # the vehicle: OFFBOARD until our LAND (no PX4 failsafe), then down and disarmed
     land_t, text = sitl.first(r"mode offboard -> land")
-    assert land_t > stop_after + 2.0 and not sitl.first(r"failsafe")
+    assert land_t > t_fault + 2.0 and not sitl.first(r"failsafe")
     assert metrics["vehicle"]["landed"] and not metrics["vehicle"]["armed"]
     rec = decisions(out)
     t_hold = next(r["time"] for r in rec if r["event"] == "transition" and "no scan" in r["reason"])
@@ -356,7 +356,7 @@ def test_planner_hang_holds_and_fence_clamps(scenes, tmp_path, monkeypatch):
     fence_y = box[1][1] + margin  # 3.0 m, 1 m from the walls at y = +-4
     sitl = Sitl(scenes["four"], f"--geofence=-7,{-fence_y - 0.5},-1,19,{fence_y + 0.5},4")
     out = tmp_path / "run"
-    real_step = FlightExplorer.step
+    real_step = Explorer.step
     phase = {"hung": False}
     first_step: dict[int, float] = {}  # per explorer (the flight's warm-up uses its own)
 
@@ -372,7 +372,7 @@ def test_planner_hang_holds_and_fence_clamps(scenes, tmp_path, monkeypatch):
             time.sleep(2.0)  # the planner blocks (MAVSDK keeps resending the last setpoint)
         return sp
 
-    monkeypatch.setattr(FlightExplorer, "step", misbehaving_step)
+    monkeypatch.setattr(Explorer, "step", misbehaving_step)
     try:
         safety = SafetyConfig(fence_margin=margin)
         cfg = flight_config(sitl, box, max_time=22.0, safety=safety)

@@ -345,6 +345,18 @@ def test_planner_hang_holds_after_half_a_second_and_recovers():
     assert not w.commands
 
 
+def test_a_hold_logs_its_causes_once_not_every_tick_its_age_grows():
+    w = World(supervisor(planner_timeout=0.5, hold_before_land=30.0))
+    w.run(1.0)
+    w.planner_alive = False
+    w.run_until("hold")
+    w.run(2.0)  # "no plan for 0.55 s", "0.60 s", ...: the same cause
+    assert w.sup.log.events("hold_reason") == []
+    w.lidar_alive = False  # a second cause joins
+    w.run(1.0)
+    assert len(w.sup.log.events("hold_reason")) == 1
+
+
 def test_lidar_stale_holds_and_recovers_when_scans_return():
     w = World(supervisor(lidar_timeout=0.5))
     w.run(1.0)

@@ -618,3 +618,16 @@ def test_only_the_sitl_package_imports_wolf_sim():
                 names = [node.module]
             offenders += [f"{path}: {n}" for n in names if n.split(".")[0] == "wolf_sim"]
     assert offenders == []
+
+
+def test_fault_clock_counts_from_the_first_offboard_entry():
+    from hardware.sitl.faults import SitlFaults
+
+    boot = SitlFaults(heartbeat_stop_after=5.0)
+    assert boot.heartbeat_on(4.9) and not boot.heartbeat_on(5.1, t_offboard=3.0)
+    rel = SitlFaults(heartbeat_stop_after=5.0, lidar_stop_after=1.0, fault_clock="offboard")
+    assert rel.heartbeat_on(100.0, t_offboard=None)  # not in OFFBOARD yet: no fault
+    assert rel.heartbeat_on(7.9, t_offboard=3.0) and not rel.heartbeat_on(8.1, t_offboard=3.0)
+    assert rel.lidar_on(3.9, t_offboard=3.0) and not rel.lidar_on(4.1, t_offboard=3.0)
+    with pytest.raises(WolfError, match="fault_clock"):
+        SitlFaults(fault_clock="sunrise")
