@@ -129,6 +129,8 @@ def validate(config: FlightConfig) -> None:
     Geofence(config.box_min, config.box_max)  # raises WolfError for a bad box
     if config.planner not in PLANNERS:
         raise WolfError(f"unknown planner '{config.planner}' (choose from {', '.join(PLANNERS)})")
+    if PLANNERS[config.planner].predictor != "model":
+        raise WolfError(f"planner '{config.planner}' needs the simulator's scene; it cannot fly")
     if config.backend not in BACKEND_NAMES:
         raise WolfError(
             f"unknown backend '{config.backend}' (choose from {', '.join(BACKEND_NAMES)})"

@@ -487,6 +487,7 @@ def test_dry_run_plans_on_live_data_and_sends_nothing(scenes, tmp_path):
         (["--box=0,0,0,-1,1,1"], "min < max"),
         (["--box=0,0,0,1,1,1", "--connect", "udp://x:1"], "bad connection URL"),
         (["--box=0,0,0,1,1,1", "--planner", "astar"], "unknown planner 'astar'"),
+        (["--box=0,0,0,1,1,1", "--planner", "wolf-oracle"], "cannot fly"),
         (["--box=0,0,0,1,1,1", "--backend", "ros"], "unknown backend 'ros'"),
         (["--box=0,0,0,1,1,1", "--lidar", "laser://x"], "lidar URL"),
         (["--box=0,0,0,1,1,1", "--vmax", "0"], "--vmax must be > 0"),
