@@ -10,7 +10,7 @@ from pathlib import Path
 EPILOG = """\
 examples:
   wolf sitl --scene garage &     # the MuJoCo test vehicle (PX4 SITL ports)
-  wolf fly --box=-2,-2,0,18,12,3 --planner epic --max-time 120
+  wolf fly --box=0,0,0,30,30,3 --planner epic --max-time 120   # garage starts at (4, 15)
   wolf fly --connect serial:///dev/ttyACM0:921600 --lidar velodyne://0.0.0.0:2368 \\
            --box 0,0,0,20,10,3 --dry-run
 

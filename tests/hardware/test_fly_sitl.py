@@ -281,7 +281,8 @@ def test_heartbeat_loss_holds_then_lands(scenes, tmp_path):
     )
     out = tmp_path / "run"
     try:
-        safety = SafetyConfig(hold_before_land=3.0)
+        # a long planning cycle on a loaded machine must not pose as the fault under test
+        safety = SafetyConfig(hold_before_land=3.0, planner_timeout=3.0)
         cfg = flight_config(sitl, ((-6, -4, 0), (18, 4, 3)), max_time=120.0, safety=safety)
         metrics = fly(cfg, out, progress=False)
         t_fault = offboard_time(sitl) + stop_after
@@ -321,7 +322,8 @@ def test_lidar_stream_stop_holds_then_lands(scenes, tmp_path):
     sitl = Sitl(scenes["four"], "--fault-clock", "offboard", "--lidar-stop-after", str(stop_after))
     out = tmp_path / "run"
     try:
-        safety = SafetyConfig(hold_before_land=3.0)
+        # a long planning cycle on a loaded machine must not pose as the fault under test
+        safety = SafetyConfig(hold_before_land=3.0, planner_timeout=3.0)
         cfg = flight_config(sitl, ((-6, -4, 0), (18, 4, 3)), max_time=120.0, safety=safety)
         metrics = fly(cfg, out, progress=False)
         t_fault = offboard_time(sitl) + stop_after
