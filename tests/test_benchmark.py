@@ -6,7 +6,12 @@ import pytest
 
 from tests.test_mission import two_rooms
 from wolf_planner.errors import WolfError
-from wolf_sim.benchmark import BenchmarkConfig, run_benchmark, table1_markdown
+from wolf_sim.benchmark import (
+    BenchmarkConfig,
+    normalized_coverage,
+    run_benchmark,
+    table1_markdown,
+)
 
 
 @pytest.fixture(scope="module")
@@ -36,6 +41,8 @@ def test_outputs_and_layout(bench):
     assert [r["seed"] for r in data["two_rooms"]["epic"]] == [0, 1]
     t1 = (out / "table1.md").read_text()
     assert "Coverage (%)" in t1 and "two_rooms" in t1
+    assert "norm. coverage" in t1  # EPIC's per-scene normalisation, labelled
+    assert "coverage_normalized" in (out / "runs.csv").read_text().splitlines()[0]
 
 
 def test_rerun_keeps_finished_runs(bench):
@@ -55,6 +62,13 @@ def test_table1_marks_incomplete_and_bolds_best():
     assert "| s | c¶ |" in md  # below 95 %: marked
     assert "**80.00**" in md  # best terminal time among complete methods (not c's 10 s)
     assert "**98.00**" in md
+
+
+def test_normalized_coverage_divides_by_the_best_run_of_the_scene():
+    r = lambda n: {"coverage_voxels_covered": n}  # noqa: E731
+    norm = normalized_coverage({"s": {"a": [r(50), r(100)], "b": [r(80)]}, "t": {"a": [r(7)]}})
+    assert norm["s"] == {"a": [50.0, 100.0], "b": [80.0]}
+    assert norm["t"] == {"a": [100.0]}
 
 
 def test_bad_input_is_a_wolf_error(tmp_path):

@@ -161,6 +161,39 @@ def table1_markdown(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def normalized_coverage(results: dict) -> dict:
+    """EPIC's per-scene normalisation: {scene: {planner: [covered voxels / the best run's count
+    in this scene, percent]}}; the best run of any method is 100 %."""
+    out: dict = {}
+    for scene, per in results.items():
+        counts = [r["coverage_voxels_covered"] for runs in per.values() for r in runs]
+        best = max(counts, default=0)
+        out[scene] = {
+            p: [100.0 * r["coverage_voxels_covered"] / best if best else 0.0 for r in runs]
+            for p, runs in per.items()
+        }
+    return out
+
+
+def normalized_table_markdown(results: dict) -> str:
+    """Mean/std/min/max of the normalised coverage per scene and method."""
+    lines = [
+        "| Scene | Method | norm. coverage % mean | std | min | max |",
+        "|---|---|---|---|---|---|",
+    ]
+    for scene, per in normalized_coverage(results).items():
+        for p, values in per.items():
+            if values:
+                cells = " | ".join(f"{v:.2f}" for v in _stats(values))
+                lines.append(f"| {scene} | {p} | {cells} |")
+    lines.append("")
+    lines.append(
+        "EPIC's per-scene normalisation: covered ground-truth voxels divided by the best run's "
+        "count in this scene (any method), so surfaces no run saw do not count against anyone."
+    )
+    return "\n".join(lines) + "\n"
+
+
 def table2_markdown(results: dict) -> str:
     """Table II layout: mean module time per scene and method (ms per call)."""
     lines = ["| Scene | Method | " + " | ".join(label for _, label in TABLE2_MODULES) + " |",
@@ -181,10 +214,14 @@ def write_report(out: Path, config: BenchmarkConfig, results: dict) -> None:
     """table1.md/csv, table2.md/csv, coverage.png, trajectories.png, results.json."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(results, indent=1))
-    (out / "table1.md").write_text(table1_markdown(results))
+    (out / "table1.md").write_text(
+        table1_markdown(results) + "\n" + normalized_table_markdown(results)
+    )
     (out / "table2.md").write_text(table2_markdown(results))
     rows = ["scene,planner,run,seed," + ",".join(k for k, _, _ in TABLE1_METRICS)
-            + ",termination,collisions," + ",".join(k for k, _ in TABLE2_MODULES)]  # fmt: skip
+            + ",coverage_normalized,termination,collisions,"
+            + ",".join(k for k, _ in TABLE2_MODULES)]  # fmt: skip
+    norm = normalized_coverage(results)
     for scene, per in results.items():
         for p, runs in per.items():
             for k, r in enumerate(runs):
@@ -192,6 +229,7 @@ def write_report(out: Path, config: BenchmarkConfig, results: dict) -> None:
                 rows.append(",".join(
                     [scene, p, str(k), str(r.get("seed", k))]
                     + [str(r[m]) for m, _, _ in TABLE1_METRICS]
+                    + [f"{norm[scene][p][k]:.3f}"]
                     + [r["termination"], str(r["collisions"])]
                     + [str(t.get(m, "")) for m, _ in TABLE2_MODULES]
                 ))  # fmt: skip
