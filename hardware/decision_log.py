@@ -49,12 +49,15 @@ class DecisionLog:
     """Appends decision records to a JSON-lines file (or keeps them in memory when path is None).
 
     The records are also kept in `records` so the runner can summarise a flight without
-    re-reading the file. Use as a context manager or call `close()`.
+    re-reading the file. A failed write (disk full) never raises: the file is closed,
+    `write_error` says why, and later records are kept in memory only. Use as a context
+    manager or call `close()`.
     """
 
     def __init__(self, path: str | Path | None = None):
         self.path = Path(path) if path is not None else None
         self.records: list[dict[str, Any]] = []
+        self.write_error: str | None = None
         self._file = None
         if self.path is not None:
             try:
@@ -78,9 +81,20 @@ class DecisionLog:
         record = _jsonable(record)
         self.records.append(record)
         if self._file is not None:
-            self._file.write(json.dumps(record, allow_nan=False) + "\n")
-            self._file.flush()
+            try:
+                self._file.write(json.dumps(record, allow_nan=False) + "\n")
+                self._file.flush()
+            except OSError as exc:  # disk full, device gone: the safety layer must go on
+                self.write_error = f"{type(exc).__name__}: {exc}"
+                self._close_quietly()
         return record
+
+    def _close_quietly(self) -> None:
+        try:
+            self._file.close()
+        except OSError:
+            pass
+        self._file = None
 
     def events(self, event: str) -> list[dict[str, Any]]:
         """The records of one event type, in order."""
@@ -89,8 +103,7 @@ class DecisionLog:
     def close(self) -> None:
         """Close the file (the records stay readable in memory)."""
         if self._file is not None:
-            self._file.close()
-            self._file = None
+            self._close_quietly()
 
     def __enter__(self) -> DecisionLog:
         return self

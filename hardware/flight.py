@@ -46,6 +46,11 @@ from wolf_planner.loop import ExplorationLoop, LoopRecord
 from wolf_planner.planners import PLANNERS
 from wolf_planner.types import Setpoint, VehicleState
 
+# PX4 modes of WOLF's own take-off: Takeoff, and Hold where PX4 goes when it reaches the height.
+TAKEOFF_MODES = ("takeoff", "hold")
+# Modes land_now may command over: the companion's own (anything else is a pilot's or PX4's).
+OWN_MODES = ("takeoff", "hold", "offboard", "land", "ready")
+
 TERMINATIONS = (
     "finished",  # the explorer found nothing left to explore
     "time_limit",  # max_time of exploration passed
@@ -54,8 +59,8 @@ TERMINATIONS = (
     "aborted",  # the safety layer landed / returned / killed, or a flight step was refused
     "yielded",  # the pilot (or PX4) took the vehicle over: WOLF stopped sending
     "preflight_failed",  # never armed: a preflight check failed
-    "interrupted",  # Ctrl-C: landed
-    "error",  # a planner exception (landed)
+    "interrupted",  # Ctrl-C: landed through the safety layer (a second Ctrl-C leaves it to PX4)
+    "error",  # a planner or runner exception (landed through the safety layer)
 )
 
 
@@ -253,7 +258,11 @@ class _Flight:
         self.filter = SetpointFilter(self.fence, self.safety)
         self.gate = PreflightGate(self.safety)
         self.supervisor = SafetySupervisor(self.fence, self.safety, self.dlog)
-        self.recorder = ScanRecorder(out_dir / "scans.h5") if out_dir is not None else None
+        try:
+            self.recorder = ScanRecorder(out_dir / "scans.h5") if out_dir is not None else None
+        except BaseException:
+            self.dlog.close()
+            raise
         self.record = LoopRecord(config.record_period)
         self.sent: list[bool] = []
         self.planner: PlannerThread | None = None
@@ -279,6 +288,14 @@ class _Flight:
         self._last_filter_log = -math.inf
 
     # ------------------------------------------------------------------ helpers
+    def close_files(self) -> None:
+        """Close the scan recording and the decision log (each even if the other fails)."""
+        try:
+            if self.recorder is not None:
+                self.recorder.close()
+        finally:
+            self.dlog.close()
+
     def note(self, event: str, action: str | None = None, reason: str = "", **extra) -> None:
         """Decision log + mission.log in one call."""
         self.dlog.write(self.backend.time(), event, action, reason, **extra)
@@ -371,37 +388,53 @@ class _Flight:
         self.warmup_s = time.perf_counter() - t0
         self.log.info("planner warm-up: %d cycles in %.2f s", cycles, self.warmup_s)
 
-    def take_off(self) -> tuple[bool, str]:
-        """Arm, climb in PX4 Takeoff, enter OFFBOARD at the current pose. (ok, why not)."""
+    def take_off(self) -> tuple[str, str]:
+        """Arm, climb in PX4 Takeoff, enter OFFBOARD at the current pose.
+
+        Returns (outcome, why): outcome "ok", "aborted" (a step failed: the caller lands) or
+        "yielded" (the pilot or PX4 took over during the climb: disarmed, or a mode other than
+        takeoff/hold; nothing more is sent). Until the takeoff shows in the heartbeat (or
+        `link.mode_confirm_timeout` after the command) the mode and arming from before it count.
+        """
         cfg, backend = self.config, self.backend
         start = backend.state()
         target = takeoff_target(cfg, float(start.position[2]))
         ok = backend.arm()
         self.note("command", "arm", "accepted" if ok else "refused", accepted=ok)
         if not ok:
-            return False, "arming refused"
+            return "aborted", "arming refused"
         ok = backend.takeoff(target - float(start.position[2]))
         self.note("command", "takeoff", f"to z = {target:.2f} m", accepted=ok)
         if not ok:
-            return False, "takeoff refused"
-        deadline = time.monotonic() + cfg.takeoff_timeout
+            return "aborted", "takeoff refused"
+        t_cmd = time.monotonic()
+        deadline = t_cmd + cfg.takeoff_timeout
+        seen_takeoff = seen_armed = False
         while True:
             st, state = backend.status(), backend.state()
-            if float(state.position[2]) >= target - 0.25 and abs(float(state.velocity[2])) < 0.5:
-                break
             if not st.link_alive:
-                return False, "link lost during takeoff"
+                return "aborted", "link lost during takeoff"
+            seen_armed = seen_armed or st.armed
+            seen_takeoff = seen_takeoff or st.flight_mode == "takeoff"
+            settling = time.monotonic() - t_cmd < cfg.link.mode_confirm_timeout
+            if not st.armed and (seen_armed or not settling):
+                return "yielded", f"disarmed during takeoff (mode '{st.flight_mode}')"
+            if st.flight_mode not in TAKEOFF_MODES and (seen_takeoff or not settling):
+                return "yielded", f"the vehicle switched to '{st.flight_mode}' during takeoff"
+            if float(state.position[2]) >= target - 0.25 and abs(float(state.velocity[2])) < 0.5:
+                if seen_takeoff or st.flight_mode in TAKEOFF_MODES:
+                    break
             if time.monotonic() > deadline:
                 return (
-                    False,
+                    "aborted",
                     f"takeoff did not reach z = {target:.2f} m in {cfg.takeoff_timeout:.0f} s",
                 )
             time.sleep(0.05)
         ok = backend.start_offboard(Setpoint.hold(backend.state()))
         self.note("command", "offboard", "confirmed" if ok else "not confirmed", accepted=ok)
         if not ok:
-            return False, "OFFBOARD not entered"
-        return True, ""
+            return "aborted", "OFFBOARD not entered"
+        return "ok", ""
 
     def explore(self, bar) -> tuple[str, str]:
         """The exploration with the safety loop; returns (termination, reason). Lands at the end
@@ -500,12 +533,12 @@ class _Flight:
                     if now - ending_since >= cfg.brake_time:
                         sup.request("land", now, f"{termination}: {reason}")
                 if not cfg.dry_run and landing_since is not None:
-                    if not status.armed and status.landed:
+                    if not status.armed and status.on_ground:
                         self.note(
                             "landed", None, f"disarmed on the ground, mode {status.flight_mode}"
                         )
                         break
-                    if status.landed and not status.link_alive:
+                    if status.on_ground and not status.link_alive:
                         landed_blind = landed_blind if landed_blind is not None else now
                         if now - landed_blind > cfg.blind_landing_wait:
                             self.note(
@@ -517,7 +550,7 @@ class _Flight:
                             break
                     else:
                         landed_blind = None
-                    if status.landed and status.armed and not disarm_sent:
+                    if status.on_ground and status.armed and not disarm_sent:
                         if backend.time() - landing_since > 10.0:
                             disarm_sent = True
                             ok = backend.disarm()
@@ -548,34 +581,102 @@ class _Flight:
         except KeyboardInterrupt:
             termination, reason = "interrupted", "Ctrl-C"
             self.note("end", termination, reason)
-            self.planner.stop(0.0)
-            if not cfg.dry_run:
-                self._emergency_land()
+            try:
+                self.land_through_supervisor("interrupted (Ctrl-C)")
+            except KeyboardInterrupt:
+                self.note(
+                    "end", termination, "second Ctrl-C: the vehicle is left to PX4's failsafe"
+                )
+        except Exception as exc:  # noqa: BLE001 (in OFFBOARD: land before anything else)
+            termination, reason = "error", f"{type(exc).__name__}: {exc}"
+            self.log.exception("flight loop failed; landing")
+            self.note("end", termination, reason)
+            try:
+                self.land_through_supervisor(reason)
+            except Exception:  # noqa: BLE001 (the backend itself fails: PX4's failsafe acts)
+                self.log.exception("landing after the failure failed too")
+                self.note("landing_failed", None, reason)
         if self.t_explore_end is None:
             self.t_explore_end = backend.time()
         self.planner.stop(1.0)
         return termination or "error", reason
 
     def land_now(self, why: str) -> None:
-        """Outside the safety loop (before OFFBOARD): land if flying, disarm if on the ground."""
+        """Outside the safety loop (before OFFBOARD): land if flying, disarm if on the ground.
+        Never over a pilot: in a mode that is not the companion's own (OWN_MODES) it sends
+        nothing, and it stops waiting when the pilot takes over during the descent."""
         backend = self.backend
         st = backend.status()
         if not st.armed:
             return
-        if st.landed:
+        if st.link_alive and st.flight_mode not in OWN_MODES:
+            self.note("yield", None, f"{why}; mode '{st.flight_mode}' is the pilot's: not landing")
+            return
+        if st.on_ground:
             ok = backend.disarm()
             self.note("command", "disarm", why, accepted=ok)
             return
         ok = backend.land()
         self.note("command", "land", why, accepted=ok)
-        ok = backend.wait_for(lambda s: s.landed and not s.armed, self.config.landing_timeout)
-        self.note("landed" if ok else "landing_timeout", None, why)
+
+        def settled(s) -> bool:
+            pilot = s.link_alive and s.armed and s.flight_mode not in OWN_MODES
+            return pilot or (s.on_ground and not s.armed)
+
+        ok = backend.wait_for(settled, self.config.landing_timeout)
+        st = backend.status()
+        if ok and st.armed:
+            self.note("yield", None, f"{why}; the pilot took over ('{st.flight_mode}')")
+        else:
+            self.note("landed" if ok else "landing_timeout", None, why)
 
     def _emergency_land(self) -> None:
         try:
             self.land_now("interrupted")
         except KeyboardInterrupt:
             self.note("end", "interrupted", "second Ctrl-C: the vehicle is left to PX4's failsafe")
+
+    def land_through_supervisor(self, why: str) -> None:
+        """After the exploration broke off in OFFBOARD (an exception, Ctrl-C): stop planning and
+        run the safety loop until the vehicle is down and disarmed, the pilot took over, or
+        `landing_timeout` passed. The supervisor brakes (its hold setpoint replaces the last
+        moving one, which MAVSDK would keep resending), commands LAND, retries or climbs the
+        ladder, and yields to a pilot. Nothing is sent in dry run."""
+        cfg, backend, sup = self.config, self.backend, self.supervisor
+        if self.planner is not None:
+            self.planner.stop(0.0)
+        if cfg.dry_run:
+            return
+        now = backend.time()
+        sup.request("land", now, why)
+        landing_since, disarm_sent = now, False
+        deadline = time.monotonic() + cfg.landing_timeout
+        while True:
+            now = backend.time()
+            status, state = backend.status(), backend.state()
+            # the planner is stopped on purpose and the map no longer matters: fresh by decree
+            decision = sup.update(now, status, state, now, now)
+            if decision.action == YIELD:
+                self.note("yield", None, decision.reason)
+                return
+            if decision.hold is not None and status.flight_mode == "offboard":
+                self._send(decision.hold, state)
+            if decision.command:
+                ok = bool(getattr(backend, COMMAND_METHODS[decision.action])())
+                sup.report_command(decision.action, ok, backend.time())
+            if status.on_ground and not status.armed:
+                self.note("landed", None, f"disarmed on the ground, mode {status.flight_mode}")
+                return
+            if status.on_ground and status.armed and not disarm_sent and now - landing_since > 10:
+                disarm_sent = True
+                ok = backend.disarm()
+                self.note("command", "disarm", "landed but armed", accepted=ok)
+            if time.monotonic() > deadline:
+                self.note(
+                    "landing_timeout", None, f"not disarmed after {cfg.landing_timeout:.0f} s"
+                )
+                return
+            time.sleep(cfg.safety_dt)
 
 
 def run_flight(
@@ -602,39 +703,48 @@ def run_flight(
         out.mkdir(parents=True, exist_ok=True)
         run_folder.write_json(out / "config.json", config)
     log = run_folder.make_logger(out)
-    log.info(
-        "%s: planner %s, backend %s on %s, lidar %s, box %s..%s, vmax %.1f m/s, limit %.0f s",
-        "dry run" if config.dry_run else "flight",
-        config.planner,
-        config.backend,
-        config.connect,
-        config.lidar,
-        config.box_min,
-        config.box_max,
-        config.vmax,
-        config.max_time,
-    )
-    if predictor is None and PLANNERS[config.planner].needs_predictor:
-        from wolf_model.loading import load_predictor
+    flight = None
+    try:  # until the flight's own try below: close what was opened if setting up fails
+        log.info(
+            "%s: planner %s, backend %s on %s, lidar %s, box %s..%s, vmax %.1f m/s, limit %.0f s",
+            "dry run" if config.dry_run else "flight",
+            config.planner,
+            config.backend,
+            config.connect,
+            config.lidar,
+            config.box_min,
+            config.box_max,
+            config.vmax,
+            config.max_time,
+        )
+        if predictor is None and PLANNERS[config.planner].needs_predictor:
+            from wolf_model.loading import load_predictor
 
-        predictor = load_predictor(config.checkpoint)
-    flight = _Flight(config, backend, lidar, out, progress, log)
-    explorer_cfg = dataclasses.replace(
-        config.explorer, vmax=config.vmax, control_dt=config.control_dt
-    )
-    flight.make_explorer = lambda: Explorer(
-        config.box_min,
-        config.box_max,
-        config.planner,
-        explorer_cfg,
-        rng=np.random.default_rng(config.seed),
-        predictor=predictor,
-    )
-    flight.predictor = predictor
-    flight.explorer = flight.make_explorer()
-    flight.loop = ExplorationLoop(
-        flight.explorer, config.stuck_timeout, config.stuck_min_growth, catch_up=1.0
-    )
+            predictor = load_predictor(config.checkpoint)
+        flight = _Flight(config, backend, lidar, out, progress, log)
+        explorer_cfg = dataclasses.replace(
+            config.explorer, vmax=config.vmax, control_dt=config.control_dt
+        )
+        flight.make_explorer = lambda: Explorer(
+            config.box_min,
+            config.box_max,
+            config.planner,
+            explorer_cfg,
+            rng=np.random.default_rng(config.seed),
+            predictor=predictor,
+        )
+        flight.predictor = predictor
+        flight.explorer = flight.make_explorer()
+        flight.loop = ExplorationLoop(
+            flight.explorer, config.stuck_timeout, config.stuck_min_growth, catch_up=1.0
+        )
+    except BaseException:
+        try:
+            if flight is not None:
+                flight.close_files()
+        finally:
+            run_folder.close_logger(log)
+        raise
     bar = None
     termination, reason = "error", ""
     try:
@@ -644,8 +754,11 @@ def run_flight(
             termination, reason = "preflight_failed", "; ".join(flight.preflight_failed)
             flight.note("end", termination, reason)
         else:
-            ok, why = (True, "") if config.dry_run else flight.take_off()
-            if not ok:
+            outcome, why = ("ok", "") if config.dry_run else flight.take_off()
+            if outcome == "yielded":  # the pilot owns the vehicle: send nothing more
+                termination, reason = "yielded", why
+                flight.note("yield", None, why)
+            elif outcome != "ok":
                 termination, reason = "aborted", why
                 flight.note("abort", None, why)
                 flight.land_now(why)
@@ -666,25 +779,27 @@ def run_flight(
         if not config.dry_run:
             flight._emergency_land()
     finally:
-        if bar is not None:
-            bar.close()
-        metrics = _metrics(flight, termination, reason, time.perf_counter() - wall0)
-        log.info(
-            "termination %s%s; %d known cells, path %.1f m in %.1f s",
-            termination,
-            f" ({reason})" if reason else "",
-            metrics["known_cells"],
-            metrics["path_length_m"],
-            metrics["terminal_time_s"],
-        )
-        for line in metrics["link"].get("mavsdk_log", []):
-            log.info("mavsdk: %s", line)
-        if out is not None:
-            _write_run_folder(flight, out, metrics)
-        if flight.recorder is not None:
-            flight.recorder.close()
-        flight.dlog.close()
-        run_folder.close_logger(log)
+        try:
+            if bar is not None:
+                bar.close()
+            metrics = _metrics(flight, termination, reason, time.perf_counter() - wall0)
+            log.info(
+                "termination %s%s; %d known cells, path %.1f m in %.1f s",
+                termination,
+                f" ({reason})" if reason else "",
+                metrics["known_cells"],
+                metrics["path_length_m"],
+                metrics["terminal_time_s"],
+            )
+            for line in metrics["link"].get("mavsdk_log", []):
+                log.info("mavsdk: %s", line)
+            if out is not None:
+                _write_run_folder(flight, out, metrics)
+        finally:
+            try:
+                flight.close_files()
+            finally:
+                run_folder.close_logger(log)
     return metrics
 
 
@@ -749,6 +864,7 @@ def _metrics(flight: _Flight, termination: str, reason: str, wall: float) -> dic
             "state_rejected": sup.guard.rejected,
             "filter": flight.filter.counts(),
             "preflight_failed": list(flight.preflight_failed),
+            "decision_log_error": flight.dlog.write_error,
         },
         "lidar": {
             **(dataclasses.asdict(stats) if stats is not None else {}),
@@ -761,7 +877,8 @@ def _metrics(flight: _Flight, termination: str, reason: str, wall: float) -> dic
         "link": backend.link_stats(),
         "vehicle": {
             "armed": st.armed,
-            "landed": st.landed,
+            "landed": st.on_ground,
+            "landed_known": st.landed_known,
             "flight_mode": st.flight_mode,
             "link_alive": st.link_alive,
             "position": [round(float(v), 3) for v in state.position],

@@ -35,8 +35,15 @@ What the runner does with a Decision:
                     mode to Hold: that too would fight the pilot).
 Call `update` every tick from the moment `start_offboard` succeeded; to land at the end of a
 mission call `request("land", ...)` so the supervisor expects the mode change. While the link
-is down a refused command is retried every `command_timeout`, never escalated: no ACK can come
-back, and PX4's offboard-loss failsafe (COM_OF_LOSS_T, COM_OBL_RC_ACT) acts on its side.
+is down a rung's command is sent at most `link_down_commands` times (every `command_timeout`),
+never escalated, and then left alone: no ACK can come back, the pilot may have retaken the
+vehicle without us hearing it, and PX4's own failsafes (COM_OF_LOSS_T, COM_OBL_RC_ACT, the
+data-link loss action) act on its side. "Landed" counts only when the autopilot reported a
+landed state (`VehicleStatus.on_ground`).
+
+Setpoints (`SetpointFilter`) are clamped to the exploration box itself; `fence_margin` only
+judges where the vehicle is (soft / hard breach), so the margin is room for tracking error,
+never a place the companion sends the vehicle.
 """
 
 from __future__ import annotations
@@ -71,10 +78,15 @@ ACCEPTED, CLAMPED, REJECTED = "accepted", "clamped", "rejected"
 class SafetyConfig:
     """Limits and timeouts of the companion-side safety layer (m, s, m/s; backend clock).
 
-    fence_margin: m the soft fence reaches beyond the exploration box (issue 6: box + margin).
+    fence_margin: m the soft fence reaches beyond the exploration box (issue 6: box + margin);
+        it judges the vehicle's position only: setpoints are clamped to the box itself.
     hard_fence_margin: m beyond the soft fence where the supervisor lands (kills if allowed).
     vmax: m/s, setpoint speed clamp (norm of the velocity feedforward); the planner's vmax
         (DESIGN 5.10). Set PX4's MPC_XY_VEL_MAX a little above it: PX4 truncates the rest.
+    position_lead_time: s; a setpoint position may lie at most vmax * position_lead_time from
+        the vehicle (farther ones are pulled toward the vehicle, direction kept): PX4's position
+        loop turns the position error into speed (MPC_XY_P ~0.95/s), so an unlimited 3 m lead
+        would add ~2.8 m/s on top of the clamped feed-forward.
     amax: m/s^2, setpoint acceleration clamp (twice the setpoint generator's 3 m/s^2).
     max_setpoint_jump: m a setpoint may lie from the vehicle before it is rejected (a planner
         tracks within centimetres; metres mean a frame or map bug).
@@ -89,6 +101,8 @@ class SafetyConfig:
     hold_before_land: s a hold may last before the supervisor lands.
     command_timeout: s for a land/return/kill to show in the telemetry (flight mode, landed,
         disarmed) before the next rung; also the retry period of a command.
+    link_down_commands: how many times a rung's command is sent while the link is down before
+        the supervisor stops sending it and leaves the vehicle to PX4's failsafe.
     hold_radius: m a held vehicle may stray beyond its starting distance from the hold point
         (after command_timeout) before the hold counts as not taking effect.
     allow_kill: permit the last rung (disarm in the air) and a kill on a hard fence breach.
@@ -100,6 +114,7 @@ class SafetyConfig:
     fence_margin: float = 1.0
     hard_fence_margin: float = 3.0
     vmax: float = 4.0
+    position_lead_time: float = 0.5
     amax: float = 6.0
     max_setpoint_jump: float = 3.0
     max_state_speed: float = 15.0
@@ -110,6 +125,7 @@ class SafetyConfig:
     link_timeout: float = 3.0
     hold_before_land: float = 5.0
     command_timeout: float = 3.0
+    link_down_commands: int = 2
     hold_radius: float = 3.0
     allow_kill: bool = False
     takeover_modes: tuple[str, ...] = ("position", "hold", "ready")
@@ -117,6 +133,7 @@ class SafetyConfig:
     def __post_init__(self) -> None:
         for name in (
             "vmax",
+            "position_lead_time",
             "amax",
             "max_setpoint_jump",
             "max_state_speed",
@@ -134,6 +151,10 @@ class SafetyConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0.0):
                 raise WolfError(f"safety {name} must be >= 0, got {value!r}")
+        if not (isinstance(self.link_down_commands, int) and self.link_down_commands >= 1):
+            raise WolfError(
+                f"safety link_down_commands must be an integer >= 1, got {self.link_down_commands!r}"
+            )
 
 
 def _vec3(value, what: str) -> np.ndarray:
@@ -231,10 +252,14 @@ class SetpointFilter:
     """Makes every planner setpoint safe to send: finite, near the vehicle, in the fence, in limits.
 
     NaN/inf anywhere or a position more than max_setpoint_jump from the vehicle -> a hold at the
-    vehicle (REJECTED). A position outside the fence is clamped onto it with the outward
-    velocity/acceleration/jerk components zeroed; speed and acceleration are scaled down to
-    vmax and amax, keeping their direction (CLAMPED). The output is always inside the fence.
-    Counters: rejected_nan, rejected_jump, clamped_fence, clamped_speed, clamped_accel.
+    vehicle (REJECTED). A position farther than vmax * position_lead_time from the vehicle is
+    pulled toward it along the same direction; a position outside the exploration box is then
+    clamped onto the box (not the soft fence: the margin is for judging the vehicle, never a
+    target) with the outward velocity/acceleration/jerk components zeroed; speed and
+    acceleration are scaled down to vmax and amax, keeping their direction (CLAMPED). The
+    output is always inside the box, and within the lead limit whenever the vehicle is.
+    Counters: rejected_nan, rejected_jump, clamped_lead, clamped_fence, clamped_speed,
+    clamped_accel.
     """
 
     def __init__(self, fence: Geofence, config: SafetyConfig | None = None):
@@ -242,6 +267,7 @@ class SetpointFilter:
         self.config = config if config is not None else SafetyConfig()
         self.rejected_nan = 0
         self.rejected_jump = 0
+        self.clamped_lead = 0
         self.clamped_fence = 0
         self.clamped_speed = 0
         self.clamped_accel = 0
@@ -251,6 +277,7 @@ class SetpointFilter:
         return {
             "rejected_nan": self.rejected_nan,
             "rejected_jump": self.rejected_jump,
+            "clamped_lead": self.clamped_lead,
             "clamped_fence": self.clamped_fence,
             "clamped_speed": self.clamped_speed,
             "clamped_accel": self.clamped_accel,
@@ -290,9 +317,15 @@ class SetpointFilter:
         acceleration = _vec3(setpoint.acceleration, "setpoint acceleration").copy()
         jerk = _vec3(setpoint.jerk, "setpoint jerk").copy()
 
-        clamped = self.fence.clamp_position(position)
+        lead = self.config.vmax * self.config.position_lead_time
+        if jump > lead:
+            position = here + (position - here) * (lead / jump)
+            self.clamped_lead += 1
+            reasons.append(f"position {jump:.2f} m ahead of the vehicle pulled to {lead:.2f} m")
+
+        clamped = self.fence.clamp_to_box(position)
         moved = not np.array_equal(clamped, position)
-        upper, lower = clamped >= self.fence.max, clamped <= self.fence.min
+        upper, lower = clamped >= self.fence.box_max, clamped <= self.fence.box_min
         zeroed = False
         for v in (velocity, acceleration, jerk):
             outward = (upper & (v > 0.0)) | (lower & (v < 0.0))
@@ -301,7 +334,7 @@ class SetpointFilter:
                 zeroed = True
         if moved or zeroed:
             self.clamped_fence += 1
-            what = "position clamped onto the geofence" if moved else "at the geofence"
+            what = "position clamped onto the box" if moved else "at the box's boundary"
             reasons.append(what + (", outward motion zeroed" if zeroed else ""))
 
         speed = float(np.linalg.norm(velocity))
@@ -328,7 +361,7 @@ class SetpointFilter:
 
     def _hold(self, setpoint: Setpoint, state: VehicleState) -> Setpoint:
         t = float(setpoint.time) if np.isfinite(setpoint.time) else float(state.time)
-        return Setpoint(position=self.fence.clamp_position(state.position), yaw=state.yaw, time=t)
+        return Setpoint(position=self.fence.clamp_to_box(state.position), yaw=state.yaw, time=t)
 
 
 @dataclass(frozen=True)
@@ -473,7 +506,11 @@ class PreflightGate:
                 f"armed: the vehicle is already armed (mode '{status.flight_mode}'); "
                 "WOLF arms it itself, disarm first"
             )
-        if not status.landed:
+        if not status.landed_known:
+            failed.append(
+                "landed: the autopilot has not reported a landed state (EXTENDED_SYS_STATE)"
+            )
+        elif not status.landed:
             failed.append("landed: the vehicle is not on the ground")
         if status.flight_mode not in cfg.takeover_modes:
             failed.append(
@@ -549,6 +586,8 @@ class SafetySupervisor:
         self._due_at: float | None = None  # when the rung's command is (re)issued
         self._issued_at: float | None = None
         self._confirmed = False
+        self._sent_link_down = 0  # the rung's commands sent while the link was down
+        self._gave_up = False
         self.last_decision: Decision | None = None
 
     @property
@@ -685,6 +724,8 @@ class SafetySupervisor:
         command = False
         if self._action in COMMAND_METHODS and self._due_at is not None and now >= self._due_at:
             command, self._due_at, self._issued_at = True, None, now
+            if not self._link_ok:
+                self._sent_link_down += 1
         hold = None
         if self._action not in (CONTINUE, YIELD) and self._hold_target is not None:
             hold = Setpoint(position=self._hold_target.copy(), yaw=self._hold_yaw, time=now)
@@ -712,6 +753,7 @@ class SafetySupervisor:
             self._set_hold_point(good, on_fence=False)
         self._transition(now, action, reason)
         self._due_at, self._issued_at, self._confirmed = now, None, False
+        self._sent_link_down, self._gave_up = 0, False
 
     def _retry(self, now: float, why: str, delay: float) -> None:
         self.log.write(now, "retry", self._action, why)
@@ -726,6 +768,10 @@ class SafetySupervisor:
             self._retry(now, f"{why}; no rung left", retry_delay)
 
     def _check_command(self, now: float) -> None:
+        if self._gave_up and self._link_ok and not self._confirmed:
+            self._gave_up, self._sent_link_down, self._due_at = False, 0, now
+            self.log.write(now, "retry", self._action, "link back: sending the command again")
+            return
         if self._confirmed or self._issued_at is None:
             return
         if now - self._issued_at <= self.config.command_timeout:
@@ -733,15 +779,25 @@ class SafetySupervisor:
         why = f"{self._action} did not take effect within {self.config.command_timeout} s"
         if self._link_ok:
             self._escalate(now, why)
-        else:
+        elif self._sent_link_down < self.config.link_down_commands:
             self._retry(now, f"{why}; link down", 0.0)
+        elif not self._gave_up:
+            # the pilot may own the vehicle without us hearing it: stop overriding
+            self._gave_up = True
+            self._due_at = self._issued_at = None
+            self.log.write(
+                now,
+                "gave_up",
+                self._action,
+                f"{why}; link down, sent {self._sent_link_down} times: left to PX4's failsafe",
+            )
 
     def _observe_effect(self, now: float, status: VehicleStatus) -> None:
         if self._action not in COMMAND_METHODS or self._confirmed or self._issued_at is None:
             return
         done = not status.armed
         if self._action != KILL:
-            done = done or status.landed or status.flight_mode in _RUNG_MODES[self._action]
+            done = done or status.on_ground or status.flight_mode in _RUNG_MODES[self._action]
         if done:
             self._confirmed = True
             self.log.write(now, "confirmed", self._action, f"mode '{status.flight_mode}'")
@@ -751,7 +807,7 @@ class SafetySupervisor:
             return ""
         if self._action in (CONTINUE, HOLD) and self._seen_armed and not status.armed:
             return "the vehicle was disarmed without the companion asking"
-        if not status.armed or status.landed:
+        if not status.armed or status.on_ground:
             return ""
         if self._action in (CONTINUE, HOLD):
             allowed = _RUNG_MODES[HOLD]

@@ -20,8 +20,10 @@ class VehicleStatus:
 
     time: backend clock, s (monotonic). heartbeat_age: s since the last autopilot HEARTBEAT
     (inf before the first). flight_mode: a name of `hardware.px4.MODES` or 'unknown'.
-    landed: EXTENDED_SYS_STATE says on ground. armable: PX4's health says it can arm
-    (sensors, local position, home).
+    landed: EXTENDED_SYS_STATE says on ground; False while that is unknown. landed_known: a
+    landed state was heard (EXTENDED_SYS_STATE, MAVSDK's landed state other than UNKNOWN);
+    without it neither the preflight gate nor a landing may count the vehicle as on the
+    ground. armable: PX4's health says it can arm (sensors, local position, home).
     """
 
     time: float
@@ -29,10 +31,16 @@ class VehicleStatus:
     heartbeat_age: float = math.inf
     armed: bool = False
     flight_mode: str = "unknown"
-    landed: bool = True
+    landed: bool = False
+    landed_known: bool = False
     armable: bool = False
     local_position_ok: bool = False
     home_position_ok: bool = False
+
+    @property
+    def on_ground(self) -> bool:
+        """True only when the autopilot reported a landed state and it is 'on ground'."""
+        return self.landed_known and self.landed
 
 
 @runtime_checkable

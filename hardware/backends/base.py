@@ -59,9 +59,9 @@ class BackendConfig:
     system_id: int = 1  # our MAVLink system id (the companion computer shares the vehicle's)
     component_id: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
     pose_history: float = 3.0  # s of poses kept to stamp LiDAR sweeps
-    crash_tilt_deg: float = 75.0
+    crash_tilt_deg: float = 75.0  # tilt beyond this while armed and flying counts as a crash
     deskew: bool = True  # place each ray of a spinning LiDAR's sweep by the pose of its time
-    lidar_period: float = 0.1  # s per rotation until measured from the sweeps (VLP-16: 600 rpm)  # tilt beyond this while armed and flying counts as a crash
+    lidar_period: float = 0.1  # s per rotation until measured from the sweeps (VLP-16: 600 rpm)
     extrinsic_rotation: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
     extrinsic_translation: tuple[float, float, float] = (0.0, 0.0, 0.05)
 
@@ -134,7 +134,7 @@ class Telemetry:
         self.heartbeats = 0
         self.custom_mode: int | None = None
         self.base_mode = 0
-        self.landed = True
+        self.landed = False  # meaningful only once landed_known
         self.landed_known = False
         self.armable = False
         self.local_position_ok = False
@@ -404,7 +404,8 @@ class MavlinkVehicleBase:
                 heartbeat_age=age,
                 armed=bool(tel.base_mode & px4.MAV_MODE_FLAG_SAFETY_ARMED),
                 flight_mode=px4.mode_name(custom) if custom is not None else "unknown",
-                landed=tel.landed,
+                landed=tel.landed_known and tel.landed,
+                landed_known=tel.landed_known,
                 armable=tel.armable,
                 local_position_ok=tel.local_position_ok,
                 home_position_ok=tel.home_position_ok,

@@ -134,20 +134,27 @@ class MavsdkBackend(MavlinkVehicleBase):
             self._mavsdk.destroy()
             mavsdk.log_unsubscribe()
             raise WolfError(f"no autopilot heartbeat on {connect_url} within {timeout:.0f} s")
-        self.system_id = self.system.get_system_id()
-        self._landed_state_enum = LandedState
-        self.telem = Telemetry(self.system)
-        self.action = Action(self.system)
-        self.offboard = Offboard(self.system)
-        self.direct = MavlinkDirect(self.system)
-        self._tlog = (
-            _TlogEncoder(Path(tlog), (self.config.system_id, self.config.component_id))
-            if tlog is not None
-            else None
-        )
-        self.messages_received = 0
-        self._closed = False
-        self._subscribe()
+        self._tlog = None
+        try:
+            self.system_id = self.system.get_system_id()
+            self._landed_state_enum = LandedState
+            self.telem = Telemetry(self.system)
+            self.action = Action(self.system)
+            self.offboard = Offboard(self.system)
+            self.direct = MavlinkDirect(self.system)
+            if tlog is not None:
+                try:
+                    ids = (self.config.system_id, self.config.component_id)
+                    self._tlog = _TlogEncoder(Path(tlog), ids)
+                except OSError as exc:
+                    raise WolfError(f"cannot write the MAVLink log {tlog}: {exc}") from exc
+            self.messages_received = 0
+            self._closed = False
+            self._subscribe()
+        except BaseException:
+            self._closed = False
+            self.close()  # destroys MAVSDK, closes the tlog, unsubscribes the log handler
+            raise
 
     # ------------------------------------------------------------------ callbacks
     def _install_log_handler(self, mavsdk) -> None:

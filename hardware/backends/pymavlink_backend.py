@@ -132,11 +132,17 @@ class PymavlinkBackend(MavlinkVehicleBase):
                 f"'{connect_url}' needs the '{exc.name}' package (pip install pyserial)"
             ) from exc
         self.conn.mav.robust_parsing = True
-        self.tlog = TlogWriter(tlog) if tlog is not None else None
+        try:
+            self.tlog = TlogWriter(tlog) if tlog is not None else None
+        except OSError as exc:
+            self.conn.close()
+            raise WolfError(f"cannot write the MAVLink log {tlog}: {exc}") from exc
         self.target_system: int | None = None
         self.target_component = 1
         self.messages_received = 0
         self.bad_messages = 0
+        self.receive_errors = 0  # exceptions in the receive thread (counted, survived)
+        self.last_receive_error = ""
         self.statustexts: list[str] = []
         self.home_amsl: float | None = None
         self._acks: dict[int, tuple[int, float]] = {}
@@ -182,11 +188,19 @@ class PymavlinkBackend(MavlinkVehicleBase):
                     msg = self.conn.recv_msg()
                     if msg is None:
                         break
-                    self._handle(msg)
-            except (OSError, ValueError):
+                    try:
+                        self._handle(msg)
+                    except Exception as exc:  # noqa: BLE001 (one message, not the thread)
+                        self._receive_error(exc)
+            except Exception as exc:  # noqa: BLE001 (a dead thread would freeze the telemetry)
                 if self._stop.is_set():
                     return
-                time.sleep(0.05)  # a transient socket error: keep listening
+                self._receive_error(exc)
+                time.sleep(0.05)  # a socket or parser error: keep listening
+
+    def _receive_error(self, exc: Exception) -> None:
+        self.receive_errors += 1
+        self.last_receive_error = f"{type(exc).__name__}: {exc}"
 
     def _handle(self, msg) -> None:
         kind = msg.get_type()
@@ -396,6 +410,8 @@ class PymavlinkBackend(MavlinkVehicleBase):
         stats.update(
             messages_received=self.messages_received,
             bad_messages=self.bad_messages,
+            receive_errors=self.receive_errors,
+            last_receive_error=self.last_receive_error,
             tlog_records=self.tlog.records if self.tlog is not None else 0,
             statustexts=list(self.statustexts[-10:]),
         )

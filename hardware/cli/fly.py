@@ -126,6 +126,7 @@ def run(args) -> int:
         f"{': ' + metrics['termination_reason'] if metrics['termination_reason'] else ''}; "
         f"{metrics['known_cells']} known cells, path {metrics['path_length_m']:.1f} m in "
         f"{metrics['terminal_time_s']:.1f} s; vehicle {'armed' if v['armed'] else 'disarmed'}, "
-        f"{'landed' if v['landed'] else 'in the air'}, mode {v['flight_mode']} -> {out}"
+        f"{'landed' if v['landed'] else 'in the air' if v['landed_known'] else 'landed state unknown'}"
+        f", mode {v['flight_mode']} -> {out}"
     )
     return 0 if metrics["termination"] in ("finished", "time_limit", "stuck") else 1

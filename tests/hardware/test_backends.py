@@ -222,6 +222,7 @@ def test_pymavlink_state_commands_retries_stream_and_tlog(fake, tmp_path):
         assert backend.wait_for(lambda s: s.armable and s.home_position_ok, 5.0)
         st = backend.status()
         assert st.link_alive and st.flight_mode == "hold" and st.landed and not st.armed
+        assert st.landed_known and st.on_ground
 
         assert backend.arm()  # the fake ignores attempt 0: accepted on the retry
         arms = [c for c in ap.commands if c.command == 400]
@@ -294,6 +295,53 @@ def test_pymavlink_denied_or_unanswered_command_returns_false(fake):
         assert backend.commands[-1][1:] == ("arm", False)
     finally:
         backend.close()
+
+
+def test_pymavlink_receive_thread_survives_exceptions_and_counts_them(fake):
+    ap, port = fake
+    backend = PymavlinkBackend(f"udpin://127.0.0.1:{port}", None, BackendConfig(10.0))
+    try:
+        real_handle, real_recv = backend._handle, backend.conn.recv_msg
+        faults = {"handle": 0, "recv": 0}
+
+        def buggy_handle(msg):
+            if msg.get_type() == "LOCAL_POSITION_NED" and faults["handle"] < 3:
+                faults["handle"] += 1
+                raise RuntimeError("handler bug")
+            real_handle(msg)
+
+        def buggy_recv():
+            if faults["handle"] >= 3 and faults["recv"] < 2:
+                faults["recv"] += 1
+                raise KeyError("parser bug")
+            return real_recv()
+
+        backend._handle, backend.conn.recv_msg = buggy_handle, buggy_recv
+        deadline = time.monotonic() + 10.0
+        while faults["recv"] < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert faults == {"handle": 3, "recv": 2}
+        # the thread lives on: fresh positions and heartbeats keep arriving
+        t_pos, beats = backend.telemetry.t_position, backend.telemetry.heartbeats
+        assert backend.wait_for(
+            lambda s: backend.telemetry.t_position > t_pos and backend.telemetry.heartbeats > beats,
+            10.0,
+        )
+        stats = backend.link_stats()
+        assert stats["receive_errors"] == 5 and "parser bug" in stats["last_receive_error"]
+    finally:
+        backend.close()
+
+
+def test_landed_is_unknown_until_the_autopilot_reports_it():
+    from hardware.backends.base import MavlinkVehicleBase
+
+    base = MavlinkVehicleBase(None)
+    st = base.status()
+    assert not st.landed and not st.landed_known and not st.on_ground
+    with base.telemetry.lock:
+        base.telemetry.landed, base.telemetry.landed_known = True, True
+    assert base.status().on_ground
 
 
 # ----------------------------------------------------------------------------- LiDAR de-skew

@@ -350,7 +350,7 @@ def test_lidar_stream_stop_holds_then_lands(scenes, tmp_path):
 
 def test_planner_hang_holds_and_fence_clamps(scenes, tmp_path, monkeypatch):
     """(c) + (f): a planner that first pushes setpoints out through the geofence, then blocks for
-    2 s. The filter clamps onto the fence (the vehicle stays inside it; the vehicle's own,
+    2 s. The filter clamps onto the box (the vehicle stays inside the fence; the vehicle's own,
     wider geofence never trips); the hang makes the companion hold in place in OFFBOARD; the
     flight then resumes and lands."""
     box = ((-6.0, -2.5, 0.0), (18.0, 2.5, 3.0))
@@ -388,10 +388,10 @@ def test_planner_hang_holds_and_fence_clamps(scenes, tmp_path, monkeypatch):
     assert metrics["safety"]["filter"]["clamped_fence"] > 10
     with h5py.File(out / "mission.h5") as f:
         t, pose, sent = f["time"][:], f["pose"][:], f["setpoint"][:]
-    assert np.max(sent[:, 1]) <= fence_y + 1e-6  # every sent setpoint inside the fence
-    assert np.max(pose[:, 1]) > fence_y - 0.5  # the vehicle did go to the fence...
-    assert np.max(pose[:, 1]) < fence_y + 0.3  # ...and not through it
-    assert metrics["max_distance_outside_box_m"] < margin + 0.3
+    assert np.max(sent[:, 1]) <= box[1][1] + 1e-6  # every sent setpoint inside the box
+    assert np.max(pose[:, 1]) > box[1][1] - 0.5  # the vehicle did go to the box's edge...
+    assert np.max(pose[:, 1]) < fence_y  # ...and never out through the fence
+    assert metrics["max_distance_outside_box_m"] < margin
     assert not sitl.first(r"failsafe|geofence")
     # hang: a hold for a stale planner while it blocked, in OFFBOARD, in place; then resumed
     rec = decisions(out)
@@ -422,7 +422,7 @@ def test_pymavlink_backend_flies_the_sitl(scenes):
             start = backend.state().position.copy()
             assert backend.arm() and backend.wait_for(lambda s: s.armed, 5.0)
             assert backend.takeoff(1.5)
-            assert backend.wait_for(lambda s: not s.landed, 10.0)
+            assert backend.wait_for(lambda s: s.landed_known and not s.landed, 10.0)
             deadline = time.monotonic() + 15.0
             while backend.state().position[2] < start[2] + 1.2 and time.monotonic() < deadline:
                 time.sleep(0.05)

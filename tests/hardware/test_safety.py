@@ -59,6 +59,7 @@ def make_status(t=0.0, **kw) -> VehicleStatus:
         armed=True,
         flight_mode="offboard",
         landed=False,
+        landed_known=True,
         armable=True,
         local_position_ok=True,
         home_position_ok=True,
@@ -207,28 +208,50 @@ def test_setpoint_jumping_away_from_the_vehicle_is_rejected():
     assert near.ok and f.rejected_jump == 1
 
 
-def test_setpoint_outside_the_fence_is_clamped_onto_it_with_outward_motion_zeroed():
-    f = SetpointFilter(make_fence())  # fence x <= 11, z >= -0.5
+def test_setpoint_outside_the_box_is_clamped_onto_the_box_with_outward_motion_zeroed():
+    f = SetpointFilter(make_fence())  # box x <= 10, z >= 0.5 (the 1 m margin is not a target)
     sp = Setpoint(
-        position=np.array([11.6, 5.5, 1.5]),
+        position=np.array([10.6, 5.5, 1.5]),
         velocity=np.array([2.0, 1.0, 0.5]),
         acceleration=np.array([1.0, -1.0, 0.0]),
     )
-    out, result = f.apply(sp, make_state(p=(10.8, 5.0, 1.5)))
-    assert result.status == CLAMPED and "geofence" in result.reason
-    np.testing.assert_allclose(out.position, [11.0, 5.5, 1.5])
+    out, result = f.apply(sp, make_state(p=(9.8, 5.0, 1.5)))
+    assert result.status == CLAMPED and "box" in result.reason
+    np.testing.assert_allclose(out.position, [10.0, 5.5, 1.5])
     np.testing.assert_allclose(out.velocity, [0.0, 1.0, 0.5])  # inward/tangential kept
     np.testing.assert_allclose(out.acceleration, [0.0, -1.0, 0.0])
 
-    below = Setpoint(position=np.array([5.0, 5.0, -1.2]), velocity=np.array([1.0, 0.0, -2.0]))
-    out, _ = f.apply(below, make_state(p=(5.0, 5.0, 0.0)))
-    np.testing.assert_allclose(out.position, [5.0, 5.0, -0.5])
+    below = Setpoint(position=np.array([5.0, 5.0, -0.4]), velocity=np.array([1.0, 0.0, -2.0]))
+    out, _ = f.apply(below, make_state(p=(5.0, 5.0, 0.6)))
+    np.testing.assert_allclose(out.position, [5.0, 5.0, 0.5])
     np.testing.assert_allclose(out.velocity, [1.0, 0.0, 0.0])
-    # Inward motion at the fence is left alone.
-    back = Setpoint(position=np.array([11.5, 5.0, 1.5]), velocity=np.array([-1.0, 0.0, 0.0]))
-    out, _ = f.apply(back, make_state(p=(10.9, 5.0, 1.5)))
+    # Inward motion at the box's boundary is left alone.
+    back = Setpoint(position=np.array([10.5, 5.0, 1.5]), velocity=np.array([-1.0, 0.0, 0.0]))
+    out, _ = f.apply(back, make_state(p=(9.9, 5.0, 1.5)))
     np.testing.assert_allclose(out.velocity, [-1.0, 0.0, 0.0])
     assert f.clamped_fence == 3
+
+
+def test_setpoint_below_the_floor_is_clamped_to_the_box_not_the_margin():
+    fence = Geofence([0.0, 0.0, 0.0], [10.0, 10.0, 3.0], margin=1.0)
+    f = SetpointFilter(fence)
+    out, result = f.apply(Setpoint(position=np.array([5.0, 5.0, -0.9])), make_state(p=(5, 5, 0.2)))
+    assert result.status == CLAMPED
+    np.testing.assert_allclose(out.position, [5.0, 5.0, 0.0])  # not -0.9 (inside the margin)
+    held, rejected = f.apply(Setpoint(position=np.array([NAN, 0, 0])), make_state(p=(5, 5, -0.3)))
+    assert not rejected.ok and held.position[2] == 0.0  # even the hold is in the box
+
+
+def test_setpoint_far_ahead_is_pulled_toward_the_vehicle_keeping_its_direction():
+    f = SetpointFilter(make_fence(), SafetyConfig(vmax=2.0, position_lead_time=0.5))
+    here = np.array([5.0, 5.0, 1.5])
+    sp = Setpoint(position=here + np.array([1.2, 1.6, 0.0]), velocity=np.array([0.6, 0.8, 0]))
+    out, result = f.apply(sp, make_state(p=here))
+    assert result.status == CLAMPED and "ahead" in result.reason and f.clamped_lead == 1
+    np.testing.assert_allclose(out.position, here + np.array([0.6, 0.8, 0.0]))  # 1 m = 2 x 0.5
+    np.testing.assert_allclose(out.velocity, sp.velocity)
+    _, near = f.apply(Setpoint(position=here + np.array([0.9, 0.0, 0.0])), make_state(p=here))
+    assert near.status == ACCEPTED and f.clamped_lead == 1
 
 
 def test_filter_output_is_always_finite_inside_the_fence_and_within_limits():
@@ -247,7 +270,10 @@ def test_filter_output_is_always_finite_inside_the_fence_and_within_limits():
         if rng.random() < 0.1:
             sp = Setpoint(position=np.array([NAN, 0.0, 0.0]))
         out, _ = f.apply(sp, make_state(p=here))
-        assert fence.contains(out.position)
+        assert np.all(out.position >= fence.box_min) and np.all(out.position <= fence.box_max)
+        if np.all(here >= fence.box_min) and np.all(here <= fence.box_max):
+            lead = np.linalg.norm(out.position - here)
+            assert lead <= cfg.vmax * cfg.position_lead_time + 1e-9
         assert np.linalg.norm(out.velocity) <= cfg.vmax + 1e-9
         assert np.linalg.norm(out.acceleration) <= cfg.amax + 1e-9
         assert abs(out.yaw) <= np.pi
@@ -381,17 +407,51 @@ def test_heartbeat_loss_holds_then_lands_after_hold_before_land():
     assert w.commands == [(land.time, "land")]
 
 
-def test_total_link_loss_retries_land_without_climbing_the_ladder():
-    w = World(supervisor(command_timeout=3.0, allow_kill=True))
+def test_total_link_loss_sends_land_a_bounded_number_of_times_then_leaves_it_to_px4():
+    w = World(supervisor(command_timeout=3.0, allow_kill=True, link_down_commands=2))
     w.run(1.0)
     w.heartbeats = w.telemetry = False
     land = w.run_until("land")
     w.sup.report_command("land", False, land.time)  # no ACK can come back
-    w.run(7.0)
-    assert w.sup.action == "land"
+    w.run(20.0)
+    assert w.sup.action == "land"  # never climbs the ladder blind
     times = [t for t, a in w.commands if a == "land"]
-    assert len(times) == 3 and times[1] - times[0] == pytest.approx(3.05, abs=0.06)
-    assert w.sup.log.events("retry")
+    assert len(times) == 2 and times[1] - times[0] == pytest.approx(3.05, abs=0.06)
+    assert w.sup.log.events("retry") and len(w.sup.log.events("gave_up")) == 1
+
+
+def test_after_giving_up_blind_the_link_coming_back_sends_again_or_yields():
+    for pilot in (False, True):
+        w = World(supervisor(command_timeout=3.0, link_down_commands=1))
+        w.run(1.0)
+        w.heartbeats = False
+        w.run_until("land")
+        w.run(10.0)
+        assert [a for _, a in w.commands] == ["land"] and w.sup.log.events("gave_up")
+        if pilot:
+            w.mode = "position"  # the pilot retook the vehicle while we could not hear it
+        w.heartbeats = True
+        d = w.step()
+        if pilot:
+            assert d.action == "yield" and [a for _, a in w.commands] == ["land"]
+        else:
+            w.step()
+            assert [a for _, a in w.commands] == ["land", "land"]
+
+
+def test_an_unknown_landed_state_never_counts_as_on_the_ground():
+    # no EXTENDED_SYS_STATE heard: a backend that defaulted landed=True must not confirm a
+    # LAND at once, nor hide a pilot's mode change
+    w = World(supervisor(command_timeout=3.0))
+    w.run(1.0)
+    w.sup.request("land", w.t, "exploration complete")
+    w.step()
+    status = make_status(w.t + 0.05, landed=True, landed_known=False, flight_mode="offboard")
+    w.sup.update(w.t + 0.05, status, make_state(w.t + 0.05), w.t, w.t)
+    assert not w.sup.log.events("confirmed")
+    status = make_status(w.t + 0.1, landed=True, landed_known=False, flight_mode="position")
+    assert w.sup.update(w.t + 0.1, status, make_state(w.t + 0.1), w.t, w.t).action == "yield"
+    assert not VehicleStatus(time=0.0).on_ground  # the defaults say nothing about the ground
 
 
 def test_external_mode_change_yields_and_stays_yielded():
@@ -560,6 +620,7 @@ def test_preflight_passes_when_everything_is_good():
         ({"local_position_ok": False}, "ok", "health"),
         ({"home_position_ok": False}, "ok", "health"),
         ({"landed": False}, "ok", "landed"),
+        ({"landed_known": False}, "ok", "landed"),
         ({"flight_mode": "manual"}, "ok", "mode"),
         ({"flight_mode": "mission"}, "ok", "mode"),
         ({}, None, "state"),
@@ -620,6 +681,28 @@ def test_decision_log_survives_a_torn_last_line(tmp_path):
     assert [r["reason"] for r in read_decision_log(path)] == ["no scan"]
     with pytest.raises(WolfError):
         read_decision_log(tmp_path / "missing.jsonl")
+
+
+def test_decision_log_write_error_does_not_stop_the_safety_layer(tmp_path):
+    log = DecisionLog(tmp_path / "decisions.jsonl")
+
+    class FullDisk:
+        closed = False
+
+        def write(self, text):
+            raise OSError(28, "No space left on device")
+
+        def close(self):
+            self.closed = True
+
+    log._file.close()
+    log._file = FullDisk()
+    w = World(SafetySupervisor(make_fence(), SafetyConfig(), log))
+    w.run(1.0)
+    w.lidar_alive = False
+    assert w.run_until("hold").action == "hold"  # the transition happened despite the disk
+    assert "No space" in log.write_error and log.events("transition")
+    log.close()
 
 
 def test_memory_decision_log_keeps_records():
