@@ -82,6 +82,28 @@ def test_no_progress_ends_as_stuck(tmp_path, monkeypatch):
     assert m["termination"] == "stuck"
 
 
+def test_a_goal_that_never_gets_a_safe_trajectory_is_given_up(tmp_path, monkeypatch):
+    """Every corridor fails (paths exist): each goal brakes at most max_brakes_per_goal cycles
+    in a row, then the planner moves on instead of braking in place for ever."""
+    from wolf_planner.trajectory import SafeCorridor
+
+    monkeypatch.setattr(SafeCorridor, "build", lambda self, path: None)
+    cfg = MissionConfig(scene=two_rooms(), planner="epic", max_time=8.0)
+    run_mission(cfg, out_dir=tmp_path, progress=False)
+    with h5py.File(tmp_path / "mission.h5") as f:
+        ev = f["planning_events"][:]
+    col = Explorer.EVENT_COLUMNS.index
+    brake = ev[:, col("status")] == Explorer.STATUS_CODES["brake"]
+    goals = ev[:, [col("goal_x"), col("goal_y"), col("goal_z")]]
+    assert brake.sum() >= 5
+    run, longest = 0, 0
+    for k in range(len(ev)):
+        same = k > 0 and brake[k - 1] and np.allclose(goals[k], goals[k - 1])
+        run = (run + 1 if same else 1) if brake[k] else 0
+        longest = max(longest, run)
+    assert longest <= 5  # ExplorerConfig.max_brakes_per_goal
+
+
 @pytest.mark.parametrize(
     "args, message",
     [

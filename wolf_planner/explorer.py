@@ -70,6 +70,10 @@ class ExplorerConfig:
     # local trajectory is planned at most this often (the goal/tour is still revised at 5 Hz)
     trajectory_replan_period: float = 1.0
     trajectory_check_margin: float = 0.3  # m, clearance the remaining trajectory must keep
+    # planning cycles in a row that found a path to the goal but no safe trajectory before the
+    # goal counts as unreachable (without it a goal whose corridor always fails holds the
+    # vehicle braking forever: fuel on tunnel, seed 0, braked 1,243 cycles and ended 'stuck')
+    max_brakes_per_goal: int = 5
     # world model (wolf planner): posterior update period and candidate budget
     wm_observe_period: float = 0.5  # s between posterior updates (the dataset transition period)
     max_prediction_candidates: int = 16  # viewpoint candidates + directional samples, N
@@ -147,6 +151,7 @@ class Explorer:
         self._goal: Goal | None = None
         self._visited: list[np.ndarray] = []
         self._unreachable: list[tuple[np.ndarray, float]] = []
+        self._goal_brakes = 0  # cycles in a row the current goal got no safe trajectory
         self._no_target_since: float | None = None
         self._start_time: float | None = None
         self._known = 0
@@ -351,6 +356,7 @@ class Explorer:
             status = "keep"
         else:
             self._goal = Goal(choice, choice_cost, now)
+            self._goal_brakes = 0
             self.predicted_goals += int(first >= n_measured)
         status = self._fly_to_goal(now, status)
         self._log_event(now, status, len(candidates))
@@ -528,6 +534,7 @@ class Explorer:
                     continue
                 result = self.qp.plan(ref.position, ref.velocity, ref.acceleration, corridor)
                 if result.status == "OK":
+                    self._goal_brakes = 0
                     self._gen.follow(result.trajectory, yaw=goal.viewpoint.yaw, t0=now)
                     self._traj, self._traj_t0, self._traj_planned_at = result.trajectory, now, now
                     return status
@@ -535,6 +542,10 @@ class Explorer:
                 return "keep"  # no new plan: the old one is still safe, keep flying it
             self._gen.brake()
             self._traj = None
+            self._goal_brakes += 1
+            if self._goal_brakes >= self.config.max_brakes_per_goal:
+                self._unreachable.append((goal.viewpoint.position.copy(), now))
+                self._goal = None
             return "brake"
 
     def _is_safe(self, points: np.ndarray, margin: float) -> np.ndarray:
