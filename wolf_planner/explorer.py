@@ -77,6 +77,10 @@ class ExplorerConfig:
     # world model (wolf planner): posterior update period and candidate budget
     wm_observe_period: float = 0.5  # s between posterior updates (the dataset transition period)
     max_prediction_candidates: int = 16  # viewpoint candidates + directional samples, N
+    # m: add predictive viewpoints only while no measured viewpoint is this close (0: always, as
+    # the paper). An experiment knob: with perfect predictions (wolf-oracle) nearby predictive
+    # targets made the tour slower, so foresight may pay only when measured targets are far.
+    predictive_gate_distance: float = 0.0
     predictive: PredictiveFrontierConfig = field(default_factory=PredictiveFrontierConfig)
     bev: BevConfig = field(default_factory=BevConfig)
     map: MapConfig = field(default_factory=MapConfig)
@@ -245,6 +249,15 @@ class Explorer:
             self.predictor.observe(raster, prev)
         self._wm_raster, self._wm_pose, self._wm_time = raster, pose, scan.time
 
+    def _predictive_wanted(self, measured: list[Viewpoint], position: np.ndarray) -> bool:
+        """Predictive frontiers join the tour unless a measured viewpoint lies closer than
+        `predictive_gate_distance` (0, the paper's rule: always)."""
+        gate = self.config.predictive_gate_distance
+        if gate <= 0.0 or not measured:
+            return True
+        nearest = min(float(np.linalg.norm(vp.position - position)) for vp in measured)
+        return nearest > gate
+
     def _predictive_candidates(self, measured: list[Viewpoint]) -> list[Viewpoint]:
         """WOLF: one batched prior step over candidate motions -> predictive frontiers ->
         viewpoints on the measured map (Algorithm 1 + Closed-Loop Exploration Planning)."""
@@ -334,7 +347,8 @@ class Explorer:
 
         candidates = self._candidate_viewpoints(now, position)
         n_measured = len(candidates)
-        candidates = candidates + self._predictive_candidates(candidates)
+        if self._predictive_wanted(candidates, position):
+            candidates = candidates + self._predictive_candidates(candidates)
         if not candidates:
             self._on_no_target(now, state)
             return
