@@ -75,3 +75,12 @@ def test_replanned_qp_trajectories_track_within_centimetres():
     assert np.median(errs) < 0.05
     assert np.max(errs) < 0.25
     assert not b.collided()
+
+
+def test_a_host_that_casts_its_own_rays_gets_no_scans_and_no_coverage():
+    from wolf_sim.backend import SimConfig
+
+    backend = SimBackend(box_room_scene(), SimConfig(take_scans=False, track_coverage=False))
+    backend.spin(0.3)
+    assert backend.coverage is None and backend.scan_count == 0
+    assert backend.latest_scan() is None and backend.time() > 0.29

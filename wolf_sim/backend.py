@@ -31,6 +31,10 @@ class SimConfig:
     coverage_voxel: float = 0.1
     coverage_voxel_coarse: float = 0.2
     quadrotor: QuadrotorParams = field(default_factory=QuadrotorParams)
+    # off for hosts that cast their own rays (the `wolf sitl` vehicle streams VLP-16 packets):
+    # no scans from `lidar`, and no ground-truth coverage to build and update
+    take_scans: bool = True
+    track_coverage: bool = True
 
 
 class SimBackend:
@@ -43,18 +47,19 @@ class SimBackend:
         self.world = SimWorld(scene, quad=self.config.quadrotor, physics_dt=self.config.physics_dt)
         self.controller = SE3Controller(self.config.quadrotor)
         self.lidar = Lidar(self.world.model, self.world.lidar_site_id, self.config.lidar)
-        # EPIC's coverage: surfaces facing free space the drone can reach from its start
-        gts = ground_truths(
-            self.world.model,
-            scene.box_min,
-            scene.box_max,
-            voxels=(self.config.coverage_voxel, self.config.coverage_voxel_coarse),
-            reachable_from=scene.start[:3],
-        )
-        gt_fine = gts[self.config.coverage_voxel]
-        gt_coarse = gts[self.config.coverage_voxel_coarse]
-        self.coverage = CoverageTracker(gt_fine)
-        self.coverage_coarse = CoverageTracker(gt_coarse)
+        self.coverage: CoverageTracker | None = None
+        self.coverage_coarse: CoverageTracker | None = None
+        if self.config.track_coverage:
+            # EPIC's coverage: surfaces facing free space the drone can reach from its start
+            gts = ground_truths(
+                self.world.model,
+                scene.box_min,
+                scene.box_max,
+                voxels=(self.config.coverage_voxel, self.config.coverage_voxel_coarse),
+                reachable_from=scene.start[:3],
+            )
+            self.coverage = CoverageTracker(gts[self.config.coverage_voxel])
+            self.coverage_coarse = CoverageTracker(gts[self.config.coverage_voxel_coarse])
         self._scan_period = 1.0 / self.config.lidar.rate_hz
         self._next_scan_time = 0.0
         self._scan: Scan | None = None
@@ -96,7 +101,7 @@ class SimBackend:
             self._steps += 1
             if not self._collided and self.world.in_collision():
                 self._collided = True
-            if self.world.data.time + 1e-9 >= self._next_scan_time:
+            if self.config.take_scans and self.world.data.time + 1e-9 >= self._next_scan_time:
                 self._take_scan()
 
     # --- simulator-only ---------------------------------------------------------------------
@@ -113,6 +118,7 @@ class SimBackend:
         self._scan = scan
         self._scan_count += 1
         self._next_scan_time += self._scan_period
-        pts = scan.points_world
-        self.coverage.update(pts, scan.origin)
-        self.coverage_coarse.update(pts, scan.origin)
+        if self.coverage is not None:
+            pts = scan.points_world
+            self.coverage.update(pts, scan.origin)
+            self.coverage_coarse.update(pts, scan.origin)

@@ -293,13 +293,12 @@ class SitlVehicle:
             self.params[name] = float(value)
         self._param_names = list(PX4_PARAMETERS)
 
-        # The vehicle casts its own VLP-16 grid; the backend's scans (and coverage updates) are
-        # throttled to one per 1000 s of flight, its ray buffer sized for one laser of the grid.
+        # The vehicle casts its own VLP-16 grid through the backend's LiDAR (its ray buffer is
+        # sized for one laser of the grid); the backend takes no scans and tracks no coverage.
         self.encoder = Vlp16PacketEncoder(rpm=cfg.lidar_rpm) if cfg.lidar_target else None
-        lidar_cfg = LidarConfig(
-            pattern="vlp16", max_range=100.0, rate_hz=1e-3, range_noise_std=0.0, dropout=0.0
-        )
-        self.backend = SimBackend(scene, SimConfig(lidar=lidar_cfg), seed=cfg.seed)
+        lidar_cfg = LidarConfig(pattern="vlp16", max_range=100.0, range_noise_std=0.0, dropout=0.0)
+        sim_cfg = SimConfig(lidar=lidar_cfg, take_scans=False, track_coverage=False)
+        self.backend = SimBackend(scene, sim_cfg, seed=cfg.seed)
         world = self.backend.world
         self._model, self._data = world.model, world.data
         joint = self._model.joint("quad_root")
@@ -343,12 +342,8 @@ class SitlVehicle:
         self._outside_fence = False
         self._gcs_heartbeat_at: float | None = None
         self._dll_triggered = False
+        self._reset_reference()
         state = self.backend.state()
-        self._ref_p = state.position.copy()
-        self._ref_v = np.zeros(3)
-        self._ref_a = np.zeros(3)
-        self._ref_yaw = state.yaw
-        self._ref_yaw_rate = 0.0
         self._hold_p = state.position.copy()
         self._hold_yaw = state.yaw
         self._target_p = state.position.copy()  # takeoff / land / return goal
