@@ -8,21 +8,10 @@ import sys
 import time
 from pathlib import Path
 
+from wolf_cli.args import comma_floats
+
 BOX_ROOM = "box_room"  # built-in test scene: wolf_sim.world.box_room_scene((10, 10, 4))
 BOX_ROOM_SIZE = (10.0, 10.0, 4.0)  # m
-
-
-def _floats(count: tuple[int, ...], what: str):
-    def parse(text: str) -> tuple[float, ...]:
-        try:
-            values = tuple(float(v) for v in text.split(","))
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(f"expected {what}, got '{text}'") from exc
-        if len(values) not in count:
-            raise argparse.ArgumentTypeError(f"expected {what}, got '{text}'")
-        return values
-
-    return parse
 
 
 def _address(text: str) -> tuple[str, int]:
@@ -63,7 +52,7 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--start",
-        type=_floats((3, 4), "x,y,z[,yaw]"),
+        type=comma_floats((3, 4), "x,y,z[,yaw]"),
         default=None,
         help="start x,y,z[,yaw] (m, rad); the drone rests on the surface below it",
     )
@@ -89,7 +78,7 @@ def register(subparsers) -> None:
     p.add_argument("--lidar-rpm", type=float, default=600.0, help="VLP-16 spin rate (300-1200)")
     p.add_argument(
         "--geofence",
-        type=_floats((6,), "xmin,ymin,zmin,xmax,ymax,zmax"),
+        type=comma_floats((6,), "xmin,ymin,zmin,xmax,ymax,zmax"),
         default=None,
         help="geofence box in the local frame, ENU, m (breach -> GF_ACTION)",
     )

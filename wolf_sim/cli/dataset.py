@@ -11,13 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
-
-def _pair(text: str) -> tuple[float, float]:
-    try:
-        lo, hi = (float(v) for v in text.split(","))
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected lo,hi, got '{text}'") from exc
-    return lo, hi
+from wolf_cli.args import comma_floats
 
 
 def _generate(args: argparse.Namespace) -> int:
@@ -123,7 +117,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument("--period", type=float, default=0.5, help="sim s between transitions")
     g.add_argument("--seed", type=int, default=0, help="dataset seed")
     g.add_argument("--planners", default="epic,fuel,nearest", help="planners drawn from")
-    g.add_argument("--vmax-range", type=_pair, default=(1.5, 4.0), help="lo,hi m/s")
+    g.add_argument(
+        "--vmax-range", type=comma_floats((2,), "lo,hi"), default=(1.5, 4.0), help="lo,hi m/s"
+    )
     g.add_argument("--lidar-rate", type=float, default=None, help="scans per s (default 10)")
     g.add_argument("--rays", type=int, default=None, help="rays per scan (default: pattern's)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")

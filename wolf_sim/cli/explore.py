@@ -6,15 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
-
-def _start(text: str) -> tuple[float, ...]:
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected x,y,z[,yaw], got '{text}'") from exc
-    if len(values) not in (3, 4):
-        raise argparse.ArgumentTypeError(f"expected x,y,z[,yaw], got '{text}'")
-    return values
+from wolf_cli.args import comma_floats
 
 
 def register(subparsers) -> None:
@@ -43,7 +35,10 @@ def register(subparsers) -> None:
         help="run folder (default runs/<scene>_<planner>_s<seed>_<time>)",
     )
     p.add_argument(
-        "--start", type=_start, default=None, help="start x,y,z[,yaw] (for user MJCF files)"
+        "--start",
+        type=comma_floats((3, 4), "x,y,z[,yaw]"),
+        default=None,
+        help="start x,y,z[,yaw] (for user MJCF files)",
     )
     p.add_argument(
         "--stuck-timeout",
