@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wolf_planner.loop import POSE_COLUMNS, SETPOINT_COLUMNS, LoopRecord
+from wolf_planner.loop import LoopRecord, write_mission_datasets
 
 
 def to_jsonable(obj):
@@ -77,19 +77,11 @@ def write_mission_h5(
     """
     import h5py
 
-    times, poses, setpoints = record.arrays()
     with h5py.File(path, "w") as f:
         for key, value in attrs.items():
             f.attrs[key] = value
-        f.attrs["frame"] = "world_enu"
-        f.create_dataset("time", data=times)
-        f.create_dataset("pose", data=poses, compression="gzip")
-        f["pose"].attrs["columns"] = ",".join(POSE_COLUMNS)
-        f.create_dataset("setpoint", data=setpoints, compression="gzip")
-        f["setpoint"].attrs["columns"] = ",".join(SETPOINT_COLUMNS)
+        write_mission_datasets(f, record, explorer)
         f.create_dataset("setpoint_sent", data=np.asarray(sent, dtype=bool).reshape(-1))
-        f.create_dataset("planning_events", data=explorer.events_array())
-        f["planning_events"].attrs["columns"] = ",".join(explorer.EVENT_COLUMNS)
 
 
 def plot_measured_map(

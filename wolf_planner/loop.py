@@ -135,3 +135,18 @@ class ExplorationLoop:
         times = [start + k * self.dt for k in range(missed - 1)]
         self.catch_up_steps += len(times)
         return [*times, now]
+
+
+def write_mission_datasets(f, record: LoopRecord, explorer) -> None:
+    """Write the layout mission.h5 shares between simulated missions and flights into an open
+    HDF5 file `f` (the caller opens it with h5py; the planner package does not import it):
+    time, pose, setpoint (with their column names), planning_events, frame attribute."""
+    times, poses, setpoints = record.arrays()
+    f.attrs["frame"] = "world_enu"
+    f.create_dataset("time", data=times)
+    f.create_dataset("pose", data=poses, compression="gzip")
+    f["pose"].attrs["columns"] = ",".join(POSE_COLUMNS)
+    f.create_dataset("setpoint", data=setpoints, compression="gzip")
+    f["setpoint"].attrs["columns"] = ",".join(SETPOINT_COLUMNS)
+    f.create_dataset("planning_events", data=explorer.events_array())
+    f["planning_events"].attrs["columns"] = ",".join(explorer.EVENT_COLUMNS)

@@ -18,7 +18,7 @@ import numpy as np
 
 from wolf_planner.errors import WolfError
 from wolf_planner.explorer import Explorer, ExplorerConfig
-from wolf_planner.loop import POSE_COLUMNS, SETPOINT_COLUMNS, ExplorationLoop, LoopRecord
+from wolf_planner.loop import ExplorationLoop, LoopRecord, write_mission_datasets
 from wolf_planner.planners import PLANNERS
 from wolf_sim.backend import SimBackend, SimConfig
 from wolf_sim.scenes.scene import Scene
@@ -273,23 +273,15 @@ def _write_run_folder(out_dir, scene, config, explorer, record, metrics) -> None
     )
     title = f"{config.planner} on {scene.name} (seed {config.seed})"
     plot_coverage(cov[:, 0], cov[:, 1], out_dir / "coverage.png", title)
-    times, poses, setpoints = record.path.arrays()
+    times, poses, _ = record.path.arrays()
     plot_trajectory(scene, times, poses[:, :3], out_dir / "trajectory.png", title)
     with h5py.File(out_dir / "mission.h5", "w") as f:
         f.attrs["scene"] = scene.name
         f.attrs["planner"] = config.planner
         f.attrs["seed"] = config.seed
-        f.attrs["frame"] = "world_enu"
-        f.create_dataset("time", data=times)
-        f.create_dataset("pose", data=poses, compression="gzip")
-        f["pose"].attrs["columns"] = ",".join(POSE_COLUMNS)
-        f.create_dataset("setpoint", data=setpoints, compression="gzip")
-        f["setpoint"].attrs["columns"] = ",".join(SETPOINT_COLUMNS)
+        write_mission_datasets(f, record.path, explorer)
         f.create_dataset("coverage", data=cov)
         f["coverage"].attrs["columns"] = "time_s,coverage_percent,coverage_percent_0.2m"
-        ev = explorer.events_array()
-        f.create_dataset("planning_events", data=ev)
-        f["planning_events"].attrs["columns"] = ",".join(explorer.EVENT_COLUMNS)
 
 
 def _make_logger(out_dir: Path | None) -> logging.Logger:
