@@ -1,0 +1,246 @@
+"""numba kernels of wolf_planner.map_kernels (see there for what each computes).
+
+numba compiles these on first call and caches the machine code next to this file
+(`cache=True` works only for module-level functions: closures recompile in every process).
+Import this module only where numba is available (see `map_kernels.available()`).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True, nogil=True)
+def stamp_occupied(field, shape, flat, off, dist):  # pragma: no cover (compiled)
+    """field (nx*ny*nz,) float32 capped distance, min-updated around new occupied cells."""
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    syz = ny * nz
+    for m in range(flat.shape[0]):
+        f = flat[m]
+        i = f // syz
+        j = (f - i * syz) // nz
+        k = f - i * syz - j * nz
+        for q in range(off.shape[0]):
+            a = i + off[q, 0]
+            if a < 0 or a >= nx:
+                continue
+            b = j + off[q, 1]
+            if b < 0 or b >= ny:
+                continue
+            c = k + off[q, 2]
+            if c < 0 or c >= nz:
+                continue
+            g = a * syz + b * nz + c
+            if dist[q] < field[g]:
+                field[g] = dist[q]
+
+
+@numba.njit(cache=True, nogil=True)
+def los_blocked(state, shape, strides, o_in, e_in, ray, start_flat, end_flat, unknown_bad, out):
+    # pragma: no cover (compiled)
+    """out[ray[s]] = True when segment s (voxel coords, o_in -> e_in) visits an OCCUPIED cell
+    (or UNKNOWN when unknown_bad) other than its ray's start/end cell, using _dda's cells."""
+    o = np.empty(3)
+    e = np.empty(3)
+    c0 = np.empty(3, dtype=np.int64)
+    c1 = np.empty(3, dtype=np.int64)
+    for s in range(o_in.shape[0]):
+        rid = ray[s]
+        if out[rid]:
+            continue
+        sf = start_flat[rid]
+        ef = end_flat[rid]
+        for a in range(3):
+            hi = np.float64(shape[a]) - 1e-6
+            o[a] = min(max(o_in[s, a], 1e-6), hi)
+            e[a] = min(max(e_in[s, a], 1e-6), hi)
+        for a in range(3):
+            c0[a] = np.int64(o[a])
+            c1[a] = np.int64(e[a])
+        f0 = c0[0] * strides[0] + c0[1] * strides[1] + c0[2] * strides[2]
+        blocked = False
+        if f0 != sf and f0 != ef:
+            v = state[f0]
+            if v == 2 or (unknown_bad and v == 0):
+                blocked = True
+        for a in range(3):
+            if blocked:
+                break
+            if a == 0:
+                b, c = 1, 2
+            elif a == 1:
+                b, c = 0, 2
+            else:
+                b, c = 0, 1
+            cnt = c1[a] - c0[a]
+            if cnt == 0:
+                continue
+            sgn = 1 if cnt > 0 else -1
+            cnt = abs(cnt)
+            inv = 1.0 / (e[a] - o[a])
+            oa = o[a]
+            rb = (e[b] - o[b]) * inv
+            rc = (e[c] - o[c]) * inv
+            kb = o[b] - oa * rb
+            kc = o[c] - oa * rc
+            for jj in range(cnt):
+                if sgn > 0:
+                    cell_a = c0[a] + 1 + jj
+                    plane = np.float64(cell_a)
+                else:
+                    cell_a = c0[a] - 1 - jj
+                    plane = np.float64(cell_a) + 1.0
+                f = (
+                    cell_a * strides[a]
+                    + np.int64(plane * rb + kb) * strides[b]
+                    + np.int64(plane * rc + kc) * strides[c]
+                )
+                if f == sf or f == ef:
+                    continue
+                v = state[f]
+                if v == 2 or (unknown_bad and v == 0):
+                    blocked = True
+                    break
+        if blocked:
+            out[rid] = True
+
+
+@numba.njit(cache=True, nogil=True)
+def segments_safe(safe, origin, res, shape, strides, a, b, out):  # pragma: no cover
+    """out[i]: every sample a + t (b - a), t = k / n (k = 0..n, n = ceil(|b - a| / (res/3)),
+    at least 1) lies in a safe padded cell (out-of-grid samples map onto the border)."""
+    step = res / 3.0
+    for i in range(a.shape[0]):
+        d0 = b[i, 0] - a[i, 0]
+        d1 = b[i, 1] - a[i, 1]
+        d2 = b[i, 2] - a[i, 2]
+        length = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        n = max(1, np.int64(np.ceil(length / step)))
+        ok = True
+        for k in range(n + 1):
+            t = min(k / n, 1.0)
+            f = 0
+            for ax in range(3):
+                p = a[i, ax] + t * (b[i, ax] - a[i, ax])
+                c = np.int64(np.floor((p - origin[ax]) / res)) + 1
+                c = min(max(c, 0), shape[ax] + 1)
+                f += c * strides[ax]
+            if not safe[f]:
+                ok = False
+                break
+        out[i] = ok
+
+
+@numba.njit(cache=True, nogil=True)
+def pick_nodes(safe_pad, occ, lo, hi, out_cell, out_score):  # pragma: no cover (compiled)
+    """Per region r (cells lo[r] <= c < hi[r], unpadded): the safe cell maximising
+    min(occ, 3) - 1e-3 |c - lo - centre| (first in C order on ties), its capped occ;
+    out_cell[r, 0] = -1 when the region has no safe cell."""
+    for r in range(lo.shape[0]):
+        c0 = (hi[r, 0] - lo[r, 0] - 1) / 2.0
+        c1 = (hi[r, 1] - lo[r, 1] - 1) / 2.0
+        c2 = (hi[r, 2] - lo[r, 2] - 1) / 2.0
+        best = -np.inf
+        out_cell[r, 0] = -1
+        for i in range(lo[r, 0], hi[r, 0]):
+            dx = np.float64(i - lo[r, 0]) - c0
+            for j in range(lo[r, 1], hi[r, 1]):
+                dy = np.float64(j - lo[r, 1]) - c1
+                for k in range(lo[r, 2], hi[r, 2]):
+                    if not safe_pad[i + 1, j + 1, k + 1]:
+                        continue
+                    dz = np.float64(k - lo[r, 2]) - c2
+                    o = min(np.float64(occ[i, j, k]), 3.0)
+                    score = o - 1e-3 * np.sqrt(dx * dx + dy * dy + dz * dz)
+                    if out_cell[r, 0] < 0 or score > best:
+                        best = score
+                        out_cell[r, 0] = i
+                        out_cell[r, 1] = j
+                        out_cell[r, 2] = k
+                        out_score[r] = o
+
+
+@numba.njit(cache=True, nogil=True)
+def heap_push(hk, hv, n, key, val):  # pragma: no cover (compiled)
+    """Push (key, val) on the array min-heap hk/hv of size n; returns (hk, hv, n + 1)
+    (the arrays double when full)."""
+    if n >= hk.shape[0]:
+        nk = np.empty(2 * hk.shape[0])
+        nv = np.empty(2 * hk.shape[0], dtype=np.int64)
+        nk[:n] = hk[:n]
+        nv[:n] = hv[:n]
+        hk, hv = nk, nv
+    k = n
+    while k > 0:
+        p = (k - 1) // 2
+        if hk[p] <= key:
+            break
+        hk[k] = hk[p]
+        hv[k] = hv[p]
+        k = p
+    hk[k] = key
+    hv[k] = val
+    return hk, hv, n + 1
+
+
+@numba.njit(cache=True, nogil=True)
+def heap_pop(hk, hv, n):  # pragma: no cover (compiled)
+    """Pop the minimum of the array min-heap of size n > 0; returns (val, n - 1)."""
+    top = hv[0]
+    n -= 1
+    if n > 0:
+        lk, lv = hk[n], hv[n]
+        k = 0
+        while True:
+            c = 2 * k + 1
+            if c >= n:
+                break
+            if c + 1 < n and hk[c + 1] < hk[c]:
+                c += 1
+            if hk[c] < lk:
+                hk[k] = hk[c]
+                hv[k] = hv[c]
+                k = c
+            else:
+                break
+        hk[k] = lk
+        hv[k] = lv
+    return top, n
+
+
+@numba.njit(cache=True, nogil=True)
+def dijkstra_seeded(indptr, indices, weights, seeds, seed_w, dist, pred):
+    # pragma: no cover (compiled)
+    """dist (m,) from a virtual source m with edges m -> seeds[s] of length seed_w[s];
+    pred like scipy's (m for seeds reached directly, -9999 when unreachable)."""
+    m = dist.shape[0]
+    for i in range(m):
+        dist[i] = np.inf
+        pred[i] = -9999
+    done = np.zeros(m, dtype=np.bool_)
+    cap = max(16, 2 * seeds.shape[0])
+    hk = np.empty(cap)
+    hv = np.empty(cap, dtype=np.int64)
+    n = 0
+    for q in range(seeds.shape[0]):
+        sd, key = seeds[q], seed_w[q]
+        if not key < dist[sd]:
+            continue
+        dist[sd] = key
+        pred[sd] = m
+        hk, hv, n = heap_push(hk, hv, n, key, sd)
+    while n > 0:
+        u, n = heap_pop(hk, hv, n)
+        if done[u]:
+            continue
+        done[u] = True
+        du = dist[u]
+        for e in range(indptr[u], indptr[u + 1]):
+            v = indices[e]
+            nd = du + weights[e]
+            if done[v] or not nd < dist[v]:
+                continue
+            dist[v] = nd
+            pred[v] = u
+            hk, hv, n = heap_push(hk, hv, n, nd, v)
