@@ -35,8 +35,10 @@ def astar(
     sq3msq2,
     touched,
     doff,
+    f_limit,
 ):  # pragma: no cover (compiled)
     """Returns (found, expansions, n_touched); touched[:n] lists cells whose g was set.
+    Cells whose f = g + h exceeds f_limit are never queued (inf: no limit).
 
     doff (26, 3) int32: the coordinate steps of `offsets`, so a neighbour's coordinates
     come from the expanded cell's (the same values as cx/cy/cz[nb], fewer memory reads)."""
@@ -80,6 +82,13 @@ def astar(
                 x < lo[0] or x > hi[0] or y < lo[1] or y > hi[1] or z < lo[2] or z > hi[2]
             ):
                 continue
+            dx, dy, dz = abs(x - gx), abs(y - gy), abs(z - gz)
+            mx = max(dx, max(dy, dz))
+            mn = min(dx, min(dy, dz))
+            md = dx + dy + dz - mx - mn
+            f = ng + wr * (mx + sq2m1 * md + sq3msq2 * mn)
+            if f > f_limit:
+                continue
             if g[nb] == np.inf:
                 if nt >= touched.shape[0]:
                     return False, n_exp, nt  # scratch full: give up like an exhausted bound
@@ -87,11 +96,6 @@ def astar(
                 nt += 1
             g[nb] = ng
             parent[nb] = cur
-            dx, dy, dz = abs(x - gx), abs(y - gy), abs(z - gz)
-            mx = max(dx, max(dy, dz))
-            mn = min(dx, min(dy, dz))
-            md = dx + dy + dz - mx - mn
-            f = ng + wr * (mx + sq2m1 * md + sq3msq2 * mn)
             hf, hi_, n = heap_push(hf, hi_, n, f, nb)
     return found, n_exp, nt
 

@@ -70,6 +70,10 @@ class GraphConfig:
     # m: goals this close also get a direct grid A* (the graph route detours via region nodes)
     direct_distance: float = 5.0
     direct_max_expansions: int = 5000  # A* expansions for that direct search
+    # weighted A* for that direct search (<= 1.5x optimal, a few % in practice): exact searches
+    # around clutter used up their expansion bound on a third of the calls and cost the cost
+    # matrix ~10 ms per cycle; set 1.0 + 1e-6 for exact lengths
+    direct_heuristic_weight: float = 1.5
     max_expansions: int = 200_000  # A* expansions for `grid_path`
     escape_radius: float = 1.0  # m, search for a safe cell when start/goal lies inside the margin
     # > 1 breaks f ties toward the goal (fewer expansions); the path stays within 1e-6 of optimal
@@ -138,7 +142,7 @@ class GridAStar:
         self.compiled = use_compiled and astar_kernel.available()
         self._touched = np.empty(0, dtype=np.int64)
 
-    def _search_compiled(self, start, goal, max_expansions, box, weight):
+    def _search_compiled(self, start, goal, max_expansions, box, weight, f_limit):
         """GridAStar.search through the numba kernel (same result, ~50x faster)."""
         flat = self.flat
         wr = (self.w if weight is None else float(weight)) * self.res
@@ -156,7 +160,7 @@ class GridAStar:
                 flat, self.g, self.closed, self.parent, self.cx, self.cy, self.cz,
                 self.offsets, self.step_cost, int(start), int(goal), int(max_expansions),
                 use_box, lo, hi, wr, astar_kernel.SQ2M1, astar_kernel.SQ3MSQ2, self._touched,
-                self.doff,
+                self.doff, float(f_limit),
             )  # fmt: skip
             self.expansions = int(n_exp)
             if not found:
@@ -186,18 +190,21 @@ class GridAStar:
         max_expansions: int,
         box: tuple[np.ndarray, np.ndarray] | None = None,
         weight: float | None = None,
+        f_limit: float = np.inf,
     ) -> tuple[np.ndarray, float] | None:
         """Shortest 26-connected path between padded flat cells (both treated as passable).
 
         box: optional (lo, hi) inclusive padded-coordinate bounds the search may not leave.
         weight: heuristic weight for this search (default: the constructor's); w > 1 gives a
         path at most w times the optimum with far fewer expansions.
+        f_limit: m; cells with g + h above it are never queued, so a search for a path that
+        must beat a known route (length f_limit) gives up as soon as none can.
         Returns (cells (K,) padded flat from start to goal, length m) or None when the goal is not
         reached within max_expansions. The heuristic is consistent, so a closed cell's g is final
         and `ng < g[nb]` alone filters neighbours (heuristic_weight > 1 only breaks ties).
         """
         if self.compiled:
-            return self._search_compiled(start, goal, max_expansions, box, weight)
+            return self._search_compiled(start, goal, max_expansions, box, weight, f_limit)
         flat, g, closed, parent = self.flat, self.g, self.closed, self.parent
         cx, cy, cz = self.cx, self.cy, self.cz
         gx, gy, gz = int(cx[goal]), int(cy[goal]), int(cz[goal])
@@ -249,14 +256,20 @@ class GridAStar:
                         nb, ng, x, y, z = nb[inside], ng[inside], x[inside], y[inside], z[inside]
                         if nb.size == 0:
                             continue
-                g[nb] = ng
-                parent[nb] = cur
-                touched.append(nb)
                 dx, dy, dz = np.abs(x - gx), np.abs(y - gy), np.abs(z - gz)
                 mx = np.maximum(np.maximum(dx, dy), dz)
                 mn = np.minimum(np.minimum(dx, dy), dz)
                 md = dx + dy + dz - mx - mn
                 f = ng + wr * (mx + _SQ2M1 * md + _SQ3MSQ2 * mn)
+                if f_limit < np.inf:
+                    keep = f <= f_limit
+                    if not keep.all():
+                        nb, ng, f = nb[keep], ng[keep], f[keep]
+                        if nb.size == 0:
+                            continue
+                g[nb] = ng
+                parent[nb] = cur
+                touched.append(nb)
                 for fi, ni in zip(f.tolist(), nb.tolist()):
                     push(heap, (fi, ni))
             self.expansions = n_exp
@@ -987,10 +1000,20 @@ class NavigationGraph:
         return out
 
     def _grid_route(
-        self, s: np.ndarray, g: np.ndarray, max_expansions: int, weight: float | None = None
+        self,
+        s: np.ndarray,
+        g: np.ndarray,
+        max_expansions: int,
+        weight: float | None = None,
+        shorter_than: float = np.inf,
     ) -> tuple[np.ndarray, float] | None:
+        """Grid A* polyline s -> g and its length, or None. shorter_than: m, the search only
+        looks for routes shorter than this (a polyline through cell centres is at least as long
+        as its cell path, so cells that cannot beat it are pruned; the 1e-5 slack covers the
+        heuristic weight's 1e-6)."""
         fa, fb = (int(x) for x in self._pad_flat(self._cell_of(np.stack([s, g]))))
-        res = self._astar.search(fa, fb, max_expansions, weight=weight)
+        limit = shorter_than * (1.0 + 1e-5) if np.isfinite(shorter_than) else np.inf
+        res = self._astar.search(fa, fb, max_expansions, weight=weight, f_limit=limit)
         if res is None:
             return None
         return self._cells_polyline(res[0], s, g)
@@ -1067,7 +1090,9 @@ class NavigationGraph:
         # close goals: a direct grid A* (graph routes detour through region nodes)
         near = usable & ~direct & (np.linalg.norm(g_safe - s, axis=1) <= cfg.direct_distance)
         for i in np.nonzero(near)[0].tolist():
-            res = self._grid_route(s, g_safe[i], cfg.direct_max_expansions)
+            res = self._grid_route(
+                s, g_safe[i], cfg.direct_max_expansions, cfg.direct_heuristic_weight, costs[i]
+            )
             if res is not None and res[1] < costs[i]:
                 costs[i] = res[1]
                 choice[i] = ("grid", res[0])

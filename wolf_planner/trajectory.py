@@ -77,12 +77,19 @@ class Corridor:
 
 
 def _grid(lo: np.ndarray, hi: np.ndarray, step: float) -> np.ndarray:
-    """(K, 3) points covering the box [lo, hi] with spacing <= step, corners included."""
-    axes = [
-        np.linspace(lo[i], hi[i], max(2, int(np.ceil((hi[i] - lo[i]) / step - 1e-9)) + 1))
-        for i in range(3)
-    ]
-    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    """(K, 3) points covering the box [lo, hi] with spacing <= step, corners included.
+
+    Per axis the values of np.linspace(lo, hi, n), written straight into one array (the
+    corridor growth samples ~100 faces per plan: meshgrid + stack cost 3x as much)."""
+    n = [max(2, int(np.ceil((hi[i] - lo[i]) / step - 1e-9)) + 1) for i in range(3)]
+    out = np.empty((n[0], n[1], n[2], 3))
+    for i in range(3):
+        axis = np.arange(n[i]) * ((hi[i] - lo[i]) / (n[i] - 1)) + lo[i]
+        axis[-1] = hi[i]
+        shape = [1, 1, 1]
+        shape[i] = n[i]
+        out[..., i] = axis.reshape(shape)
+    return out.reshape(-1, 3)
 
 
 class SafeCorridor:
@@ -227,6 +234,14 @@ class PolyTrajectory:
         self.starts = np.concatenate([[0.0], np.cumsum(dur)[:-1]])
         self.duration = float(dur.sum())
         self._coef = np.einsum("ki,nia->nka", _bezier_to_power(self.degree), cp)  # (n, d+1, 3)
+        # per derivative order r: (n, d+1-r, 3) coefficients of d^r/ds^r in powers of s
+        k = np.arange(self.degree + 1, dtype=np.float64)
+        self._dcoef = []
+        for r in range(4):
+            fact = np.ones(self.degree + 1 - r)
+            for q in range(r):
+                fact *= k[r:] - q
+            self._dcoef.append(self._coef[:, r:, :] * fact[None, :, None])
         s = np.linspace(0.0, self.duration, 40 * dur.shape[0] + 1)
         _, v, a, _ = self.sample(s)
         self.max_speed = float(np.linalg.norm(v, axis=1).max())
@@ -243,6 +258,8 @@ class PolyTrajectory:
     def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Position, velocity, acceleration, jerk at time(s) t (s since the start)."""
         scalar = np.ndim(t) == 0
+        if scalar:
+            return self._sample_one(float(t))
         tt = np.clip(np.atleast_1d(np.asarray(t, dtype=np.float64)), 0.0, self.duration)
         piece = np.clip(
             np.searchsorted(self.starts, tt, side="right") - 1, 0, len(self.durations) - 1
@@ -261,6 +278,21 @@ class PolyTrajectory:
             powers = s[:, None] ** (kk - order)[None, :] * fact[None, :]  # (K, d+1-order)
             val = np.einsum("km,kma->ka", powers, coef[:, order:, :]) / T[:, None] ** order
             out.append(val[0] if scalar else val)
+        return out[0], out[1], out[2], out[3]
+
+    def _sample_one(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """`sample` at one time with small dot products instead of the batched einsum
+        (the 100 Hz setpoint loop samples twice per tick)."""
+        t = min(max(t, 0.0), self.duration)
+        piece = min(max(int(np.searchsorted(self.starts, t, side="right")) - 1, 0),
+                    len(self.durations) - 1)  # fmt: skip
+        T = float(self.durations[piece])
+        s = (t - float(self.starts[piece])) / T
+        powers = s ** np.arange(self.degree + 1, dtype=np.float64)
+        out = []
+        for r in range(4):
+            c = self._dcoef[r][piece]  # (d+1-r, 3)
+            out.append(powers[: c.shape[0]] @ c / T**r)
         return out[0], out[1], out[2], out[3]
 
 

@@ -6,7 +6,9 @@ Quaternions are (w, x, y, z) like MuJoCo. NED never appears here; `hardware/` co
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -80,15 +82,16 @@ class Scan:
     hit: np.ndarray
     max_range: float
 
-    @property
+    @cached_property
     def points_sensor(self) -> np.ndarray:
-        """(K, 3) returns in the sensor frame (hits only)."""
-        return self.directions[self.hit] * self.ranges[self.hit, None]
+        """(K, 3) returns in the sensor frame (hits only); computed once, read-only."""
+        return _read_only(self.directions[self.hit] * self.ranges[self.hit, None])
 
-    @property
+    @cached_property
     def points_world(self) -> np.ndarray:
-        """(K, 3) returns in the world frame (hits only)."""
-        return self.points_sensor @ self.rotation.T + self.origin
+        """(K, 3) returns in the world frame (hits only); computed once (the map, the quality
+        update and the simulator's coverage all read it), read-only."""
+        return _read_only(self.points_sensor @ self.rotation.T + self.origin)
 
     @property
     def directions_world(self) -> np.ndarray:
@@ -130,6 +133,12 @@ class Backend(Protocol):
         ...
 
 
+def _read_only(a: np.ndarray) -> np.ndarray:
+    """`a`, marked read-only (a cached array shared by its readers must not be changed)."""
+    a.setflags(write=False)
+    return a
+
+
 def quat_to_matrix(q) -> np.ndarray:
     """(4,) wxyz unit quaternion -> (3, 3) rotation matrix."""
     w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
@@ -148,5 +157,8 @@ def yaw_to_quat(yaw: float) -> np.ndarray:
 
 
 def wrap_angle(a):
-    """Wrap angle(s) to [-pi, pi] with atan2 (paper eq. 3)."""
+    """Wrap angle(s) to [-pi, pi] with atan2 (paper eq. 3); a float for a Python or numpy
+    scalar (the 100 Hz setpoint loop wraps one yaw per tick: math is ~50x faster there)."""
+    if isinstance(a, (float, int)):
+        return math.atan2(math.sin(a), math.cos(a))
     return np.arctan2(np.sin(a), np.cos(a))
