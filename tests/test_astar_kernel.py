@@ -46,6 +46,26 @@ def test_compiled_respects_expansion_bound_and_box():
     assert astar.search(start, goal, 100_000)[1] == pytest.approx(39 * 0.2)
 
 
+@pytest.mark.parametrize("compiled", [True, False])
+def test_f_limit_prunes_only_routes_that_cannot_beat_it(compiled):
+    """A wall with one gap: the detour (~4.2 m) is found under a 5 m limit, not under 4 m, and
+    the limited search expands fewer cells than the free one when it fails."""
+    grid = np.zeros((26, 22, 5), dtype=bool)
+    grid[1:-1, 1:-1, 1:-1] = True
+    grid[12, 1:-1, 1:-1] = False
+    grid[12, 18, 2] = True  # the gap, 8 cells off the straight line
+    astar = GridAStar(grid, 0.2, use_compiled=compiled)
+    start = int(np.ravel_multi_index((4, 10, 2), grid.shape))
+    goal = int(np.ravel_multi_index((20, 10, 2), grid.shape))
+    free = astar.search(start, goal, 100_000)
+    assert free is not None and 3.2 < free[1] < 5.0
+    again = astar.search(start, goal, 100_000, f_limit=5.0)
+    assert again is not None and again[1] == pytest.approx(free[1], abs=1e-12)
+    n_free = astar.expansions
+    assert astar.search(start, goal, 100_000, f_limit=free[1] - 0.1) is None
+    assert astar.expansions < n_free
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_compiled_flood_fill_matches_component_labels(seed):
     """NavigationGraph's compiled box connectivity == the scipy label reference."""
