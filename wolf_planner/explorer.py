@@ -446,8 +446,10 @@ class Explorer:
 
     def _pair_lengths(self, now: float, candidates: list[Viewpoint], pts: np.ndarray) -> np.ndarray:
         """(N, N) graph path lengths between viewpoints, reused for cost_cache_period seconds
-        (keyed by cluster id and viewpoint position: a changed viewpoint is recomputed). The
-        graph and its grid searches are undirected, so one search serves both directions."""
+        (keyed by cluster id and viewpoint position: a changed viewpoint is recomputed). Graph
+        routes and straight segments only (EPIC's graph costs; the direct grid A* of close
+        goals is kept for the route from the vehicle). The graph is undirected, so one search
+        serves both directions."""
         n = len(candidates)
         keys = [(vp.cluster_id, *np.round(vp.position, 2)) for vp in candidates]
         if now - self._pair_cache_time > self.config.cost_cache_period:
@@ -457,7 +459,7 @@ class Explorer:
         for i in range(n):
             missing = [j for j in range(n) if j != i and (keys[i], keys[j]) not in cache]
             if missing:
-                row = self.graph.costs_from(self.map, pts[i], pts[missing])
+                row = self.graph.costs_from(self.map, pts[i], pts[missing], grid_search=False)
                 for j, value in zip(missing, row):
                     cache[(keys[i], keys[j])] = cache[(keys[j], keys[i])] = float(value)
             lengths[i] = [0.0 if j == i else cache[(keys[i], keys[j])] for j in range(n)]

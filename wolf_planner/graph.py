@@ -70,10 +70,6 @@ class GraphConfig:
     # m: goals this close also get a direct grid A* (the graph route detours via region nodes)
     direct_distance: float = 5.0
     direct_max_expansions: int = 5000  # A* expansions for that direct search
-    # weighted A* for that direct search (<= 1.5x optimal, a few % in practice): exact searches
-    # around clutter used up their expansion bound on a third of the calls and cost the cost
-    # matrix ~10 ms per cycle; set 1.0 + 1e-6 for exact lengths
-    direct_heuristic_weight: float = 1.5
     max_expansions: int = 200_000  # A* expansions for `grid_path`
     escape_radius: float = 1.0  # m, search for a safe cell when start/goal lies inside the margin
     # > 1 breaks f ties toward the goal (fewer expansions); the path stays within 1e-6 of optimal
@@ -1018,7 +1014,9 @@ class NavigationGraph:
             return None
         return self._cells_polyline(res[0], s, g)
 
-    def _routes(self, start: np.ndarray, goals: np.ndarray, want_paths: bool):
+    def _routes(
+        self, start: np.ndarray, goals: np.ndarray, want_paths: bool, grid_search: bool = True
+    ):
         """Shared core of `costs_from` and `path`: (costs (N,), polylines or None)."""
         assert self._shape is not None, "call update(voxel_map) before planning"
         self._connect_pending()
@@ -1089,10 +1087,9 @@ class NavigationGraph:
                         choice[i] = ("graph", bj, bpoly)
         # close goals: a direct grid A* (graph routes detour through region nodes)
         near = usable & ~direct & (np.linalg.norm(g_safe - s, axis=1) <= cfg.direct_distance)
+        near &= grid_search
         for i in np.nonzero(near)[0].tolist():
-            res = self._grid_route(
-                s, g_safe[i], cfg.direct_max_expansions, cfg.direct_heuristic_weight, costs[i]
-            )
+            res = self._grid_route(s, g_safe[i], cfg.direct_max_expansions, None, costs[i])
             if res is not None and res[1] < costs[i]:
                 costs[i] = res[1]
                 choice[i] = ("grid", res[0])
@@ -1128,15 +1125,20 @@ class NavigationGraph:
                 paths[i] = full
         return costs, paths
 
-    def costs_from(self, voxel_map, start: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    def costs_from(
+        self, voxel_map, start: np.ndarray, goals: np.ndarray, grid_search: bool = True
+    ) -> np.ndarray:
         """(N,) path lengths (m) from start (3,) to goals (N, 3); inf where unreachable.
 
         One Dijkstra over the graph serves all goals. Equals `path_length(path(..., shortcut=False))`.
         The map must already be integrated with `update`; voxel_map is taken for symmetry and
-        to rebuild when its grid changed.
+        to rebuild when its grid changed. grid_search=False skips the direct grid A* of close
+        goals (straight segment or graph route only, as EPIC's graph costs): for the
+        viewpoint-to-viewpoint costs, where 41 % of those searches used up their expansion
+        bound and 89 % found nothing shorter (kth, 90 s), ~8 s of every 90 s of mission.
         """
         self._ensure(voxel_map)
-        return self._routes(start, goals, want_paths=False)[0]
+        return self._routes(start, goals, want_paths=False, grid_search=grid_search)[0]
 
     def path(
         self, voxel_map, start: np.ndarray, goal: np.ndarray, shortcut: bool = True
