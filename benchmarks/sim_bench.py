@@ -2,15 +2,20 @@
 
 Per eval scene (garage, kth, tunnel by default), all in one process so the numbers compare:
 
-1. LiDAR: ms per scan and rays/s of `Lidar.scan` (pattern, rotation, `mj_multiRay`, noise and
+1. LiDAR: ms per scan and rays/s of `Lidar.scan` (pattern, rotation, ray cast, noise and
    dropout) and of the bare `Lidar.cast`, from the scene's start and a few seeded random free
    poses (cells reachable from the start at its height, >= 1 m from geometry). Median over
-   `--scans` timed scans per pose after `--warmup` untimed ones, pooled over the poses.
+   `--scans` timed scans per pose after `--warmup` untimed ones, pooled over the poses. The
+   simulator's `Lidar` (`raycast.BoxCaster` on box-only scenes) and the reference
+   `Lidar(accelerate=False)` (`mj_multiRay`) run interleaved on the same scans; their ratio
+   and whether every hit, range, geom id and distance agreed are printed.
 2. Physics + controller: `SimWorld` + `SE3Controller` (2 ms physics step), hovering at the start
    and flying a slow circle (r 0.5 m, 0.5 m/s) with setpoints streamed at 100 Hz and
    `propagate_setpoint` at every control step, controller every step (control_decimation 1) and
    every 2nd step (control_decimation 2); also `SimWorld.step` alone (no controller) for
-   reference. Real-time factor = sim seconds per wall second.
+   reference. Real-time factor = sim seconds per wall second. Then us per call of
+   `SE3Controller.compute` and `propagate_setpoint` against their numpy reference
+   (`wolf_sim.controller_reference`) on the same recorded circle-flight inputs.
 3. Full loop: `SimBackend.spin` (controller every step, 10 Hz LiDAR *and* ground-truth coverage
    updates of both voxel sizes) on the same circle; the LiDAR share of the wall time is shown.
 
@@ -41,6 +46,7 @@ import numpy as np
 from wolf_planner.types import Setpoint
 from wolf_sim.backend import SimBackend, SimConfig
 from wolf_sim.controller import SE3Controller, propagate_setpoint
+from wolf_sim.controller_reference import reference_compute, reference_propagate
 from wolf_sim.lidar import LIDAR_PATTERNS, Lidar, LidarConfig
 from wolf_sim.scenes import SCENE_SETS, load_scene
 from wolf_sim.scenes.free_space import points_clear, reachable_slice
@@ -134,41 +140,67 @@ def free_poses(world: SimWorld, scene: Scene, n: int, seed: int) -> np.ndarray:
 def bench_lidar(
     world: SimWorld, poses: np.ndarray, pattern: str, scans: int, warmup: int, seed: int
 ) -> dict:
-    """Scan and bare-cast timings of one pattern over the poses (median of the pooled scans)."""
-    lidar = Lidar(world.model, world.lidar_site_id, LidarConfig(pattern=pattern))
-    rng = np.random.default_rng(seed)
-    scan_w, scan_c, cast_w, per_pose, hits = [], [], [], [], []
+    """Scan and bare-cast timings of one pattern over the poses (median of the pooled scans),
+    for the simulator's `Lidar` (`raycast.BoxCaster` where it applies) and the reference
+    `Lidar(accelerate=False)` (`mj_multiRay`), interleaved scan by scan on the same pose, with
+    the same ray directions and RNG draws; `same` says whether every geom id and distance
+    (within 1e-9 m) agreed."""
+    cfg = LidarConfig(pattern=pattern)
+    lidar = Lidar(world.model, world.lidar_site_id, cfg)
+    ref = Lidar(world.model, world.lidar_site_id, cfg, accelerate=False)
+    times: dict[str, list[float]] = {
+        k: [] for k in ("scan", "scan_cpu", "cast", "ref_scan", "ref_cast")
+    }
+    per_pose, hits, same = [], [], True
     data = world.data
-    for pose in poses:
+    for k, pose in enumerate(poses):
         world.reset(pose)
         for _ in range(warmup):
-            lidar.scan(data, 0.0, rng)
+            lidar.scan(data, 0.0, np.random.default_rng(seed))
+            ref.scan(data, 0.0, np.random.default_rng(seed))
         pose_w = []
-        for _ in range(scans):
+        for i in range(scans):
+            seed_i = seed + 1000 * k + i
             with Timer() as t:
-                sc = lidar.scan(data, 0.0, rng)
-            scan_w.append(t.wall)
-            scan_c.append(t.cpu)
+                sc = lidar.scan(data, 0.0, np.random.default_rng(seed_i))
+            times["scan"].append(t.wall)
+            times["scan_cpu"].append(t.cpu)
             pose_w.append(t.wall)
             hits.append(float(np.mean(sc.hit)))
+            with Timer() as t:
+                sc_ref = ref.scan(data, 0.0, np.random.default_rng(seed_i))
+            times["ref_scan"].append(t.wall)
+            same &= bool(np.array_equal(sc.hit, sc_ref.hit))
+            same &= bool(np.array_equal(sc.ranges, sc_ref.ranges))
             dirs_world = sc.directions_world
             with Timer() as t:
-                lidar.cast(data, dirs_world, sc.origin)
-            cast_w.append(t.wall)
+                dist, geomid = lidar.cast(data, dirs_world, sc.origin)
+            times["cast"].append(t.wall)
+            with Timer() as t:
+                dist_ref, geomid_ref = ref.cast(data, dirs_world, sc.origin)
+            times["ref_cast"].append(t.wall)
+            same &= bool(np.array_equal(geomid, geomid_ref))
+            same &= bool(np.all(np.abs(dist - dist_ref) <= 1e-9))
         per_pose.append(float(np.median(pose_w)))
     n = lidar.n_rays
-    med_w, med_c, med_cast = (float(np.median(x)) for x in (scan_w, scan_c, cast_w))
+    med = {k: float(np.median(v)) for k, v in times.items()}
     return {
         "pattern": pattern,
         "rays": n,
         "poses": len(poses),
         "scans_per_pose": scans,
-        "scan_ms": 1e3 * med_w,
-        "scan_cpu_ms": 1e3 * med_c,
-        "cast_ms": 1e3 * med_cast,
-        "rays_per_s": n / med_w,
-        "rays_per_s_cpu": n / med_c if med_c > 0 else float("inf"),
-        "cast_rays_per_s": n / med_cast,
+        "caster": "BoxCaster" if lidar.caster is not None else "mj_multiRay",
+        "scan_ms": 1e3 * med["scan"],
+        "scan_cpu_ms": 1e3 * med["scan_cpu"],
+        "cast_ms": 1e3 * med["cast"],
+        "ref_scan_ms": 1e3 * med["ref_scan"],
+        "ref_cast_ms": 1e3 * med["ref_cast"],
+        "scan_speedup": med["ref_scan"] / med["scan"],
+        "cast_speedup": med["ref_cast"] / med["cast"],
+        "same": same,
+        "rays_per_s": n / med["scan"],
+        "rays_per_s_cpu": n / med["scan_cpu"] if med["scan_cpu"] > 0 else float("inf"),
+        "cast_rays_per_s": n / med["cast"],
         "pose_scan_ms_min": 1e3 * min(per_pose),
         "pose_scan_ms_max": 1e3 * max(per_pose),
         "hit_fraction": float(np.mean(hits)),
@@ -228,6 +260,76 @@ def bench_physics(world: SimWorld, mode: str, decimation: int, seconds: float) -
         "max_track_err_m": max_err,
         "collided": collided,
     }
+
+
+def max_abs_diff(a, b) -> float:
+    """Largest |a - b| of two thrust arrays, or over two setpoints' vectors and yaw."""
+    if isinstance(a, Setpoint):
+        keys = ("position", "velocity", "acceleration", "jerk", "yaw")
+        return max(max_abs_diff(getattr(a, k), getattr(b, k)) for k in keys)
+    return float(np.max(np.abs(np.subtract(a, b))))
+
+
+def bench_controller(world: SimWorld, seconds: float, repeats: int) -> list[dict]:
+    """Per-call cost of `SE3Controller.compute` and `propagate_setpoint` against their numpy
+    reference (`wolf_sim.controller_reference`), on the same recorded inputs.
+
+    Flies the circle for `seconds` (controller every step, setpoints at 100 Hz), recording the
+    setpoint, the propagation time and the propagated setpoint with the state at each control
+    step; then times each implementation over all recorded calls, alternating `repeats` times
+    (median per call), and reports the largest output difference.
+    """
+    circle = Circle(np.asarray(world.scene.start[:3], dtype=float))
+    world.reset(np.array([*circle.start, np.pi / 2]))
+    ctrl = SE3Controller(world.quad)
+    n = max(1, int(round(seconds / world.physics_dt)))
+    sp_every = max(1, int(round(1.0 / (SETPOINT_RATE_HZ * world.physics_dt))))
+    calls = []  # (setpoint, tau, propagated setpoint, state)
+    for k in range(n):
+        if k % sp_every == 0:
+            sp = circle.setpoint(float(world.data.time))
+        tau = min(0.05, max(0.0, float(world.data.time) - sp.time))
+        ref = propagate_setpoint(sp, tau)
+        state = world.state()
+        calls.append((sp, tau, ref, state))
+        world.apply_motor_commands(ctrl.compute(state, ref))
+        world.step()
+
+    def per_call(fn) -> float:
+        with Timer() as t:
+            for call in calls:
+                fn(*call)
+        return t.wall / len(calls)
+
+    variants = {
+        "SE3Controller.compute": (
+            lambda sp, tau, ref, state: ctrl.compute(state, ref),
+            lambda sp, tau, ref, state: reference_compute(ctrl, state, ref)[0],
+        ),
+        "propagate_setpoint": (
+            lambda sp, tau, ref, state: propagate_setpoint(sp, tau),
+            lambda sp, tau, ref, state: reference_propagate(sp, tau),
+        ),
+    }
+    out = []
+    for name, (fast, slow) in variants.items():
+        fast_s, ref_s = [], []
+        for _ in range(repeats):
+            fast_s.append(per_call(fast))
+            ref_s.append(per_call(slow))
+        diff = max(max_abs_diff(fast(*c), slow(*c)) for c in calls)
+        us, ref_us = 1e6 * float(np.median(fast_s)), 1e6 * float(np.median(ref_s))
+        out.append(
+            {
+                "function": name,
+                "calls": len(calls),
+                "us": us,
+                "ref_us": ref_us,
+                "speedup": ref_us / us,
+                "max_abs_diff": diff,
+            }
+        )
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -333,7 +435,7 @@ def main(argv: list[str] | None = None) -> int:
         },
         "scenes": {},
     }
-    lidar_rows, rtf_rows, target_rows = [], [], []
+    lidar_rows, ref_rows, ctrl_rows, rtf_rows, target_rows = [], [], [], [], []
     for name in args.scenes:
         scene = load_scene(name)
         world = SimWorld(scene, physics_dt=PHYSICS_DT)
@@ -355,6 +457,20 @@ def main(argv: list[str] | None = None) -> int:
                     f"{r['cast_ms']:.2f}",
                     f"{r['cast_rays_per_s'] / 1e6:.2f}",
                     f"{100 * r['hit_fraction']:.0f}",
+                ]
+            )
+            ref_rows.append(
+                [
+                    name,
+                    pattern,
+                    r["caster"],
+                    f"{r['ref_scan_ms']:.2f}",
+                    f"{r['scan_ms']:.2f}",
+                    f"{r['scan_speedup']:.1f}",
+                    f"{r['ref_cast_ms']:.2f}",
+                    f"{r['cast_ms']:.2f}",
+                    f"{r['cast_speedup']:.1f}",
+                    "yes" if r["same"] else "NO",
                 ]
             )
         phys = []
@@ -387,6 +503,19 @@ def main(argv: list[str] | None = None) -> int:
                 ]
             )
         res["physics_controller"] = phys
+        res["controller_calls"] = bench_controller(world, args.seconds, args.repeats)
+        for c in res["controller_calls"]:
+            ctrl_rows.append(
+                [
+                    name,
+                    c["function"],
+                    f"{c['calls']}",
+                    f"{c['ref_us']:.1f}",
+                    f"{c['us']:.1f}",
+                    f"{c['speedup']:.1f}",
+                    f"{c['max_abs_diff']:.1e}",
+                ]
+            )
         backend = SimBackend(scene, SimConfig(physics_dt=PHYSICS_DT), seed=args.seed)
         full = bench_full(backend, args.seconds, args.repeats)
         res["full_loop"] = full
@@ -457,8 +586,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{load0[2]:.2f} -> {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}"
     )
     print(
-        f"\nLiDAR (Lidar.scan: pattern + rotate + mj_multiRay + noise/dropout; cast = "
-        f"mj_multiRay only). Poses: start + {args.poses} seeded free; "
+        f"\nLiDAR (Lidar.scan: pattern + rotate + ray cast + noise/dropout; cast = ray cast "
+        f"only; the simulator's Lidar). Poses: start + {args.poses} seeded free; "
         f"median after {args.warmup} warm-up scans/pose"
     )
     lidar_header = [
@@ -475,6 +604,21 @@ def main(argv: list[str] | None = None) -> int:
         "hit %",
     ]
     print(table(lidar_header, lidar_rows))
+    print(
+        "\nLiDAR reference (Lidar(accelerate=False): mj_multiRay) vs the simulator's Lidar "
+        "(raycast.BoxCaster), interleaved on the same poses; same = identical hits, ranges, "
+        "geom ids and distances"
+    )
+    ref_header = ["scene", "pattern", "caster", "ref scan ms", "scan ms", "scan x"]
+    ref_header += ["ref cast ms", "cast ms", "cast x", "same"]
+    print(table(ref_header, ref_rows))
+    print(
+        "\nController per call (us; recorded circle-flight inputs, median of "
+        f"{args.repeats} alternating runs): numpy reference (wolf_sim.controller_reference) "
+        "vs float math"
+    )
+    ctrl_header = ["scene", "function", "calls", "ref us", "us", "x", "max |diff|"]
+    print(table(ctrl_header, ctrl_rows))
     print(
         f"\nReal-time factor (sim s per wall s; median of {args.repeats} x {args.seconds:g} s). "
         "circle: r 0.5 m at 0.5 m/s, setpoints at 100 Hz + propagate_setpoint"

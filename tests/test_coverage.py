@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.util
+
 import mujoco
 import numpy as np
 import pytest
@@ -378,3 +380,109 @@ def test_noisy_returns_on_a_voxel_boundary_floor_cover_it():
     far = CoverageTracker(gt)
     far.update(np.array([[1.0, 1.0, 0.0]]), origin)
     assert far.covered == 0
+
+
+# ------------------------------------------------------------ compiled path == numpy reference
+
+needs_numba = pytest.mark.skipif(
+    importlib.util.find_spec("numba") is None, reason="numba is not installed"
+)
+PILLARS = (
+    '<geom type="box" pos="1.2 0.7 1.5" size="0.3 0.2 1.45"/>'
+    '<geom type="cylinder" pos="-1.0 -1.3 1.0" size="0.35 1.0"/>'
+    '<geom type="box" pos="-0.8 1.6 0.4" size="0.5 0.5 0.35" euler="0 0 30"/>'
+)
+
+
+def _trackers(gt: CoverageGroundTruth) -> tuple[CoverageTracker, CoverageTracker]:
+    """A numpy-path and a numba-path tracker of the same ground truth."""
+    ref, fast = CoverageTracker(gt, backend="numpy"), CoverageTracker(gt, backend="numba")
+    assert fast._kernel is not None and ref._kernel is None
+    return ref, fast
+
+
+def _update_both(ref: CoverageTracker, fast: CoverageTracker, points, *args) -> int:
+    """One update on both trackers; the newly covered counts and covered sets must agree."""
+    new = ref.update(points, *args)
+    assert fast.update(points, *args) == new
+    assert fast.covered == ref.covered
+    np.testing.assert_array_equal(fast.covered_mask, ref.covered_mask)
+    return new
+
+
+@needs_numba
+def test_compiled_tracker_covers_the_same_voxels_on_lidar_scans():
+    model, data = compile_xml(ROOM + PILLARS)
+    gts = ground_truths(model, BOX_MIN, BOX_MAX, (0.1, 0.2, 0.15))
+    pairs = [_trackers(gt) for gt in gts.values()]
+    lidar = Lidar(model, model.site("lidar").id, LidarConfig())
+    rng = np.random.default_rng(3)
+    new = 0
+    for k in range(12):  # a wobbly walk through the room, yawing
+        pos = [1.6 * np.cos(0.5 * k), 1.6 * np.sin(0.7 * k), 1.0 + 0.1 * k]
+        quat = np.array([np.cos(0.3 * k), 0.0, 0.05, np.sin(0.3 * k)])  # yaw, a little pitch
+        data.qpos[:7] = [*pos, *quat / np.linalg.norm(quat)]
+        mujoco.mj_forward(model, data)
+        scan = lidar.scan(data, 0.1 * k, rng)
+        for ref, fast in pairs:
+            new += _update_both(ref, fast, scan.points_world, scan.origin)
+    assert new > 0 and all(0.2 < ref.fraction < 1.0 for ref, _ in pairs)
+    for ref, fast in pairs:  # the bare returns, then a wide tolerance
+        _update_both(ref, fast, scan.points_world)
+        _update_both(ref, fast, scan.points_world, scan.origin, 0.3)
+        np.testing.assert_array_equal(fast.covered_centers(), ref.covered_centers())
+
+
+@needs_numba
+def test_compiled_tracker_edge_cases():
+    model, _ = compile_xml(ROOM)
+    gt = CoverageGroundTruth.from_model(model, BOX_MIN, BOX_MAX, 0.1)
+    ref, fast = _trackers(gt)
+    rng = np.random.default_rng(5)
+    c = gt.centers()
+    corners = c[rng.integers(0, gt.total, 2000)] + rng.choice([-0.05, 0.05], (2000, 3))
+    faces = c[rng.integers(0, gt.total, 2000)] + [0.05, 0.0, 0.0]  # on the voxel boundaries
+    grid = BOX_MIN + 0.1 * rng.integers(0, 61, (2000, 3))  # box_min + k * voxel, k = 0..60
+    rim = np.array([BOX_MIN, BOX_MAX, [3.0, 0.0, 1.5], [-3.0, 0.0, 1.5], [0.0, 0.0, 3.0]])
+    bad = np.array([[np.nan, 0.0, 1.0], [np.inf, 0.0, 1.0], [0.0, -np.inf, 1.0], [1e30, 0, 0]])
+    origin = np.array([0.0, 0.0, 1.5])
+    assert _update_both(ref, fast, np.zeros((0, 3)), origin) == 0  # empty scan
+    assert _update_both(ref, fast, [[0.0, 0.0, 1.5], [0.5, 0.5, 1.0]], origin) == 0  # free space
+    with np.errstate(invalid="ignore"):
+        _update_both(ref, fast, np.concatenate([bad, rim]), origin)
+        _update_both(ref, fast, bad[:, None, :], None)  # (K, 1, 3) reshapes to (K, 3)
+    _update_both(ref, fast, origin[None], origin)  # a return at the sensor: zero-length ray
+    for pts in (corners, faces, grid):
+        _update_both(ref, fast, pts, origin, 0.0)  # tolerance 0: no pull-back
+        _update_both(ref, fast, pts + rng.normal(0.0, 0.02, pts.shape), origin)
+        _update_both(ref, fast, pts, None)
+    assert 0.0 < ref.fraction < 1.0
+    ref.reset()
+    fast.reset()
+    assert _update_both(ref, fast, c, origin) == gt.total
+
+
+@needs_numba
+def test_compiled_tracker_agrees_with_the_sparse_mode():
+    """Boxes above DENSE_CELLS use the numpy sorted search on both backends."""
+    model, data = compile_xml(ROOM + PILLARS)
+    gt = CoverageGroundTruth.from_model(model, BOX_MIN, BOX_MAX, 0.1)
+
+    class Sparse(CoverageTracker):
+        DENSE_CELLS = 0
+
+    sparse, fast = Sparse(gt, backend="numba"), CoverageTracker(gt, backend="numba")
+    assert sparse._kernel is None
+    lidar = Lidar(model, model.site("lidar").id, LidarConfig())
+    scan = lidar.scan(data, 0.0, np.random.default_rng(0))
+    assert sparse.update_scan(scan) == fast.update_scan(scan) > 0
+    np.testing.assert_array_equal(sparse.covered_mask, fast.covered_mask)
+
+
+def test_tracker_backend_choice():
+    model, _ = compile_xml(ROOM)
+    gt = CoverageGroundTruth.from_model(model, BOX_MIN, BOX_MAX, 0.2)
+    with pytest.raises(WolfError):
+        CoverageTracker(gt, backend="cuda")
+    ref, auto = CoverageTracker(gt, backend="numpy"), CoverageTracker(gt)
+    assert ref.update(gt.centers()) == auto.update(gt.centers()) == gt.total

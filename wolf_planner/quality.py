@@ -12,14 +12,19 @@ falls into it. A return observes its cell *well* when
 A surface cell is *well observed* once any return observed it well, otherwise *poorly observed*.
 Counts per cell (returns seen, returns well seen) are kept so callers can weigh evidence.
 Storage is sparse (sorted packed int64 keys), so no map bounds are needed.
+With numba installed, `QualityConfig.backend` "auto" runs the compiled kernels of
+wolf_planner/quality_kernels.py; the numpy code here stays the reference (same results).
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 
+from wolf_planner.errors import WolfError
 from wolf_planner.types import Scan
 
 _BITS = 21
@@ -40,6 +45,9 @@ class QualityConfig:
     fov_border_deg: float = 3.0  # deg, returns this close to an elevation limit are "at the edge"
     image_az_deg: float = 1.0  # deg, range-image bin width in azimuth
     image_el_deg: float = 1.0  # deg, range-image bin height in elevation
+    # "auto" (numba kernels when numba imports, ~4x faster update: benchmarks/scan_bench.py),
+    # "numpy" (the reference) or "numba"; both give bit-for-bit the same results.
+    backend: str = "auto"
 
 
 def _pack(idx: np.ndarray) -> np.ndarray:
@@ -54,21 +62,58 @@ def _unpack(keys: np.ndarray) -> np.ndarray:
     return np.stack([(k >> (2 * _BITS)) & _MASK, (k >> _BITS) & _MASK, k & _MASK], axis=1) - _OFF
 
 
-def range_image_smoothness(directions: np.ndarray, ranges: np.ndarray, config: QualityConfig):
+def range_image_smoothness(
+    directions: np.ndarray, ranges: np.ndarray, config: QualityConfig
+) -> np.ndarray:
     """(M,) min/max range ratio over each return's 3x3 range-image neighbourhood.
 
     directions (M, 3) sensor-frame unit rays of returns, ranges (M,) m. Rays are binned by
     (elevation, azimuth) with the config's bin sizes (azimuth wraps); each bin keeps the min and
     max range of its returns, and a return's ratio is min over the 9 bins / max over the 9 bins
-    (empty bins ignored; 0 when the return has no neighbour at all). 1.0 means a locally flat depth image; depth jumps and grazing
-    surfaces give small ratios.
+    (empty bins ignored; 0 when the return has no neighbour at all). 1.0 means a locally flat
+    depth image; depth jumps and grazing surfaces give small ratios. The compiled path
+    (config.backend) gives the same ratios bit for bit.
     """
+    el, az = _image_angles(directions)
+    return _image_ratio(el, az, ranges, config)
+
+
+def _image_angles(directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(M,) elevations and (M,) azimuths in degrees of sensor-frame unit rays (M, 3).
+
+    Kept in numpy on both paths: its SIMD arcsin/arctan2 may differ from libm by an ulp."""
     el = np.degrees(np.arcsin(np.clip(directions[:, 2], -1.0, 1.0)))
     az = np.degrees(np.arctan2(directions[:, 1], directions[:, 0]))
+    return el, az
+
+
+def _image_ratio(
+    el: np.ndarray, az: np.ndarray, ranges: np.ndarray, config: QualityConfig
+) -> np.ndarray:
+    """`range_image_smoothness` from elevations/azimuths in degrees, on config.backend's path
+    (the compiled one only takes float64 angles: float32 ones round differently)."""
+    kernels = _kernels(config.backend)
+    if kernels is None or el.dtype != np.float64 or az.dtype != np.float64:
+        return _ratio_numpy(el, az, ranges, config)
+    n_az, az_bin, n_el = _image_shape(config)
+    r = np.ascontiguousarray(ranges, dtype=np.float64)
+    return kernels.range_ratio(el, az, r, n_az, az_bin, float(config.image_el_deg), n_el)
+
+
+def _image_shape(config: QualityConfig) -> tuple[int, float, int]:
+    """Range-image azimuth bins, azimuth bin width (deg) and elevation rows of the config."""
     n_az = max(int(round(360.0 / config.image_az_deg)), 1)
-    ia = np.floor((az + 180.0) / (360.0 / n_az)).astype(np.int64) % n_az
-    ie = np.floor((el + 90.0) / config.image_el_deg).astype(np.int64)
     n_el = int(np.ceil(180.0 / config.image_el_deg)) + 1
+    return n_az, 360.0 / n_az, n_el
+
+
+def _ratio_numpy(
+    el: np.ndarray, az: np.ndarray, ranges: np.ndarray, config: QualityConfig
+) -> np.ndarray:
+    """Reference (numpy) `range_image_smoothness` from elevations/azimuths in degrees."""
+    n_az, az_bin, n_el = _image_shape(config)
+    ia = np.floor((az + 180.0) / az_bin).astype(np.int64) % n_az
+    ie = np.floor((el + 90.0) / config.image_el_deg).astype(np.int64)
     ie = np.clip(ie, 0, n_el - 1)
     # Pad one row above/below so neighbour lookups never go out of range.
     rmin = np.full((n_el + 2, n_az), np.inf)
@@ -91,6 +136,44 @@ def range_image_smoothness(directions: np.ndarray, ranges: np.ndarray, config: Q
     return np.where(n > 1, lo / np.maximum(hi, 1e-9), 0.0)
 
 
+def _returns(scan: Scan) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 3) float64 sensor-frame rays and (K,) float64 ranges of the scan's returns (hits).
+
+    `compress` gathers the same rows as boolean indexing, several times faster for (M, 3)."""
+    hit = np.asarray(scan.hit, dtype=bool)
+    d = np.asarray(scan.directions, dtype=np.float64).compress(hit, axis=0)
+    r = np.asarray(scan.ranges, dtype=np.float64).compress(hit)
+    return d, r
+
+
+def _own_float64(scan: Scan) -> bool:
+    """True when `_returns` gathered the scan's own arrays (float64 rays, ranges, origin), so
+    products of them equal those of scan.points_world."""
+    return all(
+        np.asarray(a).dtype == np.float64 for a in (scan.directions, scan.ranges, scan.origin)
+    )
+
+
+@functools.cache
+def _kernels(backend: str) -> ModuleType | None:
+    """The compiled kernel module for QualityConfig.backend, or None for the numpy path
+    (resolved once per backend name: this runs on every scan).
+
+    "auto" takes numba when it imports (quality_kernels is imported only then, so wolf_planner
+    works without numba), "numba" insists on it, "numpy" is the reference."""
+    if backend not in ("auto", "numpy", "numba"):
+        raise WolfError(f"QualityConfig.backend must be auto, numpy or numba, got {backend!r}")
+    if backend == "numpy":
+        return None
+    try:
+        from wolf_planner import quality_kernels
+    except ImportError as exc:
+        if backend == "auto":
+            return None
+        raise WolfError("QualityConfig(backend='numba') needs the numba package") from exc
+    return quality_kernels
+
+
 class ObservationQuality:
     """Per-surface-cell observation counts and the EPIC well/poorly observed split."""
 
@@ -107,29 +190,39 @@ class ObservationQuality:
 
     def well_mask(self, scan: Scan) -> np.ndarray:
         """(K,) bool over the scan's returns (hit order): does each return observe its cell well."""
+        return self._well_mask(*_returns(scan))
+
+    def _well_mask(self, d: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """`well_mask` from the returns' sensor-frame rays d (K, 3) and ranges r (K,) m."""
         cfg = self.config
-        hit = np.asarray(scan.hit, dtype=bool)
-        d = np.asarray(scan.directions, dtype=np.float64)[hit]
-        r = np.asarray(scan.ranges, dtype=np.float64)[hit]
-        el = np.degrees(np.arcsin(np.clip(d[:, 2], -1.0, 1.0)))
+        el, az = _image_angles(d)
         inner = (el >= cfg.elev_min_deg + cfg.fov_border_deg) & (
             el <= cfg.elev_max_deg - cfg.fov_border_deg
         )
         near = (r < cfg.near_range) & inner
-        smooth = (r < cfg.far_range) & (range_image_smoothness(d, r, cfg) >= cfg.smooth_ratio)
+        smooth = (r < cfg.far_range) & (_image_ratio(el, az, r, cfg) >= cfg.smooth_ratio)
         return near | smooth
 
     def update(self, scan: Scan) -> np.ndarray:
         """Fuse one scan's returns. Returns (C, 3) centres of the cells whose well/poor status
         changed or that are new surface cells (for incremental consumers)."""
-        pts = scan.points_world
-        if len(pts) == 0:
+        d, r = _returns(scan)
+        if len(r) == 0:
             return np.zeros((0, 3))
-        well = self.well_mask(scan)
-        keys = _pack(np.floor(pts / self.cell_size).astype(np.int64))
-        uk, inv = np.unique(keys, return_inverse=True)
-        seen_add = np.bincount(inv, minlength=len(uk))
-        well_add = np.bincount(inv, weights=well, minlength=len(uk)).astype(np.int64)
+        well = self._well_mask(d, r)
+        uk, seen_add, well_add = self._cell_counts(scan, d, r, well)
+        return self._centres(uk[self._merge(uk, seen_add, well_add)])
+
+    def _merge(self, uk: np.ndarray, seen_add: np.ndarray, well_add: np.ndarray) -> np.ndarray:
+        """Add one scan's per-cell counts (sorted unique keys uk (U,), returns and well returns)
+        to the store; (U,) bool: the cell is new or became well observed. The compiled path
+        merges the sorted arrays in one pass instead of searchsorted + three np.insert."""
+        kernels = _kernels(self.config.backend)
+        if kernels is not None:
+            self._keys, self._seen, self._well, changed = kernels.merge_cells(
+                self._keys, self._seen, self._well, uk, seen_add, well_add
+            )
+            return changed
         pos = np.searchsorted(self._keys, uk)
         exists = pos < len(self._keys)
         exists[exists] = self._keys[pos[exists]] == uk[exists]
@@ -144,8 +237,33 @@ class ObservationQuality:
             self._keys = np.insert(self._keys, at, uk[new])
             self._seen = np.insert(self._seen, at, seen_add[new])
             self._well = np.insert(self._well, at, well_add[new])
-        changed = new | (~before_well & (well_add > 0))
-        return self._centres(uk[changed])
+        return new | (~before_well & (well_add > 0))
+
+    def _cell_counts(
+        self, scan: Scan, d: np.ndarray, r: np.ndarray, well: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(U,) sorted unique cell keys of the scan's returns (rays d, ranges r, `_well_mask`
+        well), (U,) returns and (U,) well returns per cell.
+
+        The compiled path tags each key with its well bit, sorts the tags (one numpy sort, no
+        inverse index) and counts the runs; it falls back to np.unique for cells beyond the
+        packing range (+-2^20 cells: 419 km) or NaN points, whose keys it cannot tag."""
+        kernels = _kernels(self.config.backend)
+        if kernels is not None and _own_float64(scan):
+            # scan.points_world is (d * r) @ rotation.T + origin: the same expression on equal
+            # inputs, with the origin added in the kernel
+            rotated = (d * r[:, None]) @ scan.rotation.T
+            origin = np.asarray(scan.origin, dtype=np.float64).reshape(3)
+            tagged, ok = kernels.tagged_keys(rotated, origin, self.cell_size, well, _BITS)
+            if ok:
+                tagged.sort()
+                return kernels.cell_runs(tagged)
+        pts = scan.points_world
+        keys = _pack(np.floor(pts / self.cell_size).astype(np.int64))
+        uk, inv = np.unique(keys, return_inverse=True)
+        seen_add = np.bincount(inv, minlength=len(uk))
+        well_add = np.bincount(inv, weights=well, minlength=len(uk)).astype(np.int64)
+        return uk, seen_add, well_add
 
     def _centres(self, keys: np.ndarray) -> np.ndarray:
         return (_unpack(keys).astype(np.float64) + 0.5) * self.cell_size

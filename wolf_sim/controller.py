@@ -11,14 +11,13 @@ before roll/pitch torque when rotors saturate.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from wolf_planner.types import Setpoint, VehicleState
-from wolf_sim.quadrotor import Mixer, QuadrotorParams
-
-_E3 = np.array([0.0, 0.0, 1.0])
+from wolf_planner.types import Setpoint, VehicleState, wrap_angle
+from wolf_sim.quadrotor import Mixer, QuadrotorParams, allocate_thrusts
 
 
 @dataclass(frozen=True)
@@ -47,103 +46,137 @@ def propagate_setpoint(setpoint: Setpoint, tau: float) -> Setpoint:
     """The setpoint tau s after it was issued, integrating its constant jerk (and yaw rate).
 
     A planner streaming setpoints at 100 Hz holds each for 10 ms; at 4 m/s a held position
-    lags by up to 4 cm. Propagating between updates removes that staircase.
+    lags by up to 4 cm. Propagating between updates removes that staircase. Plain float math
+    per axis (the control loop calls this at every step; 3-vector numpy ops cost ~1 us each).
     """
-    p, v = np.asarray(setpoint.position), np.asarray(setpoint.velocity)
-    a, j = np.asarray(setpoint.acceleration), np.asarray(setpoint.jerk)
+    tau = float(tau)
+    p, v = _xyz(setpoint.position), _xyz(setpoint.velocity)
+    a, j = _xyz(setpoint.acceleration), _xyz(setpoint.jerk)
     return Setpoint(
-        position=p + tau * (v + tau * (a / 2.0 + tau * j / 6.0)),
-        velocity=v + tau * (a + tau * j / 2.0),
-        acceleration=a + tau * j,
-        jerk=j,
-        yaw=float(
-            np.arctan2(
-                np.sin(setpoint.yaw + tau * setpoint.yaw_rate),
-                np.cos(setpoint.yaw + tau * setpoint.yaw_rate),
-            )
+        position=np.array(
+            [p[i] + tau * (v[i] + tau * (a[i] / 2.0 + tau * j[i] / 6.0)) for i in range(3)]
         ),
+        velocity=np.array([v[i] + tau * (a[i] + tau * j[i] / 2.0) for i in range(3)]),
+        acceleration=np.array([a[i] + tau * j[i] for i in range(3)]),
+        jerk=np.array(j),
+        yaw=wrap_angle(float(setpoint.yaw) + tau * float(setpoint.yaw_rate)),
         yaw_rate=setpoint.yaw_rate,
         time=setpoint.time + tau,
     )
 
 
-def _vee(m: np.ndarray) -> np.ndarray:
-    """so(3) (3, 3) -> (3,)."""
-    return np.array([m[2, 1], m[0, 2], m[1, 0]])
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(3,) x (3,) cross product; np.cross costs ~10x more for single vectors."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
+def _xyz(v) -> list[float]:
+    """A 3-vector (numpy array or sequence) as a list of three Python floats."""
+    return v.tolist() if isinstance(v, np.ndarray) else [float(x) for x in v]
 
 
 class SE3Controller:
-    """Lee et al.'s geometric tracking controller with feed-forward and saturation."""
+    """Lee et al.'s geometric tracking controller with feed-forward and saturation.
+
+    The per-call math runs on Python floats (3-vectors as scalars): at 250-500 Hz the numpy
+    formulation spent most of its time in small-array overhead.
+    """
 
     def __init__(self, params: QuadrotorParams, gains: ControllerGains | None = None) -> None:
         self.params = params
         self.gains = ControllerGains() if gains is None else gains
         self.mixer = Mixer(params)
-        g = self.gains
-        self._kp = np.array([g.kp_xy, g.kp_xy, g.kp_z])
-        self._kv = np.array([g.kv_xy, g.kv_xy, g.kv_z])
-        self._kr = np.array([g.kr_xy, g.kr_xy, g.kr_z])
-        self._kw = np.array([g.kw_xy, g.kw_xy, g.kw_z])
-        self._inertia = np.array(params.inertia)
+        p, g = params, self.gains
+        self._kp = (g.kp_xy, g.kp_xy, g.kp_z)
+        self._kv = (g.kv_xy, g.kv_xy, g.kv_z)
+        self._kr = (g.kr_xy, g.kr_xy, g.kr_z)
+        self._kw = (g.kw_xy, g.kw_xy, g.kw_z)
+        self._up = (0.0, 0.0, p.gravity)  # m/s^2, gravity compensation
+        self._f_max = g.thrust_margin * 4.0 * p.max_thrust  # N, the position loop's budget
+        self._fz_min = g.min_thrust_fraction * p.weight  # N
+        self._fz_max = self._f_max * math.cos(p.tilt_max)  # N
+        self._tan_tilt = math.tan(p.tilt_max)
+        self._inverse = self.mixer.inverse.tolist()
         self.last_attitude_error = np.zeros(3)  # e_R of the last call (rad, body), for logs
 
     def desired_force(self, state: VehicleState, setpoint: Setpoint) -> np.ndarray:
         """(3,) world-frame force the rotors should produce (N), tilt and thrust saturated."""
-        p = self.params
-        e_p = np.asarray(state.position) - np.asarray(setpoint.position)
-        e_v = np.asarray(state.velocity) - np.asarray(setpoint.velocity)
-        acc = -self._kp * e_p - self._kv * e_v + np.asarray(setpoint.acceleration)
-        force = p.mass * (acc + p.gravity * _E3) + p.drag_coeff * np.asarray(setpoint.velocity)
+        return np.array(self._desired_force(state, setpoint))
+
+    def _desired_force(self, state: VehicleState, setpoint: Setpoint) -> list[float]:
+        """`desired_force` as three floats: PD on position/velocity error plus feed-forward
+        acceleration, gravity and drag, times mass, then `_saturate`d."""
+        p, kp, kv, up = self.params, self._kp, self._kv, self._up
+        pos, vel = _xyz(state.position), _xyz(state.velocity)
+        sp_pos, sp_vel = _xyz(setpoint.position), _xyz(setpoint.velocity)
+        sp_acc = _xyz(setpoint.acceleration)
+        force = [
+            p.mass
+            * (-kp[i] * (pos[i] - sp_pos[i]) - kv[i] * (vel[i] - sp_vel[i]) + sp_acc[i] + up[i])
+            + p.drag_coeff * sp_vel[i]
+            for i in range(3)
+        ]
         return self._saturate(force)
 
-    def _saturate(self, force: np.ndarray) -> np.ndarray:
+    def _saturate(self, force: list[float]) -> list[float]:
         """Limit tilt to tilt_max and |F| to the thrust margin, keeping the vertical part first."""
-        p, g = self.params, self.gains
-        f_max = g.thrust_margin * 4.0 * p.max_thrust
-        fz = float(np.clip(force[2], g.min_thrust_fraction * p.weight, f_max * np.cos(p.tilt_max)))
-        horizontal = force[:2]
-        h_norm = float(np.linalg.norm(horizontal))
-        h_max = min(fz * np.tan(p.tilt_max), np.sqrt(max(f_max**2 - fz**2, 0.0)))
+        fx, fy, fz = force
+        fz = min(max(fz, self._fz_min), self._fz_max)
+        h_norm = math.hypot(fx, fy)
+        h_max = min(fz * self._tan_tilt, math.sqrt(max(self._f_max**2 - fz**2, 0.0)))
         if h_norm > h_max:
-            horizontal = horizontal * (h_max / h_norm)
-        return np.array([horizontal[0], horizontal[1], fz])
+            fx, fy = fx * (h_max / h_norm), fy * (h_max / h_norm)
+        return [fx, fy, fz]
 
     def compute(self, state: VehicleState, setpoint: Setpoint) -> np.ndarray:
         """(4,) rotor thrusts in [0, max_thrust] N tracking `setpoint` from `state`."""
         p = self.params
-        force = self.desired_force(state, setpoint)
-        if not np.all(np.isfinite(force)):
+        fx, fy, fz = force = self._desired_force(state, setpoint)
+        if not all(math.isfinite(f) for f in force):
             raise ValueError(f"non-finite state or setpoint (desired force {force})")
-        rot = state.rotation
-        omega = np.asarray(state.angular_velocity, dtype=np.float64)
+
+        # Vehicle attitude: rotation columns r0, r1, r2 (body axes in the world) from the
+        # normalised quaternion, as `VehicleState.rotation`.
+        qw, qx, qy, qz = _xyz(state.quaternion)
+        qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        qw, qx, qy, qz = qw / qn, qx / qn, qy / qn, qz / qn
+        r0 = (1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qw * qz), 2 * (qx * qz - qw * qy))
+        r1 = (2 * (qx * qy - qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz + qw * qx))
+        r2 = (2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), 1 - 2 * (qx * qx + qy * qy))
+        wx, wy, wz = _xyz(state.angular_velocity)
 
         # Desired attitude: b3 along the force, heading from the setpoint yaw.
-        f_norm = float(np.linalg.norm(force))
-        b3 = force / f_norm
-        b1c = np.array([np.cos(setpoint.yaw), np.sin(setpoint.yaw), 0.0])
-        b2 = _cross(b3, b1c)
-        b2 /= np.linalg.norm(b2)  # |b3 x b1c| > 0 since tilt <= tilt_max < pi/2
+        f_norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+        b3 = (fx / f_norm, fy / f_norm, fz / f_norm)
+        c, s = math.cos(setpoint.yaw), math.sin(setpoint.yaw)
+        b2 = _cross(b3, (c, s, 0.0))
+        n2 = math.sqrt(_dot(b2, b2))  # |b3 x b1c| > 0 since tilt <= tilt_max < pi/2
+        b2 = (b2[0] / n2, b2[1] / n2, b2[2] / n2)
         b1 = _cross(b2, b3)
-        rot_d = np.array([b1, b2, b3]).T
 
         # Desired body rates from jerk and yaw rate (flatness), in the desired body frame.
-        jerk = np.asarray(setpoint.jerk, dtype=np.float64)
-        h = (p.mass / f_norm) * (jerk - np.dot(b3, jerk) * b3)
-        omega_d = np.array([-np.dot(h, b2), np.dot(h, b1), setpoint.yaw_rate * b3[2]])
+        jerk = _xyz(setpoint.jerk)
+        j3 = _dot(b3, jerk)
+        k = p.mass / f_norm
+        h = (k * (jerk[0] - j3 * b3[0]), k * (jerk[1] - j3 * b3[1]), k * (jerk[2] - j3 * b3[2]))
+        od = (-_dot(h, b2), _dot(h, b1), setpoint.yaw_rate * b3[2])
 
-        e_r = 0.5 * _vee(rot_d.T @ rot - rot.T @ rot_d)
-        rel = rot.T @ rot_d
-        e_w = omega - rel @ omega_d
-        self.last_attitude_error = e_r
-        torque = self._inertia * (-self._kr * e_r - self._kw * e_w) + _cross(
-            omega, self._inertia * omega
+        # e_R = vee(R_d' R - R' R_d) / 2 and e_W = W - R' R_d W_d, with R_d = [b1 b2 b3].
+        e_r = (
+            0.5 * (_dot(b3, r1) - _dot(b2, r2)),
+            0.5 * (_dot(b1, r2) - _dot(b3, r0)),
+            0.5 * (_dot(b2, r0) - _dot(b1, r1)),
         )
-        collective = float(force @ rot[:, 2])
-        return self.mixer.allocate(collective, torque)
+        w_d = tuple(od[0] * b1[i] + od[1] * b2[i] + od[2] * b3[i] for i in range(3))  # world
+        e_w = (wx - _dot(r0, w_d), wy - _dot(r1, w_d), wz - _dot(r2, w_d))
+        self.last_attitude_error = np.array(e_r)
+        inertia, kr, kw = p.inertia, self._kr, self._kw
+        gyro = _cross((wx, wy, wz), (inertia[0] * wx, inertia[1] * wy, inertia[2] * wz))
+        torque = [inertia[i] * (-kr[i] * e_r[i] - kw[i] * e_w[i]) + gyro[i] for i in range(3)]
+        collective = _dot(force, r2)
+        return np.array(allocate_thrusts(self._inverse, p.max_thrust, collective, torque))
+
+
+def _dot(a, b) -> float:
+    """a . b of two 3-sequences of floats."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b) -> tuple[float, float, float]:
+    """a x b of two 3-sequences of floats."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])

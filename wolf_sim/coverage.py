@@ -13,10 +13,13 @@ the returns that see it land, and the point-in-solid test for hidden faces is we
 
 Voxel keys: index = floor((p - box_min) / voxel), key = (ix * ny + iy) * nz + iz (int64), so the
 sets are sorted int64 arrays and all set operations are np.searchsorted / np.unique.
+`CoverageTracker` updates run the numba kernel of wolf_sim/coverage_kernels.py when numba
+imports (the numpy code here stays the reference; both cover the same voxels).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -572,23 +575,52 @@ def ground_truths(
     return out
 
 
+def _cover_kernel(backend: str) -> Callable[..., int] | None:
+    """The compiled `coverage_kernels.cover` for CoverageTracker's backend, or None for numpy.
+
+    "auto" takes numba when it imports (lazily: coverage works without it), "numba" insists."""
+    if backend not in ("auto", "numpy", "numba"):
+        raise WolfError(f"coverage: backend must be auto, numpy or numba, got {backend!r}")
+    if backend == "numpy":
+        return None
+    try:
+        from wolf_sim.coverage_kernels import cover
+    except ImportError as exc:
+        if backend == "auto":
+            return None
+        raise WolfError("coverage: backend 'numba' needs the numba package") from exc
+    return cover
+
+
 class CoverageTracker:
     """Marks ground-truth voxels as covered by real LiDAR returns (never by predictions)."""
 
     # Above this many box voxels the tracker falls back from dense per-cell flags to a sorted search.
     DENSE_CELLS = 200_000_000
 
-    def __init__(self, gt: CoverageGroundTruth) -> None:
+    def __init__(self, gt: CoverageGroundTruth, backend: str = "auto") -> None:
+        """backend: "auto" (the numba kernel when numba imports, several times faster:
+        benchmarks/scan_bench.py), "numpy" (the reference) or "numba"; all cover the same
+        voxels. The kernel serves the dense-flag mode only (boxes up to DENSE_CELLS voxels)."""
         self.gt = gt
-        self._mask = np.zeros(gt.total, dtype=bool)
         self._covered = 0
         n_cells = int(np.prod(gt.shape))
         # Dense flags make a per-scan update O(returns) with no sort: 1 byte per box voxel.
         self._dense = n_cells <= self.DENSE_CELLS
-        if self._dense:
-            self._is_gt = np.zeros(n_cells, dtype=bool)
-            self._is_gt[gt.keys] = True
-            self._dense_covered = np.zeros(n_cells, dtype=bool)
+        self._kernel = _cover_kernel(backend) if self._dense else None
+        if self._kernel is not None:
+            # One state byte per box voxel (0 not ground truth, 1 uncovered, 2 covered): a return
+            # costs the kernel one memory access, and the covered mask is read off it on demand.
+            self._state = np.zeros(n_cells, dtype=np.uint8)
+            self._state[gt.keys] = 1
+            self._shape = np.asarray(gt.shape, dtype=np.int64)
+            self._box_min = np.asarray(gt.box_min, dtype=np.float64).reshape(3)
+        else:
+            self._mask = np.zeros(gt.total, dtype=bool)  # aligned with gt.keys
+            if self._dense:
+                self._is_gt = np.zeros(n_cells, dtype=bool)
+                self._is_gt[gt.keys] = True
+                self._dense_covered = np.zeros(n_cells, dtype=bool)
 
     def update(self, points_world, origin=None, tolerance: float = RETURN_TOLERANCE) -> int:
         """Add returns (K, 3) world ENU m seen from `origin` (3,); newly covered voxel count.
@@ -602,6 +634,13 @@ class CoverageTracker:
         if self.gt.total == 0:
             return 0
         points = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+        if self._kernel is not None:
+            return self._update_compiled(points, origin, tolerance)
+        return self._update_numpy(points, origin, tolerance)
+
+    def _update_numpy(self, points: np.ndarray, origin, tolerance: float) -> int:
+        """`update` in numpy (the reference): voxel keys of all returns, then of the pulled-back
+        missed ones, filtered against the ground truth and deduplicated with np.unique."""
         keys, valid = self.gt.point_keys(points)
         if origin is not None and tolerance > 0 and len(points):
             # only returns that missed every ground-truth voxel need the pulled-back check
@@ -631,6 +670,24 @@ class CoverageTracker:
         self._covered += int(new.size)
         return int(new.size)
 
+    def _update_compiled(self, points: np.ndarray, origin, tolerance: float) -> int:
+        """`update` through the numba kernel (dense mode): one pass over the returns marks the
+        voxels, no key arrays or np.unique; covers the same voxels as `_update_numpy`."""
+        pull_back = origin is not None and tolerance > 0
+        o = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64).reshape(3)
+        new = self._kernel(
+            np.ascontiguousarray(points),
+            o,
+            float(tolerance),
+            pull_back,
+            self._box_min,
+            float(self.gt.voxel),
+            self._shape,
+            self._state,
+        )
+        self._covered += new
+        return new
+
     def _in_gt(self, keys: np.ndarray, valid: np.ndarray) -> np.ndarray:
         """(K,) bool: the key (from `point_keys`) is valid and a ground-truth voxel."""
         out = np.zeros(keys.shape, dtype=bool)
@@ -648,10 +705,13 @@ class CoverageTracker:
 
     def reset(self) -> None:
         """Forget all coverage."""
-        self._mask[:] = False
         self._covered = 0
-        if self._dense:
-            self._dense_covered[:] = False
+        if self._kernel is not None:
+            self._state[self.gt.keys] = 1
+        else:
+            self._mask[:] = False
+            if self._dense:
+                self._dense_covered[:] = False
 
     @property
     def covered(self) -> int:
@@ -671,8 +731,10 @@ class CoverageTracker:
     @property
     def covered_mask(self) -> np.ndarray:
         """(total,) bool copy, aligned with gt.keys."""
+        if self._kernel is not None:
+            return self._state[self.gt.keys] == 2
         return self._mask.copy()
 
     def covered_centers(self) -> np.ndarray:
         """(covered, 3) world centres of the covered voxels."""
-        return self.gt.centers(self.gt.keys[self._mask])
+        return self.gt.centers(self.gt.keys[self.covered_mask])

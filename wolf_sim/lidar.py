@@ -2,9 +2,11 @@
 
 A `LidarPattern` gives the ray directions of scan k in the sensor frame (FLU: x forward, y left,
 z up; unit vectors, shape (M, 3)). `Lidar` rotates them into the world with the site's
-orientation and casts them all at once with `mujoco.mj_multiRay` from the site position. The
-drone's own geoms live in one geom group (3 by default, `world.DRONE_GEOM_GROUP`) that the
-geomgroup mask hides, so the sensor never sees its own airframe (`bodyexclude` takes one body only).
+orientation and casts them all at once from the site position: with `mujoco.mj_multiRay`, or,
+when every geom the rays can see is a box (all generated scenes) and numba is installed, with
+`raycast.BoxCaster`, which returns the same geom ids and distances 4-7x faster. The drone's own
+geoms live in one geom group (3 by default, `world.DRONE_GEOM_GROUP`) that the geomgroup mask
+hides, so the sensor never sees its own airframe (`bodyexclude` takes one body only).
 
 Patterns:
 - `mid360`: Livox Mid-360-like, 360 deg azimuth, elevation -7..52 deg, 20 k rays per 10 Hz scan
@@ -19,15 +21,22 @@ Patterns:
 
 from __future__ import annotations
 
+import importlib.util
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import mujoco
 import numpy as np
 
 from wolf_planner.errors import WolfError
 from wolf_planner.types import Scan
+
+if TYPE_CHECKING:
+    from wolf_sim.raycast import BoxCaster
+
+log = logging.getLogger(__name__)
 
 # Plastic constants of the R2 sequence (Roberts 2018): the 2-D generalisation of the golden ratio.
 _PLASTIC = 1.324717957244746
@@ -197,13 +206,61 @@ class LidarConfig:
         return 1.0 / self.rate_hz
 
 
+def _box_caster(model: mujoco.MjModel, geomgroup: np.ndarray) -> BoxCaster | None:
+    """A `raycast.BoxCaster` for the model, or None: numba missing, a visible non-box geom, or
+    a MuJoCo build whose ray arithmetic it does not reproduce (see `_caster_agrees`)."""
+    if importlib.util.find_spec("numba") is None:
+        return None
+    from wolf_sim.raycast import BoxCaster
+
+    if not BoxCaster.supports(model, geomgroup):
+        return None
+    caster = BoxCaster(model, geomgroup)
+    if not _caster_agrees(model, geomgroup, caster):
+        log.warning(
+            "LiDAR: the box caster does not match mj_multiRay of MuJoCo %s bit for bit; "
+            "casting with mj_multiRay",
+            mujoco.__version__,
+        )
+        return None
+    return caster
+
+
+def _caster_agrees(
+    model: mujoco.MjModel, geomgroup: np.ndarray, caster: BoxCaster, n_rays: int = 4000
+) -> bool:
+    """Cast the same random rays from points of the model's extent with `caster` and with
+    mj_multiRay; True when every geom id and distance is identical. The caster copies MuJoCo
+    4.0.1's box test operation for operation; another MuJoCo version may round differently."""
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    rng = np.random.default_rng(0)
+    lo = model.stat.center - model.stat.extent
+    hi = model.stat.center + model.stat.extent
+    for origin in rng.uniform(lo, hi, (4, 3)):
+        vec = rng.normal(size=(n_rays, 3))
+        vec /= np.linalg.norm(vec, axis=1, keepdims=True)
+        ids = [np.zeros(n_rays, dtype=np.int32) for _ in range(2)]
+        dists = [np.zeros(n_rays) for _ in range(2)]
+        caster.cast(data, origin, vec, 40.0, ids[0], dists[0])
+        mujoco.mj_multiRay(
+            model, data, origin, vec.reshape(-1), geomgroup, 1, -1, ids[1], dists[1], None,
+            n_rays, 40.0,
+        )  # fmt: skip
+        if not (np.array_equal(ids[0], ids[1]) and np.array_equal(dists[0], dists[1])):
+            return False
+    return True
+
+
 class Lidar:
-    """Casts a pattern's rays from a MuJoCo site with `mj_multiRay`.
+    """Casts a pattern's rays from a MuJoCo site (`mj_multiRay` semantics).
 
     model: the compiled MjModel; site_id: the sensor site (its frame is the sensor frame, FLU);
-    exclude_geom_group: geom group (0-5) hidden from the rays (the drone's own geoms), or None.
-    The caller keeps `data` current (mj_forward / mj_step) before `scan`. Buffers are allocated
-    once; each scan costs one pattern evaluation, one (M,3)x(3,3) product and one ray cast.
+    exclude_geom_group: geom group (0-5) hidden from the rays (the drone's own geoms), or None;
+    accelerate: cast with `raycast.BoxCaster` where it applies (same results as mj_multiRay;
+    False forces mj_multiRay, the reference). The caller keeps `data` current (mj_forward /
+    mj_step) before `scan`. Buffers are allocated once; each scan costs one pattern evaluation,
+    one (M,3)x(3,3) product and one ray cast.
     """
 
     def __init__(
@@ -213,6 +270,7 @@ class Lidar:
         config: LidarConfig = LidarConfig(),  # noqa: B008 (frozen, so sharing is safe)
         exclude_geom_group: int | None = 3,
         pattern: LidarPattern | None = None,
+        accelerate: bool = True,
     ) -> None:
         if not 0 <= site_id < model.nsite:
             raise WolfError(f"lidar site id {site_id} out of range (model has {model.nsite} sites)")
@@ -227,6 +285,7 @@ class Lidar:
             if not 0 <= exclude_geom_group < 6:
                 raise WolfError(f"exclude_geom_group must be in 0..5, got {exclude_geom_group}")
             self.geomgroup[exclude_geom_group] = 0
+        self.caster: BoxCaster | None = _box_caster(model, self.geomgroup) if accelerate else None
         m = self.pattern.n_rays
         self._vec = np.zeros((m, 3), dtype=np.float64)
         self._geomid = np.zeros(m, dtype=np.int32)
@@ -255,20 +314,25 @@ class Lidar:
     def cast(self, data: mujoco.MjData, directions_world: np.ndarray, origin: np.ndarray):
         """Raw noise-free cast of (M, 3) world directions from `origin` (3,).
 
-        Returns (dist (M,), geomid (M,)): distance along each unit ray in m (-1 for misses
-        and geoms beyond max_range) and the hit geom id (-1 for misses). Views of internal
-        buffers: copy them to keep them past the next cast.
+        Returns (dist (M,), geomid (M,)): distance along each unit ray in m (-1 for misses)
+        and the hit geom id (-1 for misses). As mj_multiRay's cutoff, max_range drops geoms
+        whose bounding sphere lies wholly beyond it; hits past it on nearer geoms are kept.
+        Views of internal buffers: copy them to keep them past the next cast.
         """
         n = directions_world.shape[0]
         if n > self._dist.shape[0]:
             raise ValueError(f"cast: {n} rays > buffer of {self._dist.shape[0]}")
-        vec = np.ascontiguousarray(directions_world, dtype=np.float64).reshape(-1)
+        vec = np.ascontiguousarray(directions_world, dtype=np.float64)
+        origin = np.ascontiguousarray(origin, dtype=np.float64)
         dist, geomid = self._dist[:n], self._geomid[:n]
+        if self.caster is not None:
+            self.caster.cast(data, origin, vec, self.config.max_range, geomid, dist)
+            return dist, geomid
         mujoco.mj_multiRay(
             self.model,
             data,
-            np.asarray(origin, dtype=np.float64),
-            vec,
+            origin,
+            vec.reshape(-1),
             self.geomgroup,
             1,  # flg_static: static (world-body) geoms are visible
             -1,  # bodyexclude: none; the drone is hidden by its geom group

@@ -13,6 +13,7 @@ Iris order for a ~450 mm frame; moment constant k_m = 0.016 m and a rotor time c
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -108,6 +109,7 @@ class Mixer:
             ]
         )
         self.inverse = np.linalg.inv(self.matrix)
+        self._inverse_rows = self.inverse.tolist()
         self._scale = np.array(
             [1.0, 1.0 / params.arm_offset, 1.0 / params.arm_offset, 1.0 / params.yaw_moment_coeff]
         )
@@ -132,34 +134,49 @@ class Mixer:
         return self.inverse @ w
 
     def allocate(self, collective: float, torque) -> np.ndarray:
-        """Rotor thrusts in [0, max_thrust] realising the wrench, degrading it by priority.
-
-        Priority: collective thrust, then roll/pitch torque, then yaw torque. Yaw torque is
-        scaled down first until every rotor fits, then roll/pitch torque; the collective is
-        finally clipped into the feasible range. Returns (4,) N.
-        """
-        fmax = self.params.max_thrust
-        torque = np.asarray(torque, dtype=np.float64).reshape(3)
-        collective = float(np.clip(collective, 0.0, 4.0 * fmax))
-        base = self.inverse[:, 0] * collective
-        rp = self.inverse[:, 1:3] @ torque[:2]
-        yaw = self.inverse[:, 3] * torque[2]
-        with_rp = base + rp
-        if np.all((with_rp >= 0.0) & (with_rp <= fmax)):
-            f = with_rp + _max_scale(with_rp, yaw, 0.0, fmax) * yaw
-        else:
-            f = base + _max_scale(base, rp, 0.0, fmax) * rp
-        return np.clip(f, 0.0, fmax)
+        """Rotor thrusts in [0, max_thrust] realising the wrench, degrading it by priority
+        (`allocate_thrusts`). Returns (4,) N."""
+        return np.array(
+            allocate_thrusts(
+                self._inverse_rows, self.params.max_thrust, float(collective),
+                [float(x) for x in np.asarray(torque, dtype=np.float64).reshape(3)],
+            )
+        )  # fmt: skip
 
 
-def _max_scale(fixed: np.ndarray, delta: np.ndarray, lo: float, hi: float) -> float:
+def allocate_thrusts(
+    inverse: list[list[float]], max_thrust: float, collective: float, torque: Sequence[float]
+) -> list[float]:
+    """Rotor thrusts (4,) in [0, max_thrust] N for a wrench, in plain float math (it runs at
+    250 Hz: numpy spent most of the time on 4-vector overhead).
+
+    inverse: the rows of the mixer's (4, 4) inverse allocation matrix (wrench -> thrusts), e.g.
+    `Mixer.inverse.tolist()`; torque: (tau_x, tau_y, tau_z) N m, body frame. Priority:
+    collective thrust, then roll/pitch torque, then yaw torque; yaw torque is
+    scaled down first until every rotor fits, then roll/pitch torque, and the thrusts are
+    finally clipped into [0, max_thrust].
+    """
+    collective = min(max(collective, 0.0), 4.0 * max_thrust)
+    tx, ty, tz = torque
+    base = [row[0] * collective for row in inverse]
+    rp = [row[1] * tx + row[2] * ty for row in inverse]
+    with_rp = [b + r for b, r in zip(base, rp)]
+    if all(0.0 <= f <= max_thrust for f in with_rp):
+        fixed, delta = with_rp, [row[3] * tz for row in inverse]
+    else:
+        fixed, delta = base, rp
+    s = _max_scale(fixed, delta, 0.0, max_thrust)
+    return [min(max(f + s * d, 0.0), max_thrust) for f, d in zip(fixed, delta)]
+
+
+def _max_scale(fixed: list[float], delta: list[float], lo: float, hi: float) -> float:
     """Largest s in [0, 1] with lo <= fixed + s delta <= hi for every entry (0 if none)."""
-    if np.any(fixed < lo - 1e-9) or np.any(fixed > hi + 1e-9):
-        return 0.0
-    pos, neg = delta > 0.0, delta < 0.0
     s = 1.0
-    if pos.any():
-        s = min(s, float(((hi - fixed[pos]) / delta[pos]).min()))
-    if neg.any():
-        s = min(s, float(((lo - fixed[neg]) / delta[neg]).min()))
+    for f, d in zip(fixed, delta):
+        if f < lo - 1e-9 or f > hi + 1e-9:
+            return 0.0
+        if d > 0.0:
+            s = min(s, (hi - f) / d)
+        elif d < 0.0:
+            s = min(s, (lo - f) / d)
     return max(s, 0.0)
