@@ -18,13 +18,12 @@ wolf_planner/quality_kernels.py; the numpy code here stays the reference (same r
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from types import ModuleType
 
 import numpy as np
 
-from wolf_planner.errors import WolfError
+from wolf_planner.compiled import compiled_module
 from wolf_planner.types import Scan
 
 _BITS = 21
@@ -154,24 +153,9 @@ def _own_float64(scan: Scan) -> bool:
     )
 
 
-@functools.cache
 def _kernels(backend: str) -> ModuleType | None:
-    """The compiled kernel module for QualityConfig.backend, or None for the numpy path
-    (resolved once per backend name: this runs on every scan).
-
-    "auto" takes numba when it imports (quality_kernels is imported only then, so wolf_planner
-    works without numba), "numba" insists on it, "numpy" is the reference."""
-    if backend not in ("auto", "numpy", "numba"):
-        raise WolfError(f"QualityConfig.backend must be auto, numpy or numba, got {backend!r}")
-    if backend == "numpy":
-        return None
-    try:
-        from wolf_planner import quality_kernels
-    except ImportError as exc:
-        if backend == "auto":
-            return None
-        raise WolfError("QualityConfig(backend='numba') needs the numba package") from exc
-    return quality_kernels
+    """The compiled kernel module for QualityConfig.backend, or None for the numpy path."""
+    return compiled_module(backend, "wolf_planner.quality_kernels", "QualityConfig.backend")
 
 
 class ObservationQuality:

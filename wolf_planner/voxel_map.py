@@ -39,7 +39,7 @@ import numpy as np
 from scipy import ndimage
 
 from wolf_planner import map_kernels
-from wolf_planner.errors import WolfError
+from wolf_planner.compiled import compiled_module
 from wolf_planner.types import Scan
 
 UNKNOWN, FREE, OCCUPIED = 0, 1, 2
@@ -724,34 +724,15 @@ def _dda(
     return np.concatenate(flats), np.concatenate(rays), t
 
 
-_KERNEL = None
-
-
 def _use_numba(backend: str) -> bool:
     """Resolve MapConfig.backend: "auto" takes numba when it imports (3x faster, map_bench.py)."""
-    if backend == "numba":
-        return True
-    if backend == "auto":
-        import importlib.util
-
-        return importlib.util.find_spec("numba") is not None
-    if backend != "numpy":
-        raise WolfError(f"MapConfig.backend must be auto, numpy or numba, got {backend!r}")
-    return False
+    return compiled_module(backend, "wolf_planner._scan_numba", "MapConfig.backend") is not None
 
 
 def _compiled_kernels():
-    """The numba-compiled scan kernel (compiled on first use; numba is an optional package)."""
-    global _KERNEL
-    if _KERNEL is not None:
-        return _KERNEL
-    try:
-        from wolf_planner._scan_numba import scan_kernel
-    except ImportError as exc:
-        raise WolfError("MapConfig(backend='numba') needs the numba package") from exc
-
-    _KERNEL = scan_kernel
-    return scan_kernel
+    """The numba-compiled scan kernel (numba is an optional package)."""
+    module = compiled_module("numba", "wolf_planner._scan_numba", "MapConfig.backend")
+    return module.scan_kernel
 
 
 # ---------------------------------------------------------------------- synthetic scans

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from wolf_planner.compiled import compiled_module
 from wolf_planner.errors import WolfError
 
 SURFACE_OFFSET = 1e-3  # outward sample offset, in voxels (0.1 mm at 0.1 m)
@@ -576,20 +577,9 @@ def ground_truths(
 
 
 def _cover_kernel(backend: str) -> Callable[..., int] | None:
-    """The compiled `coverage_kernels.cover` for CoverageTracker's backend, or None for numpy.
-
-    "auto" takes numba when it imports (lazily: coverage works without it), "numba" insists."""
-    if backend not in ("auto", "numpy", "numba"):
-        raise WolfError(f"coverage: backend must be auto, numpy or numba, got {backend!r}")
-    if backend == "numpy":
-        return None
-    try:
-        from wolf_sim.coverage_kernels import cover
-    except ImportError as exc:
-        if backend == "auto":
-            return None
-        raise WolfError("coverage: backend 'numba' needs the numba package") from exc
-    return cover
+    """The compiled `coverage_kernels.cover` for CoverageTracker's backend, or None for numpy."""
+    module = compiled_module(backend, "wolf_sim.coverage_kernels", "coverage backend")
+    return None if module is None else module.cover
 
 
 class CoverageTracker:

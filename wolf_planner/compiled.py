@@ -1,0 +1,36 @@
+"""Resolve a `backend` setting ("auto" | "numpy" | "numba") to a compiled kernel module.
+
+numba is optional for the planner side: every compiled kernel has a numpy reference that gives
+the same results, and the numba modules (wolf_planner/_*_numba.py, quality_kernels.py,
+wolf_sim/coverage_kernels.py) are imported only through here, only when asked for.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+from types import ModuleType
+
+from wolf_planner.errors import WolfError
+
+BACKENDS = ("auto", "numpy", "numba")
+
+
+@functools.cache
+def compiled_module(backend: str, module: str, setting: str) -> ModuleType | None:
+    """The kernel module `module` (dotted name) for `backend`, or None for the numpy path.
+
+    "auto" takes it when numba imports, "numba" insists (a one-line error without numba),
+    "numpy" is the reference. `setting` names the option in errors, e.g. "MapConfig.backend".
+    Cached: callers resolve it on every scan.
+    """
+    if backend not in BACKENDS:
+        raise WolfError(f"{setting} must be auto, numpy or numba, got {backend!r}")
+    if backend == "numpy":
+        return None
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:  # numba missing (the kernel modules import it at the top)
+        if backend == "auto":
+            return None
+        raise WolfError(f"{setting} 'numba' needs the numba package") from exc
