@@ -5,6 +5,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from wolf_planner.types import wrap_angle
 from wolf_planner.viewpoints import (
     Viewpoint,
     ViewpointConfig,
@@ -226,3 +227,32 @@ def test_pipeline_scan_frontiers_viewpoints_graph():
         if path is not None:
             assert path_length(path) <= c + 1e-9
             assert np.all(graph.is_safe(path[1:]))
+
+
+@pytest.mark.parametrize("yaw_mode", ["bins", "mean"])
+def test_choose_yaw_all_around_shortcut_equals_the_angle_test(yaw_mode):
+    """With a 360 deg FOV choose_yaw skips the per-heading angle tests; its yaws and counts
+    must equal those of the full tests (which admit every angle: |wrap_angle| <= pi)."""
+    rng = np.random.default_rng(4)
+    origins = rng.uniform(-5.0, 5.0, (12, 3))
+    cells = rng.uniform(-8.0, 8.0, (40, 3))
+    visible = rng.random((12, 40)) < 0.4
+    visible[3] = False  # an origin that sees nothing
+    centroid = cells.mean(axis=0)
+    cfg = ViewpointConfig(yaw_mode=yaw_mode)
+    yaw, count = choose_yaw(origins, cells, visible, centroid, cfg)
+    d = cells[None, :, :2] - origins[:, None, :2]
+    az = np.arctan2(d[..., 1], d[..., 0])
+    half = np.radians(cfg.horizontal_fov_deg) / 2.0 + 1e-9
+    if yaw_mode == "bins":
+        bins = 2.0 * np.pi * np.arange(cfg.n_yaw_bins) / cfg.n_yaw_bins
+        inside = np.abs(wrap_angle(az[:, :, None] - bins[None, None, :])) <= half
+        counts = np.sum(inside & visible[:, :, None], axis=1)
+        to_c = centroid[None, :2] - origins[:, :2]
+        off = np.abs(wrap_angle(bins[None, :] - np.arctan2(to_c[:, 1], to_c[:, 0])[:, None]))
+        best = np.where(counts == counts.max(axis=1, keepdims=True), off, np.inf).argmin(axis=1)
+        np.testing.assert_array_equal(yaw, bins[best])
+        np.testing.assert_array_equal(count, counts[np.arange(12), best])
+    else:
+        inside = np.abs(wrap_angle(az - yaw[:, None])) <= half
+        np.testing.assert_array_equal(count, np.sum(inside & visible, axis=1))

@@ -175,10 +175,16 @@ def choose_yaw(
     to_c = np.asarray(centroid, dtype=float)[None, :2] - origins[:, :2]
     az_c = np.arctan2(to_c[:, 1], to_c[:, 0])  # (M,)
     half = np.radians(config.horizontal_fov_deg) / 2.0 + 1e-9
+    # |wrap_angle| <= pi < half: a 360 deg sensor (the Mid-360) has every visible cell inside
+    # every heading's FOV, so the (M, K, B) angle tests are skipped (same counts)
+    all_around = half > np.pi
     if config.yaw_mode == "bins":
         bins = 2.0 * np.pi * np.arange(config.n_yaw_bins) / config.n_yaw_bins  # (B,)
-        inside = np.abs(wrap_angle(az[:, :, None] - bins[None, None, :])) <= half  # (M, K, B)
-        counts = np.sum(inside & visible[:, :, None], axis=1)  # (M, B)
+        if all_around:
+            counts = np.repeat(np.sum(visible, axis=1)[:, None], len(bins), axis=1)  # (M, B)
+        else:
+            inside = np.abs(wrap_angle(az[:, :, None] - bins[None, None, :])) <= half
+            counts = np.sum(inside & visible[:, :, None], axis=1)  # (M, B)
         best = counts.max(axis=1, keepdims=True)
         off = np.abs(wrap_angle(bins[None, :] - az_c[:, None]))  # (M, B)
         b = np.argmin(np.where(counts == best, off, np.inf), axis=1)
@@ -187,6 +193,8 @@ def choose_yaw(
         s = np.sum(np.sin(az) * visible, axis=1)
         c = np.sum(np.cos(az) * visible, axis=1)
         yaw = np.where(visible.any(axis=1), np.arctan2(s, c), az_c)
+        if all_around:
+            return yaw, np.sum(visible, axis=1)
         inside = np.abs(wrap_angle(az - yaw[:, None])) <= half
         return yaw, np.sum(inside & visible, axis=1)
     raise ValueError(f"yaw_mode must be bins or mean, got {config.yaw_mode!r}")
