@@ -793,7 +793,7 @@ class NavigationGraph:
 
         # revalidate edges against the new mask
         flat_safe = self._safe_pad.reshape(-1)
-        invalid = [key for key, e in self._edges.items() if not flat_safe[e.cells].all()]
+        invalid = self._invalid_edges(flat_safe)
         for u, v in invalid:
             self._set_edge(u, v, None)
         # history nodes whose own cell became unsafe are dropped
@@ -831,6 +831,22 @@ class NavigationGraph:
             pairs = [pairs[i] for i in order]
         self._connect_pairs(pairs, budget=cfg.max_edge_searches)
         self._connect_pending()
+
+    def _invalid_edges(self, flat_safe: np.ndarray) -> list[tuple[int, int]]:
+        """Keys of the stored edges that run through a cell that is no longer safe: one gather
+        over all edges' cells (a per-edge loop cost ~2 ms per update on kth)."""
+        keys = list(self._edges)
+        if not keys:
+            return []
+        cells = [self._edges[k].cells for k in keys]
+        lens = np.fromiter((len(c) for c in cells), dtype=np.int64, count=len(cells))
+        ok = flat_safe[np.concatenate(cells)]
+        starts = np.concatenate([[0], np.cumsum(lens)[:-1]])
+        nonempty = lens > 0
+        edge_ok = np.ones(len(keys), dtype=bool)  # an edge without cells has nothing to check
+        if nonempty.any():
+            edge_ok[nonempty] = np.logical_and.reduceat(ok, starts[nonempty])
+        return [keys[i] for i in np.flatnonzero(~edge_ok).tolist()]
 
     def _region_id_of(self, p: np.ndarray) -> int:
         return int(
