@@ -365,7 +365,7 @@ def test_compiled_dijkstra_matches_scipy(seed):
     g._csr_cache = (list(range(m)), None, u, v, w, None)
     indptr, indices, weights = g._adjacency()
     dist, pred = np.empty(m), np.empty(m, dtype=np.int64)
-    map_kernels.kernels()[4](indptr, indices, weights, seeds, sw, dist, pred)
+    map_kernels.kernels().dijkstra_seeded(indptr, indices, weights, seeds, sw, dist, pred)
     np.testing.assert_allclose(dist, ref, rtol=1e-12)
     assert np.array_equal(np.isinf(dist), pred == -9999)
     # predecessors are consistent with the distances

@@ -301,6 +301,33 @@ def test_fast_distance_field_is_exact_against_scipy_edt():
             np.testing.assert_allclose(got, ref.astype(np.float32).ravel(), rtol=0, atol=1e-6)
 
 
+def test_compiled_is_safe_on_a_clean_field_matches_reference():
+    """With no dirty distance chunks is_safe runs one compiled loop: same answers as the
+    reference, also for points outside the grid and exactly on cell faces."""
+    fast, scans = _random_scene_map(5, fast=True)
+    ref = VoxelMap(ROOM_MIN, ROOM_MAX, MapConfig())
+    ref.fast_queries = False
+    for sc in scans:
+        ref.integrate(sc)
+    idx = np.indices(fast.shape).reshape(3, -1).T
+    rim = np.flatnonzero(np.any((idx == 0) | (idx == np.array(fast.shape) - 1), axis=1))
+    for m in (fast, ref):  # a FREE outer layer: just outside the grid must still be UNKNOWN
+        m.set_cells(rim, FREE)
+    np.testing.assert_array_equal(fast.state, ref.state)
+    fast.occupied_distance(fast.index_to_world(idx))
+    assert not fast._any_dirty  # the compiled path is the one under test
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(ROOM_MIN - 1.5, ROOM_MAX + 1.5, size=(3000, 3))
+    faces = fast.origin + rng.integers(-2, 40, size=(500, 3)) * fast.resolution  # on faces
+    pts = np.vstack([pts, faces])
+    for margin in (0.0, 0.3, 0.61, 1.5):
+        for allow in (False, True):
+            np.testing.assert_array_equal(
+                fast.is_safe(pts, margin, allow), ref.is_safe(pts, margin, allow)
+            )
+    assert fast.is_safe(pts[0], 0.3).shape == (1,)
+
+
 def test_fast_queries_match_reference_on_random_maps():
     """line_of_sight, is_safe, occupied_distance, segment_free: fast == reference paths."""
     for seed in (3, 4):

@@ -10,6 +10,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from wolf_planner.voxel_map import FREE, UNKNOWN
+
 
 @numba.njit(cache=True, nogil=True)
 def stamp_occupied(field, shape, flat, off, dist):  # pragma: no cover (compiled)
@@ -244,3 +246,22 @@ def dijkstra_seeded(indptr, indices, weights, seeds, seed_w, dist, pred):
             dist[v] = nd
             pred[v] = u
             hk, hv, n = heap_push(hk, hv, n, nd, v)
+
+
+@numba.njit(cache=True, nogil=True)
+def safe_points(p, origin, res, shape, strides, state, field, margin, allow_unknown, out):
+    """VoxelMap.is_safe for points p (N, 3) on a clean distance field (no dirty chunks):
+    out[i] = the point's cell is FREE (or UNKNOWN if allowed; outside the grid is UNKNOWN)
+    and field[cell] >= margin, the cell taken by the same floor((p - origin) / res) and
+    clipping as the numpy path."""
+    for i in range(p.shape[0]):
+        inside = True
+        flat = 0
+        for a in range(3):
+            c = np.int64(np.floor((p[i, a] - origin[a]) / res))
+            if c < 0 or c > shape[a] - 1:
+                inside = False
+            flat += min(max(c, 0), shape[a] - 1) * strides[a]
+        st = state[flat] if inside else UNKNOWN
+        ok = st == FREE or (st == UNKNOWN and allow_unknown)
+        out[i] = ok and np.float64(field[flat]) >= margin

@@ -474,7 +474,7 @@ class NavigationGraph:
         hi = np.stack([self._reg_hi[a][rc[a]] for a in range(3)], axis=1).astype(np.int64)
         cell = np.empty((len(regions), 3), dtype=np.int64)
         score = np.zeros(len(regions))
-        map_kernels.kernels()[3](self._safe_pad, self._occ, lo, hi, cell, score)
+        map_kernels.kernels().pick_nodes(self._safe_pad, self._occ, lo, hi, cell, score)
         pos = self._origin + (cell + 0.5) * self._res
         return [None if cell[k, 0] < 0 else (pos[k], float(score[k])) for k in range(len(regions))]
 
@@ -518,7 +518,7 @@ class NavigationGraph:
             return np.zeros(0, dtype=bool)
         out = np.empty(len(a), dtype=bool)
         if self.fast_paths:
-            map_kernels.kernels()[2](
+            map_kernels.kernels().segments_safe(
                 self._safe_pad.reshape(-1),
                 self._origin,
                 self._res,
@@ -1082,7 +1082,9 @@ class NavigationGraph:
                     indptr, indices, weights = self._adjacency()
                     dist = np.empty(m)
                     pred = np.empty(m, dtype=np.int64)
-                    map_kernels.kernels()[4](indptr, indices, weights, vv, vw, dist, pred)
+                    map_kernels.kernels().dijkstra_seeded(
+                        indptr, indices, weights, vv, vw, dist, pred
+                    )
                 else:
                     mat = coo_matrix(
                         (

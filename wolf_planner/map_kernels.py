@@ -21,10 +21,9 @@ not just close; tests compare them against the reference paths on seeded random 
 from __future__ import annotations
 
 import importlib.util
+from types import ModuleType
 
 import numpy as np
-
-_KERNELS = None
 
 
 def available() -> bool:
@@ -46,13 +45,9 @@ def ball_offsets(cap: float, resolution: float) -> tuple[np.ndarray, np.ndarray]
     return np.ascontiguousarray(off[keep]), np.minimum(d[keep], cap).astype(np.float32)
 
 
-def kernels():
-    """(stamp_occupied, los_blocked, segments_safe, pick_nodes, dijkstra_seeded), compiled on
-    first use."""
-    global _KERNELS
-    if _KERNELS is not None:
-        return _KERNELS
-    from wolf_planner import _map_numba as k
+def kernels() -> ModuleType:
+    """The compiled kernel module (`wolf_planner._map_numba`: stamp_occupied, los_blocked,
+    segments_safe, pick_nodes, dijkstra_seeded, safe_points), compiled on first use."""
+    from wolf_planner import _map_numba
 
-    _KERNELS = (k.stamp_occupied, k.los_blocked, k.segments_safe, k.pick_nodes, k.dijkstra_seeded)
-    return _KERNELS
+    return _map_numba

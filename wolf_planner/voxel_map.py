@@ -106,6 +106,7 @@ class VoxelMap:
         )
         self.state = np.zeros(self.shape, dtype=np.uint8)
         self._strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], dtype=np.int64)
+        self._shape_arr = np.array(self.shape, dtype=np.int64)
         self._clear_counts: np.ndarray | None = None
         # Coarse blocks (skip_block^3 cells) with their UNKNOWN and OCCUPIED cell counts: a ray
         # segment inside blocks with no UNKNOWN (and, when occupied cells can be cleared, no
@@ -454,7 +455,7 @@ class VoxelMap:
         if added and self.fast_queries and len(flat) * len(self._ball[1]) <= 8 * self.size:
             # Exact incremental update: min() with the new cells' balls. Dirty chunks are
             # recomputed from state later anyway, so stamping them too is harmless.
-            stamp = map_kernels.kernels()[0]
+            stamp = map_kernels.kernels().stamp_occupied
             stamp(
                 self._field.reshape(-1),
                 np.asarray(self.shape, dtype=np.int64),
@@ -554,6 +555,16 @@ class VoxelMap:
             st = self.query(p)
             ok = (st == FREE) | ((st == UNKNOWN) & allow_unknown)
             return ok & (self.occupied_distance(p) >= margin)
+        if np.isfinite(self._cap) and not self._any_dirty:
+            # a clean distance field: the whole query in one compiled loop (same cells)
+            pts = np.ascontiguousarray(_as_points(p))
+            out = np.empty(len(pts), dtype=bool)
+            map_kernels.kernels().safe_points(
+                pts, self.origin, float(self.resolution), self._shape_arr, self._strides,
+                self.state.reshape(-1), self._field.reshape(-1), float(margin),
+                bool(allow_unknown), out,
+            )  # fmt: skip
+            return out
         # one index computation for both the state and the distance (same cells as above)
         idx = self.world_to_index(p)
         hi = np.asarray(self.shape) - 1
@@ -620,7 +631,7 @@ class VoxelMap:
         end_flat = np.clip(self.world_to_index(tg), 0, hi) @ self._strides
         start_flat = np.clip(self.world_to_index(org), 0, hi) @ self._strides
         blocked = np.zeros(len(tg), dtype=np.bool_)
-        map_kernels.kernels()[1](
+        map_kernels.kernels().los_blocked(
             self.state.reshape(-1),
             np.asarray(self.shape, dtype=np.int64),
             self._strides,
