@@ -338,3 +338,18 @@ def test_velocity_polytope_is_inside_the_ball_and_nearly_fills_it():
     assert reach.max() <= 1.0 + 1e-9  # never beyond the ball |v| <= 1
     assert reach.max() > 0.99  # tight at the vertices
     assert reach.min() >= ratio - 1e-12 and ratio > 0.85  # loses < 15 % in any direction
+
+
+def test_scalar_sample_matches_the_batched_one():
+    """The 100 Hz loop's one-time `sample` path equals the batched evaluation (clipped ends too)."""
+    from wolf_planner.trajectory import PolyTrajectory
+
+    rng = np.random.default_rng(7)
+    traj = PolyTrajectory(rng.normal(size=(4, 8, 3)), np.array([0.5, 1.0, 0.7, 2.0]))
+    ts = np.linspace(-0.2, traj.duration + 0.3, 97)
+    batch = traj.sample(ts)
+    for i, t in enumerate(ts):
+        one = traj.sample(float(t))
+        for k in range(4):
+            assert one[k].shape == (3,)
+            np.testing.assert_allclose(one[k], batch[k][i], rtol=1e-9, atol=1e-9)

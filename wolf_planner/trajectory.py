@@ -257,8 +257,7 @@ class PolyTrajectory:
 
     def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Position, velocity, acceleration, jerk at time(s) t (s since the start)."""
-        scalar = np.ndim(t) == 0
-        if scalar:
+        if np.ndim(t) == 0:
             return self._sample_one(float(t))
         tt = np.clip(np.atleast_1d(np.asarray(t, dtype=np.float64)), 0.0, self.duration)
         piece = np.clip(
@@ -277,7 +276,7 @@ class PolyTrajectory:
                 fact *= kk - r
             powers = s[:, None] ** (kk - order)[None, :] * fact[None, :]  # (K, d+1-order)
             val = np.einsum("km,kma->ka", powers, coef[:, order:, :]) / T[:, None] ** order
-            out.append(val[0] if scalar else val)
+            out.append(val)
         return out[0], out[1], out[2], out[3]
 
     def _sample_one(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
