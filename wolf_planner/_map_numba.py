@@ -265,3 +265,18 @@ def safe_points(p, origin, res, shape, strides, state, field, margin, allow_unkn
         st = state[flat] if inside else UNKNOWN
         ok = st == FREE or (st == UNKNOWN and allow_unknown)
         out[i] = ok and np.float64(field[flat]) >= margin
+
+
+@numba.njit(cache=True, nogil=True)
+def region_cells(lo, hi, sy, sz, pstrides, cells, pcells):  # pragma: no cover (compiled)
+    """Flat indices (grid of shape (., sy, sz)) into cells and padded-flat indices (strides
+    pstrides, one padding cell per side) into pcells of every cell of the boxes [lo, hi)
+    (R, 3), box after box, each in C order (as numpy's broadcast ravel)."""
+    k = 0
+    for r in range(lo.shape[0]):
+        for x in range(lo[r, 0], hi[r, 0]):
+            for y in range(lo[r, 1], hi[r, 1]):
+                for z in range(lo[r, 2], hi[r, 2]):
+                    cells[k] = x * (sy * sz) + y * sz + z
+                    pcells[k] = (x + 1) * pstrides[0] + (y + 1) * pstrides[1] + (z + 1)
+                    k += 1

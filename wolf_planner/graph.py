@@ -402,27 +402,16 @@ class NavigationGraph:
         if len(regions) == 0:
             return
         if self.fast_paths:
-            # the regions' cell blocks directly (no full-grid mask); order does not matter
+            # the regions' cell blocks directly (no full-grid mask): flat and padded-flat
+            # indices of every cell, region after region, in one compiled loop
             rc = np.unravel_index(np.asarray(regions, dtype=np.int64), tuple(self._nreg))
+            lo = np.stack([self._reg_lo[a][rc[a]] for a in range(3)], axis=1).astype(np.int64)
+            hi = np.stack([self._reg_hi[a][rc[a]] for a in range(3)], axis=1).astype(np.int64)
+            n = int(np.prod(hi - lo, axis=1).sum())
+            cells = np.empty(n, dtype=np.int64)
+            pcells = np.empty(n, dtype=np.int64)
             _, sy, sz = self._shape
-            ps = self._astar.strides
-            parts, pparts = [], []
-            for r in range(len(regions)):
-                ax = [
-                    np.arange(self._reg_lo[a][rc[a][r]], self._reg_hi[a][rc[a][r]])
-                    for a in range(3)
-                ]
-                parts.append(
-                    (ax[0][:, None, None] * (sy * sz) + ax[1][None, :, None] * sz + ax[2]).ravel()
-                )
-                pparts.append(
-                    (
-                        (ax[0][:, None, None] + 1) * ps[0]
-                        + (ax[1][None, :, None] + 1) * ps[1]
-                        + (ax[2] + 1)
-                    ).ravel()
-                )
-            cells = np.concatenate(parts)
+            map_kernels.kernels().region_cells(lo, hi, sy, sz, self._astar.strides, cells, pcells)
             if isinstance(vm, VoxelMap):
                 # the cells' own distances (a cell centre maps back onto its cell exactly, so
                 # this is occupied_distance(centres) without the world round trip)
@@ -433,9 +422,9 @@ class NavigationGraph:
                     vm.occupied_distance(self._origin + (idx + 0.5) * self._res), np.float32
                 )
             self._occ.reshape(-1)[cells] = occ
-            self._safe_pad.reshape(-1)[np.concatenate(pparts)] = (
-                vm.state.reshape(-1)[cells] == FREE
-            ) & (occ >= self.config.safety_margin)
+            self._safe_pad.reshape(-1)[pcells] = (vm.state.reshape(-1)[cells] == FREE) & (
+                occ >= self.config.safety_margin
+            )
             return
         mark = np.zeros(self._nreg_total, dtype=bool)
         mark[regions] = True

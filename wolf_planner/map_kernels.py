@@ -47,7 +47,8 @@ def ball_offsets(cap: float, resolution: float) -> tuple[np.ndarray, np.ndarray]
 
 def kernels() -> ModuleType:
     """The compiled kernel module (`wolf_planner._map_numba`: stamp_occupied, los_blocked,
-    segments_safe, pick_nodes, dijkstra_seeded, safe_points), compiled on first use."""
+    segments_safe, pick_nodes, dijkstra_seeded, safe_points, region_cells), compiled on first
+    use."""
     from wolf_planner import _map_numba
 
     return _map_numba
