@@ -145,14 +145,6 @@ def _returns(scan: Scan) -> tuple[np.ndarray, np.ndarray]:
     return d, r
 
 
-def _own_float64(scan: Scan) -> bool:
-    """True when `_returns` gathered the scan's own arrays (float64 rays, ranges, origin), so
-    products of them equal those of scan.points_world."""
-    return all(
-        np.asarray(a).dtype == np.float64 for a in (scan.directions, scan.ranges, scan.origin)
-    )
-
-
 def _kernels(backend: str) -> ModuleType | None:
     """The compiled kernel module for QualityConfig.backend, or None for the numpy path."""
     return compiled_module(backend, "wolf_planner.quality_kernels", "QualityConfig.backend")
@@ -194,7 +186,7 @@ class ObservationQuality:
         if len(r) == 0:
             return np.zeros((0, 3))
         well = self._well_mask(d, r)
-        uk, seen_add, well_add = self._cell_counts(scan, d, r, well)
+        uk, seen_add, well_add = self._cell_counts(scan, well)
         return self._centres(uk[self._merge(uk, seen_add, well_add)])
 
     def _merge(self, uk: np.ndarray, seen_add: np.ndarray, well_add: np.ndarray) -> np.ndarray:
@@ -224,25 +216,22 @@ class ObservationQuality:
         return new | (~before_well & (well_add > 0))
 
     def _cell_counts(
-        self, scan: Scan, d: np.ndarray, r: np.ndarray, well: np.ndarray
+        self, scan: Scan, well: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(U,) sorted unique cell keys of the scan's returns (rays d, ranges r, `_well_mask`
-        well), (U,) returns and (U,) well returns per cell.
+        """(U,) sorted unique cell keys of the scan's returns (`_well_mask` well), (U,)
+        returns and (U,) well returns per cell.
 
         The compiled path tags each key with its well bit, sorts the tags (one numpy sort, no
-        inverse index) and counts the runs; it falls back to np.unique for cells beyond the
-        packing range (+-2^20 cells: 419 km) or NaN points, whose keys it cannot tag."""
+        inverse index) and counts the runs; it falls back to np.unique for float32 points
+        (numpy divides those in float32) and for cells beyond the packing range (+-2^20
+        cells: 419 km) or NaN points, whose keys it cannot tag."""
+        pts = scan.points_world  # cached on the scan: the coverage tracker reads it too
         kernels = _kernels(self.config.backend)
-        if kernels is not None and _own_float64(scan):
-            # scan.points_world is (d * r) @ rotation.T + origin: the same expression on equal
-            # inputs, with the origin added in the kernel
-            rotated = (d * r[:, None]) @ scan.rotation.T
-            origin = np.asarray(scan.origin, dtype=np.float64).reshape(3)
-            tagged, ok = kernels.tagged_keys(rotated, origin, self.cell_size, well, _BITS)
+        if kernels is not None and pts.dtype == np.float64:
+            tagged, ok = kernels.tagged_keys(pts, self.cell_size, well, _BITS)
             if ok:
                 tagged.sort()
                 return kernels.cell_runs(tagged)
-        pts = scan.points_world
         keys = _pack(np.floor(pts / self.cell_size).astype(np.int64))
         uk, inv = np.unique(keys, return_inverse=True)
         seen_add = np.bincount(inv, minlength=len(uk))

@@ -144,19 +144,19 @@ def _azimuth_pass(
 
 @numba.njit(cache=True, nogil=True)
 def tagged_keys(
-    rotated: np.ndarray, origin: np.ndarray, cell_size: float, well: np.ndarray, bits: int
+    points: np.ndarray, cell_size: float, well: np.ndarray, bits: int
 ) -> tuple[np.ndarray, bool]:  # pragma: no cover (compiled)
-    """(K,) uint64 `key << 1 | well` of world points rotated + origin ((K, 3) + (3,), added
-    here as numpy would) on cells of cell_size m, key = `quality._pack(floor(p / cell_size))`,
-    and True; (empty, False) as soon as a cell index is outside +-2^(bits-1) (or NaN), where
-    the packing would differ from the reference's."""
-    k = rotated.shape[0]
+    """(K,) uint64 `key << 1 | well` of world points (K, 3) float64 on cells of cell_size m,
+    key = `quality._pack(floor(p / cell_size))`, and True; (empty, False) as soon as a cell
+    index is outside +-2^(bits-1) (or NaN), where the packing would differ from the
+    reference's."""
+    k = points.shape[0]
     out = np.empty(k, dtype=np.uint64)
     off = 1 << (bits - 1)
     for q in range(k):
         key = np.uint64(0)
         for a in range(3):
-            f = np.floor((rotated[q, a] + origin[a]) / cell_size)
+            f = np.floor(points[q, a] / cell_size)
             if not (-off <= f < off):
                 return out[:0], False
             key = (key << np.uint64(bits)) | np.uint64(np.int64(f) + off)
