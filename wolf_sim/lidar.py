@@ -21,7 +21,6 @@ Patterns:
 
 from __future__ import annotations
 
-import importlib.util
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,6 +29,7 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 import mujoco
 import numpy as np
 
+from wolf_planner.compiled import compiled_module
 from wolf_planner.errors import WolfError
 from wolf_planner.types import Scan
 
@@ -206,16 +206,32 @@ class LidarConfig:
         return 1.0 / self.rate_hz
 
 
+def multi_ray(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    origin: np.ndarray,
+    vec: np.ndarray,
+    geomgroup: np.ndarray,
+    cutoff: float,
+    geomid: np.ndarray,
+    dist: np.ndarray,
+) -> None:
+    """mj_multiRay of the rays vec (n, 3) float64 from origin (3,) into geomid (n,) int32 and
+    dist (n,) float64, as the LiDAR casts them: static (world-body) geoms visible, no body
+    excluded (the drone is hidden by its geom group)."""
+    mujoco.mj_multiRay(
+        model, data, origin, vec.reshape(-1), geomgroup, 1, -1, geomid, dist, None,
+        vec.shape[0], cutoff,
+    )  # fmt: skip
+
+
 def _box_caster(model: mujoco.MjModel, geomgroup: np.ndarray) -> BoxCaster | None:
     """A `raycast.BoxCaster` for the model, or None: numba missing, a visible non-box geom, or
     a MuJoCo build whose ray arithmetic it does not reproduce (see `_caster_agrees`)."""
-    if importlib.util.find_spec("numba") is None:
+    raycast = compiled_module("auto", "wolf_sim.raycast", "LiDAR caster")
+    if raycast is None or not raycast.BoxCaster.supports(model, geomgroup):
         return None
-    from wolf_sim.raycast import BoxCaster
-
-    if not BoxCaster.supports(model, geomgroup):
-        return None
-    caster = BoxCaster(model, geomgroup)
+    caster = raycast.BoxCaster(model, geomgroup)
     if not _caster_agrees(model, geomgroup, caster):
         log.warning(
             "LiDAR: the box caster does not match mj_multiRay of MuJoCo %s bit for bit; "
@@ -243,10 +259,7 @@ def _caster_agrees(
         ids = [np.zeros(n_rays, dtype=np.int32) for _ in range(2)]
         dists = [np.zeros(n_rays) for _ in range(2)]
         caster.cast(data, origin, vec, 40.0, ids[0], dists[0])
-        mujoco.mj_multiRay(
-            model, data, origin, vec.reshape(-1), geomgroup, 1, -1, ids[1], dists[1], None,
-            n_rays, 40.0,
-        )  # fmt: skip
+        multi_ray(model, data, origin, vec, geomgroup, 40.0, ids[1], dists[1])
         if not (np.array_equal(ids[0], ids[1]) and np.array_equal(dists[0], dists[1])):
             return False
     return True
@@ -328,19 +341,8 @@ class Lidar:
         if self.caster is not None:
             self.caster.cast(data, origin, vec, self.config.max_range, geomid, dist)
             return dist, geomid
-        mujoco.mj_multiRay(
-            self.model,
-            data,
-            origin,
-            vec.reshape(-1),
-            self.geomgroup,
-            1,  # flg_static: static (world-body) geoms are visible
-            -1,  # bodyexclude: none; the drone is hidden by its geom group
-            geomid,
-            dist,
-            None,
-            n,
-            self.config.max_range,
+        multi_ray(
+            self.model, data, origin, vec, self.geomgroup, self.config.max_range, geomid, dist
         )
         return dist, geomid
 
