@@ -106,7 +106,7 @@ class VoxelMap:
         )
         self.state = np.zeros(self.shape, dtype=np.uint8)
         self._strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], dtype=np.int64)
-        self._shape_arr = np.array(self.shape, dtype=np.int64)
+        self._shape_arr = np.array(self.shape, dtype=np.int64)  # for the compiled kernels
         self._clear_counts: np.ndarray | None = None
         # Coarse blocks (skip_block^3 cells) with their UNKNOWN and OCCUPIED cell counts: a ray
         # segment inside blocks with no UNKNOWN (and, when occupied cells can be cleared, no
@@ -406,7 +406,7 @@ class VoxelMap:
         old_occ = np.empty(len(buf_occ), dtype=np.uint8)
         nf, no = kernel(
             state,
-            np.asarray(self.shape, dtype=np.int64),
+            self._shape_arr,
             self._strides,
             self.origin,
             self.resolution,
@@ -458,7 +458,7 @@ class VoxelMap:
             stamp = map_kernels.kernels().stamp_occupied
             stamp(
                 self._field.reshape(-1),
-                np.asarray(self.shape, dtype=np.int64),
+                self._shape_arr,
                 np.ascontiguousarray(flat, dtype=np.int64),
                 *self._ball,
             )
@@ -633,7 +633,7 @@ class VoxelMap:
         blocked = np.zeros(len(tg), dtype=np.bool_)
         map_kernels.kernels().los_blocked(
             self.state.reshape(-1),
-            np.asarray(self.shape, dtype=np.int64),
+            self._shape_arr,
             self._strides,
             np.ascontiguousarray(o_c),
             np.ascontiguousarray(e_c),
