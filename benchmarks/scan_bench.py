@@ -30,28 +30,11 @@ from wolf_planner.types import Scan
 from wolf_sim.backend import SimBackend, SimConfig
 from wolf_sim.coverage import CoverageTracker
 from wolf_sim.scenes import load_scene
-from wolf_sim.scenes.free_space import points_clear, reachable_slice
+from wolf_sim.scenes.free_space import random_free_poses
 
 CLEARANCE = 1.0  # m, random poses keep this from geometry (the circle stays inside it)
 RADIUS = 0.5  # m, circle flown around each pose
 STEP = 0.15  # m per scan (1.5 m/s at 10 Hz)
-
-
-def free_poses(backend: SimBackend, n: int, seed: int) -> np.ndarray:
-    """(1 + k, 3) the scene start and up to n seeded random free points at its height."""
-    scene, world = backend.scene, backend.world
-    start = np.asarray(scene.start[:3], dtype=np.float64)
-    res = 0.5
-    reach, _, origin = reachable_slice(
-        world.model, start, scene.box_min, scene.box_max, res=res, inflate=CLEARANCE
-    )
-    rng = np.random.default_rng(seed)
-    cells = np.argwhere(reach)
-    cells = cells[rng.permutation(len(cells))[: 8 * n]]
-    xy = origin + (cells + rng.uniform(0.25, 0.75, cells.shape)) * res
-    pts = np.column_stack([xy, np.full(len(xy), start[2])])
-    ok = points_clear(world.model, world.data, pts, clearance=CLEARANCE)
-    return np.concatenate([start[None], pts[ok][:n]])
 
 
 def record_scans(backend: SimBackend, poses: np.ndarray, per_pose: int, seed: int) -> list[Scan]:
@@ -152,7 +135,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     t = time.perf_counter()
     sim = SimBackend(load_scene(args.scene), SimConfig(), seed=args.seed)
-    scans = record_scans(sim, free_poses(sim, args.poses, args.seed), args.scans, args.seed)
+    world = sim.world
+    poses = random_free_poses(world.model, world.data, sim.scene, args.poses, args.seed, CLEARANCE)
+    scans = record_scans(sim, poses[:, :3], args.scans, args.seed)
     points = [s.points_world for s in scans]
     n = len(scans)
     print(

@@ -49,8 +49,7 @@ from wolf_sim.controller import SE3Controller, propagate_setpoint
 from wolf_sim.controller_reference import reference_compute, reference_propagate
 from wolf_sim.lidar import LIDAR_PATTERNS, Lidar, LidarConfig
 from wolf_sim.scenes import SCENE_SETS, load_scene
-from wolf_sim.scenes.free_space import points_clear, reachable_slice
-from wolf_sim.scenes.scene import Scene
+from wolf_sim.scenes.free_space import random_free_poses
 from wolf_sim.world import SimWorld
 
 LIDAR_TARGET_RAYS_S = 1.5e6  # on garage, mid360
@@ -105,32 +104,6 @@ class Circle:
             yaw_rate=w,
             time=t,
         )
-
-
-def free_poses(world: SimWorld, scene: Scene, n: int, seed: int) -> np.ndarray:
-    """(1 + k, 4) x, y, z, yaw: the scene start, then up to n seeded random free poses.
-
-    Candidates are cells reachable from the start at its height (geometry inflated by the
-    clearance), kept when `points_clear` confirms the clearance; yaw is uniform.
-    """
-    poses = [np.asarray(scene.start, dtype=float)]
-    if n <= 0:
-        return np.array(poses)
-    rng = np.random.default_rng(seed)
-    res = 0.5
-    reach, _, origin = reachable_slice(
-        world.model, scene.start[:3], scene.box_min, scene.box_max, res=res, inflate=POSE_CLEARANCE
-    )
-    cells = np.argwhere(reach)
-    if len(cells) == 0:
-        return np.array(poses)
-    pick = cells[rng.permutation(len(cells))[: 8 * n]]
-    xy = origin + (pick + rng.uniform(0.25, 0.75, size=pick.shape)) * res
-    pts = np.column_stack([xy, np.full(len(xy), scene.start[2])])
-    ok = points_clear(world.model, world.data, pts, clearance=POSE_CLEARANCE)
-    for p in pts[ok][:n]:
-        poses.append(np.array([*p, rng.uniform(-np.pi, np.pi)]))
-    return np.array(poses)
 
 
 # --------------------------------------------------------------------------------------------
@@ -439,7 +412,8 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.scenes:
         scene = load_scene(name)
         world = SimWorld(scene, physics_dt=PHYSICS_DT)
-        poses = free_poses(world, scene, args.poses, args.seed)
+        poses = random_free_poses(world.model, world.data, scene, args.poses, args.seed,
+                                  POSE_CLEARANCE)  # fmt: skip
         res: dict = {"start": scene.start.tolist(), "lidar_poses": poses.tolist(), "lidar": []}
         for pattern in args.patterns:
             r = bench_lidar(world, poses, pattern, args.scans, args.warmup, args.seed)

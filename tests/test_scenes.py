@@ -13,9 +13,15 @@ import pytest
 from wolf_planner.errors import WolfError
 from wolf_sim.scenes import SCENE_SETS, list_scenes, load_scene
 from wolf_sim.scenes.builder import Layout, build_mjcf, greedy_boxes, read_meta
-from wolf_sim.scenes.free_space import reachable_slice, sphere_directions
+from wolf_sim.scenes.free_space import (
+    points_clear,
+    random_free_poses,
+    reachable_slice,
+    sphere_directions,
+)
 from wolf_sim.scenes.importer import _lzf_decompress, import_map
 from wolf_sim.scenes.registry import generate_layout
+from wolf_sim.world import SimWorld
 
 ALL = [s.name for s in list_scenes()]
 GROUP0 = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
@@ -429,3 +435,15 @@ def test_user_mjcf_with_relative_mesh_compiles_from_text_anywhere(tmp_path, monk
     assert model.nmesh == 1
     np.testing.assert_allclose(scene.box_max, [10.0, 10.0, 2.0], atol=1e-6)
     assert _ray_min(model, data, scene.start[:3]) >= 0.99
+
+
+def test_random_free_poses_start_first_clear_and_seeded():
+    scene = load_scene("kth")
+    world = SimWorld(scene)
+    poses = random_free_poses(world.model, world.data, scene, 5, 3, clearance=1.0)
+    assert poses.shape == (6, 4)
+    np.testing.assert_array_equal(poses[0], scene.start)
+    assert points_clear(world.model, world.data, poses[1:, :3], clearance=1.0).all()
+    again = random_free_poses(world.model, world.data, scene, 5, 3, clearance=1.0)
+    np.testing.assert_array_equal(poses, again)
+    assert len(random_free_poses(world.model, world.data, scene, 0, 3, clearance=1.0)) == 1

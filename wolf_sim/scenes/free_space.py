@@ -241,3 +241,31 @@ def reachable_slice(
     lab = labels[ij[0], ij[1]]
     reach = labels == lab if lab > 0 else np.zeros_like(free)
     return reach, free, origin
+
+
+def random_free_poses(model: mujoco.MjModel, data: mujoco.MjData, scene, n: int, seed: int,
+                      clearance: float) -> np.ndarray:  # fmt: skip
+    """(1 + k, 4) x, y, z, yaw: the scene start, then up to n seeded random free poses (k <= n).
+
+    Candidates are cells reachable from the start at its height (geometry inflated by the
+    clearance), kept when `points_clear` confirms the clearance; yaw is uniform. For benchmarks
+    that want representative sensor poses away from walls.
+    """
+    poses = [np.asarray(scene.start, dtype=float)]
+    if n <= 0:
+        return np.array(poses)
+    rng = np.random.default_rng(seed)
+    res = 0.5
+    reach, _, origin = reachable_slice(
+        model, scene.start[:3], scene.box_min, scene.box_max, res=res, inflate=clearance
+    )
+    cells = np.argwhere(reach)
+    if len(cells) == 0:
+        return np.array(poses)
+    pick = cells[rng.permutation(len(cells))[: 8 * n]]
+    xy = origin + (pick + rng.uniform(0.25, 0.75, size=pick.shape)) * res
+    pts = np.column_stack([xy, np.full(len(xy), scene.start[2])])
+    ok = points_clear(model, data, pts, clearance=clearance)
+    for p in pts[ok][:n]:
+        poses.append(np.array([*p, rng.uniform(-np.pi, np.pi)]))
+    return np.array(poses)
