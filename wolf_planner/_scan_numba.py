@@ -2,7 +2,7 @@
 
 numba compiles these on first call and caches the machine code next to this file
 (`cache=True` works only for module-level functions: closures recompile in every process).
-Import this module only where numba is available (see `voxel_map.available()`).
+Import this module only where numba is available (see `compiled.numba_available()`).
 """
 
 from __future__ import annotations

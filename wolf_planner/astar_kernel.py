@@ -9,29 +9,20 @@ from __future__ import annotations
 
 import numpy as np
 
-_KERNEL = None
-_CONNECTED = None
+from wolf_planner.compiled import numba_available
 
 SQ2M1 = np.sqrt(2.0) - 1.0
 SQ3MSQ2 = np.sqrt(3.0) - np.sqrt(2.0)
 
 
-def available() -> bool:
-    """True when numba imports (the kernel can be compiled)."""
-    import importlib.util
-
-    return importlib.util.find_spec("numba") is not None
+available = numba_available  # True when numba imports (the kernels can be compiled)
 
 
 def kernel():
-    """The compiled search function (compiled on first use)."""
-    global _KERNEL
-    if _KERNEL is not None:
-        return _KERNEL
+    """The compiled search function (compiled on first use, then cached on disk)."""
     from wolf_planner._astar_numba import astar
 
-    _KERNEL = astar
-    return _KERNEL
+    return astar
 
 
 def connected_kernel():
@@ -44,10 +35,6 @@ def connected_kernel():
     The caller makes start and goal passable; `seen` (bool, all False) is restored on return;
     `queue` needs room for every cell of the box.
     """
-    global _CONNECTED
-    if _CONNECTED is not None:
-        return _CONNECTED
     from wolf_planner._astar_numba import connected
 
-    _CONNECTED = connected
-    return _CONNECTED
+    return connected

@@ -9,11 +9,17 @@ from __future__ import annotations
 
 import functools
 import importlib
+import importlib.util
 from types import ModuleType
 
 from wolf_planner.errors import WolfError
 
 BACKENDS = ("auto", "numpy", "numba")
+
+
+def numba_available() -> bool:
+    """True when numba is installed (the compiled kernels can be used)."""
+    return importlib.util.find_spec("numba") is not None
 
 
 @functools.cache

@@ -20,15 +20,13 @@ not just close; tests compare them against the reference paths on seeded random 
 
 from __future__ import annotations
 
-import importlib.util
 from types import ModuleType
 
 import numpy as np
 
+from wolf_planner.compiled import numba_available
 
-def available() -> bool:
-    """True when numba imports (the kernels can be compiled)."""
-    return importlib.util.find_spec("numba") is not None
+available = numba_available  # True when numba imports (the kernels can be compiled)
 
 
 def ball_offsets(cap: float, resolution: float) -> tuple[np.ndarray, np.ndarray]:
