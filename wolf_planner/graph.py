@@ -1022,7 +1022,8 @@ class NavigationGraph:
     def _routes(
         self, start: np.ndarray, goals: np.ndarray, want_paths: bool, grid_search: bool = True
     ):
-        """Shared core of `costs_from` and `path`: (costs (N,), polylines or None)."""
+        """Shared core of `costs_from` and `path`: (costs (N,), polylines or None).
+        grid_search=False leaves out the direct grid A* of close goals."""
         assert self._shape is not None, "call update(voxel_map) before planning"
         self._connect_pending()
         cfg = self.config
@@ -1094,9 +1095,8 @@ class NavigationGraph:
                         choice[i] = ("graph", bj, bpoly)
         # close goals: a direct grid A* (graph routes detour through region nodes)
         near = usable & ~direct & (np.linalg.norm(g_safe - s, axis=1) <= cfg.direct_distance)
-        near &= grid_search
-        for i in np.nonzero(near)[0].tolist():
-            res = self._grid_route(s, g_safe[i], cfg.direct_max_expansions, None, costs[i])
+        for i in np.nonzero(near)[0].tolist() if grid_search else []:
+            res = self._grid_route(s, g_safe[i], cfg.direct_max_expansions, shorter_than=costs[i])
             if res is not None and res[1] < costs[i]:
                 costs[i] = res[1]
                 choice[i] = ("grid", res[0])
