@@ -1,7 +1,10 @@
 """Measured frontiers: voxel free/unknown boundary, EPIC clustering rules, incremental updates."""
 
 import numpy as np
+import pytest
 
+from wolf_planner.compiled import numba_available
+from wolf_planner.errors import WolfError
 from wolf_planner.frontiers import FrontierConfig, FrontierManager
 from wolf_planner.types import Scan
 from wolf_planner.voxel_map import FREE, UNKNOWN, VoxelMap, box_room_scan, mid360_like_directions
@@ -142,3 +145,43 @@ def test_unchanged_clusters_keep_their_ids():
     for cid in kept:
         np.testing.assert_array_equal(before[cid].flat_indices, after[cid].flat_indices)
     assert set(fm.frontier_cells().tolist()) == _brute_frontier(m)
+
+
+def _blob_cells(rng) -> tuple[np.ndarray, np.ndarray]:
+    """Random frontier-like cells: blobs on a 0.2 m lattice, normals from the 26 lattice
+    directions (the discrete set `_normals` produces, so exact dot ties are common)."""
+    dirs = np.array([v for v in np.ndindex(3, 3, 3) if v != (1, 1, 1)], dtype=float) - 1.0
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    centres = rng.uniform(0.0, 30.0, size=(int(rng.integers(1, 6)), 3))
+    k = int(rng.integers(1, 2500))
+    p = centres[rng.integers(0, len(centres), k)] + rng.normal(0.0, rng.uniform(0.5, 6.0), (k, 3))
+    p = np.unique(np.round(p / 0.2) * 0.2 + 0.1, axis=0)
+    return p, dirs[rng.integers(0, len(dirs), len(p))]
+
+
+@pytest.mark.skipif(not numba_available(), reason="numba not installed")
+def test_compiled_clustering_gives_the_reference_groups():
+    """The numba kernel returns the numpy reference's groups, in its order, on random sets."""
+    reference = FrontierManager(FrontierConfig(backend="numpy"))
+    compiled = FrontierManager(FrontierConfig(backend="numba"))
+    rng = np.random.default_rng(7)
+    splits = 0
+    for _ in range(60):
+        p, normals = _blob_cells(rng)
+        want, got = reference._groups(p, normals), compiled._groups(p, normals)
+        assert len(got) == len(want)
+        splits += len(want) > int(reference._components(p).max()) + 1  # a set was split
+        for (gw, ew, nw), (gg, eg, ng) in zip(want, got):
+            np.testing.assert_array_equal(gg, gw)
+            assert eg == pytest.approx(ew, abs=1e-9)
+            np.testing.assert_allclose(ng, nw, atol=1e-12)
+    assert splits > 30  # the split rules, not just growth, were exercised
+    # Through FrontierManager.update on a real map: identical clusters.
+    m = _half_room_map(4)
+    a, b = reference.update(m, None), compiled.update(m, None)
+    assert [c.flat_indices.tolist() for c in a] == [c.flat_indices.tolist() for c in b]
+
+
+def test_unknown_frontier_backend_is_a_one_line_error():
+    with pytest.raises(WolfError, match="FrontierConfig.backend"):
+        FrontierManager(FrontierConfig(backend="cuda")).update(_half_room_map(0), None)

@@ -25,7 +25,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
+from wolf_planner.compiled import compiled_module
 from wolf_planner.voxel_map import FREE, UNKNOWN, VoxelMap
+
+TIE = 1e-9  # slab boundaries are tested this far past the boundary (see FrontierManager._split)
 
 _NEIGHBOURS = np.array(
     [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.int64
@@ -43,6 +46,7 @@ class FrontierConfig:
     min_z: float | None = None  # m, frontier cells below are ignored (None = box floor)
     max_z: float | None = None  # m, frontier cells above are ignored (None = box ceiling)
     max_split_depth: int = 16  # recursion guard for splitting
+    backend: str = "auto"  # clustering: "auto" (numba if installed), "numpy", "numba"
 
 
 @dataclass(frozen=True)
@@ -64,6 +68,12 @@ class FrontierCluster:
         return len(self.flat_indices)
 
 
+def _dot3(a: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(K, 3) rows dot (3,) v as x*vx + y*vy + z*vz: one fixed order of products and sums,
+    which the compiled kernel repeats, so exact ties between normals break the same way."""
+    return a[:, 0] * v[0] + a[:, 1] * v[1] + a[:, 2] * v[2]
+
+
 def _principal_extent(p: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """(K, 3) points -> (extent m along the principal axis, axis (3,), projections (K,))."""
     c = p - p.mean(axis=0)
@@ -71,7 +81,10 @@ def _principal_extent(p: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         return 0.0, np.array([1.0, 0.0, 0.0]), np.zeros(len(p))
     _, vecs = np.linalg.eigh(c.T @ c)
     axis = vecs[:, -1]
-    proj = c @ axis
+    j = int(np.argmax(np.abs(axis)))  # sign convention: largest-magnitude component positive
+    if axis[j] < 0:
+        axis = -axis
+    proj = _dot3(c, axis)
     return float(proj.max() - proj.min()), axis, proj
 
 
@@ -210,23 +223,28 @@ class FrontierManager:
             sel, depth = stack.pop()
             q, nq = p[sel], normals[sel]
             mean_n = nq.mean(axis=0)
-            mn = np.linalg.norm(mean_n)
+            mn = np.sqrt(_dot3(mean_n[None], mean_n)[0])
             mean_n = mean_n / mn if mn > 1e-9 else nq[0]
             extent, axis, proj = _principal_extent(q)
-            agree = bool(np.all(nq @ mean_n > cfg.normal_dot))
+            dm = _dot3(nq, mean_n)
+            agree = bool(np.all(dm > cfg.normal_dot))
             if (agree and extent <= cfg.max_extent) or depth >= cfg.max_split_depth or len(sel) < 2:
                 out.append((sel, extent, mean_n))
                 continue
             if not agree:
                 # Two groups by normal: seeds = the normals least aligned with the mean and
                 # with that one; assign each cell to the nearer seed (one k-means step).
-                a = nq[np.argmin(nq @ mean_n)]
-                b = nq[np.argmin(nq @ a)]
-                part = ((nq @ a) < (nq @ b)).astype(np.int64)
+                a = nq[np.argmin(dm)]
+                da = _dot3(nq, a)
+                b = nq[np.argmin(da)]
+                part = (da < _dot3(nq, b)).astype(np.int64)
             else:
                 # Equal slabs along the principal axis, each at most max_extent long on it.
-                n = int(np.ceil(extent / cfg.max_extent))
-                part = np.minimum(((proj - proj.min()) / (extent / n)).astype(np.int64), n - 1)
+                # (TIE absorbs last-ulp differences: lattice cells often sit exactly on a
+                # slab boundary, and the principal axis is only known to rounding)
+                n = int(np.ceil(extent / cfg.max_extent - TIE))
+                t = (proj - proj.min()) / (extent / n) + TIE
+                part = np.minimum(t.astype(np.int64), n - 1)
             if np.all(part == part[0]):
                 out.append((sel, extent, mean_n))
                 continue
@@ -255,26 +273,58 @@ class FrontierManager:
         idx = vmap.flat_to_index(flat)
         p = vmap.index_to_world(idx)
         normals = self._normals(vmap, idx)
+        made = []
+        for g, extent, n in self._groups(p, normals):
+            made.append(
+                FrontierCluster(
+                    id=self._next_id,
+                    cells=p[g],
+                    centroid=p[g].mean(axis=0),
+                    normal=n,
+                    extent=extent,
+                    dormant=extent < self.config.dormant_extent,
+                    flat_indices=flat[g],
+                )
+            )
+            self._next_id += 1
+        return made
+
+    def _groups(
+        self, p: np.ndarray, normals: np.ndarray
+    ) -> list[tuple[np.ndarray, float, np.ndarray]]:
+        """(K, 3) cells and normals -> clusters as (ascending indices, extent m, unit mean
+        normal), in output order: growth components, each split by the normal/extent rules.
+        Runs the compiled kernel when config.backend resolves to it (same groups)."""
+        cfg = self.config
+        kernel = compiled_module(
+            cfg.backend, "wolf_planner._frontier_numba", "FrontierConfig.backend"
+        )
+        if kernel is None:
+            return self._groups_numpy(p, normals)
+        group, extents, means = kernel.cluster(
+            np.ascontiguousarray(p, dtype=np.float64),
+            np.ascontiguousarray(normals, dtype=np.float64),
+            float(cfg.grow_radius),
+            float(cfg.normal_dot),
+            float(cfg.max_extent),
+            int(cfg.max_split_depth),
+            TIE,
+        )
+        order = np.argsort(group, kind="stable")
+        pieces = np.split(order, np.flatnonzero(np.diff(group[order])) + 1)
+        return [(g, float(extents[k]), means[k]) for k, g in enumerate(pieces) if len(g)]
+
+    def _groups_numpy(
+        self, p: np.ndarray, normals: np.ndarray
+    ) -> list[tuple[np.ndarray, float, np.ndarray]]:
+        """The numpy reference of `_groups`."""
         comp = self._components(p)
         order = np.argsort(comp, kind="stable")
-        bounds = np.flatnonzero(np.diff(comp[order])) + 1
-        made = []
-        for group in np.split(order, bounds):
+        out = []
+        for group in np.split(order, np.flatnonzero(np.diff(comp[order])) + 1):
             for sel, extent, n in self._split(p[group], normals[group]):
-                g = group[sel]
-                made.append(
-                    FrontierCluster(
-                        id=self._next_id,
-                        cells=p[g],
-                        centroid=p[g].mean(axis=0),
-                        normal=n,
-                        extent=extent,
-                        dormant=extent < self.config.dormant_extent,
-                        flat_indices=flat[g],
-                    )
-                )
-                self._next_id += 1
-        return made
+                out.append((group[sel], extent, n))
+        return out
 
     # ------------------------------------------------------------------ update
     def update(self, vmap: VoxelMap, changed: np.ndarray | None = None) -> list[FrontierCluster]:
