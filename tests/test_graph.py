@@ -374,3 +374,59 @@ def test_compiled_dijkstra_matches_scipy(seed):
     nodes = np.flatnonzero(ok)
     np.testing.assert_allclose(dist[nodes], dist[pred[ok]] + sym[pred[ok], nodes], rtol=1e-12)
     assert np.all(pred[seeds[dist[seeds] == sw]] == m)
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_failed_search_memo_gives_the_same_graph(seed):
+    """Skipping searches that failed in an unchanged box changes no edge: a graph that forgets
+    its failures before each update ends with the same edges after random obstacle changes,
+    while the remembering graph runs fewer region searches."""
+    rng, vm = _random_world(seed, n_obs=20)
+    cfg = GraphConfig(max_edge_searches=None)
+    graphs, calls = [NavigationGraph(cfg), NavigationGraph(cfg)], [0, 0]
+    for k, g in enumerate(graphs):
+        inner = g._connected_in_box
+
+        def counted(*args, _k=k, _inner=inner):
+            calls[_k] += 1
+            return _inner(*args)
+
+        g._connected_in_box = counted
+        g.update(vm)
+    memo, forgetful = graphs
+    for step in range(6):
+        lo = np.array([rng.uniform(0, 11), rng.uniform(0, 9), 0.0])
+        value = FREE if step % 3 == 2 else OCCUPIED
+        ch = add_box(vm, lo, lo + np.array([0.6, 0.6, 2.0]), value=value)
+        forgetful._failed.clear()
+        memo.update(vm, ch)
+        forgetful.update(vm, ch)
+        assert memo.edges().keys() == forgetful.edges().keys()
+        np.testing.assert_allclose(list(memo.edges().values()), list(forgetful.edges().values()))
+    assert len(memo._failed) > 0
+    assert calls[0] < calls[1]
+
+
+def test_failed_search_is_retried_once_its_box_changes():
+    """A pair split by a wall fails and is remembered; opening a door in the wall changes the
+    safe mask of its box, so the search runs again and the edge appears."""
+    vm, _ = make_world([0, 0, 0], [10, 5, 2], [((4.9, -1.0, -1.0), (5.1, 6.0, 3.0))])
+    g = NavigationGraph(GraphConfig(max_edge_searches=None))
+    g.update(vm)
+    nodes = g.nodes
+
+    def crossing(graph):
+        pos = graph.nodes
+        return {(u, v) for u, v in graph.edges() if (pos[u][0] - 5.0) * (pos[v][0] - 5.0) < 0}
+
+    assert not crossing(g)
+    failed = {k for k in g._failed if (nodes[k[0]][0] - 5.0) * (nodes[k[1]][0] - 5.0) < 0}
+    assert failed  # the pairs across the wall were searched and remembered
+    g.update(vm, np.zeros(0, dtype=np.int64))
+    assert not crossing(g)
+    ch = add_box(vm, (4.8, 1.0, -1.0), (5.2, 4.0, 3.0), value=FREE)
+    g.update(vm, ch)
+    full = NavigationGraph(GraphConfig(max_edge_searches=None))
+    full.update(vm)
+    assert crossing(full)
+    assert crossing(g) == crossing(full)

@@ -319,6 +319,11 @@ class NavigationGraph:
         self._travel = 0.0  # m travelled since the last history node
         self._focus: np.ndarray | None = None  # latest vehicle position: edge searches start here
         self._deferred: set[tuple[int, int]] = set()  # pairs waiting for an edge search
+        # pair -> (padded end cells, update count) of a region-bounded search that found no
+        # path: the same search in an unchanged box fails again, so it is skipped (see
+        # _known_to_fail); _safe_stamp[region] = update count of its last safe-mask change
+        self._failed: dict[tuple[int, int], tuple[int, int, int]] = {}
+        self._update_count = 0
         self._csr_cache = None
         # point bytes -> attachments; valid while the node set and the safe mask are unchanged
         self._att_cache: dict[bytes, list[tuple[int, float, np.ndarray]]] = {}
@@ -365,6 +370,8 @@ class NavigationGraph:
         )
         qf = qf.reshape(-1, len(d))
         self._reg_nbrs = [qf[r][ok[r]].tolist() for r in range(self._nreg_total)]
+        self._safe_stamp = np.zeros(tuple(self._nreg), dtype=np.int64)
+        self._failed = {}
         self._pos.clear()
         self._score.clear()
         self._edges.clear()
@@ -422,9 +429,12 @@ class NavigationGraph:
                     vm.occupied_distance(self._origin + (idx + 0.5) * self._res), np.float32
                 )
             self._occ.reshape(-1)[cells] = occ
-            self._safe_pad.reshape(-1)[pcells] = (vm.state.reshape(-1)[cells] == FREE) & (
-                occ >= self.config.safety_margin
-            )
+            safe = (vm.state.reshape(-1)[cells] == FREE) & (occ >= self.config.safety_margin)
+            flip = np.flatnonzero(self._safe_pad.reshape(-1)[pcells] != safe)
+            if len(flip):  # cells are listed region after region
+                ends = np.cumsum(np.prod(hi - lo, axis=1))
+                self._stamp_regions(regions[np.searchsorted(ends, flip, side="right")])
+            self._safe_pad.reshape(-1)[pcells] = safe
             return
         mark = np.zeros(self._nreg_total, dtype=bool)
         mark[regions] = True
@@ -434,9 +444,16 @@ class NavigationGraph:
         idx = np.stack(np.unravel_index(cells, self._shape), axis=1)
         occ = np.asarray(vm.occupied_distance(self._origin + (idx + 0.5) * self._res), np.float32)
         self._occ.reshape(-1)[cells] = occ
-        self._safe[tuple(idx.T)] = (vm.state.reshape(-1)[cells] == FREE) & (
-            occ >= self.config.safety_margin
-        )
+        safe = (vm.state.reshape(-1)[cells] == FREE) & (occ >= self.config.safety_margin)
+        flip = self._safe[tuple(idx.T)] != safe
+        if flip.any():
+            reg = np.stack([self._reg_axis[a][idx[flip, a]] for a in range(3)])
+            self._stamp_regions(np.ravel_multi_index(tuple(reg), tuple(self._nreg)))
+        self._safe[tuple(idx.T)] = safe
+
+    def _stamp_regions(self, regions: np.ndarray) -> None:
+        """Mark regions (flat ids) whose safe mask changed in this update."""
+        self._safe_stamp.reshape(-1)[regions] = self._update_count
 
     def _pick_node(self, r: int) -> tuple[np.ndarray, float] | None:
         """Safest cell of region r: max occupied distance (capped at 3 m), ties -> nearest the centre."""
@@ -592,12 +609,9 @@ class NavigationGraph:
         finally:
             flat[fa], flat[fb] = saved
 
-    def _local_astar(
-        self, p: np.ndarray, q: np.ndarray, max_exp: int
-    ) -> tuple[np.ndarray, float, np.ndarray] | None:
-        """Grid A* from p to q inside the blocks of their regions.
-
-        Returns (polyline (K,3), length m, padded flat cells (K,)) or None."""
+    def _search_box(self, p: np.ndarray, q: np.ndarray) -> tuple[int, int, tuple, tuple]:
+        """Padded flat cells of p and q, the padded-coordinate box of their regions' blocks
+        (lo, hi inclusive) and the region-coordinate range it covers (rlo, rhi)."""
         if self.fast_paths:
             # _pad_flat and _box_for from one cell computation, in plain ints
             c = self._cell_of(np.stack([p, q])).tolist()
@@ -609,17 +623,52 @@ class NavigationGraph:
                 [int(self._reg_axis[a][min(max(ci[a], 0), shp[a] - 1)]) for a in range(3)]
                 for ci in c
             ]
-            lo = np.array([int(self._reg_lo[a][min(rr[0][a], rr[1][a])]) + 1 for a in range(3)])
-            hi = np.array([int(self._reg_hi[a][max(rr[0][a], rr[1][a])]) for a in range(3)])
-            box = (lo, hi)
-        else:
-            fa, fb = (int(x) for x in self._pad_flat(self._cell_of(np.stack([p, q]))))
-            box = self._box_for(p, q)
-        if not self._connected_in_box(fa, fb, box):
-            return None
-        res = self._astar.search(fa, fb, max_exp, box=box, weight=self.config.edge_heuristic_weight)
+            rlo = tuple(min(rr[0][a], rr[1][a]) for a in range(3))
+            rhi = tuple(max(rr[0][a], rr[1][a]) for a in range(3))
+            lo = np.array([int(self._reg_lo[a][rlo[a]]) + 1 for a in range(3)])
+            hi = np.array([int(self._reg_hi[a][rhi[a]]) for a in range(3)])
+            return fa, fb, (lo, hi), (rlo, rhi)
+        fa, fb = (int(x) for x in self._pad_flat(self._cell_of(np.stack([p, q]))))
+        rp, rq = self._region_of_point(np.stack([p, q]))
+        rlo, rhi = tuple(np.minimum(rp, rq).tolist()), tuple(np.maximum(rp, rq).tolist())
+        return fa, fb, self._box_for(p, q), (rlo, rhi)
+
+    def _known_to_fail(self, key: tuple[int, int], ends: tuple) -> bool:
+        """True when this pair's search already failed with the same `_search_box` result and
+        no region of the box has changed its safe mask since: the search would fail again (it
+        reads only the safe mask inside the box)."""
+        memo = self._failed.get(key)
+        if memo is None or memo[0] != ends[0] or memo[1] != ends[1] or memo[2] != ends[3]:
+            return False
+        r0, r1 = ends[3]
+        span = self._safe_stamp[r0[0] : r1[0] + 1, r0[1] : r1[1] + 1, r0[2] : r1[2] + 1]
+        return int(span.max()) <= memo[3]
+
+    def _local_astar(
+        self,
+        p: np.ndarray,
+        q: np.ndarray,
+        max_exp: int,
+        ends: tuple | None = None,
+        key: tuple[int, int] | None = None,
+    ) -> tuple[np.ndarray, float, np.ndarray] | None:
+        """Grid A* from p to q inside the blocks of their regions.
+
+        Returns (polyline (K,3), length m, padded flat cells (K,)) or None. `ends` is
+        `_search_box(p, q)` when the caller has it; with a pair `key` a failure is remembered
+        for `_known_to_fail`."""
+        fa, fb, box, regions = self._search_box(p, q) if ends is None else ends
+        res = None
+        if self._connected_in_box(fa, fb, box):
+            res = self._astar.search(
+                fa, fb, max_exp, box=box, weight=self.config.edge_heuristic_weight
+            )
         if res is None:
+            if key is not None:
+                self._failed[key] = (fa, fb, regions, self._update_count)
             return None
+        if key is not None:
+            self._failed.pop(key, None)
         return (*self._cells_polyline(res[0], p, q), res[0])
 
     def _cells_polyline(self, cells: np.ndarray, p: np.ndarray, q: np.ndarray):
@@ -675,13 +724,19 @@ class NavigationGraph:
                     e = _Edge(
                         float(np.linalg.norm(bk - ak)), np.stack([ak, bk]), cells[k][valid[k]], True
                     )
+                    self._set_edge(u, v, e)
+                    continue
+                key = (min(u, v), max(u, v))
+                ends = self._search_box(ak, bk)
+                if self._known_to_fail(key, ends):
+                    e = None  # not counted against the budget: nothing is searched
                 elif budget is not None and searches >= budget:
                     self._set_edge(u, v, None)
-                    self._deferred.add((min(u, v), max(u, v)))
+                    self._deferred.add(key)
                     continue
                 else:
                     searches += 1
-                    res = self._local_astar(ak, bk, cfg.edge_max_expansions)
+                    res = self._local_astar(ak, bk, cfg.edge_max_expansions, ends, key)
                     if res is None:
                         e = None
                     else:
@@ -734,6 +789,7 @@ class NavigationGraph:
         """
         cfg = self.config
         self._att_cache = {}  # safe mask and nodes may change below
+        self._update_count += 1
         full = (
             self._shape is None
             or _grid_shape(voxel_map) != self._shape
