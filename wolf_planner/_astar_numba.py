@@ -103,6 +103,10 @@ def astar(
 @numba.njit(cache=True, nogil=True)
 def connected(flat, seen, cx, cy, cz, offsets, start, goal, lo, hi, queue):
     # pragma: no cover (compiled)
+    for f in (start, goal):  # an end outside the box is not connected within it
+        x, y, z = cx[f], cy[f], cz[f]
+        if x < lo[0] or x > hi[0] or y < lo[1] or y > hi[1] or z < lo[2] or z > hi[2]:
+            return False
     if start == goal:
         return True
     head = 0

@@ -556,14 +556,6 @@ class NavigationGraph:
             keep.append(i)
         return path[keep]
 
-    def _box_for(self, p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Padded-coordinate box covering the regions of points p and q."""
-        rp, rq = self._region_of_point(np.stack([p, q]))
-        rlo, rhi = np.minimum(rp, rq), np.maximum(rp, rq)
-        lo = np.array([self._reg_lo[a][rlo[a]] for a in range(3)]) + 1
-        hi = np.array([self._reg_hi[a][rhi[a]] for a in range(3)])  # inclusive, padded = stop-1+1
-        return lo, hi
-
     def _connected_in_box(self, fa: int, fb: int, box: tuple[np.ndarray, np.ndarray]) -> bool:
         """Cheap C-speed pre-check: are two padded cells in one safe component of the box?"""
         lo, hi = box
@@ -580,11 +572,9 @@ class NavigationGraph:
     def _connected_compiled(self, fa: int, fb: int, lo: np.ndarray, hi: np.ndarray) -> bool:
         """_connected_in_box by an early-exit compiled flood fill (same answer)."""
         st = self._astar
-        for f in (fa, fb):
-            c = (st.cx[f], st.cy[f], st.cz[f])
-            if any(c[a] < lo[a] or c[a] > hi[a] for a in range(3)):
-                return False
-        n = int(np.prod(np.asarray(hi) - np.asarray(lo) + 1))
+        lo = np.asarray(lo, dtype=np.int32)
+        hi = np.asarray(hi, dtype=np.int32)
+        n = int(hi[0] - lo[0] + 1) * int(hi[1] - lo[1] + 1) * int(hi[2] - lo[2] + 1)
         if self._bfs_queue.size < n:
             self._bfs_queue = np.empty(n, dtype=np.int64)
         flat = st.flat
@@ -601,40 +591,29 @@ class NavigationGraph:
                     st.offsets,
                     int(fa),
                     int(fb),
-                    np.asarray(lo, dtype=np.int32),
-                    np.asarray(hi, dtype=np.int32),
+                    lo,
+                    hi,
                     self._bfs_queue,
                 )  # fmt: skip
             )
         finally:
             flat[fa], flat[fb] = saved
 
-    def _search_box(self, p: np.ndarray, q: np.ndarray) -> tuple[int, int, tuple, tuple]:
-        """Padded flat cells of p and q, the padded-coordinate box of their regions' blocks
-        (lo, hi inclusive) and the region-coordinate range it covers (rlo, rhi)."""
-        if self.fast_paths:
-            # _pad_flat and _box_for from one cell computation, in plain ints
-            c = self._cell_of(np.stack([p, q])).tolist()
-            shp, ps = self._shape, self._astar.strides
-            fa, fb = (
-                sum(min(max(ci[a] + 1, 0), shp[a] + 1) * int(ps[a]) for a in range(3)) for ci in c
-            )
-            rr = [
-                [int(self._reg_axis[a][min(max(ci[a], 0), shp[a] - 1)]) for a in range(3)]
-                for ci in c
-            ]
-            rlo = tuple(min(rr[0][a], rr[1][a]) for a in range(3))
-            rhi = tuple(max(rr[0][a], rr[1][a]) for a in range(3))
-            lo = np.array([int(self._reg_lo[a][rlo[a]]) + 1 for a in range(3)])
-            hi = np.array([int(self._reg_hi[a][rhi[a]]) for a in range(3)])
-            return fa, fb, (lo, hi), (rlo, rhi)
-        fa, fb = (int(x) for x in self._pad_flat(self._cell_of(np.stack([p, q]))))
-        rp, rq = self._region_of_point(np.stack([p, q]))
-        rlo, rhi = tuple(np.minimum(rp, rq).tolist()), tuple(np.maximum(rp, rq).tolist())
-        return fa, fb, self._box_for(p, q), (rlo, rhi)
+    def _search_boxes(self, a: np.ndarray, b: np.ndarray) -> list[tuple]:
+        """Search set-up of N segments (N, 3) -> (N, 3): per segment (padded flat cell of a,
+        of b, padded-coordinate box (lo, hi) inclusive of their regions' blocks, and the
+        region-coordinate range (rlo, rhi) it covers), computed for all segments at once."""
+        fa = self._pad_flat(self._cell_of(a)).tolist()
+        fb = self._pad_flat(self._cell_of(b)).tolist()
+        ra, rb = self._region_of_point(a), self._region_of_point(b)
+        rlo, rhi = np.minimum(ra, rb), np.maximum(ra, rb)
+        lo = (np.stack([self._reg_lo[k][rlo[:, k]] for k in range(3)], axis=1) + 1).astype(np.int32)
+        hi = np.stack([self._reg_hi[k][rhi[:, k]] for k in range(3)], axis=1).astype(np.int32)
+        rlo, rhi = [tuple(r) for r in rlo.tolist()], [tuple(r) for r in rhi.tolist()]
+        return [(fa[i], fb[i], (lo[i], hi[i]), (rlo[i], rhi[i])) for i in range(len(fa))]
 
     def _known_to_fail(self, key: tuple[int, int], ends: tuple) -> bool:
-        """True when this pair's search already failed with the same `_search_box` result and
+        """True when this pair's search already failed with the same `_search_boxes` entry and
         no region of the box has changed its safe mask since: the search would fail again (it
         reads only the safe mask inside the box)."""
         memo = self._failed.get(key)
@@ -654,10 +633,12 @@ class NavigationGraph:
     ) -> tuple[np.ndarray, float, np.ndarray] | None:
         """Grid A* from p to q inside the blocks of their regions.
 
-        Returns (polyline (K,3), length m, padded flat cells (K,)) or None. `ends` is
-        `_search_box(p, q)` when the caller has it; with a pair `key` a failure is remembered
-        for `_known_to_fail`."""
-        fa, fb, box, regions = self._search_box(p, q) if ends is None else ends
+        Returns (polyline (K,3), length m, padded flat cells (K,)) or None. `ends` is the
+        `_search_boxes` entry of (p, q) when the caller has it; with a pair `key` a failure is
+        remembered for `_known_to_fail`."""
+        if ends is None:
+            ends = self._search_boxes(p[None], q[None])[0]
+        fa, fb, box, regions = ends
         res = None
         if self._connected_in_box(fa, fb, box):
             res = self._astar.search(
@@ -717,6 +698,8 @@ class NavigationGraph:
         for i0 in range(0, len(pairs), chunk):
             cells, valid = self._segment_samples(a[i0 : i0 + chunk], b[i0 : i0 + chunk])
             straight = np.all(flat_safe[cells] | ~valid, axis=1)
+            bent = np.flatnonzero(~straight)
+            boxes = dict(zip(bent.tolist(), self._search_boxes(a[i0 + bent], b[i0 + bent])))
             for k in range(len(cells)):
                 u, v = pairs[i0 + k]
                 ak, bk = a[i0 + k], b[i0 + k]
@@ -727,7 +710,7 @@ class NavigationGraph:
                     self._set_edge(u, v, e)
                     continue
                 key = (min(u, v), max(u, v))
-                ends = self._search_box(ak, bk)
+                ends = boxes[k]
                 if self._known_to_fail(key, ends):
                     e = None  # not counted against the budget: nothing is searched
                 elif budget is not None and searches >= budget:
