@@ -68,6 +68,31 @@ class FrontierCluster:
         return len(self.flat_indices)
 
 
+def _normals_of(u: np.ndarray) -> np.ndarray:
+    """(K, 6) bool unknown directions (order of _NEIGHBOURS: +x -x +y -y +z -z) -> (K, 3) unit
+    normals: the normalised sum of the unknown directions."""
+    n = np.stack(
+        [
+            u[:, 0].astype(np.float64) - u[:, 1],
+            u[:, 2].astype(np.float64) - u[:, 3],
+            u[:, 4].astype(np.float64) - u[:, 5],
+        ],
+        axis=1,
+    )
+    norm = np.sqrt(np.einsum("ij,ij->i", n, n))
+    out = n / np.maximum(norm, 1e-12)[:, None]
+    # Opposite unknown neighbours cancel: fall back to the first unknown direction.
+    flat0 = (norm < 1e-9) & u.any(axis=1)
+    if flat0.any():
+        out[flat0] = _NEIGHBOURS[np.argmax(u[flat0], axis=1)]
+    return out
+
+
+_BIT_WEIGHTS = 1 << np.arange(6, dtype=np.uint8)  # unknown direction k -> bit k
+# Normal of every 6-bit unknown-direction set, row for row what _normals_of computes.
+_NORMAL_OF_BITS = _normals_of((np.arange(64)[:, None] >> np.arange(6)) & 1 > 0)
+
+
 def _dot3(a: np.ndarray, v: np.ndarray) -> np.ndarray:
     """(K, 3) rows dot (3,) v as x*vx + y*vy + z*vz: one fixed order of products and sums,
     which the compiled kernel repeats, so exact ties between normals break the same way."""
@@ -114,6 +139,7 @@ class FrontierManager:
         self._zlo = int(np.ceil((zlo - vmap.origin[2]) / res - 0.5 - 1e-9))
         self._zhi = int(np.floor((zhi - vmap.origin[2]) / res - 0.5 + 1e-9))
         self._frontier = np.zeros(vmap.size, dtype=bool)
+        self._dir_bits = np.zeros(vmap.size, dtype=np.uint8)  # unknown directions, frontier cells
         self._label = np.full(vmap.size, -1, dtype=np.int64)
         self.clusters = {}
 
@@ -135,6 +161,11 @@ class FrontierManager:
 
     def frontier_status(self, vmap: VoxelMap, flat: np.ndarray) -> np.ndarray:
         """(K,) flat map cells -> (K,) bool frontier status under the current map."""
+        return self._direction_bits(vmap, flat) != 0
+
+    def _direction_bits(self, vmap: VoxelMap, flat: np.ndarray) -> np.ndarray:
+        """(K,) flat map cells -> (K,) uint8 unknown-direction bits (bit k: _NEIGHBOURS[k] is
+        UNKNOWN and in the box); 0 for cells that are not frontier cells."""
         idx = vmap.flat_to_index(flat)
         cand = (
             (vmap.state.ravel()[flat] == FREE)
@@ -142,9 +173,9 @@ class FrontierManager:
             & (idx[:, 2] >= self._zlo)
             & (idx[:, 2] <= self._zhi)
         )
-        out = np.zeros(len(flat), dtype=bool)
+        out = np.zeros(len(flat), dtype=np.uint8)
         if cand.any():
-            out[cand] = self._unknown_dirs(vmap, idx[cand]).any(axis=1)
+            out[cand] = self._unknown_dirs(vmap, idx[cand]) @ _BIT_WEIGHTS
         return out
 
     def frontier_cells(self) -> np.ndarray:
@@ -175,22 +206,7 @@ class FrontierManager:
     # ------------------------------------------------------------------ clustering
     def _normals(self, vmap: VoxelMap, idx: np.ndarray) -> np.ndarray:
         """(K, 3) frontier cell indices -> (K, 3) unit normals into unknown space."""
-        u = self._unknown_dirs(vmap, idx)  # (K, 6) in _NEIGHBOURS order: +x -x +y -y +z -z
-        n = np.stack(
-            [
-                u[:, 0].astype(np.float64) - u[:, 1],
-                u[:, 2].astype(np.float64) - u[:, 3],
-                u[:, 4].astype(np.float64) - u[:, 5],
-            ],
-            axis=1,
-        )
-        norm = np.sqrt(np.einsum("ij,ij->i", n, n))
-        out = n / np.maximum(norm, 1e-12)[:, None]
-        # Opposite unknown neighbours cancel: fall back to the first unknown direction.
-        flat0 = norm < 1e-9
-        if flat0.any():
-            out[flat0] = _NEIGHBOURS[np.argmax(u[flat0], axis=1)]
-        return out
+        return _normals_of(self._unknown_dirs(vmap, idx))
 
     def _components(self, p: np.ndarray) -> np.ndarray:
         """(K, 3) points -> (K,) component labels: region growth with radius grow_radius.
@@ -272,7 +288,7 @@ class FrontierManager:
             return []
         idx = vmap.flat_to_index(flat)
         p = vmap.index_to_world(idx)
-        normals = self._normals(vmap, idx)
+        normals = _NORMAL_OF_BITS[self._dir_bits[flat]]
         made = []
         for g, extent, n in self._groups(p, normals):
             made.append(
@@ -339,6 +355,8 @@ class FrontierManager:
             self.clusters = {}
             cells = self._full_frontier(vmap)
             self._frontier[cells] = True
+            self._dir_bits[:] = 0
+            self._dir_bits[cells] = self._direction_bits(vmap, cells)
             self._add(self._cluster(vmap, cells))
             return self.cluster_list()
         changed = np.asarray(changed, dtype=np.int64)
@@ -354,9 +372,11 @@ class FrontierManager:
             mark[changed[idx[:, axis] + 1 < vmap.shape[axis]] + st] = True
             mark[changed[idx[:, axis] > 0] - st] = True
         area = np.flatnonzero(mark)
-        new = self.frontier_status(vmap, area)
+        bits = self._direction_bits(vmap, area)
+        new = bits != 0
         old = self._frontier[area]
         self._frontier[area] = new
+        self._dir_bits[area] = bits
         affected = area[new | old]
         if len(affected) == 0:
             return self.cluster_list()
@@ -368,10 +388,13 @@ class FrontierManager:
         ab = vmap.flat_to_index(affected) // bc
         touched[ab[:, 0], ab[:, 1], ab[:, 2]] = True
         touched = ndimage.binary_dilation(touched, structure=np.ones((3, 3, 3), dtype=bool))
-        labelled = np.flatnonzero(self._label >= 0)
-        lb = vmap.flat_to_index(labelled) // bc
-        hit = touched[lb[:, 0], lb[:, 1], lb[:, 2]]
-        dissolve = np.unique(self._label[labelled[hit]])
+        # Every clustered cell is a current frontier cell or an affected one (it just stopped
+        # being one), and affected cells lie in touched blocks.
+        current = np.flatnonzero(self._frontier)
+        cb = vmap.flat_to_index(current) // bc
+        hit = current[touched[cb[:, 0], cb[:, 1], cb[:, 2]]]
+        dissolve = np.unique(np.concatenate([self._label[hit], self._label[affected]]))
+        dissolve = dissolve[dissolve >= 0]
         pool = np.zeros(vmap.size, dtype=bool)
         pool[affected[new[np.searchsorted(area, affected)]]] = True
         for cid in dissolve:
