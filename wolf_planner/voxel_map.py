@@ -108,6 +108,7 @@ class VoxelMap:
         self._strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], dtype=np.int64)
         self._shape_arr = np.array(self.shape, dtype=np.int64)  # for the compiled kernels
         self._clear_counts: np.ndarray | None = None
+        self._free_buf: np.ndarray | None = None  # compiled integrate's output buffer
         # Coarse blocks (skip_block^3 cells) with their UNKNOWN and OCCUPIED cell counts: a ray
         # segment inside blocks with no UNKNOWN (and, when occupied cells can be cleared, no
         # OCCUPIED) cell cannot change the map, so only the rest is traced at full resolution.
@@ -234,15 +235,16 @@ class VoxelMap:
             return
         st = self.state.ravel()
         old = st[flat]
+        # Block counts by unbuffered ufunc.at: a bincount with minlength = all blocks costs
+        # about 1 ms per call on a 7 M-cell grid, ufunc.at on the touched cells ~20 us.
         blk = self._cell_block[flat]
-        nb = len(self._block_unknown)
-        self._block_unknown -= np.bincount(blk[old == UNKNOWN], minlength=nb)
-        self._block_occupied -= np.bincount(blk[old == OCCUPIED], minlength=nb)
+        np.subtract.at(self._block_unknown, blk[old == UNKNOWN], 1)
+        np.subtract.at(self._block_occupied, blk[old == OCCUPIED], 1)
         if value == UNKNOWN:
-            self._block_unknown += np.bincount(blk, minlength=nb)
+            np.add.at(self._block_unknown, blk, 1)
             self._skip = None  # settled blocks may have become unsettled
         elif value == OCCUPIED:
-            self._block_occupied += np.bincount(blk, minlength=nb)
+            np.add.at(self._block_occupied, blk, 1)
             if self.config.occupied_clear_count > 0:
                 self._skip = None  # occupied blocks count as unsettled in that mode
         st[flat] = value
@@ -400,8 +402,12 @@ class VoxelMap:
             lens = np.where(miss, min(cfg.miss_clear_range, max_range), lens)
             mode[miss] = 2
         state = self.state.ravel()
-        n_unknown = int(self._block_unknown.sum())
-        buf_free = np.empty(n_unknown + 1, dtype=np.int64)
+        if self._free_buf is None:
+            # Room for every cell: a scan frees each cell at most once. Allocated once; only the
+            # pages a scan writes are ever touched (summing the block counts for a tight bound
+            # costs ~0.4 ms per scan on large grids).
+            self._free_buf = np.empty(self.size + 1, dtype=np.int64)
+        buf_free = self._free_buf
         buf_occ = np.empty(int(valid_hit.sum()) + 1, dtype=np.int64)
         old_occ = np.empty(len(buf_occ), dtype=np.uint8)
         nf, no = kernel(
@@ -420,10 +426,9 @@ class VoxelMap:
             old_occ,
         )
         freed, new_occ, was = buf_free[:nf], buf_occ[:no], old_occ[:no]
-        nb = len(self._block_unknown)
-        self._block_unknown -= np.bincount(self._cell_block[freed], minlength=nb)
-        self._block_unknown -= np.bincount(self._cell_block[new_occ[was == UNKNOWN]], minlength=nb)
-        self._block_occupied += np.bincount(self._cell_block[new_occ], minlength=nb)
+        np.subtract.at(self._block_unknown, self._cell_block[freed], 1)  # (see _write)
+        np.subtract.at(self._block_unknown, self._cell_block[new_occ[was == UNKNOWN]], 1)
+        np.add.at(self._block_occupied, self._cell_block[new_occ], 1)
         if no:
             self._mark_edt(new_occ, added=True)
         if nf or no:
