@@ -13,7 +13,8 @@ import numpy as np
 
 from wolf_planner.types import Scan, Setpoint, VehicleState
 from wolf_sim.controller import SE3Controller, propagate_setpoint
-from wolf_sim.coverage import CoverageTracker, ground_truths
+from wolf_sim.coverage import CoverageTracker
+from wolf_sim.coverage_cache import cached_ground_truths
 from wolf_sim.lidar import Lidar, LidarConfig
 from wolf_sim.quadrotor import QuadrotorParams
 from wolf_sim.scenes.scene import Scene
@@ -51,7 +52,7 @@ class SimBackend:
         self.coverage_coarse: CoverageTracker | None = None
         if self.config.track_coverage:
             # EPIC's coverage: surfaces facing free space the drone can reach from its start
-            gts = ground_truths(
+            gts = cached_ground_truths(
                 self.world.model,
                 scene.box_min,
                 scene.box_max,
