@@ -9,6 +9,8 @@ directly; the script also checks that both paths give identical results.
 1. `ObservationQuality.update` (and `well_mask` inside it), fresh map, all scans in order.
 2. `CoverageTracker.update` for the 0.1 m and 0.2 m ground truths (what SimBackend does per
    scan), fresh trackers, all scans in order.
+3. Frontier clustering (`FrontierManager.update(map, None)`: every frontier cell of the map
+   built from all scans, EPIC's growth and splits), ms per clustering.
 
     python benchmarks/scan_bench.py [--scene kth] [--poses 6] [--scans 10] [--repeats 5]
 
@@ -25,8 +27,10 @@ from collections.abc import Callable
 
 import numpy as np
 
+from wolf_planner.frontiers import FrontierConfig, FrontierManager
 from wolf_planner.quality import ObservationQuality, QualityConfig
 from wolf_planner.types import Scan
+from wolf_planner.voxel_map import VoxelMap
 from wolf_sim.backend import SimBackend, SimConfig
 from wolf_sim.coverage import CoverageTracker
 from wolf_sim.scenes import load_scene
@@ -102,6 +106,14 @@ def coverage_run(backend: str, sim: SimBackend, points: list[np.ndarray], scans:
     return setup, run
 
 
+def frontier_run(backend: str, vmap: VoxelMap) -> Run:
+    """Cluster all frontier cells of the (fixed) map with a fresh manager; the clusters' cells."""
+    return (
+        lambda: FrontierManager(FrontierConfig(backend=backend)),
+        lambda fm: [c.flat_indices for c in fm.update(vmap, None)],
+    )
+
+
 def same(a, b) -> bool:
     """Outputs identical (lists of arrays / ints compared element by element, exactly)."""
     if isinstance(a, list):
@@ -153,6 +165,10 @@ def main(argv: list[str] | None = None) -> int:
         "2 trackers/numpy": coverage_run("numpy", sim, points, scans),
         "2 trackers/numba": coverage_run("numba", sim, points, scans),
     }
+    vmap = VoxelMap(sim.scene.box_min, sim.scene.box_max)
+    for s in scans:
+        vmap.integrate(s)
+    clusters = {k: frontier_run(k, vmap) for k in ("numpy", "numba")}
     for name in ("update", "well_mask", "2 trackers"):
         (setup, run), (ref_setup, ref_run) = runs[f"{name}/numba"], runs[f"{name}/numpy"]
         state = setup()
@@ -162,9 +178,17 @@ def main(argv: list[str] | None = None) -> int:
         if not same(ref_run(ref_setup()), fast):
             raise SystemExit(f"{name}: the numba path differs from the numpy reference")
         print(f"  {name}: identical results; first numba run {first:.0f} ms ({n} scans)")
+    (setup, run), (ref_setup, ref_run) = clusters["numba"], clusters["numpy"]
+    fast = run(setup())
+    if not same(ref_run(ref_setup()), fast):
+        raise SystemExit("frontier clustering: the numba path differs from the numpy reference")
+    cells = sum(len(c) for c in fast)
+    print(f"  frontier clustering: identical clusters ({len(fast)} from {cells} cells)")
     times = time_runs(runs, args.repeats, n)
+    times |= time_runs({f"clustering/{k}": r for k, r in clusters.items()}, args.repeats, 1)
     report("ObservationQuality, ms per scan", times, ["update", "well_mask"])
     report("CoverageTracker 0.1 m + 0.2 m, ms per scan", times, ["2 trackers"])
+    report("FrontierManager, ms per full clustering", times, ["clustering"])
     return 0
 
 
