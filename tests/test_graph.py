@@ -430,3 +430,28 @@ def test_failed_search_is_retried_once_its_box_changes():
     full.update(vm)
     assert crossing(full)
     assert crossing(g) == crossing(full)
+
+
+def test_edge_cell_index_finds_exactly_the_edges_through_unsafe_cells():
+    """Random sets, replacements and removals (past several compactions): `invalid` returns
+    the live edges with an unsafe cell, as a direct check of every live edge does."""
+    from wolf_planner.graph import _EdgeCellIndex
+
+    rng = np.random.default_rng(5)
+    index, live = _EdgeCellIndex(), {}
+    for step in range(400):
+        key = tuple(sorted(rng.integers(0, 60, size=2).tolist()))
+        if rng.random() < 0.35:
+            index.remove(key)
+            live.pop(key, None)
+        else:
+            cells = rng.integers(0, 500, size=int(rng.integers(0, 12)))
+            index.set(key, cells)
+            live[key] = cells
+        if step % 25 == 0:
+            safe = rng.random(500) > 0.08
+            want = {k for k, c in live.items() if not np.all(safe[c])}
+            assert set(index.invalid(safe)) == want
+    assert index._dead < len(index._key_of)  # compaction ran and kept the live edges
+    safe = np.ones(500, dtype=bool)
+    assert index.invalid(safe) == []

@@ -87,6 +87,58 @@ class _Edge:
     straight: bool  # True when the edge is the straight segment between its nodes
 
 
+class _EdgeCellIndex:
+    """Every stored edge's cells in one array, for revalidating all edges with one gather.
+
+    Edges are appended as they are set (a replaced or removed edge's slot goes dead); dead
+    slots are compacted away once they are half of all slots. Rebuilding the concatenation
+    from the edge dict every update cost 2-8 ms on the bundled scenes."""
+
+    def __init__(self) -> None:
+        self.clear()
+
+    def clear(self) -> None:
+        self._cells = np.zeros(0, dtype=np.int64)
+        self._owner = np.zeros(0, dtype=np.int64)  # slot of each cell
+        self._slot_of: dict[tuple[int, int], int] = {}
+        self._key_of: list[tuple[int, int] | None] = []  # slot -> edge key, None once dead
+        self._pending: list[tuple[int, np.ndarray]] = []
+        self._dead = 0
+
+    def set(self, key: tuple[int, int], cells: np.ndarray) -> None:
+        self.remove(key)
+        slot = len(self._key_of)
+        self._key_of.append(key)
+        self._slot_of[key] = slot
+        if len(cells):
+            self._pending.append((slot, np.asarray(cells, dtype=np.int64)))
+
+    def remove(self, key: tuple[int, int]) -> None:
+        slot = self._slot_of.pop(key, None)
+        if slot is not None:
+            self._key_of[slot] = None
+            self._dead += 1
+
+    def invalid(self, flat_safe: np.ndarray) -> list[tuple[int, int]]:
+        """Keys of the edges with a cell that is not safe in `flat_safe`."""
+        if self._pending:
+            slots = np.array([s for s, _ in self._pending], dtype=np.int64)
+            lens = [len(c) for _, c in self._pending]
+            self._cells = np.concatenate([self._cells, *(c for _, c in self._pending)])
+            self._owner = np.concatenate([self._owner, np.repeat(slots, lens)])
+            self._pending = []
+        if self._dead > max(len(self._key_of) // 2, 64):
+            alive = np.array([k is not None for k in self._key_of])
+            renumber = np.cumsum(alive) - 1
+            keep = alive[self._owner]
+            self._cells, self._owner = self._cells[keep], renumber[self._owner[keep]]
+            self._key_of = [k for k in self._key_of if k is not None]
+            self._slot_of = {k: i for i, k in enumerate(self._key_of)}
+            self._dead = 0
+        bad = np.unique(self._owner[~flat_safe[self._cells]]).tolist()
+        return [k for k in (self._key_of[s] for s in bad) if k is not None]
+
+
 _SQ2M1 = np.sqrt(2.0) - 1.0
 _SQ3MSQ2 = np.sqrt(3.0) - np.sqrt(2.0)
 
@@ -313,6 +365,7 @@ class NavigationGraph:
         self._pos: dict[int, np.ndarray] = {}  # node id -> (3,) world position
         self._score: dict[int, float] = {}  # region node id -> occupied distance at selection, m
         self._edges: dict[tuple[int, int], _Edge] = {}
+        self._edge_cells = _EdgeCellIndex()  # the edges' cells, for `_invalid_edges`
         self._adj: dict[int, set[int]] = {}
         self._history: list[int] = []
         self._pending_history: list[np.ndarray] = []
@@ -375,6 +428,7 @@ class NavigationGraph:
         self._pos.clear()
         self._score.clear()
         self._edges.clear()
+        self._edge_cells.clear()
         self._adj.clear()
         self._history.clear()
         self._deferred = set()
@@ -666,9 +720,11 @@ class NavigationGraph:
             if self._edges.pop(key, None) is not None:
                 self._adj[u].discard(v)
                 self._adj[v].discard(u)
+                self._edge_cells.remove(key)
                 self._csr_cache = None
             return
         self._edges[key] = e
+        self._edge_cells.set(key, e.cells)
         self._adj.setdefault(u, set()).add(v)
         self._adj.setdefault(v, set()).add(u)
         self._csr_cache = None
@@ -863,18 +919,7 @@ class NavigationGraph:
     def _invalid_edges(self, flat_safe: np.ndarray) -> list[tuple[int, int]]:
         """Keys of the stored edges that run through a cell that is no longer safe: one gather
         over all edges' cells (a per-edge loop cost ~2 ms per update on kth)."""
-        keys = list(self._edges)
-        if not keys:
-            return []
-        cells = [self._edges[k].cells for k in keys]
-        lens = np.fromiter((len(c) for c in cells), dtype=np.int64, count=len(cells))
-        ok = flat_safe[np.concatenate(cells)]
-        starts = np.concatenate([[0], np.cumsum(lens)[:-1]])
-        nonempty = lens > 0
-        edge_ok = np.ones(len(keys), dtype=bool)  # an edge without cells has nothing to check
-        if nonempty.any():
-            edge_ok[nonempty] = np.logical_and.reduceat(ok, starts[nonempty])
-        return [keys[i] for i in np.flatnonzero(~edge_ok).tolist()]
+        return self._edge_cells.invalid(flat_safe)
 
     def _region_id_of(self, p: np.ndarray) -> int:
         return int(
@@ -947,10 +992,12 @@ class NavigationGraph:
         if self._csr_cache is None:
             ids = sorted(self._pos)
             index = {n: i for i, n in enumerate(ids)}
-            keys = list(self._edges)
-            u = np.array([index[a] for a, _ in keys], dtype=np.int64)
-            v = np.array([index[b] for _, b in keys], dtype=np.int64)
-            w = np.array([max(self._edges[k].cost, 1e-9) for k in keys], dtype=float)
+            keys = np.array(list(self._edges), dtype=np.int64).reshape(-1, 2)
+            sorted_ids = np.array(ids, dtype=np.int64)
+            u = np.searchsorted(sorted_ids, keys[:, 0])
+            v = np.searchsorted(sorted_ids, keys[:, 1])
+            cost = np.fromiter((e.cost for e in self._edges.values()), float, len(self._edges))
+            w = np.maximum(cost, 1e-9)
             pos = np.stack([self._pos[n] for n in ids]) if ids else np.zeros((0, 3))
             self._csr_cache = (ids, index, u, v, w, pos)
         return self._csr_cache
