@@ -346,6 +346,9 @@ def test_fast_queries_match_reference_on_random_maps():
         tg = rng.uniform(lo, hi, size=(400, 3))
         tg[:20] = org[:20]  # zero-length segments
         tg[20:40, 1:] = org[20:40, 1:]  # axis-aligned ones
+        # ends on cell corners and faces (exact DDA ties), and the rays viewpoints cast
+        tg[40:80] = np.round(tg[40:80] / fast.resolution) * fast.resolution
+        org[80:120] = np.round(org[80:120] / fast.resolution) * fast.resolution
         for allow in (False, True):
             np.testing.assert_array_equal(
                 fast.line_of_sight(org, tg, allow), ref.line_of_sight(org, tg, allow)

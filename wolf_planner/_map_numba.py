@@ -39,73 +39,122 @@ def stamp_occupied(field, shape, flat, off, dist):  # pragma: no cover (compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def los_blocked(state, shape, strides, o_in, e_in, ray, start_flat, end_flat, unknown_bad, out):
+def _segment_blocked(state, shape, strides, o_in, e_in, sf, ef, unknown_bad):
     # pragma: no cover (compiled)
-    """out[ray[s]] = True when segment s (voxel coords, o_in -> e_in) visits an OCCUPIED cell
-    (or UNKNOWN when unknown_bad) other than its ray's start/end cell, using _dda's cells."""
+    """True when the segment o_in -> e_in (voxel coords, (3,)) visits an OCCUPIED cell (or
+    UNKNOWN when unknown_bad) other than the cells sf / ef, using _dda's cells."""
     o = np.empty(3)
     e = np.empty(3)
     c0 = np.empty(3, dtype=np.int64)
     c1 = np.empty(3, dtype=np.int64)
-    for s in range(o_in.shape[0]):
-        rid = ray[s]
-        if out[rid]:
+    for a in range(3):
+        hi = np.float64(shape[a]) - 1e-6
+        o[a] = min(max(o_in[a], 1e-6), hi)
+        e[a] = min(max(e_in[a], 1e-6), hi)
+    for a in range(3):
+        c0[a] = np.int64(o[a])
+        c1[a] = np.int64(e[a])
+    f0 = c0[0] * strides[0] + c0[1] * strides[1] + c0[2] * strides[2]
+    if f0 != sf and f0 != ef:
+        v = state[f0]
+        if v == 2 or (unknown_bad and v == 0):
+            return True
+    for a in range(3):
+        if a == 0:
+            b, c = 1, 2
+        elif a == 1:
+            b, c = 0, 2
+        else:
+            b, c = 0, 1
+        cnt = c1[a] - c0[a]
+        if cnt == 0:
             continue
-        sf = start_flat[rid]
-        ef = end_flat[rid]
-        for a in range(3):
-            hi = np.float64(shape[a]) - 1e-6
-            o[a] = min(max(o_in[s, a], 1e-6), hi)
-            e[a] = min(max(e_in[s, a], 1e-6), hi)
-        for a in range(3):
-            c0[a] = np.int64(o[a])
-            c1[a] = np.int64(e[a])
-        f0 = c0[0] * strides[0] + c0[1] * strides[1] + c0[2] * strides[2]
-        blocked = False
-        if f0 != sf and f0 != ef:
-            v = state[f0]
-            if v == 2 or (unknown_bad and v == 0):
-                blocked = True
-        for a in range(3):
-            if blocked:
-                break
-            if a == 0:
-                b, c = 1, 2
-            elif a == 1:
-                b, c = 0, 2
+        sgn = 1 if cnt > 0 else -1
+        cnt = abs(cnt)
+        inv = 1.0 / (e[a] - o[a])
+        oa = o[a]
+        rb = (e[b] - o[b]) * inv
+        rc = (e[c] - o[c]) * inv
+        kb = o[b] - oa * rb
+        kc = o[c] - oa * rc
+        for jj in range(cnt):
+            if sgn > 0:
+                cell_a = c0[a] + 1 + jj
+                plane = np.float64(cell_a)
             else:
-                b, c = 0, 1
-            cnt = c1[a] - c0[a]
-            if cnt == 0:
+                cell_a = c0[a] - 1 - jj
+                plane = np.float64(cell_a) + 1.0
+            f = (
+                cell_a * strides[a]
+                + np.int64(plane * rb + kb) * strides[b]
+                + np.int64(plane * rc + kc) * strides[c]
+            )
+            if f == sf or f == ef:
                 continue
-            sgn = 1 if cnt > 0 else -1
-            cnt = abs(cnt)
-            inv = 1.0 / (e[a] - o[a])
-            oa = o[a]
-            rb = (e[b] - o[b]) * inv
-            rc = (e[c] - o[c]) * inv
-            kb = o[b] - oa * rb
-            kc = o[c] - oa * rc
-            for jj in range(cnt):
-                if sgn > 0:
-                    cell_a = c0[a] + 1 + jj
-                    plane = np.float64(cell_a)
+            v = state[f]
+            if v == 2 or (unknown_bad and v == 0):
+                return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def line_of_sight(state, shape, strides, grid_origin, res, org, tg, allow_unknown, out):
+    # pragma: no cover (compiled)
+    """out[i]: VoxelMap.line_of_sight of org[i] -> tg[i] (world m, (N, 3) each), with the
+    clipping of `_clipped_segments` / `_clip_segments` and the cell keys of `world_to_index`
+    computed per ray in the same float operations, then `_segment_blocked`."""
+    o = np.empty(3)
+    d = np.empty(3)
+    oc = np.empty(3)
+    ec = np.empty(3)
+    for i in range(org.shape[0]):
+        v0 = tg[i, 0] - org[i, 0]
+        v1 = tg[i, 1] - org[i, 1]
+        v2 = tg[i, 2] - org[i, 2]
+        length = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+        den = max(length, 1e-12)
+        if length > 0:
+            d[0], d[1], d[2] = v0 / den, v1 / den, v2 / den
+        else:
+            d[0], d[1], d[2] = 0.0, 0.0, 0.0
+        lv = length / res
+        tmin, tmax = -np.inf, np.inf
+        for a in range(3):
+            o[a] = (org[i, a] - grid_origin[a]) / res
+            hi = np.float64(shape[a])
+            if d[a] == 0.0:
+                if o[a] < 0.0 or o[a] >= hi:
+                    lo_a, hi_a = np.inf, -np.inf
                 else:
-                    cell_a = c0[a] - 1 - jj
-                    plane = np.float64(cell_a) + 1.0
-                f = (
-                    cell_a * strides[a]
-                    + np.int64(plane * rb + kb) * strides[b]
-                    + np.int64(plane * rc + kc) * strides[c]
-                )
-                if f == sf or f == ef:
-                    continue
-                v = state[f]
-                if v == 2 or (unknown_bad and v == 0):
-                    blocked = True
-                    break
-        if blocked:
-            out[rid] = True
+                    lo_a, hi_a = -np.inf, np.inf
+            else:
+                inv = 1.0 / d[a]
+                ta = (0.0 - o[a]) * inv
+                tb = (hi - o[a]) * inv
+                lo_a, hi_a = min(ta, tb), max(ta, tb)
+            tmin = max(tmin, lo_a)
+            tmax = min(tmax, hi_a)
+        t0 = max(tmin, 0.0)
+        t1 = min(tmax - 1e-6, lv)
+        ok = t1 >= t0
+        whole = ok and t0 <= 0.0 and t1 >= lv - 1e-5
+        if not (whole or allow_unknown):
+            out[i] = False
+            continue
+        if not ok:
+            out[i] = True  # nothing of it in the grid: visible only through unknown space
+            continue
+        sf = np.int64(0)
+        ef = np.int64(0)
+        for a in range(3):
+            oc[a] = o[a] + d[a] * t0
+            ec[a] = o[a] + d[a] * t1
+            top = shape[a] - 1
+            ks = min(max(np.int64(np.floor((org[i, a] - grid_origin[a]) / res)), 0), top)
+            ke = min(max(np.int64(np.floor((tg[i, a] - grid_origin[a]) / res)), 0), top)
+            sf += ks * strides[a]
+            ef += ke * strides[a]
+        out[i] = not _segment_blocked(state, shape, strides, oc, ec, sf, ef, not allow_unknown)
 
 
 @numba.njit(cache=True, nogil=True)

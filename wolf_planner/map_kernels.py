@@ -7,9 +7,9 @@ not just close; tests compare them against the reference paths on seeded random 
 - `stamp_occupied`: incremental capped distance field. A newly OCCUPIED cell can only lower
   the capped distance of cells within the cap, to exactly the centre-to-centre distance, so
   each new cell min()-writes a precomputed ball of offsets (scipy's EDT distance formula).
-- `los_blocked`: VoxelMap.line_of_sight's per-ray test over exactly the cells `_dda` visits
-  (start cell plus one cell per plane crossing, with `_dda`'s affine plane arithmetic), with
-  an early exit at the first blocking cell.
+- `line_of_sight`: VoxelMap.line_of_sight per ray: the grid clipping of `_clipped_segments`,
+  then a test of exactly the cells `_dda` visits (start cell plus one cell per plane crossing,
+  with `_dda`'s affine plane arithmetic), with an early exit at the first blocking cell.
 - `segments_safe`: NavigationGraph.segments_safe's sampling (every resolution/3) without the
   (N, S, 3) sample arrays, exiting at the first unsafe sample.
 - `pick_nodes`: NavigationGraph._pick_node for many regions in one call.
@@ -44,7 +44,7 @@ def ball_offsets(cap: float, resolution: float) -> tuple[np.ndarray, np.ndarray]
 
 
 def kernels() -> ModuleType:
-    """The compiled kernel module (`wolf_planner._map_numba`: stamp_occupied, los_blocked,
+    """The compiled kernel module (`wolf_planner._map_numba`: stamp_occupied, line_of_sight,
     segments_safe, pick_nodes, dijkstra_seeded, safe_points, region_cells), compiled on first
     use."""
     from wolf_planner import _map_numba

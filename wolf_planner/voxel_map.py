@@ -629,26 +629,23 @@ class VoxelMap:
         return ~blocked & (whole | allow_unknown)
 
     def _line_of_sight_compiled(self, origin, tg: np.ndarray, allow_unknown: bool) -> np.ndarray:
-        """line_of_sight through map_kernels.los_blocked: _ray_cells' clipping, then the same
-        _dda cells tested per ray with an early exit (no (S,) cell arrays)."""
-        org, o_c, e_c, sel, whole = self._clipped_segments(origin, tg)
-        hi = np.asarray(self.shape) - 1
-        end_flat = np.clip(self.world_to_index(tg), 0, hi) @ self._strides
-        start_flat = np.clip(self.world_to_index(org), 0, hi) @ self._strides
-        blocked = np.zeros(len(tg), dtype=np.bool_)
-        map_kernels.kernels().los_blocked(
+        """line_of_sight in one compiled pass per ray (map_kernels' line_of_sight): the clipping
+        and end cells of `_clipped_segments` in the same arithmetic, then the `_dda` cells with
+        an early exit, without the (N, 3) intermediate arrays."""
+        org = np.ascontiguousarray(np.broadcast_to(_as_points(origin), tg.shape))
+        out = np.zeros(len(tg), dtype=np.bool_)
+        map_kernels.kernels().line_of_sight(
             self.state.reshape(-1),
             self._shape_arr,
             self._strides,
-            np.ascontiguousarray(o_c),
-            np.ascontiguousarray(e_c),
-            sel.astype(np.int64),
-            start_flat,
-            end_flat,
-            not allow_unknown,
-            blocked,
+            self.origin,
+            float(self.resolution),
+            org,
+            np.ascontiguousarray(tg),
+            bool(allow_unknown),
+            out,
         )
-        return ~blocked & (whole | allow_unknown)
+        return out
 
     def segment_free(self, a, b, margin: float, allow_unknown: bool = False) -> bool:
         """True if every cell the segment a -> b (3,) traverses is safe at `margin` (m)."""
