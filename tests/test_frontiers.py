@@ -111,11 +111,12 @@ def _random_scan(rng, m: VoxelMap) -> Scan:
     return box_room_scan(o, BOX_MIN, BOX_MAX, d, max_range=rng.uniform(3.0, 8.0))
 
 
-def test_incremental_update_equals_full_recompute_on_random_sequences():
+@pytest.mark.parametrize("backend", ["numpy", "auto"])
+def test_incremental_update_equals_full_recompute_on_random_sequences(backend):
     for seed in range(3):
         rng = np.random.default_rng(seed)
         m = VoxelMap(BOX_MIN, BOX_MAX)
-        inc = FrontierManager()
+        inc = FrontierManager(FrontierConfig(backend=backend))
         inc.update(m, None)
         for _ in range(6):
             changed = m.integrate(_random_scan(rng, m))
@@ -185,3 +186,23 @@ def test_compiled_clustering_gives_the_reference_groups():
 def test_unknown_frontier_backend_is_a_one_line_error():
     with pytest.raises(WolfError, match="FrontierConfig.backend"):
         FrontierManager(FrontierConfig(backend="cuda")).update(_half_room_map(0), None)
+
+
+@pytest.mark.skipif(not numba_available(), reason="numba not installed")
+def test_compiled_neighbourhood_equals_the_mask_reference():
+    """Changed cells plus 6-neighbours: the compiled merge == the grid-mask reference, on
+    random cells and on cells at every face of the grid."""
+    m = VoxelMap(BOX_MIN, BOX_MAX)
+    ref = FrontierManager(FrontierConfig(backend="numpy"))
+    fast = FrontierManager(FrontierConfig(backend="numba"))
+    rng = np.random.default_rng(11)
+    edge = m.index_to_flat(
+        np.array(
+            [[0, 0, 0], [m.shape[0] - 1, 3, 2], [4, m.shape[1] - 1, 0], [5, 6, m.shape[2] - 1]]
+        )
+    )
+    for k in range(20):
+        changed = np.unique(np.concatenate([rng.choice(m.size, 1 + 50 * k), edge]))
+        np.testing.assert_array_equal(
+            fast._with_neighbours(m, changed), ref._with_neighbours(m, changed)
+        )

@@ -231,3 +231,44 @@ def cluster(p, normals, grow_radius, normal_dot, max_extent, max_depth, tie):  #
             for k in range(base):
                 stack.append((flat[start_of[k] : start_of[k + 1]].copy(), depth + 1))
     return group, extents[:n_out].copy(), means[:n_out].copy()
+
+
+@numba.njit(cache=True, nogil=True)
+def with_neighbours(changed, shape, strides):  # pragma: no cover (compiled)
+    """Sorted unique flat cells of `changed` (sorted, unique) and their in-grid 6-neighbours:
+    a 7-way merge of the shifted copies, no grid-sized mask and no sort."""
+    n = changed.shape[0]
+    offs = np.array([-strides[0], -strides[1], -1, 0, 1, strides[1], strides[0]])
+    axis = np.array([0, 1, 2, -1, 2, 1, 0])
+    step = np.array([-1, -1, -1, 0, 1, 1, 1])
+    ptr = np.zeros(7, dtype=np.int64)
+    out = np.empty(7 * n, dtype=np.int64)
+    m = 0
+    last = -1
+    while True:
+        best = -1
+        for k in range(7):
+            while ptr[k] < n:  # skip entries whose shifted cell leaves the grid
+                c = changed[ptr[k]]
+                a = axis[k]
+                if a < 0:
+                    break
+                i = (c // strides[a]) % shape[a] if a > 0 else c // strides[0]
+                j = i + step[k]
+                if 0 <= j < shape[a]:
+                    break
+                ptr[k] += 1
+            if ptr[k] < n:
+                v = changed[ptr[k]] + offs[k]
+                if best < 0 or v < best:
+                    best = v
+        if best < 0:
+            break
+        if best != last:
+            out[m] = best
+            m += 1
+            last = best
+        for k in range(7):
+            if ptr[k] < n and changed[ptr[k]] + offs[k] == best:
+                ptr[k] += 1
+    return out[:m].copy()

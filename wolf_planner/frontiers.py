@@ -88,6 +88,7 @@ def _normals_of(u: np.ndarray) -> np.ndarray:
     return out
 
 
+_CUBE_OFFSETS = np.array(list(np.ndindex(3, 3, 3)), dtype=np.int64) - 1  # (27, 3)
 _BIT_WEIGHTS = 1 << np.arange(6, dtype=np.uint8)  # unknown direction k -> bit k
 # Normal of every 6-bit unknown-direction set, row for row what _normals_of computes.
 _NORMAL_OF_BITS = _normals_of((np.arange(64)[:, None] >> np.arange(6)) & 1 > 0)
@@ -363,15 +364,8 @@ class FrontierManager:
         if len(changed) == 0:
             return self.cluster_list()
         # Cells whose frontier status or unknown-neighbour set can have changed: the changed
-        # cells and their 6-neighbours (marked in a grid-sized mask, no sort).
-        mark = np.zeros(vmap.size, dtype=bool)
-        mark[changed] = True
-        idx = vmap.flat_to_index(changed)
-        for axis in range(3):
-            st = int(vmap._strides[axis])
-            mark[changed[idx[:, axis] + 1 < vmap.shape[axis]] + st] = True
-            mark[changed[idx[:, axis] > 0] - st] = True
-        area = np.flatnonzero(mark)
+        # cells and their 6-neighbours.
+        area = self._with_neighbours(vmap, changed)
         bits = self._direction_bits(vmap, area)
         new = bits != 0
         old = self._frontier[area]
@@ -386,8 +380,12 @@ class FrontierManager:
         bshape = tuple(-(-n // bc) for n in vmap.shape)
         touched = np.zeros(bshape, dtype=bool)
         ab = vmap.flat_to_index(affected) // bc
-        touched[ab[:, 0], ab[:, 1], ab[:, 2]] = True
-        touched = ndimage.binary_dilation(touched, structure=np.ones((3, 3, 3), dtype=bool))
+        # each affected block and its 26 neighbours (clipping maps an off-grid neighbour onto
+        # a block that is a neighbour anyway: a binary dilation, without the full-grid pass)
+        ab = np.unique(ab @ np.array([bshape[1] * bshape[2], bshape[2], 1]))
+        ab = np.stack(np.unravel_index(ab, bshape), axis=1)
+        nb = np.clip(ab[:, None, :] + _CUBE_OFFSETS[None], 0, np.array(bshape) - 1).reshape(-1, 3)
+        touched[nb[:, 0], nb[:, 1], nb[:, 2]] = True
         # Every clustered cell is a current frontier cell or an affected one (it just stopped
         # being one), and affected cells lie in touched blocks.
         current = np.flatnonzero(self._frontier)
@@ -395,17 +393,32 @@ class FrontierManager:
         hit = current[touched[cb[:, 0], cb[:, 1], cb[:, 2]]]
         dissolve = np.unique(np.concatenate([self._label[hit], self._label[affected]]))
         dissolve = dissolve[dissolve >= 0]
-        pool = np.zeros(vmap.size, dtype=bool)
-        pool[affected[new[np.searchsorted(area, affected)]]] = True
+        pool = [affected[new[np.searchsorted(area, affected)]]]
         for cid in dissolve:
             cl = self.clusters.pop(int(cid))
             self._label[cl.flat_indices] = -1
-            pool[cl.flat_indices] = True
+            pool.append(cl.flat_indices)
         self._label[affected] = -1
-        pool &= self._frontier
-        cells = np.flatnonzero(pool)
+        cells = np.unique(np.concatenate(pool))
+        cells = cells[self._frontier[cells]]
         self._add(self._cluster(vmap, cells))
         return self.cluster_list()
+
+    def _with_neighbours(self, vmap: VoxelMap, changed: np.ndarray) -> np.ndarray:
+        """Sorted unique flat cells of `changed` (sorted) and their in-grid 6-neighbours."""
+        kernel = compiled_module(
+            self.config.backend, "wolf_planner._frontier_numba", "FrontierConfig.backend"
+        )
+        if kernel is not None:
+            return kernel.with_neighbours(changed, vmap._shape_arr, vmap._strides)
+        mark = np.zeros(vmap.size, dtype=bool)  # a grid-sized mask, no sort
+        mark[changed] = True
+        idx = vmap.flat_to_index(changed)
+        for axis in range(3):
+            st = int(vmap._strides[axis])
+            mark[changed[idx[:, axis] + 1 < vmap.shape[axis]] + st] = True
+            mark[changed[idx[:, axis] > 0] - st] = True
+        return np.flatnonzero(mark)
 
     def _add(self, made: list[FrontierCluster]) -> None:
         for cl in made:
