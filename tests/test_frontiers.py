@@ -206,3 +206,22 @@ def test_compiled_neighbourhood_equals_the_mask_reference():
         np.testing.assert_array_equal(
             fast._with_neighbours(m, changed), ref._with_neighbours(m, changed)
         )
+
+
+@pytest.mark.skipif(not numba_available(), reason="numba not installed")
+def test_compiled_incremental_updates_match_the_reference_cluster_for_cluster():
+    """Side by side over random scans, the numba and numpy managers keep identical clusters
+    (ids, cells, extents): the compiled bookkeeping dissolves and re-clusters the same sets."""
+    rng = np.random.default_rng(21)
+    m = VoxelMap(BOX_MIN, BOX_MAX)
+    ref = FrontierManager(FrontierConfig(backend="numpy"))
+    fast = FrontierManager(FrontierConfig(backend="numba"))
+    ref.update(m, None)
+    fast.update(m, None)
+    for _ in range(8):
+        changed = m.integrate(_random_scan(rng, m))
+        a, b = ref.update(m, changed), fast.update(m, changed)
+        assert [c.id for c in a] == [c.id for c in b]
+        for ca, cb in zip(a, b):
+            np.testing.assert_array_equal(ca.flat_indices, cb.flat_indices)
+            assert ca.extent == pytest.approx(cb.extent, abs=1e-9)

@@ -272,3 +272,22 @@ def with_neighbours(changed, shape, strides):  # pragma: no cover (compiled)
             if ptr[k] < n and changed[ptr[k]] + offs[k] == best:
                 ptr[k] += 1
     return out[:m].copy()
+
+
+@numba.njit(cache=True, nogil=True)
+def labels_in_blocks(label, shape, block, blocks):  # pragma: no cover (compiled)
+    """Sorted unique cluster labels (>= 0) of the cells inside the given blocks (B, 3) of
+    block^3 cells (clipped to the grid); label is the (nx*ny*nz,) cell label array."""
+    ny, nz = shape[1], shape[2]
+    seen = []
+    for b in range(blocks.shape[0]):
+        x0, y0, z0 = blocks[b, 0] * block, blocks[b, 1] * block, blocks[b, 2] * block
+        for x in range(x0, min(x0 + block, shape[0])):
+            for y in range(y0, min(y0 + block, ny)):
+                base = (x * ny + y) * nz
+                for z in range(z0, min(z0 + block, nz)):
+                    v = label[base + z]
+                    if v >= 0:
+                        seen.append(v)
+    out = np.array(seen, dtype=np.int64) if len(seen) else np.zeros(0, dtype=np.int64)
+    return np.unique(out)

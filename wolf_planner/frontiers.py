@@ -378,21 +378,13 @@ class FrontierManager:
         # (cells closer than grow_radius always share or neighbour a block).
         bc = max(int(np.ceil(self.config.grow_radius / vmap.resolution - 1e-9)), 1)
         bshape = tuple(-(-n // bc) for n in vmap.shape)
-        touched = np.zeros(bshape, dtype=bool)
         ab = vmap.flat_to_index(affected) // bc
         # each affected block and its 26 neighbours (clipping maps an off-grid neighbour onto
         # a block that is a neighbour anyway: a binary dilation, without the full-grid pass)
-        ab = np.unique(ab @ np.array([bshape[1] * bshape[2], bshape[2], 1]))
-        ab = np.stack(np.unravel_index(ab, bshape), axis=1)
+        strides = np.array([bshape[1] * bshape[2], bshape[2], 1])
+        ab = np.stack(np.unravel_index(np.unique(ab @ strides), bshape), axis=1)
         nb = np.clip(ab[:, None, :] + _CUBE_OFFSETS[None], 0, np.array(bshape) - 1).reshape(-1, 3)
-        touched[nb[:, 0], nb[:, 1], nb[:, 2]] = True
-        # Every clustered cell is a current frontier cell or an affected one (it just stopped
-        # being one), and affected cells lie in touched blocks.
-        current = np.flatnonzero(self._frontier)
-        cb = vmap.flat_to_index(current) // bc
-        hit = current[touched[cb[:, 0], cb[:, 1], cb[:, 2]]]
-        dissolve = np.unique(np.concatenate([self._label[hit], self._label[affected]]))
-        dissolve = dissolve[dissolve >= 0]
+        dissolve = self._labels_in_blocks(vmap, bc, bshape, nb)
         pool = [affected[new[np.searchsorted(area, affected)]]]
         for cid in dissolve:
             cl = self.clusters.pop(int(cid))
@@ -419,6 +411,21 @@ class FrontierManager:
             mark[changed[idx[:, axis] + 1 < vmap.shape[axis]] + st] = True
             mark[changed[idx[:, axis] > 0] - st] = True
         return np.flatnonzero(mark)
+
+    def _labels_in_blocks(self, vmap: VoxelMap, bc: int, bshape, blocks: np.ndarray) -> np.ndarray:
+        """Sorted ids of the clusters with a cell in the blocks (B, 3) of bc^3 cells."""
+        kernel = compiled_module(
+            self.config.backend, "wolf_planner._frontier_numba", "FrontierConfig.backend"
+        )
+        if kernel is not None:
+            uniq = np.unique(blocks @ np.array([bshape[1] * bshape[2], bshape[2], 1]))
+            blocks = np.stack(np.unravel_index(uniq, bshape), axis=1).astype(np.int64)
+            return kernel.labels_in_blocks(self._label, vmap._shape_arr, bc, blocks)
+        touched = np.zeros(bshape, dtype=bool)
+        touched[blocks[:, 0], blocks[:, 1], blocks[:, 2]] = True
+        labelled = np.flatnonzero(self._label >= 0)
+        cb = vmap.flat_to_index(labelled) // bc
+        return np.unique(self._label[labelled[touched[cb[:, 0], cb[:, 1], cb[:, 2]]]])
 
     def _add(self, made: list[FrontierCluster]) -> None:
         for cl in made:
