@@ -1,11 +1,15 @@
-"""numba kernel of FrontierManager's clustering (EPIC's growth + normal/extent splits).
+"""numba kernels of FrontierManager (EPIC's growth + normal/extent splits, update bookkeeping).
 
-`cluster` runs `FrontierManager._cluster_numpy`'s whole recursion (growth components, then the
-split stack) in one compiled call and returns the same groups in the same order: components
-numbered in raster order of their first grow_radius cube (ndimage.label's numbering), pieces
-pushed in label order and popped last-in first-out. Sums run in the reference's order; the
-3x3 eigenproblem goes through LAPACK in both, so groups agree (tests compare them on random
-frontier sets). Import only through `wolf_planner.compiled`.
+- `cluster` runs `FrontierManager._groups_numpy`'s whole recursion (growth components, then
+  the split stack) in one compiled call and returns the same groups in the same order:
+  components numbered in raster order of their first grow_radius cube (ndimage.label's
+  numbering), pieces pushed in label order and popped last-in first-out. Sums and dot
+  products run in the reference's order and the 3x3 eigenproblem goes through LAPACK in
+  both, so the groups agree (tests compare them on random and mission-like frontier sets).
+- `with_neighbours`: changed cells plus their 6-neighbours, sorted, by a 7-way merge.
+- `labels_in_blocks`: the cluster ids found inside a set of grow_radius blocks.
+
+Import only through `wolf_planner.compiled` (FrontierConfig.backend).
 """
 
 from __future__ import annotations

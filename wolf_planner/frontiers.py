@@ -14,8 +14,12 @@ of the unit directions to its unknown in-box neighbours, i.e. it points into unk
 
 `FrontierManager.update` is incremental: only cells next to changed map cells are re-tested,
 clusters with a cell in or next to a grow_radius block holding a re-tested frontier cell are
-dissolved, and their
-cells plus the new frontier cells are re-clustered; all other clusters keep their ids.
+dissolved, and their cells plus the new frontier cells are re-clustered; all other clusters
+keep their ids.
+
+With numba installed, `FrontierConfig.backend` "auto" runs the clustering recursion and the
+update's bookkeeping in wolf_planner/_frontier_numba.py; the numpy code here is the reference
+and gives the same clusters (tests compare them).
 """
 
 from __future__ import annotations
@@ -306,6 +310,13 @@ class FrontierManager:
             self._next_id += 1
         return made
 
+    def _kernels(self):
+        """The compiled kernel module (wolf_planner._frontier_numba) for config.backend, or
+        None for the numpy reference path."""
+        return compiled_module(
+            self.config.backend, "wolf_planner._frontier_numba", "FrontierConfig.backend"
+        )
+
     def _groups(
         self, p: np.ndarray, normals: np.ndarray
     ) -> list[tuple[np.ndarray, float, np.ndarray]]:
@@ -313,9 +324,7 @@ class FrontierManager:
         normal), in output order: growth components, each split by the normal/extent rules.
         Runs the compiled kernel when config.backend resolves to it (same groups)."""
         cfg = self.config
-        kernel = compiled_module(
-            cfg.backend, "wolf_planner._frontier_numba", "FrontierConfig.backend"
-        )
+        kernel = self._kernels()
         if kernel is None:
             return self._groups_numpy(p, normals)
         group, extents, means = kernel.cluster(
@@ -398,9 +407,7 @@ class FrontierManager:
 
     def _with_neighbours(self, vmap: VoxelMap, changed: np.ndarray) -> np.ndarray:
         """Sorted unique flat cells of `changed` (sorted) and their in-grid 6-neighbours."""
-        kernel = compiled_module(
-            self.config.backend, "wolf_planner._frontier_numba", "FrontierConfig.backend"
-        )
+        kernel = self._kernels()
         if kernel is not None:
             return kernel.with_neighbours(changed, vmap._shape_arr, vmap._strides)
         mark = np.zeros(vmap.size, dtype=bool)  # a grid-sized mask, no sort
@@ -414,9 +421,7 @@ class FrontierManager:
 
     def _labels_in_blocks(self, vmap: VoxelMap, bc: int, bshape, blocks: np.ndarray) -> np.ndarray:
         """Sorted ids of the clusters with a cell in the blocks (B, 3) of bc^3 cells."""
-        kernel = compiled_module(
-            self.config.backend, "wolf_planner._frontier_numba", "FrontierConfig.backend"
-        )
+        kernel = self._kernels()
         if kernel is not None:
             uniq = np.unique(blocks @ np.array([bshape[1] * bshape[2], bshape[2], 1]))
             blocks = np.stack(np.unravel_index(uniq, bshape), axis=1).astype(np.int64)

@@ -372,10 +372,11 @@ class NavigationGraph:
         self._travel = 0.0  # m travelled since the last history node
         self._focus: np.ndarray | None = None  # latest vehicle position: edge searches start here
         self._deferred: set[tuple[int, int]] = set()  # pairs waiting for an edge search
-        # pair -> (padded end cells, update count) of a region-bounded search that found no
-        # path: the same search in an unchanged box fails again, so it is skipped (see
-        # _known_to_fail); _safe_stamp[region] = update count of its last safe-mask change
-        self._failed: dict[tuple[int, int], tuple[int, int, int]] = {}
+        # pair -> (padded end cells a, b, region range, update count) of a region-bounded
+        # search that found no path: the same search in an unchanged box fails again, so it
+        # is skipped (_known_to_fail); _safe_stamp[region] = update count of its last
+        # safe-mask change
+        self._failed: dict[tuple[int, int], tuple[int, int, tuple, int]] = {}
         self._update_count = 0
         self._csr_cache = None
         # point bytes -> attachments; valid while the node set and the safe mask are unchanged
@@ -682,16 +683,14 @@ class NavigationGraph:
         p: np.ndarray,
         q: np.ndarray,
         max_exp: int,
-        ends: tuple | None = None,
+        ends: tuple,
         key: tuple[int, int] | None = None,
     ) -> tuple[np.ndarray, float, np.ndarray] | None:
         """Grid A* from p to q inside the blocks of their regions.
 
         Returns (polyline (K,3), length m, padded flat cells (K,)) or None. `ends` is the
-        `_search_boxes` entry of (p, q) when the caller has it; with a pair `key` a failure is
-        remembered for `_known_to_fail`."""
-        if ends is None:
-            ends = self._search_boxes(p[None], q[None])[0]
+        `_search_boxes` entry of (p, q); with a pair `key` a failure is remembered for
+        `_known_to_fail`."""
         fa, fb, box, regions = ends
         res = None
         if self._connected_in_box(fa, fb, box):
@@ -1080,8 +1079,10 @@ class NavigationGraph:
             if out[i]:
                 continue
             near = np.argsort(d[i])[: cfg.attach_k]
-            for j in near[d[i, near] <= cfg.attach_radius].tolist():
-                res = self._local_astar(pts[i], ids_pos[j], cfg.attach_max_expansions)
+            near = near[d[i, near] <= cfg.attach_radius]
+            boxes = self._search_boxes(np.repeat(pts[i][None], len(near), axis=0), ids_pos[near])
+            for j, ends in zip(near.tolist(), boxes):
+                res = self._local_astar(pts[i], ids_pos[j], cfg.attach_max_expansions, ends)
                 if res is not None:
                     out[i].append((j, res[1], res[0]))
         return out
