@@ -130,6 +130,16 @@ def _dots(nrm, sel, v):  # pragma: no cover (compiled)
 
 
 @numba.njit(cache=True, nogil=True)
+def _emit(group, extents, means, n_out, sel, extent, mean_n):  # pragma: no cover (compiled)
+    """Record cells `sel` as output group n_out; returns the next group index."""
+    for i in range(sel.shape[0]):
+        group[sel[i]] = n_out
+    extents[n_out] = extent
+    means[n_out] = mean_n
+    return n_out + 1
+
+
+@numba.njit(cache=True, nogil=True)
 def cluster(p, normals, grow_radius, normal_dot, max_extent, max_depth, tie):  # pragma: no cover
     """Cluster (K, 3) cells with (K, 3) unit normals by EPIC's rules.
 
@@ -168,11 +178,7 @@ def cluster(p, normals, grow_radius, normal_dot, max_extent, max_depth, tie):  #
                     break
             m = sel.shape[0]
             if (agree and extent <= max_extent) or depth >= max_depth or m < 2:
-                for i in range(m):
-                    group[sel[i]] = n_out
-                extents[n_out] = extent
-                means[n_out] = mean_n
-                n_out += 1
+                n_out = _emit(group, extents, means, n_out, sel, extent, mean_n)
                 continue
             part = np.empty(m, dtype=np.int64)
             n_part = 2
@@ -195,11 +201,7 @@ def cluster(p, normals, grow_radius, normal_dot, max_extent, max_depth, tie):  #
                     same = False
                     break
             if same:
-                for i in range(m):
-                    group[sel[i]] = n_out
-                extents[n_out] = extent
-                means[n_out] = mean_n
-                n_out += 1
+                n_out = _emit(group, extents, means, n_out, sel, extent, mean_n)
                 continue
             # Growth components inside each part, numbered part by part; queue every piece.
             lab = np.empty(m, dtype=np.int64)
