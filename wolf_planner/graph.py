@@ -794,12 +794,13 @@ class NavigationGraph:
         r = int(np.ravel_multi_index(tuple(rc), tuple(self._nreg)))
         partners = [q for q in [r, *self._neighbour_regions(r)] if q in self._pos]
         lim = self.config.history_spacing * 1.5
-        partners += [
-            q
-            for q in self._history
-            if q != h and np.linalg.norm(self._pos[q] - self._pos[h]) <= lim
-        ]
+        dist = np.linalg.norm(self._history_positions() - self._pos[h], axis=1).tolist()
+        partners += [q for q, d in zip(self._history, dist) if q != h and d <= lim]
         return [(h, q) for q in partners]
+
+    def _history_positions(self) -> np.ndarray:
+        """(H, 3) positions of the history nodes, in `_history` order."""
+        return np.array([self._pos[h] for h in self._history]).reshape(-1, 3)
 
     def _dirty_regions(self, changed: np.ndarray) -> np.ndarray:
         """(D,) sorted region ids within safety_margin (+1 cell) of any changed flat cell."""
@@ -880,9 +881,9 @@ class NavigationGraph:
         for u, v in invalid:
             self._set_edge(u, v, None)
         # history nodes whose own cell became unsafe are dropped
-        for h in list(self._history):
-            c = self._pad_flat(self._cell_of(self._pos[h][None]))[0]
-            if not flat_safe[c]:
+        if self._history:
+            cells = self._pad_flat(self._cell_of(self._history_positions()))
+            for h in [h for h, ok in zip(self._history, flat_safe[cells].tolist()) if not ok]:
                 self._remove_node(h)
                 self._history.remove(h)
 
@@ -898,9 +899,16 @@ class NavigationGraph:
                 e = self._edges.get(key)
                 if r in moved or q in moved or e is None:
                     pairs.add(key)
-        for h in self._history:
+        hist_regions = (
+            np.ravel_multi_index(
+                tuple(self._region_of_point(self._history_positions()).T), tuple(self._nreg)
+            ).tolist()
+            if self._history
+            else []
+        )
+        for h, region in zip(self._history, hist_regions):
             if (
-                self._region_id_of(self._pos[h]) in dirty_set
+                region in dirty_set
                 or any(q in moved for q in self._adj.get(h, ()))
                 or not self._adj.get(h)
             ):
@@ -919,11 +927,6 @@ class NavigationGraph:
         """Keys of the stored edges that run through a cell that is no longer safe: one gather
         over all edges' cells (a per-edge loop cost ~2 ms per update on kth)."""
         return self._edge_cells.invalid(flat_safe)
-
-    def _region_id_of(self, p: np.ndarray) -> int:
-        return int(
-            np.ravel_multi_index(tuple(self._region_of_point(p[None])[0]), tuple(self._nreg))
-        )
 
     def add_history(self, position: np.ndarray) -> bool:
         """Record the vehicle position (3,); adds a history node at the first call and then after
