@@ -362,7 +362,7 @@ def test_compiled_dijkstra_matches_scipy(seed):
     ).tocsr()
     ref = dijkstra(mat, directed=False, indices=m)[:m]
     g = NavigationGraph()
-    g._csr_cache = (list(range(m)), None, u, v, w, None)
+    g._csr_cache = (list(range(m)), u, v, w, None)
     indptr, indices, weights = g._adjacency()
     dist, pred = np.empty(m), np.empty(m, dtype=np.int64)
     map_kernels.kernels().dijkstra_seeded(indptr, indices, weights, seeds, sw, dist, pred)

@@ -365,7 +365,7 @@ class NavigationGraph:
         self._pos: dict[int, np.ndarray] = {}  # node id -> (3,) world position
         self._score: dict[int, float] = {}  # region node id -> occupied distance at selection, m
         self._edges: dict[tuple[int, int], _Edge] = {}
-        self._edge_cells = _EdgeCellIndex()  # the edges' cells, for `_invalid_edges`
+        self._edge_cells = _EdgeCellIndex()  # the edges' cells, for revalidation
         self._adj: dict[int, set[int]] = {}
         self._history: list[int] = []
         self._pending_history: list[np.ndarray] = []
@@ -788,13 +788,16 @@ class NavigationGraph:
         """Flat ids of the (up to 26) regions adjacent to region r (precomputed table)."""
         return self._reg_nbrs[r]
 
-    def _history_pairs(self, h: int) -> list[tuple[int, int]]:
-        """Candidate partners of history node h: its region's node, the 26 neighbours', other history nodes near it."""
+    def _history_pairs(self, h: int, hist_pos: np.ndarray | None = None) -> list[tuple[int, int]]:
+        """Candidate partners of history node h: its region's node, the 26 neighbours', other
+        history nodes near it. hist_pos: `_history_positions()` when the caller has it."""
         rc = self._region_of_point(self._pos[h][None])[0]
         r = int(np.ravel_multi_index(tuple(rc), tuple(self._nreg)))
         partners = [q for q in [r, *self._neighbour_regions(r)] if q in self._pos]
         lim = self.config.history_spacing * 1.5
-        dist = np.linalg.norm(self._history_positions() - self._pos[h], axis=1).tolist()
+        if hist_pos is None:
+            hist_pos = self._history_positions()
+        dist = np.linalg.norm(hist_pos - self._pos[h], axis=1).tolist()
         partners += [q for q, d in zip(self._history, dist) if q != h and d <= lim]
         return [(h, q) for q in partners]
 
@@ -877,15 +880,17 @@ class NavigationGraph:
 
         # revalidate edges against the new mask
         flat_safe = self._safe_pad.reshape(-1)
-        invalid = self._invalid_edges(flat_safe)
+        invalid = self._edge_cells.invalid(flat_safe)  # one gather over all edges' cells
         for u, v in invalid:
             self._set_edge(u, v, None)
         # history nodes whose own cell became unsafe are dropped
-        if self._history:
-            cells = self._pad_flat(self._cell_of(self._history_positions()))
-            for h in [h for h, ok in zip(self._history, flat_safe[cells].tolist()) if not ok]:
+        hist_pos = self._history_positions()
+        keep = flat_safe[self._pad_flat(self._cell_of(hist_pos))] if self._history else []
+        if not np.all(keep):
+            for h in [h for h, ok in zip(self._history, keep.tolist()) if not ok]:
                 self._remove_node(h)
                 self._history.remove(h)
+            hist_pos = hist_pos[keep]
 
         dirty_set = set(dirty.tolist())
         pairs: set[tuple[int, int]] = set(invalid)
@@ -900,19 +905,17 @@ class NavigationGraph:
                 if r in moved or q in moved or e is None:
                     pairs.add(key)
         hist_regions = (
-            np.ravel_multi_index(
-                tuple(self._region_of_point(self._history_positions()).T), tuple(self._nreg)
-            ).tolist()
+            np.ravel_multi_index(tuple(self._region_of_point(hist_pos).T), tuple(self._nreg))
             if self._history
-            else []
+            else np.zeros(0, dtype=np.int64)
         )
-        for h, region in zip(self._history, hist_regions):
+        for h, region in zip(self._history, hist_regions.tolist()):
             if (
                 region in dirty_set
                 or any(q in moved for q in self._adj.get(h, ()))
                 or not self._adj.get(h)
             ):
-                pairs.update((min(a, b), max(a, b)) for a, b in self._history_pairs(h))
+                pairs.update((min(a, b), max(a, b)) for a, b in self._history_pairs(h, hist_pos))
         pairs |= self._deferred
         self._deferred = set()
         pairs = sorted(p for p in pairs if p[0] in self._pos and p[1] in self._pos)
@@ -922,11 +925,6 @@ class NavigationGraph:
             pairs = [pairs[i] for i in order]
         self._connect_pairs(pairs, budget=cfg.max_edge_searches)
         self._connect_pending()
-
-    def _invalid_edges(self, flat_safe: np.ndarray) -> list[tuple[int, int]]:
-        """Keys of the stored edges that run through a cell that is no longer safe: one gather
-        over all edges' cells (a per-edge loop cost ~2 ms per update on kth)."""
-        return self._edge_cells.invalid(flat_safe)
 
     def add_history(self, position: np.ndarray) -> bool:
         """Record the vehicle position (3,); adds a history node at the first call and then after
@@ -993,7 +991,6 @@ class NavigationGraph:
     def _csr(self):
         if self._csr_cache is None:
             ids = sorted(self._pos)
-            index = {n: i for i, n in enumerate(ids)}
             keys = np.array(list(self._edges), dtype=np.int64).reshape(-1, 2)
             sorted_ids = np.array(ids, dtype=np.int64)
             u = np.searchsorted(sorted_ids, keys[:, 0])
@@ -1001,14 +998,14 @@ class NavigationGraph:
             cost = np.fromiter((e.cost for e in self._edges.values()), float, len(self._edges))
             w = np.maximum(cost, 1e-9)
             pos = np.stack([self._pos[n] for n in ids]) if ids else np.zeros((0, 3))
-            self._csr_cache = (ids, index, u, v, w, pos)
+            self._csr_cache = (ids, u, v, w, pos)
         return self._csr_cache
 
     def _adjacency(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Symmetric CSR (indptr, indices, weights) of the `_csr()` graph, cached with it."""
         csr = self._csr()
         if self._adj_cache[0] is not csr:
-            ids, _, u, v, w, _ = csr
+            ids, u, v, w, _ = csr
             m = len(ids)
             rows = np.concatenate([u, v])
             order = np.argsort(rows, kind="stable")
@@ -1147,7 +1144,7 @@ class NavigationGraph:
         choice: list[tuple] = [("direct",) if direct[i] else None for i in range(n)]
 
         # graph route
-        ids, index, u, v, w, pos = self._csr()
+        ids, u, v, w, pos = self._csr()
         rest = np.nonzero(usable & ~direct)[0]
         if len(rest) and len(ids):
             s_att = self._attach(s[None], pos)[0]
