@@ -393,8 +393,9 @@ class FrontierManager:
         strides = np.array([bshape[1] * bshape[2], bshape[2], 1])
         ab = np.stack(np.unravel_index(np.unique(ab @ strides), bshape), axis=1)
         nb = np.clip(ab[:, None, :] + _CUBE_OFFSETS[None], 0, np.array(bshape) - 1).reshape(-1, 3)
+        nb = np.stack(np.unravel_index(np.unique(nb @ strides), bshape), axis=1)
         dissolve = self._labels_in_blocks(vmap, bc, bshape, nb)
-        pool = [affected[new[np.searchsorted(area, affected)]]]
+        pool = [area[new]]  # the new frontier cells
         for cid in dissolve:
             cl = self.clusters.pop(int(cid))
             self._label[cl.flat_indices] = -1
@@ -420,12 +421,12 @@ class FrontierManager:
         return np.flatnonzero(mark)
 
     def _labels_in_blocks(self, vmap: VoxelMap, bc: int, bshape, blocks: np.ndarray) -> np.ndarray:
-        """Sorted ids of the clusters with a cell in the blocks (B, 3) of bc^3 cells."""
+        """Sorted ids of the clusters with a cell in the blocks (B, 3) (distinct) of bc^3 cells."""
         kernel = self._kernels()
         if kernel is not None:
-            uniq = np.unique(blocks @ np.array([bshape[1] * bshape[2], bshape[2], 1]))
-            blocks = np.stack(np.unravel_index(uniq, bshape), axis=1).astype(np.int64)
-            return kernel.labels_in_blocks(self._label, vmap._shape_arr, bc, blocks)
+            return kernel.labels_in_blocks(
+                self._label, vmap._shape_arr, bc, blocks.astype(np.int64)
+            )
         touched = np.zeros(bshape, dtype=bool)
         touched[blocks[:, 0], blocks[:, 1], blocks[:, 2]] = True
         labelled = np.flatnonzero(self._label >= 0)
