@@ -17,6 +17,7 @@ import hashlib
 import logging
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 
 import mujoco
@@ -88,15 +89,15 @@ def ground_truth_digest(
 def _load(path: Path, voxels: tuple[float, ...]) -> dict[float, CoverageGroundTruth] | None:
     try:
         with np.load(path) as z:
+            box_min, box_max = np.array(z["box_min"]), np.array(z["box_max"])
             out = {}
             for i, v in enumerate(voxels):
                 keys = np.array(z[f"keys_{i}"], dtype=np.int64)
                 keys.setflags(write=False)
                 shape = tuple(int(s) for s in z[f"shape_{i}"])
-                box_min, box_max = np.array(z["box_min"]), np.array(z["box_max"])
                 out[v] = CoverageGroundTruth(float(z["voxels"][i]), box_min, box_max, shape, keys)
             return out
-    except (OSError, KeyError, ValueError, IndexError) as exc:
+    except (OSError, EOFError, KeyError, ValueError, IndexError, zipfile.BadZipFile) as exc:
         _log.warning("coverage cache: %s unreadable (%s); rebuilding", path, exc)
         return None
 
@@ -110,11 +111,16 @@ def _save(path: Path, gts: dict[float, CoverageGroundTruth], voxels: tuple[float
             arrays[f"keys_{i}"] = gts[v].keys
             arrays[f"shape_{i}"] = np.array(gts[v].shape)
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    except OSError as exc:
+        _log.info("coverage cache: not written (%s)", exc)
+        return
+    try:
         with os.fdopen(fd, "wb") as f:
             np.savez(f, **arrays)
         os.replace(tmp, path)  # atomic: parallel benchmark workers never see half a file
     except OSError as exc:
         _log.info("coverage cache: not written (%s)", exc)
+        Path(tmp).unlink(missing_ok=True)  # no half-written file left behind
 
 
 def cached_ground_truths(
