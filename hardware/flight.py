@@ -107,7 +107,10 @@ class FlightConfig:
     # out than a Mid-360's, and a corridor with margin m needs d * tan(15 deg) >= m; 1.2 m of
     # self-clearing bridges the smallest margin (0.3 m needs d >= 1.12 m). Measured on
     # `wolf sitl`: with the simulator's 0.7 m every planning cycle at a steady hover braked.
-    explorer: ExplorerConfig = field(default_factory=lambda: ExplorerConfig(self_clear_radius=1.2))
+    # The VLP-16 of `wolf sitl` is mounted level (lidar_pitch_deg 0); set your airframe's mount here.
+    explorer: ExplorerConfig = field(
+        default_factory=lambda: ExplorerConfig(self_clear_radius=1.2, lidar_pitch_deg=0.0)
+    )
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     link: BackendConfig = field(default_factory=BackendConfig)
 

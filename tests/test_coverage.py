@@ -50,7 +50,8 @@ def compile_xml(worldbody: str, drone: bool = True, asset: str = ""):
 def fly_scans(model, data, n_scans: int, seed: int) -> CoverageTracker:
     gt = CoverageGroundTruth.from_model(model, BOX_MIN, BOX_MAX, voxel=0.1)
     tracker = CoverageTracker(gt)
-    lidar = Lidar(model, model.site("lidar").id, LidarConfig())
+    # level: the analytic band below is the -7..52 deg elevation FOV all around the sensor
+    lidar = Lidar(model, model.site("lidar").id, LidarConfig(mount_pitch_deg=0.0))
     rng = np.random.default_rng(seed)
     for k in range(n_scans):
         tracker.update_scan(lidar.scan(data, 0.1 * k, rng))

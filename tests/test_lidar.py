@@ -15,6 +15,7 @@ from wolf_sim.lidar import (
     LidarPattern,
     Mid360Pattern,
     make_pattern,
+    mount_rotation,
 )
 
 # Interior of the test room (inner wall faces), m: mid-voxel positions, walls 0.1 m thick.
@@ -155,7 +156,7 @@ def test_ranges_match_analytic_room_for_a_tilted_sensor():
     assert scan.time == 1.25 and scan.max_range == 40.0
     np.testing.assert_allclose(scan.origin, pos, atol=1e-12)
     R = data.xmat[model.body("quad").id].reshape(3, 3)
-    np.testing.assert_allclose(scan.rotation, R, atol=1e-12)
+    np.testing.assert_allclose(scan.rotation, R @ mount_rotation(cfg.mount_pitch), atol=1e-12)
     assert scan.hit.all()  # closed room: every ray returns
     expected = box_interior_distance(pos, scan.directions_world)
     err = scan.ranges - expected
@@ -165,6 +166,36 @@ def test_ranges_match_analytic_room_for_a_tilted_sensor():
     p = scan.points_world
     face_dist = np.minimum(np.abs(p - LO), np.abs(p - HI)).min(axis=1)
     assert face_dist.max() < 5 * cfg.range_noise_std
+
+
+@pytest.mark.parametrize("pitch", [0.0, 40.0])
+def test_mount_pitch_tilts_the_fov_forward_and_down(pitch):
+    """EPIC's 40 deg nose-down Mid-360 sees -47..12 deg ahead and 33..92 deg behind (sideways
+    about -9..52); level, every heading sees -7..52 deg. The body stays level and at yaw 0."""
+    model, data, site = make(room_xml())
+    cfg = LidarConfig(range_noise_std=0.0, dropout=0.0, mount_pitch_deg=pitch)
+    scan = Lidar(model, site, cfg).scan(data, 0.0, np.random.default_rng(7))
+    np.testing.assert_allclose(scan.rotation, mount_rotation(pitch), atol=1e-12)
+    assert scan.yaw == pytest.approx(0.0, abs=1e-12)
+    d = scan.directions_world
+    el = elevations_deg(d)
+    horizontal = np.hypot(d[:, 0], d[:, 1])
+    # sectors 8 deg wide in azimuth, up to 75 deg elevation (near the zenith azimuth blurs)
+    steep = np.abs(el) > 75.0
+    ahead = (d[:, 0] > 0.99 * horizontal) & ~steep
+    behind = (d[:, 0] < -0.99 * horizontal) & ~steep
+    side = (np.abs(d[:, 1]) > 0.9995 * horizontal) & ~steep  # within 1.8 deg of +-y
+    for sector, lo, hi in ((ahead, -7 - pitch, 52 - pitch), (behind, -7 + pitch, 52 + pitch)):
+        hi = min(hi, 75.0)
+        assert lo - 1.0 <= el[sector].min() <= lo + 2.0
+        assert hi - 2.0 <= el[sector].max() <= hi + 1.0
+    # sideways the tilt lowers the limit a little: sin(el) cos(pitch) = sin(-7 deg)
+    side_lo = np.degrees(np.arcsin(np.sin(np.radians(-7.0)) / np.cos(np.radians(pitch))))
+    assert side_lo - 1.5 <= el[side].min() <= side_lo + 1.0
+    # the world points are the sensor points seen through the mount
+    np.testing.assert_allclose(
+        scan.points_world, scan.points_sensor @ mount_rotation(pitch).T + scan.origin, atol=1e-9
+    )
 
 
 def test_drone_geoms_are_invisible_to_its_lidar():
@@ -190,7 +221,8 @@ def test_dropout_rate_is_honoured():
 
 
 def test_yaw_rotates_world_points_consistently():
-    cfg = LidarConfig(pattern="vlp16", range_noise_std=0.0, dropout=0.0)
+    # level: the ring pattern is then symmetric under the room's quarter turn about world z
+    cfg = LidarConfig(pattern="vlp16", range_noise_std=0.0, dropout=0.0, mount_pitch_deg=0.0)
     model, data, site = make(room_xml(), (0.0, 0.0, 1.5))
     lidar = Lidar(model, site, cfg)
     p0 = lidar.scan(data, 0.0, np.random.default_rng(5)).points_world
@@ -199,11 +231,12 @@ def test_yaw_rotates_world_points_consistently():
     mujoco.mj_forward(model, data)
     scan = lidar.scan(data, 0.1, np.random.default_rng(5))
     Rz = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-    np.testing.assert_allclose(scan.rotation, Rz, atol=1e-12)
+    sensor_to_world = Rz @ mount_rotation(cfg.mount_pitch)
+    np.testing.assert_allclose(scan.rotation, sensor_to_world, atol=1e-12)
     assert abs(scan.yaw - yaw) < 1e-12
     # identical directions in the sensor frame, world points rotated by the yaw
     np.testing.assert_allclose(
-        scan.points_sensor @ Rz.T + scan.origin, scan.points_world, atol=1e-9
+        scan.points_sensor @ sensor_to_world.T + scan.origin, scan.points_world, atol=1e-9
     )
     dist, _ = cKDTree(p0).query(scan.points_world)
     assert dist.max() < 1e-6
@@ -265,6 +298,7 @@ def test_scan_index_advances_and_resets():
         {"rate_hz": 0.0},
         {"range_noise_std": -1.0},
         {"n_rays": 0},
+        {"mount_pitch_deg": 90.0},
     ],
 )
 def test_bad_config_is_a_user_error(kwargs):

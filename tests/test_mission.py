@@ -55,6 +55,10 @@ def test_run_folder_contents(epic_run):
                  "mission.h5", "mission.log"):  # fmt: skip
         assert (out / name).is_file(), name
     assert json.loads((out / "metrics.json").read_text())["termination"] == m["termination"]
+    # the planner's viewpoints assume the simulated sensor's mount (the Mid-360's 40 deg)
+    config = json.loads((out / "config.json").read_text())
+    assert config["sim"]["lidar"]["pattern"] == "mid360"
+    assert config["explorer"]["lidar_pitch_deg"] == 40.0
     cov = np.loadtxt(out / "coverage.csv", delimiter=",", skiprows=1)
     assert np.all(np.diff(cov[:, 1]) >= 0)  # coverage never decreases
     with h5py.File(out / "mission.h5") as f:
@@ -111,6 +115,7 @@ def test_a_goal_that_never_gets_a_safe_trajectory_is_given_up(tmp_path, monkeypa
         (["--planner", "magic"], "magic"),
         (["--vmax", "0"], "vmax"),
         (["--scene", "kth", "--start", "0,0,1.5"], "start"),
+        (["--lidar-pitch", "95"], "pitch"),
     ],
 )
 def test_explore_bad_input_is_one_line_error(tmp_path, args, message):

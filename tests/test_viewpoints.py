@@ -13,11 +13,13 @@ from wolf_planner.viewpoints import (
     candidate_positions,
     choose_yaw,
     grazing_score,
+    in_sensor_fov,
     visibility,
 )
 from wolf_planner.voxel_map import FREE, OCCUPIED, UNKNOWN, MapConfig, VoxelMap
 
 RES = 0.2
+LEVEL = {"sensor_pitch_deg": 0.0}  # a level Mid-360: every heading sees the same cells
 
 
 @dataclass(frozen=True)
@@ -84,7 +86,7 @@ def test_fuel_candidates_layout():
 def test_viewpoints_are_free_clear_visible_and_ranked(strategy):
     vm, cl = frontier_world()
     set_box(vm, (5.0, 6.5, 0.0), (5.4, 7.0, 4.0), OCCUPIED)  # a pillar near some candidates
-    cfg = ViewpointConfig.for_strategy(strategy, max_per_cluster=5)
+    cfg = ViewpointConfig.for_strategy(strategy, max_per_cluster=5, **LEVEL)
     gen = ViewpointGenerator(cfg)
     vps = gen.for_cluster(vm, cl)
     assert 1 <= len(vps) <= 5
@@ -98,7 +100,12 @@ def test_viewpoints_are_free_clear_visible_and_ranked(strategy):
     # the best gain is the largest visible count over all filtered candidates
     cand = gen.candidates(vm, cl.centroid)
     vis = visibility(vm, cand, cl.cells, cl.normal, cfg)
-    assert gains[0] == vis.sum(axis=1).max()  # 360 deg sensor: the yaw loses no cells
+    assert gains[0] == vis.sum(axis=1).max()  # level 360 deg sensor: the yaw loses no cells
+    # on EPIC's 40 deg mount a heading sees part of what the viewpoint sees at some heading
+    tilted = ViewpointConfig.for_strategy(strategy, max_per_cluster=5)
+    best = ViewpointGenerator(tilted).for_cluster(vm, cl)[0]
+    vis = visibility(vm, cand, cl.cells, cl.normal, tilted)
+    assert 0 < best.gain <= vis.sum(axis=1).max()
     # the FUEL rings sit at the centroid height
     if strategy == "fuel":
         assert np.allclose(pos[:, 2], cl.centroid[2])
@@ -148,7 +155,7 @@ def test_grazing_filter_rejects_near_parallel_views():
 
 def test_vertical_fov_and_range():
     vm, cl = frontier_world()
-    cfg = ViewpointConfig()
+    cfg = ViewpointConfig(**LEVEL)
     cell = np.array([[7.9, 5.1, 2.9]])
     dx = 1.5
 
@@ -162,6 +169,17 @@ def test_vertical_fov_and_range():
     far = np.array([[0.5, 5.1, 2.9]])
     assert visibility(vm, far, cell, cl.normal, cfg).all()
     assert not visibility(vm, far, cell, cl.normal, ViewpointConfig(max_range=5.0)).any()
+    # 40 deg nose-down: the union of the headings' FOVs reaches -47 deg (ahead), and above the
+    # 52 deg limit (behind, up to the zenith)
+    tilted = ViewpointConfig(sensor_pitch_deg=40.0)
+    low = np.array([[7.9, 5.1, 0.5]])
+
+    def seen_low(elev_deg, c):
+        o = np.array([[7.9 - dx, 5.1, 0.5 - dx * np.tan(np.radians(elev_deg))]])
+        return bool(visibility(vm, o, low, cl.normal, c)[0, 0])
+
+    assert seen_low(-45.0, tilted) and not seen_low(-49.0, tilted) and not seen_low(-45.0, cfg)
+    assert seen(60.0, dist=0.3, c=tilted)
 
 
 def test_yaw_bins_face_cluster():
@@ -170,8 +188,8 @@ def test_yaw_bins_face_cluster():
     cells = rng.normal([20.0, 0.0, 0.0], 0.5, (30, 3))
     vis = np.ones((20, 30), dtype=bool)
     centroid = cells.mean(axis=0)
-    # 360 deg sensor: every bin sees all; the tie goes to the bin facing the centroid
-    yaw, gain = choose_yaw(origins, cells, vis, centroid, ViewpointConfig())
+    # level 360 deg sensor: every bin sees all; the tie goes to the bin facing the centroid
+    yaw, gain = choose_yaw(origins, cells, vis, centroid, ViewpointConfig(**LEVEL))
     assert np.all(gain == 30)
     az_c = np.arctan2(centroid[1] - origins[:, 1], centroid[0] - origins[:, 0])
     assert np.all(np.abs(np.angle(np.exp(1j * (yaw - az_c)))) <= np.pi / 8 + 1e-9)
@@ -183,12 +201,12 @@ def test_yaw_bins_face_cluster():
         back,
         np.ones((1, 10), bool),
         np.array([10.0, 0, 0]),
-        ViewpointConfig(horizontal_fov_deg=90.0),
+        ViewpointConfig(horizontal_fov_deg=90.0, **LEVEL),
     )
     assert yaw[0] == pytest.approx(np.pi) and gain[0] == 10
     # FUEL mean mode: the mean direction of visible cells
     yaw, gain = choose_yaw(
-        o, back, np.ones((1, 10), bool), back.mean(0), ViewpointConfig.for_strategy("fuel")
+        o, back, np.ones((1, 10), bool), back.mean(0), ViewpointConfig.for_strategy("fuel", **LEVEL)
     )
     assert abs(np.angle(np.exp(1j * (yaw[0] - np.pi)))) < 0.1 and gain[0] == 10
 
@@ -229,24 +247,45 @@ def test_pipeline_scan_frontiers_viewpoints_graph():
             assert np.all(graph.is_safe(path[1:]))
 
 
+def _fov_reference(origins, cells, yaws, cfg):
+    """(M, K, B) bool by rotation matrices and arctan2: cell k inside the FOV of a level body at
+    origin m, heading yaws[m, b], with the sensor on its mount pitch."""
+    p = np.radians(cfg.sensor_pitch_deg)
+    body_to_sensor = np.array([[np.cos(p), 0, -np.sin(p)], [0, 1, 0], [np.sin(p), 0, np.cos(p)]])
+    out = np.zeros((len(origins), len(cells), yaws.shape[1]), dtype=bool)
+    for m, o in enumerate(origins):
+        for b, y in enumerate(yaws[m]):
+            world_to_body = np.array(
+                [[np.cos(y), np.sin(y), 0], [-np.sin(y), np.cos(y), 0], [0, 0, 1]]
+            )
+            v = (cells - o) @ (body_to_sensor @ world_to_body).T
+            el = np.degrees(np.arctan2(v[:, 2], np.hypot(v[:, 0], v[:, 1])))
+            az = np.degrees(np.arctan2(v[:, 1], v[:, 0]))
+            out[m, :, b] = (el >= cfg.elevation_min_deg) & (el <= cfg.elevation_max_deg)
+            out[m, :, b] &= np.abs(az) <= cfg.horizontal_fov_deg / 2.0
+    return out
+
+
 @pytest.mark.parametrize("yaw_mode", ["bins", "mean"])
-def test_choose_yaw_all_around_shortcut_equals_the_angle_test(yaw_mode):
-    """With a 360 deg FOV choose_yaw skips the per-heading angle tests; its yaws and counts
-    must equal those of the full tests (which admit every angle: |wrap_angle| <= pi)."""
+@pytest.mark.parametrize("pitch,hfov", [(0.0, 360.0), (40.0, 360.0), (40.0, 120.0), (-25.0, 360.0)])
+def test_choose_yaw_counts_match_rotated_fov(yaw_mode, pitch, hfov):
+    """choose_yaw's counts equal those of the FOV test by rotation matrices and arctan2 (and the
+    level 360 deg shortcut, which tests no angle, agrees on cells `visibility` let through)."""
     rng = np.random.default_rng(4)
     origins = rng.uniform(-5.0, 5.0, (12, 3))
     cells = rng.uniform(-8.0, 8.0, (40, 3))
+    cfg = ViewpointConfig(yaw_mode=yaw_mode, sensor_pitch_deg=pitch, horizontal_fov_deg=hfov)
     visible = rng.random((12, 40)) < 0.4
+    if pitch == 0.0:  # visibility's elevation test, which the shortcut relies on
+        d = cells[None] - origins[:, None]
+        el = np.degrees(np.arctan2(d[..., 2], np.hypot(d[..., 0], d[..., 1])))
+        visible &= (el >= cfg.elevation_min_deg) & (el <= cfg.elevation_max_deg)
     visible[3] = False  # an origin that sees nothing
     centroid = cells.mean(axis=0)
-    cfg = ViewpointConfig(yaw_mode=yaw_mode)
     yaw, count = choose_yaw(origins, cells, visible, centroid, cfg)
-    d = cells[None, :, :2] - origins[:, None, :2]
-    az = np.arctan2(d[..., 1], d[..., 0])
-    half = np.radians(cfg.horizontal_fov_deg) / 2.0 + 1e-9
     if yaw_mode == "bins":
         bins = 2.0 * np.pi * np.arange(cfg.n_yaw_bins) / cfg.n_yaw_bins
-        inside = np.abs(wrap_angle(az[:, :, None] - bins[None, None, :])) <= half
+        inside = _fov_reference(origins, cells, np.tile(bins, (12, 1)), cfg)
         counts = np.sum(inside & visible[:, :, None], axis=1)
         to_c = centroid[None, :2] - origins[:, :2]
         off = np.abs(wrap_angle(bins[None, :] - np.arctan2(to_c[:, 1], to_c[:, 0])[:, None]))
@@ -254,5 +293,30 @@ def test_choose_yaw_all_around_shortcut_equals_the_angle_test(yaw_mode):
         np.testing.assert_array_equal(yaw, bins[best])
         np.testing.assert_array_equal(count, counts[np.arange(12), best])
     else:
-        inside = np.abs(wrap_angle(az - yaw[:, None])) <= half
+        d = cells[None, :, :2] - origins[:, None, :2]
+        az = np.arctan2(d[..., 1], d[..., 0])
+        mean = np.arctan2((np.sin(az) * visible).sum(1), (np.cos(az) * visible).sum(1))
+        np.testing.assert_allclose(
+            wrap_angle(yaw[visible.any(1)] - mean[visible.any(1)]), 0.0, atol=1e-9
+        )
+        inside = _fov_reference(origins, cells, yaw[:, None], cfg)[..., 0]
         np.testing.assert_array_equal(count, np.sum(inside & visible, axis=1))
+    assert count[3] == 0
+
+
+def test_tilted_sensor_faces_the_floor_and_not_the_ceiling():
+    """On EPIC's 40 deg mount the heading matters: a floor patch 30 deg below is seen only
+    facing it (within ~62 deg), a ceiling patch 60 deg above never facing it (the sensor's
+    front sees up to 12 deg) but with its back or side to it."""
+    rng = np.random.default_rng(1)
+    o = np.zeros((1, 3))
+    cfg = ViewpointConfig()  # sensor_pitch_deg 40
+    floor = rng.normal([3.0, 0.0, -3.0 * np.tan(np.radians(30))], 0.05, (20, 3))
+    yaw, count = choose_yaw(o, floor, np.ones((1, 20), bool), floor.mean(0), cfg)
+    assert abs(wrap_angle(yaw[0])) < 1e-9 and count[0] == 20
+    assert not in_sensor_fov(floor - o, np.pi / 2, cfg).any()
+    ceiling = rng.normal([0.0, 1.5, 1.5 * np.tan(np.radians(60))], 0.05, (20, 3))
+    assert not in_sensor_fov(ceiling - o, np.pi / 2, cfg).any()
+    assert in_sensor_fov(ceiling - o, -np.pi / 2, cfg).all()
+    yaw, count = choose_yaw(o, ceiling, np.ones((1, 20), bool), ceiling.mean(0), cfg)
+    assert count[0] == 20 and abs(wrap_angle(yaw[0] - np.pi / 2)) > np.pi / 4

@@ -65,6 +65,9 @@ class ExplorerConfig:
     # occupies that space, but a Mid-360 (elevation >= -7 deg) never sees the cells just below
     # it, so without this the start pose sits in an unknown bubble the planner cannot leave.
     self_clear_radius: float = 0.7
+    # deg, the LiDAR's nose-down mount pitch (EPIC's 40; `LidarConfig.mount_pitch` in the
+    # simulator, which missions copy here): viewpoints choose their yaw for the tilted FOV
+    lidar_pitch_deg: float = 40.0
     trajectory_margins: tuple[float, ...] = (0.6, 0.45, 0.3)  # m, corridor margins tried in turn
     # s: while the goal is kept and the flown trajectory stays safe on the updated map, a new
     # local trajectory is planned at most this often (the goal/tour is still revised at 5 Hz)
@@ -135,7 +138,9 @@ class Explorer:
         self.frontiers = FrontierManager(cfg.frontier)
         self.graph = NavigationGraph(cfg.graph)
         self.viewpoints = ViewpointGenerator(
-            ViewpointConfig.for_strategy(planner.viewpoints, skip_dormant=False)
+            ViewpointConfig.for_strategy(
+                planner.viewpoints, skip_dormant=False, sensor_pitch_deg=cfg.lidar_pitch_deg
+            )
         )
         self.tour_cost = TourCostConfig(style=planner.cost, vmax=cfg.vmax)
         self.tour_solver = make_tour_solver(cfg.tour_solver)
@@ -168,7 +173,8 @@ class Explorer:
         )
         self.predictive_viewpoints = ViewpointGenerator(
             ViewpointConfig.for_strategy(planner.viewpoints, skip_dormant=False,
-                                         rays_through_unknown=True)
+                                         rays_through_unknown=True,
+                                         sensor_pitch_deg=cfg.lidar_pitch_deg)
         )  # fmt: skip
         self._wm_raster: np.ndarray | None = None
         self._wm_pose: np.ndarray | None = None  # x, y, z, yaw of the last observe

@@ -2,21 +2,23 @@
 
 For each cluster, candidate positions are sampled around the cluster centroid, filtered by the
 measured map (inside the exploration box, FREE, clearance >= 0.9 m from occupied cells) and
-scored by how many of the cluster's cells they see: in sensor range, inside the LiDAR's vertical
-field of view, on an unobstructed ray of the measured map, and not at a grazing angle to the
-cluster surface. Visibility is computed for all candidates x cells of a cluster in one batch.
+scored by how many of the cluster's cells they see: in sensor range, on an unobstructed ray of
+the measured map, not at a grazing angle to the cluster surface, and inside the LiDAR's field of
+view at the viewpoint's yaw. Visibility is computed for all candidates x cells of a cluster in
+one batch.
 
 Candidate layouts (strategy):
 - "epic": cylinders, heights 1.0 / 1.83 / 2.67 m, radii 1.5 / 2.33 / 3.17 m, 8 azimuths (EPIC).
   Heights are read as flight levels above the exploration box floor (box_min z), which is how
   EPIC's absolute sampling heights behave in its ground-level scenes; `height_reference=
   "centroid"` instead centres the levels on the cluster centroid (offsets -0.83 / 0 / +0.84 m).
-  z is clamped into the box. The yaw comes from 8 bins: the bin that sees most cells, ties going
-  to the bin facing the centroid (for a 360 deg LiDAR all bins tie).
+  z is clamped into the box. The yaw comes from 8 bins: the bin whose tilted FOV holds most
+  cells, ties going to the bin facing the centroid (for a level 360 deg LiDAR all bins tie).
 - "fuel": rings at radii 1.5 / 2.0 / 2.5 m every 15 deg at the centroid height (FUEL); yaw is
   the circular mean direction of the visible cells.
 
-Frames: world ENU, metres, yaw rad (0 = +x, counter-clockwise), level sensor attitude.
+Frames: world ENU, metres, yaw rad (0 = +x, counter-clockwise); a viewpoint's body is level and
+its sensor sits on the mount pitch (`sensor_pitch_deg`, EPIC's 40 deg nose-down).
 """
 
 from __future__ import annotations
@@ -61,6 +63,9 @@ class ViewpointConfig:
     elevation_min_deg: float = -7.0  # deg, Mid-360 vertical FOV (DESIGN 5.3)
     elevation_max_deg: float = 52.0  # deg
     horizontal_fov_deg: float = 360.0  # deg, Mid-360 azimuth coverage
+    # deg, the sensor's nose-down mount pitch about the body y axis (EPIC's `lidar_pitch`, 40);
+    # the FOV limits above are in the sensor frame, so the yaw decides what a viewpoint sees
+    sensor_pitch_deg: float = 40.0
     grazing_threshold: float = 0.8  # min sin t / (sin t + (pi/100) cos t), t = ray-to-surface angle
     n_yaw_bins: int = 8  # EPIC yaw bins
     yaw_mode: str = "bins"  # "bins" (EPIC) or "mean" (FUEL: mean direction of visible cells)
@@ -125,7 +130,8 @@ def visibility(
     normal: np.ndarray | None,
     config: ViewpointConfig,
 ) -> np.ndarray:
-    """(M, K) bool: cell k is seen from origin m (range, vertical FOV, grazing angle, ray-checked).
+    """(M, K) bool: cell k is seen from origin m at some heading (range, vertical FOV of any
+    heading, grazing angle, ray-checked); `choose_yaw` then picks the heading and its count.
 
     origins (M, 3), cells (K, 3) world m; normal (3,) cluster surface normal (None or ~0 skips the
     grazing test). Rays are checked with `voxel_map.line_of_sight` for the pairs that pass the
@@ -139,7 +145,11 @@ def visibility(
     horiz = np.hypot(d[..., 0], d[..., 1])
     elev = np.degrees(np.arctan2(d[..., 2], horiz))
     ok = (dist >= config.min_range) & (dist <= config.max_range)
-    ok &= (elev >= config.elevation_min_deg) & (elev <= config.elevation_max_deg)
+    # every heading's vertical FOV, united: a pitched sensor sees elevation e at some yaw iff
+    # [e - |pitch|, e + |pitch|] meets its FOV (level: exactly the FOV; choose_yaw then counts
+    # per heading what the tilted FOV holds)
+    tilt = abs(config.sensor_pitch_deg)
+    ok &= (elev >= config.elevation_min_deg - tilt) & (elev <= config.elevation_max_deg + tilt)
     if normal is not None:
         n = np.asarray(normal, dtype=float).reshape(3)
         nn = np.linalg.norm(n)
@@ -155,6 +165,29 @@ def visibility(
     return ok
 
 
+def in_sensor_fov(d: np.ndarray, yaw, config: ViewpointConfig) -> np.ndarray:
+    """Bool, d[..., 0]'s shape broadcast with yaw's: offset d (..., 3) (cell - origin, world m)
+    lies inside the FOV of the sensor on a level body heading `yaw` (rad), on its mount pitch.
+
+    The offset is turned into the sensor frame (body: rotate by -yaw about z; sensor: by -pitch
+    about y); its elevation is tested as sin(el) = z / |d| against the limits (no arctan per
+    pair), its azimuth only for a sensor narrower than 360 deg."""
+    pitch = np.radians(config.sensor_pitch_deg)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    forward = d[..., 0] * cy + d[..., 1] * sy
+    z = sp * forward + cp * d[..., 2]
+    dist = np.sqrt(np.einsum("...i,...i->...", d, d))
+    ok = (z >= np.sin(np.radians(config.elevation_min_deg)) * dist) & (
+        z <= np.sin(np.radians(config.elevation_max_deg)) * dist
+    )
+    if config.horizontal_fov_deg < 360.0:
+        left = -d[..., 0] * sy + d[..., 1] * cy
+        x = cp * forward - sp * d[..., 2]
+        ok &= np.abs(np.arctan2(left, x)) <= np.radians(config.horizontal_fov_deg) / 2.0 + 1e-9
+    return ok
+
+
 def choose_yaw(
     origins: np.ndarray,
     cells: np.ndarray,
@@ -164,39 +197,40 @@ def choose_yaw(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Yaw (M,) rad and visible-cell count (M,) int for each origin, per `config.yaw_mode`.
 
-    "bins": n_yaw_bins headings; each bin counts the visible cells inside the horizontal FOV; the
-    best count wins, ties going to the bin nearest the direction of the centroid. "mean": the
-    circular mean direction of the visible cells (centroid direction when none), all visible
-    cells inside the horizontal FOV around it counted.
+    visible (M, K): the cells each origin sees at some heading (`visibility`). "bins":
+    n_yaw_bins headings; each counts the visible cells inside the sensor FOV at that heading
+    (`in_sensor_fov`); the best count wins, ties going to the bin nearest the direction of the
+    centroid. "mean": the circular mean direction of the visible cells (centroid direction when
+    none), the visible cells inside the FOV at that heading counted.
     """
     origins = np.atleast_2d(origins)
-    d = cells[None, :, :2] - origins[:, None, :2]
-    az = np.arctan2(d[..., 1], d[..., 0])  # (M, K)
+    m = len(origins)
     to_c = np.asarray(centroid, dtype=float)[None, :2] - origins[:, :2]
     az_c = np.arctan2(to_c[:, 1], to_c[:, 0])  # (M,)
-    half = np.radians(config.horizontal_fov_deg) / 2.0 + 1e-9
-    # |wrap_angle| <= pi < half: a 360 deg sensor (the Mid-360) has every visible cell inside
-    # every heading's FOV, so the (M, K, B) angle tests are skipped (same counts)
-    all_around = half > np.pi
+    # a level 360 deg sensor (a level Mid-360) holds every visible cell at every heading
+    all_in_fov = config.horizontal_fov_deg >= 360.0 and config.sensor_pitch_deg == 0.0
+    mi, ki = np.nonzero(visible)
+    d = cells[ki] - origins[mi]  # (P, 3), the visible pairs only
     if config.yaw_mode == "bins":
         bins = 2.0 * np.pi * np.arange(config.n_yaw_bins) / config.n_yaw_bins  # (B,)
-        if all_around:
+        if all_in_fov:
             counts = np.repeat(np.sum(visible, axis=1)[:, None], len(bins), axis=1)  # (M, B)
         else:
-            inside = np.abs(wrap_angle(az[:, :, None] - bins[None, None, :])) <= half
-            counts = np.sum(inside & visible[:, :, None], axis=1)  # (M, B)
+            counts = np.zeros((m, len(bins)), dtype=np.int64)
+            np.add.at(counts, mi, in_sensor_fov(d[:, None, :], bins[None, :], config))
         best = counts.max(axis=1, keepdims=True)
         off = np.abs(wrap_angle(bins[None, :] - az_c[:, None]))  # (M, B)
         b = np.argmin(np.where(counts == best, off, np.inf), axis=1)
-        return bins[b], counts[np.arange(len(origins)), b]
+        return bins[b], counts[np.arange(m), b]
     if config.yaw_mode == "mean":
-        s = np.sum(np.sin(az) * visible, axis=1)
-        c = np.sum(np.cos(az) * visible, axis=1)
+        az = np.arctan2(d[:, 1], d[:, 0])
+        s = np.bincount(mi, weights=np.sin(az), minlength=m)
+        c = np.bincount(mi, weights=np.cos(az), minlength=m)
         yaw = np.where(visible.any(axis=1), np.arctan2(s, c), az_c)
-        if all_around:
+        if all_in_fov:
             return yaw, np.sum(visible, axis=1)
-        inside = np.abs(wrap_angle(az - yaw[:, None])) <= half
-        return yaw, np.sum(inside & visible, axis=1)
+        inside = in_sensor_fov(d, yaw[mi], config)
+        return yaw, np.bincount(mi, weights=inside, minlength=m).astype(np.int64)
     raise ValueError(f"yaw_mode must be bins or mean, got {config.yaw_mode!r}")
 
 

@@ -288,7 +288,10 @@ def run_episode(
     scene = dataclasses.replace(cache.scene(spec.scene), start=np.asarray(spec.start))
     backend = make_backend(config.mode, scene, config.lidar, spec.seed)
     explorer_cfg = dataclasses.replace(
-        config.explorer, vmax=spec.vmax, control_dt=config.control_dt
+        config.explorer,
+        vmax=spec.vmax,
+        control_dt=config.control_dt,
+        lidar_pitch_deg=config.lidar.mount_pitch,
     )
     explorer = Explorer(
         scene.box_min,

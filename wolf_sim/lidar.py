@@ -1,8 +1,9 @@
 """Ray-cast LiDAR on a MuJoCo site (DESIGN.md 5.3).
 
 A `LidarPattern` gives the ray directions of scan k in the sensor frame (FLU: x forward, y left,
-z up; unit vectors, shape (M, 3)). `Lidar` rotates them into the world with the site's
-orientation and casts them all at once from the site position: with `mujoco.mj_multiRay`, or,
+z up; unit vectors, shape (M, 3)). `Lidar` rotates them into the world with the mount pitch
+(`LidarConfig.mount_pitch_deg`; a Mid-360 at EPIC's 40 deg nose-down by default) and the site's orientation,
+and casts them all at once from the site position: with `mujoco.mj_multiRay`, or,
 when every geom the rays can see is a box (all generated scenes) and numba is installed, with
 `raycast.BoxCaster`, which returns the same geom ids and distances 4-7x faster. The drone's own
 geoms live in one geom group (3 by default, `world.DRONE_GEOM_GROUP`) that the geomgroup mask
@@ -162,6 +163,10 @@ LIDAR_PATTERNS: dict[str, Callable[[int | None], LidarPattern]] = {
     "os128": _ring_factory("os128", 128, 1024, -22.5, 22.5),  # OS1-128 45 deg
 }
 
+# name -> the usual nose-down mount pitch, deg (patterns not named here: level). EPIC mounts its
+# simulated Mid-360 at 40 deg (`lidar_perception/lidar_pitch` in its scene configs).
+MOUNT_PITCH_DEG: dict[str, float] = {"mid360": 40.0}
+
 
 def make_pattern(name: str, n_rays: int | None = None) -> LidarPattern:
     """Pattern by registry name; `n_rays` overrides the default ray count (None: default)."""
@@ -181,6 +186,10 @@ class LidarConfig:
     max_range: float = 40.0  # m, ray-cast cutoff
     range_noise_std: float = 0.02  # m, Gaussian noise on returned ranges
     dropout: float = 0.01  # probability that a return is lost
+    # deg, sensor pitched nose-down about the body y axis; None: the pattern's usual mount
+    # (MOUNT_PITCH_DEG: the Mid-360 at EPIC's `lidar_pitch` of 40 deg, so ahead it sees -47..12
+    # deg, down to the floor, and behind it 33..92 deg; the ring LiDARs level)
+    mount_pitch_deg: float | None = None
 
     def __post_init__(self) -> None:
         if self.pattern not in LIDAR_PATTERNS:
@@ -197,13 +206,29 @@ class LidarConfig:
             raise WolfError(f"lidar range_noise_std must be >= 0, got {self.range_noise_std}")
         if not 0.0 <= self.dropout < 1.0:
             raise WolfError(f"lidar dropout must be in [0, 1), got {self.dropout}")
+        if not -90.0 < self.mount_pitch < 90.0:
+            raise WolfError(f"lidar mount pitch must be in (-90, 90) deg, got {self.mount_pitch}")
         if self.n_rays is not None and self.n_rays < 1:
             raise WolfError(f"lidar n_rays must be >= 1, got {self.n_rays}")
+
+    @property
+    def mount_pitch(self) -> float:
+        """The mount's nose-down pitch in deg (`mount_pitch_deg`, or the pattern's usual one)."""
+        if self.mount_pitch_deg is not None:
+            return float(self.mount_pitch_deg)
+        return MOUNT_PITCH_DEG.get(self.pattern, 0.0)
 
     @property
     def period(self) -> float:
         """Seconds between scans."""
         return 1.0 / self.rate_hz
+
+
+def mount_rotation(pitch_deg: float) -> np.ndarray:
+    """(3, 3) sensor->body rotation of a LiDAR pitched `pitch_deg` nose-down about body y."""
+    p = np.radians(float(pitch_deg))
+    c, s = np.cos(p), np.sin(p)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 def multi_ray(
@@ -268,7 +293,8 @@ def _caster_agrees(
 class Lidar:
     """Casts a pattern's rays from a MuJoCo site (`mj_multiRay` semantics).
 
-    model: the compiled MjModel; site_id: the sensor site (its frame is the sensor frame, FLU);
+    model: the compiled MjModel; site_id: the mount site (body-aligned, FLU); the sensor frame is
+    the site frame pitched by `config.mount_pitch` (`mount`: sensor->site rotation);
     exclude_geom_group: geom group (0-5) hidden from the rays (the drone's own geoms), or None;
     accelerate: cast with `raycast.BoxCaster` where it applies (same results as mj_multiRay;
     False forces mj_multiRay, the reference). The caller keeps `data` current (mj_forward /
@@ -303,6 +329,7 @@ class Lidar:
         self._vec = np.zeros((m, 3), dtype=np.float64)
         self._geomid = np.zeros(m, dtype=np.int32)
         self._dist = np.zeros(m, dtype=np.float64)
+        self.mount = mount_rotation(config.mount_pitch)
         self.scan_index = 0
 
     @classmethod
@@ -351,14 +378,14 @@ class Lidar:
 
         rng draws range noise and dropout (and pattern jitter). Hits are real returns with a
         range within [min_range, max_range] after noise, and not dropped; misses carry
-        range = max_range. Scan.rotation is the site's sensor->world rotation.
+        range = max_range. Scan.rotation is the sensor->world rotation (site orientation x mount).
         """
         cfg = self.config
         dirs = self.pattern.directions(self.scan_index, rng)
         self.scan_index += 1
         if dirs.shape != (self.n_rays, 3):
             raise ValueError(f"pattern gave {dirs.shape}, expected ({self.n_rays}, 3)")
-        rotation = data.site_xmat[self.site_id].reshape(3, 3).copy()
+        rotation = data.site_xmat[self.site_id].reshape(3, 3) @ self.mount
         origin = data.site_xpos[self.site_id].copy()
         np.matmul(dirs, rotation.T, out=self._vec)
         dist, geomid = self.cast(data, self._vec, origin)

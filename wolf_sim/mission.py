@@ -99,7 +99,9 @@ def run_mission(
         scene = config.scene
     else:
         scene = load_scene(config.scene, start=config.start)
-    explorer_cfg = dataclasses.replace(config.explorer, vmax=config.vmax)
+    explorer_cfg = dataclasses.replace(
+        config.explorer, vmax=config.vmax, lidar_pitch_deg=config.sim.lidar.mount_pitch
+    )
     if out_dir is not None:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)

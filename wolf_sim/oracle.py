@@ -19,8 +19,8 @@ class OraclePredictor:
     """Implements `wolf_planner.predictive.Predictor` by ray casting the simulator's scene.
 
     The pose of the newest observation is read from the backend when `observe` is called
-    (the planner observes right after each scan). Candidate poses are level, as the dataset's
-    scans are taken at the realized attitude of near-level flight.
+    (the planner observes right after each scan). Candidate bodies are level (the dataset's scans
+    are taken at the realized attitude of near-level flight), the sensor on its mount.
     """
 
     steep_deg = 15.0  # rays above this elevation are thinned 4:1 (see predict)
@@ -50,13 +50,13 @@ class OraclePredictor:
         dirs = lidar.pattern.directions(lidar.scan_index, self._rng)
         # Steep rays leave the +-1 m slab within a few cells, where the pattern is dense:
         # every 4th of them paints the same raster near the UAV, at half the casting cost.
-        steep = dirs[:, 2] > np.sin(np.deg2rad(self.steep_deg))
+        steep = (dirs @ lidar.mount.T)[:, 2] > np.sin(np.deg2rad(self.steep_deg))  # body z
         keep = ~steep | (np.cumsum(steep) % 4 == 0)
         dirs = dirs[keep]
         out = np.zeros((actions.shape[0], 3, self.bev.size, self.bev.size), dtype=np.float32)
         for i, a in enumerate(actions):
             origin = self._pose[:3] + a[:3]
-            rotation = quat_to_matrix(yaw_to_quat(self._pose[3] + a[3]))
+            rotation = quat_to_matrix(yaw_to_quat(self._pose[3] + a[3])) @ lidar.mount
             dist, geomid = lidar.cast(data, dirs @ rotation.T, origin)
             hit = geomid >= 0
             scan = Scan(

@@ -46,6 +46,13 @@ def register(subparsers) -> None:
         default=120.0,
         help="end as 'stuck' after this many s without map growth",
     )
+    p.add_argument(
+        "--lidar-pitch",
+        type=float,
+        default=None,
+        help="LiDAR mount pitch, deg nose-down (default: EPIC's 40 for the Mid-360, which then "
+        "sees the floor ahead; 0: level)",
+    )
     p.add_argument("--checkpoint", default=None, help="world-model checkpoint for the wolf planner")
     p.add_argument(
         "--viewer", action="store_true", help="open MuJoCo's passive viewer (needs a display)"
@@ -55,6 +62,8 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    from wolf_sim.backend import SimConfig
+    from wolf_sim.lidar import LidarConfig
     from wolf_sim.mission import MissionConfig, run_mission
 
     config = MissionConfig(
@@ -66,6 +75,7 @@ def run(args) -> int:
         start=args.start,
         stuck_timeout=args.stuck_timeout,
         checkpoint=args.checkpoint,
+        sim=SimConfig(lidar=LidarConfig(mount_pitch_deg=args.lidar_pitch)),
     )
     out = args.out
     if out is None:
