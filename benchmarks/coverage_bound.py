@@ -1,10 +1,13 @@
 """Coverage a scene allows with its sensor: scans from a dense grid of free poses, all fused.
 
     python benchmarks/coverage_bound.py --scene garage [--step 1.0] [--heights 0.6,1.0,1.5,2.0,2.7]
+        [--yaws 4] [--lidar-pitch DEG]
 
 Poses sit on an xy grid of `--step` m over the exploration box at each height above the box
 floor, kept where no geometry lies within `--clearance` m; each takes `--scans` LiDAR scans
-(the pattern advances between them) that update the mission's ground-truth coverage trackers.
+(the pattern advances between them) at each of `--yaws` evenly spread headings (a pitched
+sensor sees different surfaces at each) that update the mission's ground-truth coverage
+trackers.
 No planner could see more from those heights than a survey this dense, so the printed figure
 is a practical upper bound for a mission (a mission also flies between the heights). The
 breakdown by height above the floor shows which surfaces stay unseen.
@@ -19,6 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 from wolf_sim.backend import SimBackend, SimConfig
+from wolf_sim.lidar import LidarConfig
 from wolf_sim.scenes import load_scene
 from wolf_sim.scenes.free_space import points_clear
 
@@ -44,27 +48,37 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--step", type=float, default=1.0, help="m between grid poses")
     ap.add_argument("--heights", default="0.6,1.0,1.5,2.0,2.7", help="m above the box floor")
     ap.add_argument("--clearance", type=float, default=0.6, help="m free around each pose")
-    ap.add_argument("--scans", type=int, default=2, help="scans per pose")
+    ap.add_argument("--scans", type=int, default=2, help="scans per pose and heading")
+    ap.add_argument("--yaws", type=int, default=4, help="headings per pose, evenly spread")
+    ap.add_argument(
+        "--lidar-pitch", type=float, default=None, help="mount pitch, deg (default: the pattern's)"
+    )
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     try:
         heights = [float(h) for h in args.heights.split(",")]
     except ValueError:
         ap.error(f"--heights must be comma-separated numbers, got {args.heights!r}")
-    if args.step <= 0 or args.scans < 1 or args.clearance < 0:
-        ap.error("--step must be > 0, --scans >= 1 and --clearance >= 0")
+    if args.step <= 0 or args.scans < 1 or args.yaws < 1 or args.clearance < 0:
+        ap.error("--step must be > 0, --scans and --yaws >= 1 and --clearance >= 0")
 
     t0 = time.perf_counter()
-    backend = SimBackend(load_scene(args.scene), SimConfig(), seed=args.seed)
+    sim = SimConfig(lidar=LidarConfig(mount_pitch_deg=args.lidar_pitch))
+    backend = SimBackend(load_scene(args.scene), sim, seed=args.seed)
+    print(
+        f"LiDAR {sim.lidar.pattern} on a {sim.lidar.mount_pitch:g} deg mount, {args.yaws} headings"
+    )
     data, n_scans = backend.world.data, 0
+    headings = 2.0 * np.pi * np.arange(args.yaws) / args.yaws
     for h, poses in zip(heights, survey_poses(backend, args.step, heights, args.clearance)):
         for p in tqdm(poses, desc=f"height {h:.2f} m", unit="pose", leave=False):
-            backend.world.reset(np.array([*p, 0.0]))
-            for _ in range(args.scans):
-                scan = backend.lidar.scan(data, 0.1 * n_scans, backend.rng)
-                n_scans += 1
-                backend.coverage.update(scan.points_world, scan.origin)
-                backend.coverage_coarse.update(scan.points_world, scan.origin)
+            for yaw in headings:
+                backend.world.reset(np.array([*p, yaw]))
+                for _ in range(args.scans):
+                    scan = backend.lidar.scan(data, 0.1 * n_scans, backend.rng)
+                    n_scans += 1
+                    backend.coverage.update(scan.points_world, scan.origin)
+                    backend.coverage_coarse.update(scan.points_world, scan.origin)
         print(
             f"up to {h:.2f} m: {len(poses)} poses, coverage {100 * backend.coverage.fraction:.2f} % "
             f"(0.2 m: {100 * backend.coverage_coarse.fraction:.2f} %)"

@@ -216,8 +216,9 @@ def choose_yaw(
         if all_in_fov:
             counts = np.repeat(np.sum(visible, axis=1)[:, None], len(bins), axis=1)  # (M, B)
         else:
-            counts = np.zeros((m, len(bins)), dtype=np.int64)
-            np.add.at(counts, mi, in_sensor_fov(d[:, None, :], bins[None, :], config))
+            inside = in_sensor_fov(d[:, None, :], bins[None, :], config)  # (P, B)
+            slot = mi[:, None] * len(bins) + np.arange(len(bins))  # (P, B) flat (m, b) index
+            counts = np.bincount(slot[inside], minlength=m * len(bins)).reshape(m, len(bins))
         best = counts.max(axis=1, keepdims=True)
         off = np.abs(wrap_angle(bins[None, :] - az_c[:, None]))  # (M, B)
         b = np.argmin(np.where(counts == best, off, np.inf), axis=1)
