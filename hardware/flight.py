@@ -107,12 +107,17 @@ class FlightConfig:
     # out than a Mid-360's, and a corridor with margin m needs d * tan(15 deg) >= m; 1.2 m of
     # self-clearing bridges the smallest margin (0.3 m needs d >= 1.12 m). Measured on
     # `wolf sitl`: with the simulator's 0.7 m every planning cycle at a steady hover braked.
-    # The VLP-16 of `wolf sitl` is mounted level (lidar_pitch_deg 0); set your airframe's mount here.
-    explorer: ExplorerConfig = field(
-        default_factory=lambda: ExplorerConfig(self_clear_radius=1.2, lidar_pitch_deg=0.0)
-    )
+    # (explorer.lidar_pitch_deg is replaced by the pitch of link.extrinsic_rotation, the mount)
+    explorer: ExplorerConfig = field(default_factory=lambda: ExplorerConfig(self_clear_radius=1.2))
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     link: BackendConfig = field(default_factory=BackendConfig)
+
+
+def mount_pitch_deg(extrinsic_rotation) -> float:
+    """Nose-down pitch (deg) of a row-major LiDAR->body rotation: the planner's viewpoints model
+    the mount as this pitch alone (R = Ry(p) has R[0, 2] = sin p, R[2, 2] = cos p)."""
+    r = np.asarray(extrinsic_rotation, dtype=float).reshape(3, 3)
+    return float(np.degrees(np.arctan2(r[0, 2], r[2, 2])))
 
 
 def parse_box(text: str) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -726,7 +731,10 @@ def run_flight(
             predictor = load_predictor(config.checkpoint)
         flight = _Flight(config, backend, lidar, out, progress, log)
         explorer_cfg = dataclasses.replace(
-            config.explorer, vmax=config.vmax, control_dt=config.control_dt
+            config.explorer,
+            vmax=config.vmax,
+            control_dt=config.control_dt,
+            lidar_pitch_deg=mount_pitch_deg(config.link.extrinsic_rotation),
         )
         flight.make_explorer = lambda: Explorer(
             config.box_min,

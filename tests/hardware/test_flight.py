@@ -14,7 +14,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from hardware.flight import FlightConfig, _Flight
+from hardware.flight import FlightConfig, _Flight, mount_pitch_deg
 from hardware.vehicle import VehicleStatus
 from wolf_planner.types import Setpoint, VehicleState, yaw_to_quat
 
@@ -294,3 +294,13 @@ def test_pilot_taking_over_while_landing_after_an_error_is_not_fought():
     assert v.names() == ["land"] and v.mode == "position" and v.armed
     assert flight.supervisor.action == "yield"
     assert len(v.sent) == n_sent
+
+
+def test_the_planner_reads_the_mount_pitch_from_the_lidar_extrinsic():
+    """A level LiDAR (the default identity) gives 0 deg; one pitched nose-down 40 deg about body
+    y (sensor x toward -z, as the simulator's Mid-360 mount) gives 40 deg, -25 deg nose-up."""
+    assert mount_pitch_deg(FlightConfig().link.extrinsic_rotation) == 0.0
+    for pitch in (40.0, -25.0):
+        p = np.radians(pitch)
+        r = [np.cos(p), 0.0, np.sin(p), 0.0, 1.0, 0.0, -np.sin(p), 0.0, np.cos(p)]
+        assert abs(mount_pitch_deg(r) - pitch) < 1e-9

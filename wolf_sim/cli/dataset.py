@@ -25,7 +25,9 @@ def _generate(args: argparse.Namespace) -> int:
     if args.rays is not None and args.rays < 1:
         raise WolfError(f"--rays must be >= 1, got {args.rays}")
     lidar = LidarConfig(
-        n_rays=args.rays, **({"rate_hz": args.lidar_rate} if args.lidar_rate else {})
+        n_rays=args.rays,
+        mount_pitch_deg=args.lidar_pitch,
+        **({"rate_hz": args.lidar_rate} if args.lidar_rate else {}),
     )
     config = DatasetConfig(
         maps=resolve_maps(args.maps),
@@ -122,6 +124,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     g.add_argument("--lidar-rate", type=float, default=None, help="scans per s (default 10)")
     g.add_argument("--rays", type=int, default=None, help="rays per scan (default: pattern's)")
+    g.add_argument(
+        "--lidar-pitch",
+        type=float,
+        default=None,
+        help="LiDAR mount pitch, deg nose-down (default: the pattern's, 40 for the Mid-360)",
+    )
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)
 

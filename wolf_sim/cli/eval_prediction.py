@@ -48,6 +48,13 @@ def register(subparsers) -> None:
         default=None,
         help="LiDAR range noise std, m (default: LidarConfig's)",
     )
+    p.add_argument(
+        "--lidar-pitch",
+        type=float,
+        default=None,
+        help="LiDAR mount pitch, deg nose-down (default: the pattern's, 40 for the Mid-360; "
+        "the bundled checkpoint was trained and scored level, 0)",
+    )
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     p.add_argument(
         "--threads",
@@ -82,6 +89,8 @@ def run(args: argparse.Namespace) -> int:
         if args.lidar_noise < 0.0:
             raise WolfError(f"--lidar-noise must be >= 0, got {args.lidar_noise}")
         lidar = dataclasses.replace(lidar, range_noise_std=args.lidar_noise)
+    if args.lidar_pitch is not None:
+        lidar = dataclasses.replace(lidar, mount_pitch_deg=args.lidar_pitch)
     table = run_table3(
         checkpoint=args.checkpoint,
         noact_checkpoint=args.noact_checkpoint,
