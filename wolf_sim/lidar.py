@@ -2,8 +2,8 @@
 
 A `LidarPattern` gives the ray directions of scan k in the sensor frame (FLU: x forward, y left,
 z up; unit vectors, shape (M, 3)). `Lidar` rotates them into the world with the mount pitch
-(`LidarConfig.mount_pitch_deg`; a Mid-360 at EPIC's 40 deg nose-down by default) and the site's orientation,
-and casts them all at once from the site position: with `mujoco.mj_multiRay`, or,
+(`LidarConfig.mount_pitch_deg`; a Mid-360 at EPIC's 40 deg nose-down by default) and the site's
+orientation, and casts them all at once from the site position: with `mujoco.mj_multiRay`, or,
 when every geom the rays can see is a box (all generated scenes) and numba is installed, with
 `raycast.BoxCaster`, which returns the same geom ids and distances 4-7x faster. The drone's own
 geoms live in one geom group (3 by default, `world.DRONE_GEOM_GROUP`) that the geomgroup mask
