@@ -20,7 +20,7 @@ def bench(tmp_path_factory):
     scene_file = out / "two_rooms.xml"
     scene_file.write_text(two_rooms().mjcf)
     cfg = BenchmarkConfig(scenes=(str(scene_file),), planners=("nearest", "epic"), runs=2,
-                          max_time=6.0, workers=2)  # fmt: skip
+                          max_time=6.0, workers=2, lidar_pitch=0.0)  # fmt: skip
     return out, cfg, run_benchmark(cfg, out, progress=False)
 
 
@@ -43,6 +43,13 @@ def test_outputs_and_layout(bench):
     assert "Coverage (%)" in t1 and "two_rooms" in t1
     assert "norm. coverage" in t1  # EPIC's per-scene normalisation, labelled
     assert "coverage_normalized" in (out / "runs.csv").read_text().splitlines()[0]
+    # every mission flew the requested (level) mount, and its planner knew it
+    runs = sorted((out / "runs").glob("*/*/run_*"))
+    assert len(runs) == 4
+    for run in runs:
+        config = json.loads((run / "config.json").read_text())
+        assert config["sim"]["lidar"]["mount_pitch_deg"] == 0.0
+        assert config["explorer"]["lidar_pitch_deg"] == 0.0
 
 
 def test_rerun_keeps_finished_runs(bench):
@@ -74,6 +81,8 @@ def test_normalized_coverage_divides_by_the_best_run_of_the_scene():
 def test_bad_input_is_a_wolf_error(tmp_path):
     with pytest.raises(WolfError, match="magic"):
         run_benchmark(BenchmarkConfig(planners=("magic",)), tmp_path, progress=False)
+    with pytest.raises(WolfError, match="pitch"):
+        run_benchmark(BenchmarkConfig(lidar_pitch=120.0), tmp_path, progress=False)
     with pytest.raises(WolfError, match="nowhere"):
         run_benchmark(
             BenchmarkConfig(scenes=("nowhere",), planners=("epic",)), tmp_path, progress=False

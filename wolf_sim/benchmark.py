@@ -43,6 +43,7 @@ class BenchmarkConfig:
     vmax: float = 4.0
     workers: int = 1
     checkpoint: str | None = None
+    lidar_pitch: float | None = None  # deg, LiDAR mount (None: the Mid-360's usual, EPIC's 40)
 
 
 def run_dir(out: Path, scene: str, planner: str, k: int) -> Path:
@@ -51,14 +52,17 @@ def run_dir(out: Path, scene: str, planner: str, k: int) -> Path:
 
 def _one(args: tuple) -> str:
     """Worker: fly one mission into its folder (skipped if already finished)."""
-    scene, planner, k, max_time, vmax, checkpoint, folder = args
+    scene, planner, k, max_time, vmax, checkpoint, lidar_pitch, folder = args
     folder = Path(folder)
     if (folder / "metrics.json").is_file():
         return str(folder)
+    from wolf_sim.backend import SimConfig
+    from wolf_sim.lidar import LidarConfig
     from wolf_sim.mission import MissionConfig, run_mission
 
+    sim = SimConfig(lidar=LidarConfig(mount_pitch_deg=lidar_pitch))
     cfg = MissionConfig(scene=scene, planner=planner, seed=k, max_time=max_time, vmax=vmax,
-                        checkpoint=checkpoint)  # fmt: skip
+                        checkpoint=checkpoint, sim=sim)  # fmt: skip
     tmp = folder.with_name(folder.name + ".partial")
     run_mission(cfg, out_dir=tmp, progress=False)
     if folder.exists():  # a stale unfinished folder from a killed run
@@ -82,13 +86,24 @@ def run_benchmark(config: BenchmarkConfig, out: Path, progress: bool = True) -> 
         raise WolfError(f"--runs must be >= 1, got {config.runs}")
     if config.workers < 1:
         raise WolfError(f"--workers must be >= 1, got {config.workers}")
+    from wolf_sim.lidar import LidarConfig
     from wolf_sim.scenes import load_scene
 
+    LidarConfig(mount_pitch_deg=config.lidar_pitch)  # fail fast on a bad mount pitch
     for s in config.scenes:
         load_scene(s)  # fail fast with a one-line error on an unknown scene
     out = Path(out)
     jobs = [
-        (s, p, k, config.max_time, config.vmax, config.checkpoint, str(run_dir(out, s, p, k)))
+        (
+            s,
+            p,
+            k,
+            config.max_time,
+            config.vmax,
+            config.checkpoint,
+            config.lidar_pitch,
+            str(run_dir(out, s, p, k)),
+        )  # fmt: skip
         for s in config.scenes
         for p in config.planners
         for k in range(config.runs)

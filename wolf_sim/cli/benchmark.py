@@ -22,6 +22,12 @@ def register(subparsers) -> None:
     p.add_argument("--vmax", type=float, default=4.0, help="maximum speed, m/s")
     p.add_argument("--workers", type=int, default=1, help="parallel mission processes")
     p.add_argument("--checkpoint", default=None, help="world-model checkpoint for wolf")
+    p.add_argument(
+        "--lidar-pitch",
+        type=float,
+        default=None,
+        help="LiDAR mount pitch, deg nose-down; None: the Mid-360's usual, EPIC's 40; 0: level",
+    )
     p.add_argument("--out", type=Path, required=True, help="benchmark folder")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=run)
@@ -33,6 +39,7 @@ def run(args) -> int:
     cfg = BenchmarkConfig(
         scenes=tuple(args.scenes), planners=tuple(args.planners), runs=args.runs,
         max_time=args.max_time, vmax=args.vmax, workers=args.workers, checkpoint=args.checkpoint,
+        lidar_pitch=args.lidar_pitch,
     )  # fmt: skip
     run_benchmark(cfg, args.out, progress=not args.quiet)
     print((args.out / "table1.md").read_text())

@@ -128,7 +128,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--lidar-pitch",
         type=float,
         default=None,
-        help="LiDAR mount pitch, deg nose-down (default: the pattern's, 40 for the Mid-360)",
+        help="LiDAR mount pitch, deg nose-down; None: the pattern's usual (Mid-360: 40)",
     )
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)

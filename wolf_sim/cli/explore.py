@@ -50,8 +50,8 @@ def register(subparsers) -> None:
         "--lidar-pitch",
         type=float,
         default=None,
-        help="LiDAR mount pitch, deg nose-down (default: EPIC's 40 for the Mid-360, which then "
-        "sees the floor ahead; 0: level)",
+        help="LiDAR mount pitch, deg nose-down; None: the Mid-360's usual mount, EPIC's 40 (it "
+        "then sees the floor ahead); 0: level",
     )
     p.add_argument("--checkpoint", default=None, help="world-model checkpoint for the wolf planner")
     p.add_argument(
