@@ -17,6 +17,7 @@ import numpy as np
 from wolf_planner.errors import WolfError
 from wolf_planner.frontiers import FrontierCluster, FrontierConfig, FrontierManager
 from wolf_planner.graph import GraphConfig, NavigationGraph
+from wolf_planner.int_sets import union_ints, unique_ints
 from wolf_planner.observation import BevConfig, action, rasterize
 from wolf_planner.planners import PLANNERS, PlannerSpec
 from wolf_planner.predictive import (
@@ -235,7 +236,7 @@ class Explorer:
             changed = self.map.integrate(scan)
             bubble = self._clear_self_bubble(np.asarray(scan.origin, dtype=float))
             if bubble.size:
-                changed = np.union1d(changed, bubble)
+                changed = union_ints(changed, bubble)
             self.quality.update(scan)
         if (
             self.predictor is not None
@@ -332,7 +333,7 @@ class Explorer:
         cfg = self.config
         self.cycles += 1
         self._now = now
-        changed = np.unique(np.concatenate(self._changed)) if self._changed else None
+        changed = unique_ints(np.concatenate(self._changed)) if self._changed else None
         self._changed = []
         with self.timer.section("frontiers"):
             if changed is not None or not self.clusters:

@@ -30,6 +30,7 @@ import numpy as np
 from scipy import ndimage
 
 from wolf_planner.compiled import compiled_module
+from wolf_planner.int_sets import unique_ints
 from wolf_planner.voxel_map import FREE, UNKNOWN, VoxelMap
 
 TIE = 1e-9  # slab boundaries are tested this far past the boundary (see FrontierManager._split)
@@ -391,9 +392,9 @@ class FrontierManager:
         # each affected block and its 26 neighbours (clipping maps an off-grid neighbour onto
         # a block that is a neighbour anyway: a binary dilation, without the full-grid pass)
         strides = np.array([bshape[1] * bshape[2], bshape[2], 1])
-        ab = np.stack(np.unravel_index(np.unique(ab @ strides), bshape), axis=1)
+        ab = np.stack(np.unravel_index(unique_ints(ab @ strides), bshape), axis=1)
         nb = np.clip(ab[:, None, :] + _CUBE_OFFSETS[None], 0, np.array(bshape) - 1).reshape(-1, 3)
-        nb = np.stack(np.unravel_index(np.unique(nb @ strides), bshape), axis=1)
+        nb = np.stack(np.unravel_index(unique_ints(nb @ strides), bshape), axis=1)
         dissolve = self._labels_in_blocks(vmap, bc, bshape, nb)
         pool = [area[new]]  # the new frontier cells
         for cid in dissolve:
@@ -401,7 +402,7 @@ class FrontierManager:
             self._label[cl.flat_indices] = -1
             pool.append(cl.flat_indices)
         self._label[affected] = -1
-        cells = np.unique(np.concatenate(pool))
+        cells = unique_ints(np.concatenate(pool))
         cells = cells[self._frontier[cells]]
         self._add(self._cluster(vmap, cells))
         return self.cluster_list()
@@ -431,7 +432,7 @@ class FrontierManager:
         touched[blocks[:, 0], blocks[:, 1], blocks[:, 2]] = True
         labelled = np.flatnonzero(self._label >= 0)
         cb = vmap.flat_to_index(labelled) // bc
-        return np.unique(self._label[labelled[touched[cb[:, 0], cb[:, 1], cb[:, 2]]]])
+        return unique_ints(self._label[labelled[touched[cb[:, 0], cb[:, 1], cb[:, 2]]]])
 
     def _add(self, made: list[FrontierCluster]) -> None:
         for cl in made:

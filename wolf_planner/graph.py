@@ -45,6 +45,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from wolf_planner import astar_kernel, map_kernels
+from wolf_planner.int_sets import unique_ints
 from wolf_planner.voxel_map import FREE, VoxelMap
 
 
@@ -135,7 +136,7 @@ class _EdgeCellIndex:
             self._key_of = [k for k in self._key_of if k is not None]
             self._slot_of = {k: i for i, k in enumerate(self._key_of)}
             self._dead = 0
-        bad = np.unique(self._owner[~flat_safe[self._cells]]).tolist()
+        bad = unique_ints(self._owner[~flat_safe[self._cells]]).tolist()
         return [k for k in (self._key_of[s] for s in bad) if k is not None]
 
 

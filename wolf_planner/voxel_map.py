@@ -40,6 +40,7 @@ from scipy import ndimage
 
 from wolf_planner import map_kernels
 from wolf_planner.compiled import compiled_module
+from wolf_planner.int_sets import union_ints, unique_ints
 from wolf_planner.types import Scan
 
 UNKNOWN, FREE, OCCUPIED = 0, 1, 2
@@ -337,7 +338,7 @@ class VoxelMap:
         pts = origin + hd * ranges[valid_hit, None]
         pidx = self.world_to_index(pts)
         inb = self.in_bounds(pidx)
-        end_flat = np.unique(self.index_to_flat(pidx[inb]))
+        end_flat = unique_ints(self.index_to_flat(pidx[inb]))
         hr = ranges[valid_hit]
         if cfg.dedupe_endpoints and len(hd):
             # Out-of-grid returns get unique keys so each keeps its own ray.
@@ -365,9 +366,9 @@ class VoxelMap:
         # Skip cells already FREE before any sort: usually most of the traversed list.
         s = state[free_flat]
         if cfg.occupied_clear_count > 0:
-            cand = np.unique(free_flat[s != FREE])
+            cand = unique_ints(free_flat[s != FREE])
         else:
-            cand = np.unique(free_flat[s == UNKNOWN])
+            cand = unique_ints(free_flat[s == UNKNOWN])
         cand = np.setdiff1d(cand, end_flat, assume_unique=True)  # occupied wins in a scan
         if cfg.occupied_clear_count > 0 and len(cand):
             if self._clear_counts is None:
@@ -386,7 +387,7 @@ class VoxelMap:
             self._clear_counts[end_flat] = 0
         self._write(new_occ, OCCUPIED)
         self._skip_age += 1
-        return np.union1d(cand, new_occ).astype(np.int64)
+        return union_ints(cand, new_occ).astype(np.int64)
 
     def _integrate_compiled(self, origin, dirs_w, ranges, hit, valid_hit, far, max_range):
         """integrate() through the compiled kernel: clipping, DDA carving and endpoint marking
@@ -434,12 +435,12 @@ class VoxelMap:
         if nf or no:
             self.version += 1
         self._skip_age += 1
-        return np.union1d(freed, new_occ).astype(np.int64)
+        return union_ints(freed, new_occ).astype(np.int64)
 
     def set_cells(self, flat, value: int) -> np.ndarray:
         """Write `value` into cells (K,) flat indices (tests, imported priors). Returns the
         (K',) sorted flat indices that changed."""
-        flat = np.unique(np.asarray(flat, dtype=np.int64))
+        flat = unique_ints(np.asarray(flat, dtype=np.int64))
         ch = flat[self.state.ravel()[flat] != value]
         self._write(ch, value)
         return ch
@@ -541,7 +542,7 @@ class VoxelMap:
         cflat = (ci[:, 0] * cs[1] + ci[:, 1]) * cs[2] + ci[:, 2]
         dirty = self._chunk_dirty.reshape(-1)[cflat]
         if dirty.any():  # unique only over the few dirty chunks (axis-0 unique sorts rows: slow)
-            ids = np.unique(cflat[dirty])
+            ids = unique_ints(cflat[dirty])
             self._refresh_chunks(np.stack(np.unravel_index(ids, cs), axis=1))
         return self._field.ravel()[flat].astype(np.float64)
 

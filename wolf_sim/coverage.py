@@ -27,6 +27,7 @@ import numpy as np
 
 from wolf_planner.compiled import compiled_module
 from wolf_planner.errors import WolfError
+from wolf_planner.int_sets import unique_ints
 
 SURFACE_OFFSET = 1e-3  # outward sample offset, in voxels (0.1 mm at 0.1 m)
 RETURN_TOLERANCE = 0.04  # m back along the ray a return also covers (2 sigma of 2 cm noise)
@@ -503,7 +504,7 @@ class CoverageGroundTruth:
             seen[keys] = True
             unique = np.flatnonzero(seen).astype(np.int64)
         else:
-            unique = np.unique(keys)
+            unique = unique_ints(keys)
         unique.setflags(write=False)
         object.__setattr__(gt, "keys", unique)
         return gt
@@ -647,12 +648,12 @@ class CoverageTracker:
             keys = keys[self._is_gt[keys] & ~self._dense_covered[keys]]
             if keys.size == 0:
                 return 0
-            keys = np.unique(keys)
+            keys = unique_ints(keys)
             self._dense_covered[keys] = True
             self._mask[np.searchsorted(self.gt.keys, keys)] = True
             self._covered += int(keys.size)
             return int(keys.size)
-        keys = np.unique(keys)
+        keys = unique_ints(keys)
         pos = np.minimum(np.searchsorted(self.gt.keys, keys), self.gt.total - 1)
         idx = pos[self.gt.keys[pos] == keys]
         new = idx[~self._mask[idx]]
