@@ -62,7 +62,17 @@ class LidarPattern(Protocol):
 def _spherical(azimuth: np.ndarray, elevation_sin: np.ndarray) -> np.ndarray:
     """Unit vectors (N, 3) from azimuth (rad, from +x toward +y) and sin(elevation)."""
     cos_el = np.sqrt(np.clip(1.0 - elevation_sin * elevation_sin, 0.0, 1.0))
-    return np.stack([cos_el * np.cos(azimuth), cos_el * np.sin(azimuth), elevation_sin], axis=-1)
+    out = np.empty(np.shape(elevation_sin) + (3,))
+    np.multiply(cos_el, np.cos(azimuth), out=out[..., 0])
+    np.multiply(cos_el, np.sin(azimuth), out=out[..., 1])
+    out[..., 2] = elevation_sin
+    return out
+
+
+def _frac(x: np.ndarray) -> np.ndarray:
+    """x mod 1 (in [0, 1)), the same floats as np.mod(x, 1.0) at a fifth of its cost: the
+    fractional part of a float is exact either way, and a negative x gets the same + 1."""
+    return x - np.floor(x)
 
 
 @dataclass(frozen=True)
@@ -101,8 +111,8 @@ class Mid360Pattern:
             u = u + rng.uniform(-cell, cell, self.n_rays)
             v = v + rng.uniform(-cell, cell, self.n_rays)
         s_lo, s_hi = np.sin(self.min_elevation), np.sin(self.max_elevation)
-        elevation_sin = s_lo + (s_hi - s_lo) * np.mod(u, 1.0)
-        return _spherical(2.0 * np.pi * np.mod(v, 1.0), elevation_sin)
+        elevation_sin = s_lo + (s_hi - s_lo) * _frac(u)
+        return _spherical(2.0 * np.pi * _frac(v), elevation_sin)
 
 
 @dataclass(frozen=True)
