@@ -20,3 +20,15 @@ def comma_floats(counts: tuple[int, ...], what: str) -> Callable[[str], tuple[fl
         return values
 
     return parse
+
+
+def add_lidar_pitch(parser: argparse.ArgumentParser, note: str = "") -> None:
+    """`--lidar-pitch DEG` (float or None), the LiDAR mount (`LidarConfig.mount_pitch_deg`);
+    `note` is appended to its help."""
+    parser.add_argument(
+        "--lidar-pitch",
+        type=float,
+        default=None,
+        help="LiDAR mount pitch, deg nose-down; None: the pattern's usual mount (the Mid-360 at "
+        "EPIC's 40, so it sees the floor ahead); 0: level" + (f"; {note}" if note else ""),
+    )

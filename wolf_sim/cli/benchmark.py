@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from wolf_cli.args import add_lidar_pitch
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -22,12 +24,7 @@ def register(subparsers) -> None:
     p.add_argument("--vmax", type=float, default=4.0, help="maximum speed, m/s")
     p.add_argument("--workers", type=int, default=1, help="parallel mission processes")
     p.add_argument("--checkpoint", default=None, help="world-model checkpoint for wolf")
-    p.add_argument(
-        "--lidar-pitch",
-        type=float,
-        default=None,
-        help="LiDAR mount pitch, deg nose-down; None: the Mid-360's usual, EPIC's 40; 0: level",
-    )
+    add_lidar_pitch(p)
     p.add_argument("--out", type=Path, required=True, help="benchmark folder")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=run)

@@ -11,7 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
-from wolf_cli.args import comma_floats
+from wolf_cli.args import add_lidar_pitch, comma_floats
 
 
 def _generate(args: argparse.Namespace) -> int:
@@ -124,12 +124,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     g.add_argument("--lidar-rate", type=float, default=None, help="scans per s (default 10)")
     g.add_argument("--rays", type=int, default=None, help="rays per scan (default: pattern's)")
-    g.add_argument(
-        "--lidar-pitch",
-        type=float,
-        default=None,
-        help="LiDAR mount pitch, deg nose-down; None: the pattern's usual (Mid-360: 40)",
-    )
+    add_lidar_pitch(g)
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)
 

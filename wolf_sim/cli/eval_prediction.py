@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import argparse
 
+from wolf_cli.args import add_lidar_pitch
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -48,13 +50,7 @@ def register(subparsers) -> None:
         default=None,
         help="LiDAR range noise std, m (default: LidarConfig's)",
     )
-    p.add_argument(
-        "--lidar-pitch",
-        type=float,
-        default=None,
-        help="LiDAR mount pitch, deg nose-down (default: the pattern's, 40 for the Mid-360; "
-        "the bundled checkpoint was trained and scored level, 0)",
-    )
+    add_lidar_pitch(p, "the bundled checkpoint was trained and scored level, 0")
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     p.add_argument(
         "--threads",

@@ -6,7 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
-from wolf_cli.args import comma_floats
+from wolf_cli.args import add_lidar_pitch, comma_floats
 
 
 def register(subparsers) -> None:
@@ -46,13 +46,7 @@ def register(subparsers) -> None:
         default=120.0,
         help="end as 'stuck' after this many s without map growth",
     )
-    p.add_argument(
-        "--lidar-pitch",
-        type=float,
-        default=None,
-        help="LiDAR mount pitch, deg nose-down; None: the Mid-360's usual mount, EPIC's 40 (it "
-        "then sees the floor ahead); 0: level",
-    )
+    add_lidar_pitch(p)
     p.add_argument("--checkpoint", default=None, help="world-model checkpoint for the wolf planner")
     p.add_argument(
         "--viewer", action="store_true", help="open MuJoCo's passive viewer (needs a display)"
