@@ -4,7 +4,8 @@ Building a scene's ground truth samples every surface at voxel/2 and tests each 
 every solid: 3-8 s per mission on the bundled scenes, paid again by every run of a benchmark.
 The result depends only on the scene geometry in the coverage geom group, the box, the start,
 the voxel sizes and this package's coverage code, so it is stored under a SHA-256 of exactly
-those (`ground_truth_digest`) and reused.
+those (`ground_truth_digest`; the code is coverage.py and the int_sets it sorts keys with) and
+reused.
 
 Location: $WOLF_CACHE_DIR, else $XDG_CACHE_HOME/wolf, else ~/.cache/wolf (subfolder
 `coverage/`). WOLF_NO_CACHE=1 turns it off. A file that cannot be read is rebuilt, and a
@@ -23,6 +24,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from wolf_planner import int_sets
 from wolf_sim import coverage
 from wolf_sim.coverage import CoverageGroundTruth, ground_truths
 
@@ -55,7 +57,8 @@ def ground_truth_digest(
     world pose, mesh and height-field data), the box, voxels, start and the coverage code."""
     h = hashlib.sha256()
     h.update(f"format {CACHE_FORMAT} group {geom_group} voxels {voxels}".encode())
-    h.update(Path(coverage.__file__).read_bytes())
+    for module in (coverage, int_sets):  # the code that builds ground truths
+        h.update(Path(module.__file__).read_bytes())
 
     def arr(a) -> None:
         a = np.ascontiguousarray(a)
