@@ -30,8 +30,9 @@ def connected_kernel():
 
     connected(flat, seen, cx, cy, cz, offsets, start, goal, lo, hi, queue) -> bool: is goal
     reachable from start through passable cells whose padded coordinates lie in [lo, hi]
-    (inclusive)? False when start or goal lies outside the box. The same answer as labelling the box's components (scipy.ndimage.label with a
-    3x3x3 structure) and comparing the two labels, but it stops as soon as the goal is reached.
+    (inclusive)? False when start or goal lies outside the box. The same answer as labelling
+    the box's components (scipy.ndimage.label with a 3x3x3 structure) and comparing the two
+    labels, but it stops as soon as the goal is reached.
     The caller makes start and goal passable; `seen` (bool, all False) is restored on return;
     `queue` needs room for every cell of the box.
     """

@@ -387,7 +387,7 @@ class VoxelMap:
             self._clear_counts[end_flat] = 0
         self._write(new_occ, OCCUPIED)
         self._skip_age += 1
-        return union_ints(cand, new_occ).astype(np.int64)
+        return union_ints(cand, new_occ).astype(np.int64, copy=False)
 
     def _integrate_compiled(self, origin, dirs_w, ranges, hit, valid_hit, far, max_range):
         """integrate() through the compiled kernel: clipping, DDA carving and endpoint marking
@@ -435,7 +435,7 @@ class VoxelMap:
         if nf or no:
             self.version += 1
         self._skip_age += 1
-        return union_ints(freed, new_occ).astype(np.int64)
+        return union_ints(freed, new_occ).astype(np.int64, copy=False)
 
     def set_cells(self, flat, value: int) -> np.ndarray:
         """Write `value` into cells (K,) flat indices (tests, imported priors). Returns the
