@@ -143,8 +143,9 @@ def _emit(group, extents, means, n_out, sel, extent, mean_n):  # pragma: no cove
 def cluster(p, normals, grow_radius, normal_dot, max_extent, max_depth, tie):  # pragma: no cover
     """Cluster (K, 3) cells with (K, 3) unit normals by EPIC's rules.
 
-    tie: the reference's slab-boundary tolerance (frontiers.TIE). Returns group (K,) int64 output-group index of each cell, extent (G,) m and mean normal
-    (G, 3) per group, in the reference's output order."""
+    tie: the reference's slab-boundary tolerance (frontiers.TIE). Returns group (K,) int64
+    output-group index of each cell, extent (G,) m and mean normal (G, 3) per group, in the
+    reference's output order."""
     k_all = p.shape[0]
     group = np.full(k_all, -1, dtype=np.int64)
     extents = np.empty(k_all)
@@ -286,6 +287,7 @@ def labels_in_blocks(label, shape, block, blocks):  # pragma: no cover (compiled
     block^3 cells (clipped to the grid); label is the (nx*ny*nz,) cell label array."""
     ny, nz = shape[1], shape[2]
     seen = []
+    last = -1  # runs of one label (the common case inside a block) are listed once
     for b in range(blocks.shape[0]):
         x0, y0, z0 = blocks[b, 0] * block, blocks[b, 1] * block, blocks[b, 2] * block
         for x in range(x0, min(x0 + block, shape[0])):
@@ -293,7 +295,8 @@ def labels_in_blocks(label, shape, block, blocks):  # pragma: no cover (compiled
                 base = (x * ny + y) * nz
                 for z in range(z0, min(z0 + block, nz)):
                     v = label[base + z]
-                    if v >= 0:
+                    if v >= 0 and v != last:
                         seen.append(v)
+                        last = v
     out = np.array(seen, dtype=np.int64) if len(seen) else np.zeros(0, dtype=np.int64)
     return np.unique(out)
