@@ -8,7 +8,10 @@ import h5py
 import numpy as np
 import pytest
 
-from wolf_planner.explorer import Explorer
+from wolf_planner.errors import WolfError
+from wolf_planner.explorer import ExplorationPlanner, Explorer, ExplorerConfig
+from wolf_planner.loop import ExplorationLoop
+from wolf_sim.backend import SimBackend, SimConfig
 from wolf_sim.mission import MissionConfig, run_mission
 from wolf_sim.scenes.builder import Layout
 from wolf_sim.scenes.registry import scene_from_layout
@@ -67,21 +70,80 @@ def test_run_folder_contents(epic_run):
 
 
 def test_planner_exception_ends_mission_as_error_and_keeps_folder(tmp_path, monkeypatch):
-    def boom(self, now, state):
+    def boom(self, now, state, start):
         if now > 1.0:
             raise RuntimeError("planner blew up")
 
-    monkeypatch.setattr(Explorer, "_plan", boom)
-    cfg = MissionConfig(scene=two_rooms(), planner="nearest", max_time=10.0)
+    monkeypatch.setattr(ExplorationPlanner, "_plan", boom)  # in-process: the patch reaches it
+    cfg = MissionConfig(scene=two_rooms(), planner="nearest", max_time=10.0, planner_process=False)
     m = run_mission(cfg, out_dir=tmp_path, progress=False)
     assert m["termination"] == "error"
     assert "planner blew up" in m["termination_reason"]
     assert (tmp_path / "metrics.json").is_file()
+    assert "RuntimeError: planner blew up" in (tmp_path / "mission.log").read_text()
+
+
+class BrokenPredictor:
+    """A world model whose posterior update raises (built in the planner process)."""
+
+    def observe(self, raster, action):
+        raise RuntimeError("world model blew up")
+
+
+def test_a_planner_process_error_ends_the_loop_as_error_with_the_childs_reason():
+    backend = SimBackend(two_rooms(), SimConfig(), seed=0)
+    scene = backend.scene
+    with Explorer(
+        scene.box_min, scene.box_max, "wolf", process=True, predictor_factory=BrokenPredictor
+    ) as explorer:
+        loop = ExplorationLoop(explorer)
+        for _ in range(40):  # the error surfaces at the tick after the failing cycle
+            backend.spin(0.01)
+            if loop.tick(backend.time(), backend.state(), backend.latest_scan()) is None:
+                break
+        assert loop.termination == "error"
+        assert loop.reason == "RuntimeError: world model blew up"
+        assert "observe" in loop.error_traceback  # the child's traceback
+
+
+def test_a_bad_tour_solver_is_a_one_line_error_before_the_planner_process_runs(tmp_path):
+    cfg = MissionConfig(
+        scene=two_rooms(), planner="epic", max_time=5.0,
+        explorer=ExplorerConfig(tour_solver="nonexistent"),
+    )  # fmt: skip
+    with pytest.raises(WolfError, match="nonexistent"):
+        run_mission(cfg, out_dir=tmp_path, progress=False)
+
+
+def test_the_planner_process_flies_the_same_mission_as_in_process(tmp_path):
+    runs = {}
+    for process in (False, True):
+        out = tmp_path / str(process)
+        cfg = MissionConfig(
+            scene=two_rooms(), planner="epic", max_time=12.0, vmax=2.0, planner_process=process
+        )
+        runs[process] = run_mission(cfg, out_dir=out, progress=False)
+        with h5py.File(out / "mission.h5") as f:
+            runs[process]["pose"] = f["pose"][:]
+            runs[process]["events"] = f["planning_events"][:]
+    inline, child = runs[False], runs[True]
+    for key in ("coverage_percent", "terminal_time_s", "path_length_m", "planning_cycles"):
+        assert inline[key] == child[key], key
+    assert inline["planning_cycles"] > 30
+    np.testing.assert_array_equal(inline["pose"], child["pose"])
+    np.testing.assert_array_equal(inline["events"], child["events"])
+    assert set(inline["timing_ms"]) == set(child["timing_ms"])
 
 
 def test_no_progress_ends_as_stuck(tmp_path, monkeypatch):
-    monkeypatch.setattr(Explorer, "_plan", lambda self, now, state: None)  # never plans: hovers
-    cfg = MissionConfig(scene=two_rooms(), planner="epic", max_time=30.0, stuck_timeout=3.0)
+    monkeypatch.setattr(ExplorationPlanner, "_plan", lambda self, now, state, start: None)
+    cfg = MissionConfig(
+        scene=two_rooms(),
+        planner="epic",
+        max_time=30.0,
+        stuck_timeout=3.0,
+        planner_process=False,
+    )  # never plans: hovers
     m = run_mission(cfg, out_dir=tmp_path, progress=False)
     assert m["termination"] == "stuck"
 
@@ -92,7 +154,7 @@ def test_a_goal_that_never_gets_a_safe_trajectory_is_given_up(tmp_path, monkeypa
     from wolf_planner.trajectory import SafeCorridor
 
     monkeypatch.setattr(SafeCorridor, "build", lambda self, path: None)
-    cfg = MissionConfig(scene=two_rooms(), planner="epic", max_time=8.0)
+    cfg = MissionConfig(scene=two_rooms(), planner="epic", max_time=8.0, planner_process=False)
     run_mission(cfg, out_dir=tmp_path, progress=False)
     with h5py.File(tmp_path / "mission.h5") as f:
         ev = f["planning_events"][:]

@@ -749,15 +749,15 @@ def test_predictive_module_imports_without_torch_or_mujoco():
 def test_predictive_gate_keeps_the_paper_rule_by_default_and_skips_near_measured_targets():
     """predictive_gate_distance 0 (default): predictive viewpoints always join; > 0: only while
     every measured viewpoint is farther than the gate."""
-    from wolf_planner.explorer import Explorer, ExplorerConfig
+    from wolf_planner.explorer import ExplorationPlanner, ExplorerConfig
     from wolf_planner.viewpoints import Viewpoint
 
     box = (np.zeros(3), np.array([10.0, 10.0, 3.0]))
     near = [Viewpoint(np.array([2.0, 1.0, 1.0]), 0.0, 10, 1)]
     far = [Viewpoint(np.array([9.0, 9.0, 1.0]), 0.0, 10, 1)]
     here = np.array([1.0, 1.0, 1.0])
-    paper = Explorer(*box, "epic", ExplorerConfig())
+    paper = ExplorationPlanner(*box, "epic", ExplorerConfig())
     assert paper._predictive_wanted(near, here) and paper._predictive_wanted([], here)
-    gated = Explorer(*box, "epic", ExplorerConfig(predictive_gate_distance=5.0))
+    gated = ExplorationPlanner(*box, "epic", ExplorerConfig(predictive_gate_distance=5.0))
     assert not gated._predictive_wanted(near, here)
     assert gated._predictive_wanted(far, here) and gated._predictive_wanted([], here)

@@ -258,6 +258,27 @@ def test_setpoints_track_the_qp_trajectory_within_limits(grid):
     assert gen.done and gen.errors == 0
 
 
+@pytest.mark.parametrize("command", ["follow", "brake", "go_to"])
+def test_a_copy_steps_like_its_original_and_leaves_it_alone(grid, command):
+    """Stepping a copy predicts the stream (the explorer's start state one cycle ahead); its
+    fresh ruckig solvers recompute what the original continues, equal to rounding."""
+    corridor = SafeCorridor(grid.is_safe).build(PATH)
+    traj = MinJerkQP().plan(PATH[0], np.zeros(3), np.zeros(3), corridor).trajectory
+    gen = SetpointGenerator(Setpoint(position=PATH[0].copy()), SetpointConfig())
+    gen.follow(traj, yaw=2.0)
+    _run(gen, 60)  # under way: moving, accelerating and turning
+    if command == "brake":
+        gen.brake()
+    elif command == "go_to":
+        gen.go_to(PATH[0], yaw=-1.0)
+    twin = gen.copy()
+    ahead = _run(twin, 40)
+    assert twin.mode == gen.mode and twin.time > gen.time
+    same = _run(gen, 40)
+    for a, b in zip(ahead, same):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
 def test_go_to_respects_norm_limits_and_converges():
     rng = np.random.default_rng(11)
     cfg = SetpointConfig()

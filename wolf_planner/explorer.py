@@ -1,15 +1,24 @@
 """The exploration loop: scans in, setpoints out.
 
-`Explorer.step(now, state, scan)` is called at the setpoint rate (100 Hz). Each new scan
-updates the measured map G_t and observation quality; at 5 Hz a planning cycle updates frontiers
-and the navigation graph, samples viewpoints, orders them with an open ATSP (or picks the nearest)
-and, for the chosen goal, plans an osqp trajectory inside a safe corridor that a ruckig setpoint
-generator streams. The explorer never sees the simulator (DESIGN.md 2).
+`Explorer.step(now, state, scan)` is called at the setpoint rate (100 Hz) and streams ruckig
+setpoints. At 5 Hz it hands the scans since the last cycle to an `ExplorationPlanner`, which
+updates the measured map G_t and observation quality, then frontiers and the navigation graph,
+samples viewpoints, orders them with an open ATSP (or picks the nearest) and, for the chosen
+goal, plans an osqp trajectory inside a safe corridor.
+
+Each cycle plans from the reference one replan period ahead, and its command takes effect at the
+next cycle's tick (EPIC/FUEL plan from a future state so that planning time does not stall the
+stream). The planner can therefore run in its own process (`wolf_planner.runners`) while the
+caller keeps flying; in-process and out-of-process give the same mission. The explorer never sees
+the simulator (DESIGN.md 2).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,9 +40,12 @@ from wolf_planner.predictive import (
 from wolf_planner.quality import ObservationQuality, QualityConfig
 from wolf_planner.timing import ModuleTimer
 from wolf_planner.tour import TourCostConfig, build_cost_matrix, make_tour_solver
+from wolf_planner.runners import InlinePlanner, PlannerError, PlannerProcess
 from wolf_planner.trajectory import (
+    MODE_TRACK,
     CorridorConfig,
     MinJerkQP,
+    PolyTrajectory,
     SafeCorridor,
     SetpointConfig,
     SetpointGenerator,
@@ -94,6 +106,15 @@ class ExplorerConfig:
     corridor: CorridorConfig = field(default_factory=CorridorConfig)
 
 
+def planner_spec(planner: str | PlannerSpec) -> PlannerSpec:
+    """The strategy for a planner name (a one-line WolfError for an unknown one)."""
+    if isinstance(planner, PlannerSpec):
+        return planner
+    if planner not in PLANNERS:
+        raise WolfError(f"unknown planner '{planner}' (choose from {', '.join(PLANNERS)})")
+    return PLANNERS[planner]
+
+
 @dataclass
 class Goal:
     """The viewpoint being flown to and its cost when it was chosen."""
@@ -103,8 +124,52 @@ class Goal:
     chosen_at: float
 
 
-class Explorer:
-    """Closed-loop exploration on a measured map built from scans (planner side of the boundary)."""
+ACTION_KEEP, ACTION_FOLLOW, ACTION_BRAKE = "keep", "follow", "brake"
+
+
+@dataclass(frozen=True)
+class PlanCommand:
+    """What one planning cycle asks of the setpoint stream from the next cycle's tick on:
+    keep what it does, follow `trajectory` (its t = 0 at that tick) turning to `yaw`, or brake."""
+
+    action: str = ACTION_KEEP
+    trajectory: PolyTrajectory | None = None
+    yaw: float | None = None
+
+
+@dataclass(frozen=True)
+class CycleRequest:
+    """One planning cycle's input: the scans since the last cycle, the state at `now` and the
+    setpoint stream's reference one replan period ahead (`start`, where the plan begins).
+    tracking: the stream will still be tracking a trajectory at start.time; reset: the stream
+    was restarted (resync), so the trajectory the planner last sent is no longer flown."""
+
+    now: float
+    state: VehicleState
+    scans: tuple[Scan, ...]
+    start: Setpoint
+    tracking: bool
+    reset: bool = False
+
+
+@dataclass(frozen=True)
+class CycleReply:
+    """One planning cycle's output: the command and the planner's counters after the cycle."""
+
+    command: PlanCommand
+    known_cells: int
+    finished: bool
+    finish_reason: str
+    finish_diagnostics: dict
+    cycles: int
+    predicted_frontiers: int
+    predicted_goals: int
+
+
+class ExplorationPlanner:
+    """Planning on a measured map built from scans (planner side of the boundary): one
+    `run_cycle` per replan period, scans in, a `PlanCommand` out. It owns no setpoint stream,
+    so it can run in another process (`wolf_planner.runners.PlannerProcess`)."""
 
     EVENT_COLUMNS = (
         "time", "goal_x", "goal_y", "goal_z", "goal_yaw", "n_clusters", "n_viewpoints",
@@ -123,10 +188,7 @@ class Explorer:
     ):
         self.config = config or ExplorerConfig()
         cfg = self.config
-        if isinstance(planner, str):
-            if planner not in PLANNERS:
-                raise WolfError(f"unknown planner '{planner}' (choose from {', '.join(PLANNERS)})")
-            planner = PLANNERS[planner]
+        planner = planner_spec(planner)
         if planner.needs_predictor and predictor is None:
             raise WolfError(f"planner '{planner.name}' needs a world-model predictor")
         self.spec = planner
@@ -146,16 +208,12 @@ class Explorer:
         self.tour_cost = TourCostConfig(style=planner.cost, vmax=cfg.vmax)
         self.tour_solver = make_tour_solver(cfg.tour_solver)
         self.qp = MinJerkQP(TrajectoryConfig(vmax=cfg.vmax, amax=cfg.amax))
-        self.setpoint_config = SetpointConfig(
-            dt=cfg.control_dt, vmax=cfg.vmax, amax=cfg.amax, jmax=cfg.jmax
-        )
         self.timer = ModuleTimer()
         self.events: list[list[float]] = []
         self.cycles = 0
         self.finished = False
         self.finish_reason = ""
         self.finish_diagnostics: dict = {}
-        self._gen: SetpointGenerator | None = None
         self._changed: list[np.ndarray] = []
         self._next_plan = 0.0
         self._goal: Goal | None = None
@@ -184,6 +242,9 @@ class Explorer:
         self.predicted_goals = 0  # goals chosen from predictive viewpoints
         self._vp_cache: dict[int, tuple[list[Viewpoint], float]] = {}
         self._now = 0.0
+        self._t_start = 0.0  # when this cycle's command takes effect (the next cycle's tick)
+        self._tracking = False  # the stream tracks a trajectory at _t_start
+        self._command = PlanCommand()
         self._pair_cache: dict = {}
         self._pair_cache_time = -np.inf
         self._traj = None  # PolyTrajectory being tracked
@@ -197,30 +258,27 @@ class Explorer:
         """Measured cells that are FREE or OCCUPIED (progress measure for 'stuck')."""
         return self._known
 
-    def step(self, now: float, state: VehicleState, scan: Scan | None) -> Setpoint:
-        """Take the newest scan (or None), replan when due, return the setpoint for `now`."""
-        if self._gen is None:
-            self._start_time = now
-            self._gen = SetpointGenerator(Setpoint.hold(state), self.setpoint_config)
-            self._gen.time = now
-        if scan is not None:
+    def run_cycle(self, request: CycleRequest) -> CycleReply:
+        """Integrate the request's scans, plan once (unless finished), return the command."""
+        if self._start_time is None:
+            self._start_time = request.now
+        if request.reset:
+            self._traj = None
+        for scan in request.scans:
             self._integrate(scan)
-        if now + 1e-9 >= self._next_plan:
-            self._next_plan = now + self.config.replan_period
-            self._plan(now, state)
-        self._gen.time = now  # follow the backend clock exactly
-        sp = self._gen.step()
-        return dataclasses.replace(sp, time=now)
+        self._command = PlanCommand()
+        if not self.finished:
+            self._t_start = request.now + self.config.replan_period
+            self._tracking = request.tracking
+            self._plan(request.now, request.state, request.start)
+        return CycleReply(
+            self._command, self._known, self.finished, self.finish_reason,
+            self.finish_diagnostics, self.cycles, self.predicted_frontiers, self.predicted_goals,
+        )  # fmt: skip
 
-    def resync(self, state: VehicleState, now: float) -> None:
-        """Restart the setpoint stream braking at `state` and replan at the next step: on a
-        real vehicle the open-loop stream and the vehicle can part (a safety hold, a planner
-        whose clock jumped after a hang)."""
-        if self._gen is None:
-            return  # the first step starts from the state anyway
-        self._gen.reset(dataclasses.replace(Setpoint.hold(state), time=now))
-        self._traj = None
-        self._next_plan = now
+    def summary(self) -> dict:
+        """End-of-mission figures: per-module timing means and the planning events."""
+        return {"timing_ms": self.timer.means(), "events": self.events_array()}
 
     def timing_means(self) -> dict[str, float]:
         """Mean wall-clock ms per call of each module (mapping, frontiers, viewpoints, ...)."""
@@ -329,7 +387,9 @@ class Explorer:
         return self.map.set_cells(flat, FREE)
 
     # ------------------------------------------------------------------ planning
-    def _plan(self, now: float, state: VehicleState) -> None:
+    def _plan(self, now: float, state: VehicleState, start: Setpoint) -> None:
+        """One cycle at `now` from the stream's reference `start` one replan period ahead; the
+        goal-reached test and the graph history use the measured `state`."""
         cfg = self.config
         self.cycles += 1
         self._now = now
@@ -343,7 +403,7 @@ class Explorer:
                 self.graph.update(self.map, changed)
             self.graph.add_history(state.position)
 
-        ref = self._gen.reference
+        ref = start
         position = np.asarray(ref.position, dtype=float)
         if self._goal is not None and (
             np.linalg.norm(self._goal.viewpoint.position - np.asarray(state.position))
@@ -379,7 +439,7 @@ class Explorer:
             self._goal = Goal(choice, choice_cost, now)
             self._goal_brakes = 0
             self.predicted_goals += int(first >= n_measured)
-        status = self._fly_to_goal(now, status)
+        status = self._fly_to_goal(now, ref, status)
         self._log_event(now, status, len(candidates))
 
     def _candidate_viewpoints(self, now: float, position: np.ndarray) -> list[Viewpoint]:
@@ -515,13 +575,14 @@ class Explorer:
                     return np.vstack([p0[None], rest])
         return self.graph.path(self.map, p0, goal)
 
-    def _trajectory_safe(self, now: float) -> bool:
-        """The rest of the tracked trajectory keeps trajectory_check_margin on the current map."""
+    def _trajectory_safe(self) -> bool:
+        """The tracked trajectory from this cycle's command time on keeps
+        trajectory_check_margin on the current map."""
         traj, t0 = self._traj, self._traj_t0
-        remaining = traj.duration - (now - t0)
+        remaining = traj.duration - (self._t_start - t0)
         if remaining <= 0.0:
             return False
-        ts = np.arange(max(0.0, now - t0), traj.duration, 0.1)
+        ts = np.arange(max(0.0, self._t_start - t0), traj.duration, 0.1)
         p = traj.sample(ts)[0]
         return bool(np.all(self.map.is_safe(p, self.config.trajectory_check_margin)))
 
@@ -529,18 +590,17 @@ class Explorer:
         """The tracked trajectory is recent, has time left and is still safe on the new map."""
         cfg = self.config
         traj, t0 = self._traj, self._traj_t0
-        if traj is None or self._gen.mode != "track":
+        if traj is None or not self._tracking:
             return False
         if now - self._traj_planned_at >= cfg.trajectory_replan_period:
             return False
-        if traj.duration - (now - t0) < 0.5:
+        if traj.duration - (self._t_start - t0) < 0.5:
             return False
-        return self._trajectory_safe(now)
+        return self._trajectory_safe()
 
-    def _fly_to_goal(self, now: float, status: str) -> str:
-        """Plan path + corridor + QP to the goal and hand it to the setpoint generator."""
+    def _fly_to_goal(self, now: float, ref: Setpoint, status: str) -> str:
+        """Plan path + corridor + QP from the reference `ref` to the goal; the command follows it."""
         goal = self._goal
-        ref = self._gen.reference
         if status == "keep" and self._trajectory_still_good(now):
             return status
         with self.timer.section("trajectory"):
@@ -548,8 +608,7 @@ class Explorer:
             if path is None or len(path) < 2:
                 self._unreachable.append((goal.viewpoint.position.copy(), now))
                 self._goal = None
-                self._gen.brake()
-                self._traj = None
+                self._brake()
                 return "no_path"
             for margin in self.config.trajectory_margins:
                 corridor_cfg = dataclasses.replace(self.config.corridor, margin=margin)
@@ -559,18 +618,25 @@ class Explorer:
                 result = self.qp.plan(ref.position, ref.velocity, ref.acceleration, corridor)
                 if result.status == "OK":
                     self._goal_brakes = 0
-                    self._gen.follow(result.trajectory, yaw=goal.viewpoint.yaw, t0=now)
-                    self._traj, self._traj_t0, self._traj_planned_at = result.trajectory, now, now
+                    self._command = PlanCommand(
+                        ACTION_FOLLOW, result.trajectory, goal.viewpoint.yaw
+                    )
+                    self._traj, self._traj_t0 = result.trajectory, self._t_start
+                    self._traj_planned_at = now
                     return status
-            if self._traj is not None and self._trajectory_safe(now):
+            if self._traj is not None and self._trajectory_safe():
                 return "keep"  # no new plan: the old one is still safe, keep flying it
-            self._gen.brake()
-            self._traj = None
+            self._brake()
             self._goal_brakes += 1
             if self._goal_brakes >= self.config.max_brakes_per_goal:
                 self._unreachable.append((goal.viewpoint.position.copy(), now))
                 self._goal = None
             return "brake"
+
+    def _brake(self) -> None:
+        """Command a stop: the tracked trajectory is dropped."""
+        self._command = PlanCommand(ACTION_BRAKE)
+        self._traj = None
 
     def _is_safe(self, points: np.ndarray, margin: float) -> np.ndarray:
         return self.map.is_safe(points, margin)
@@ -578,8 +644,7 @@ class Explorer:
     def _on_no_target(self, now: float, state: VehicleState) -> None:
         cfg = self.config
         self._goal = None
-        self._gen.brake()
-        self._traj = None
+        self._brake()
         if self._no_target_since is None:
             self._no_target_since = now
         if (
@@ -616,3 +681,197 @@ class Explorer:
             [now, *gp, g.yaw if g is not None else np.nan, len(self.clusters), n_viewpoints,
              self.STATUS_CODES[status], self._known]
         )  # fmt: skip
+
+
+def _make_planner(box_min, box_max, spec, config, rng, predictor_factory=None):
+    """Build an ExplorationPlanner, creating its predictor first (picklable: runs in the child)."""
+    predictor = predictor_factory() if predictor_factory is not None else None
+    return ExplorationPlanner(box_min, box_max, spec, config, rng=rng, predictor=predictor)
+
+
+class Explorer:
+    """Closed-loop exploration: scans in, 100 Hz setpoints out.
+
+    The explorer streams ruckig setpoints and, every replan period, sends the scans since the
+    last cycle and the stream's reference one period ahead to an `ExplorationPlanner`; the
+    cycle's command is applied at the next cycle's tick. process=True runs the planner in its
+    own process, computing while the caller flies on (one more core, the same mission); the
+    predictor then has to be made there, by `predictor_factory` (a picklable callable).
+    """
+
+    EVENT_COLUMNS = ExplorationPlanner.EVENT_COLUMNS
+    STATUS_CODES = ExplorationPlanner.STATUS_CODES
+
+    def __init__(
+        self,
+        box_min,
+        box_max,
+        planner: str | PlannerSpec = "epic",
+        config: ExplorerConfig | None = None,
+        rng: np.random.Generator | None = None,
+        predictor=None,
+        *,
+        process: bool = False,
+        predictor_factory: Callable[[], object] | None = None,
+    ):
+        self.config = config or ExplorerConfig()
+        cfg = self.config
+        spec = planner_spec(planner)
+        if spec.needs_predictor and predictor is None and predictor_factory is None:
+            raise WolfError(f"planner '{spec.name}' needs a world-model predictor")
+        if process and predictor is not None:
+            raise WolfError("a planner process makes its own predictor: pass predictor_factory")
+        self.spec = spec
+        args = (box_min, box_max, spec, cfg, rng)
+        self.planner: ExplorationPlanner | None = None  # in-process planner (None: a process)
+        if process:
+            factory = functools.partial(_make_planner, *args, predictor_factory=predictor_factory)
+            self._runner = PlannerProcess(factory)
+        else:
+            self.planner = _make_planner(
+                *args, predictor_factory=(lambda: predictor) if predictor is not None
+                else predictor_factory,
+            )  # fmt: skip
+            self._runner = InlinePlanner(self.planner)
+        self.setpoint_config = SetpointConfig(
+            dt=cfg.control_dt, vmax=cfg.vmax, amax=cfg.amax, jmax=cfg.jmax
+        )
+        self._gen: SetpointGenerator | None = None
+        self._scans: list[Scan] = []
+        self._next_plan = 0.0
+        self._in_flight = False  # a cycle was submitted and its reply not yet applied
+        self._discard = False  # the in-flight command predates a resync: drop it
+        self._reset = False  # tell the next cycle that the stream was restarted
+        self._reply: CycleReply | None = None
+        self._summary: dict | None = None
+
+    # ---- the planner's counters, as of the last applied cycle --------------------------------
+    @property
+    def known_cells(self) -> int:
+        """Measured cells that are FREE or OCCUPIED (progress measure for 'stuck')."""
+        return self._reply.known_cells if self._reply is not None else 0
+
+    @property
+    def finished(self) -> bool:
+        return self._reply is not None and self._reply.finished
+
+    @property
+    def finish_reason(self) -> str:
+        return self._reply.finish_reason if self._reply is not None else ""
+
+    @property
+    def finish_diagnostics(self) -> dict:
+        return self._reply.finish_diagnostics if self._reply is not None else {}
+
+    @property
+    def cycles(self) -> int:
+        return self._reply.cycles if self._reply is not None else 0
+
+    @property
+    def predicted_frontiers(self) -> int:
+        return self._reply.predicted_frontiers if self._reply is not None else 0
+
+    @property
+    def predicted_goals(self) -> int:
+        return self._reply.predicted_goals if self._reply is not None else 0
+
+    @property
+    def map(self) -> VoxelMap:
+        """The measured map (in-process planners only)."""
+        if self.planner is None:
+            raise WolfError("the measured map lives in the planner process")
+        return self.planner.map
+
+    # ---- loop -------------------------------------------------------------------------------
+    def step(self, now: float, state: VehicleState, scan: Scan | None) -> Setpoint:
+        """Take the newest scan (or None), run the planning cycle when due, return the setpoint
+        for `now`. A planner exception surfaces here, one cycle after it happened."""
+        if self._gen is None:
+            self._gen = SetpointGenerator(Setpoint.hold(state), self.setpoint_config)
+            self._gen.time = now
+        if scan is not None:
+            self._scans.append(scan)
+        if now + 1e-9 >= self._next_plan:
+            self._next_plan = now + self.config.replan_period
+            if self._in_flight:
+                self._in_flight = False
+                self._apply(self._runner.collect(), now)
+            if not self.finished:
+                self._submit(now, state)
+        self._gen.time = now  # follow the backend clock exactly
+        sp = self._gen.step()
+        return dataclasses.replace(sp, time=now)
+
+    def resync(self, state: VehicleState, now: float) -> None:
+        """Restart the setpoint stream braking at `state` and replan at the next step: on a
+        real vehicle the open-loop stream and the vehicle can part (a safety hold, a planner
+        whose clock jumped after a hang)."""
+        if self._gen is None:
+            return  # the first step starts from the state anyway
+        self._gen.reset(dataclasses.replace(Setpoint.hold(state), time=now))
+        self._next_plan = now
+        self._discard = self._in_flight
+        self._reset = True
+
+    def _submit(self, now: float, state: VehicleState) -> None:
+        """Send this cycle: the reference one replan period ahead comes from stepping a copy of
+        the stream, which is exactly where the stream will be when the command applies."""
+        cfg = self.config
+        twin = self._gen.copy()
+        for i in range(max(1, round(cfg.replan_period / cfg.control_dt))):
+            twin.time = now + i * cfg.control_dt
+            twin.step()
+        request = CycleRequest(
+            now, state, tuple(self._scans), twin.reference, twin.mode == MODE_TRACK, self._reset
+        )
+        self._scans, self._reset = [], False
+        self._runner.submit(request)
+        self._in_flight = True
+
+    def _apply(self, reply: CycleReply, now: float) -> None:
+        self._reply = reply
+        if self._discard:
+            self._discard = False
+            return
+        command = reply.command
+        if command.action == ACTION_FOLLOW:
+            self._gen.follow(command.trajectory, yaw=command.yaw, t0=now)
+        elif command.action == ACTION_BRAKE:
+            self._gen.brake()
+
+    # ---- results ----------------------------------------------------------------------------
+    def summary(self) -> dict:
+        """Timing means and planning events (kept after `close`)."""
+        return self._summary if self._summary is not None else self._runner.summary()
+
+    def timing_means(self) -> dict[str, float]:
+        """Mean wall-clock ms per call of each planner module (mapping, frontiers, ...)."""
+        return self.summary()["timing_ms"]
+
+    def events_array(self) -> np.ndarray:
+        """(K, len(EVENT_COLUMNS)) planning events."""
+        return self.summary()["events"]
+
+    def close(self) -> None:
+        """Stop the planner process (if any), keeping its summary; safe to call twice."""
+        if self._summary is not None:
+            return
+        try:
+            if self._in_flight:  # the last cycle's reply is not needed, only its end
+                self._in_flight = False
+                with contextlib.suppress(PlannerError):
+                    self._runner.collect()
+            self._summary = self._runner.summary()
+        except PlannerError:  # a dead planner process has no summary to keep
+            self._summary = {
+                "timing_ms": {},
+                "events": np.zeros((0, len(self.EVENT_COLUMNS))),
+            }
+        finally:
+            self._runner.close()
+
+    def __enter__(self) -> Explorer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from wolf_planner.progress import ProgressWatchdog
+from wolf_planner.runners import PlannerError
 from wolf_planner.types import Scan, Setpoint, VehicleState
 
 POSE_COLUMNS = ("x", "y", "z", "yaw", "vx", "vy", "vz")
@@ -107,6 +108,10 @@ class ExplorationLoop:
                 scan = None
                 if self.explorer.finished:
                     break
+        except PlannerError as exc:  # a planning cycle raised (here or in the planner process)
+            self.termination, self.reason = "error", exc.reason
+            self.error_traceback = exc.remote_traceback or traceback.format_exc()
+            return None
         except Exception as exc:  # noqa: BLE001 (a planner bug ends the mission, keeps the folder)
             self.termination = "error"
             self.reason = f"{type(exc).__name__}: {exc}"

@@ -774,6 +774,17 @@ class SetpointGenerator:
         self._goal = self._p.copy()
         self._cmd_limits = self._limits(None)
 
+    def copy(self) -> SetpointGenerator:
+        """An independent generator in the same state (its own ruckig solvers): stepping it
+        predicts where this stream will be, e.g. when the next plan takes over."""
+        twin = SetpointGenerator(self.reference, self.config)
+        for name in ("time", "_yaw", "_yaw_rate", "_yaw_acc", "_yaw_target", "mode", "_traj",
+                     "_t0", "_cmd_limits", "errors"):  # fmt: skip
+            setattr(twin, name, getattr(self, name))
+        for name in ("_p", "_v", "_a", "_j", "_goal"):
+            setattr(twin, name, getattr(self, name).copy())
+        return twin
+
     # ---- commands ---------------------------------------------------------------------------
     def follow(
         self, trajectory: PolyTrajectory, yaw: float | None = None, t0: float | None = None

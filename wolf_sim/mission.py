@@ -7,6 +7,7 @@ the Explorer (wolf_planner) owns decisions and sees only poses and scans.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 import math
@@ -41,6 +42,10 @@ class MissionConfig:
     checkpoint: str | None = None  # world-model checkpoint (wolf planner)
     start: tuple[float, ...] | None = None  # user start x,y,z[,yaw] for user scenes
     record_period: float = 0.1  # s between recorded poses
+    # run the planner in its own process, computing while the simulation flies on (a second
+    # core; the same mission as in-process). The oracle planners stay in-process: their
+    # predictor casts rays in this process's simulator.
+    planner_process: bool = True
     sim: SimConfig = field(default_factory=SimConfig)
     explorer: ExplorerConfig = field(default_factory=ExplorerConfig)
 
@@ -124,7 +129,7 @@ def run_mission(
         raise WolfError(
             f"the start pose {scene.start[:3].tolist()} of scene {scene.name} is inside an obstacle"
         )
-    predictor = None
+    predictor = predictor_factory = None
     spec = PLANNERS[config.planner]
     if spec.needs_predictor and spec.predictor == "oracle":
         from wolf_sim.oracle import OraclePredictor
@@ -133,7 +138,7 @@ def run_mission(
     elif spec.needs_predictor:
         from wolf_sim.predictor import load_predictor
 
-        predictor = load_predictor(config.checkpoint)
+        predictor_factory = functools.partial(load_predictor, config.checkpoint)
     explorer = Explorer(
         scene.box_min,
         scene.box_max,
@@ -141,9 +146,13 @@ def run_mission(
         explorer_cfg,
         rng=np.random.default_rng(config.seed),
         predictor=predictor,
+        process=config.planner_process and predictor is None,
+        predictor_factory=predictor_factory,
     )
+    log.info("planner %s", "in its own process" if explorer.planner is None else "in-process")
     record = MissionRecord(LoopRecord(config.record_period))
-    termination, reason = _fly(config, backend, explorer, record, log, progress, viewer)
+    with explorer:
+        termination, reason = _fly(config, backend, explorer, record, log, progress, viewer)
     metrics = _metrics(config, scene, backend, explorer, record, termination, reason)
     log.info(
         "termination %s%s; coverage %.2f %% at %.1f s",

@@ -22,7 +22,13 @@ def register(subparsers) -> None:
     p.add_argument("--runs", type=int, default=10, help="runs per scene and planner")
     p.add_argument("--max-time", type=float, default=2400.0, help="sim-time limit per run, s")
     p.add_argument("--vmax", type=float, default=4.0, help="maximum speed, m/s")
-    p.add_argument("--workers", type=int, default=1, help="parallel mission processes")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="missions flown at once (each mission also runs its planner in a process of its "
+        "own: about cores / 2)",
+    )
     p.add_argument("--checkpoint", default=None, help="world-model checkpoint for wolf")
     add_lidar_pitch(p)
     p.add_argument("--out", type=Path, required=True, help="benchmark folder")

@@ -51,6 +51,12 @@ def register(subparsers) -> None:
     p.add_argument(
         "--viewer", action="store_true", help="open MuJoCo's passive viewer (needs a display)"
     )
+    p.add_argument(
+        "--inline-planner",
+        action="store_true",
+        help="plan in this process instead of a planner process of its own (one core, slower; "
+        "the same mission)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -69,6 +75,7 @@ def run(args) -> int:
         start=args.start,
         stuck_timeout=args.stuck_timeout,
         checkpoint=args.checkpoint,
+        planner_process=not args.inline_planner,
         sim=SimConfig(lidar=LidarConfig(mount_pitch_deg=args.lidar_pitch)),
     )
     out = args.out
