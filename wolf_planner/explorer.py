@@ -38,9 +38,9 @@ from wolf_planner.predictive import (
     to_frontier_cluster,
 )
 from wolf_planner.quality import ObservationQuality, QualityConfig
+from wolf_planner.runners import InlinePlanner, PlannerError, PlannerProcess
 from wolf_planner.timing import ModuleTimer
 from wolf_planner.tour import TourCostConfig, build_cost_matrix, make_tour_solver
-from wolf_planner.runners import InlinePlanner, PlannerError, PlannerProcess
 from wolf_planner.trajectory import (
     MODE_TRACK,
     CorridorConfig,
