@@ -364,3 +364,29 @@ def test_fast_queries_match_reference_on_random_maps():
                 )
         for a, b in zip(org[:50], tg[:50]):
             assert fast.segment_free(a, b, 0.4) == ref.segment_free(a, b, 0.4)
+
+
+def test_replayed_updates_rebuild_the_same_map_without_casting():
+    """A planner process replays the cell changes its caller cast on a mirror map: the same
+    states, counts, distances and changed cells, for the compiled kernel and the numpy path
+    (where occupied cells can be cleared), the vehicle's bubble included."""
+    from wolf_planner.scan_fusion import ScanFuser
+
+    for backend, clear_count in (("numba", 0), ("numpy", 2)):
+        cfg = MapConfig(backend=backend, occupied_clear_count=clear_count)
+        _, scans = _random_scene_map(3, fast=True)
+        caster = ScanFuser(VoxelMap(ROOM_MIN, ROOM_MAX, cfg), self_clear_radius=0.7)
+        replayer = ScanFuser(VoxelMap(ROOM_MIN, ROOM_MAX, cfg), self_clear_radius=0.7)
+        for k, sc in enumerate(scans):
+            update, changed = caster.fuse(sc)
+            np.testing.assert_array_equal(replayer.replay(update), changed)
+            if k == 0:  # the scan's own changes are integrate's, the bubble comes on top
+                plain = VoxelMap(ROOM_MIN, ROOM_MAX, cfg).integrate(sc)
+                np.testing.assert_array_equal(np.union1d(plain, update.bubble), changed)
+        a, b = caster.map, replayer.map
+        np.testing.assert_array_equal(a.state, b.state)
+        np.testing.assert_array_equal(a._block_unknown, b._block_unknown)
+        np.testing.assert_array_equal(a._block_occupied, b._block_occupied)
+        probe = a.index_to_world(np.indices(a.shape).reshape(3, -1).T)
+        np.testing.assert_array_equal(a.occupied_distance(probe), b.occupied_distance(probe))
+        assert np.count_nonzero(b.state == FREE) > 1000  # the scans did something

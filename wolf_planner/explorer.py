@@ -26,7 +26,7 @@ import numpy as np
 from wolf_planner.errors import WolfError
 from wolf_planner.frontiers import FrontierCluster, FrontierConfig, FrontierManager
 from wolf_planner.graph import GraphConfig, NavigationGraph
-from wolf_planner.int_sets import union_ints, unique_ints
+from wolf_planner.int_sets import unique_ints
 from wolf_planner.observation import BevConfig, action, rasterize
 from wolf_planner.planners import PLANNERS, PlannerSpec
 from wolf_planner.predictive import (
@@ -39,6 +39,7 @@ from wolf_planner.predictive import (
 )
 from wolf_planner.quality import ObservationQuality, QualityConfig
 from wolf_planner.runners import InlinePlanner, PlannerError, PlannerProcess
+from wolf_planner.scan_fusion import MapUpdate, ScanFuser
 from wolf_planner.timing import ModuleTimer
 from wolf_planner.tour import TourCostConfig, build_cost_matrix, make_tour_solver
 from wolf_planner.trajectory import (
@@ -53,7 +54,7 @@ from wolf_planner.trajectory import (
 )
 from wolf_planner.types import Scan, Setpoint, VehicleState
 from wolf_planner.viewpoints import Viewpoint, ViewpointConfig, ViewpointGenerator
-from wolf_planner.voxel_map import FREE, UNKNOWN, MapConfig, VoxelMap
+from wolf_planner.voxel_map import UNKNOWN, MapConfig, VoxelMap
 
 
 @dataclass(frozen=True)
@@ -64,7 +65,9 @@ class ExplorerConfig:
     amax: float = 3.0  # m/s^2
     jmax: float = 10.0  # m/s^3
     control_dt: float = 0.01  # s, setpoint period (100 Hz)
-    replan_period: float = 0.2  # s (5 Hz, EPIC)
+    # s (5 Hz, EPIC); each cycle plans from the reference this far ahead, where its command
+    # takes over (the next cycle's tick)
+    replan_period: float = 0.2
     goal_keep_ratio: float = 1.5  # keep the current goal unless its cost grows by more than this
     goal_reached_radius: float = 0.6  # m: a goal this close counts as visited
     visited_radius: float = 1.0  # m: viewpoints this close to a visited goal are dropped
@@ -142,7 +145,8 @@ class CycleRequest:
     """One planning cycle's input: the scans since the last cycle, the state at `now` and the
     setpoint stream's reference one replan period ahead (`start`, where the plan begins).
     tracking: the stream will still be tracking a trajectory at start.time; reset: the stream
-    was restarted (resync), so the trajectory the planner last sent is no longer flown."""
+    was restarted (resync), so the trajectory the planner last sent is no longer flown;
+    map_updates: the scans' ray casting, done on the caller's mirror of the map."""
 
     now: float
     state: VehicleState
@@ -150,6 +154,7 @@ class CycleRequest:
     start: Setpoint
     tracking: bool
     reset: bool = False
+    map_updates: tuple[MapUpdate, ...] | None = None  # per scan, cast by the caller (or None)
 
 
 @dataclass(frozen=True)
@@ -197,6 +202,7 @@ class ExplorationPlanner:
         self.box_min = np.asarray(box_min, dtype=float).reshape(3)
         self.box_max = np.asarray(box_max, dtype=float).reshape(3)
         self.map = VoxelMap(self.box_min, self.box_max, cfg.map)
+        self.fuser = ScanFuser(self.map, cfg.self_clear_radius)
         self.quality = ObservationQuality(cfg.quality)
         self.frontiers = FrontierManager(cfg.frontier)
         self.graph = NavigationGraph(cfg.graph)
@@ -215,7 +221,6 @@ class ExplorationPlanner:
         self.finish_reason = ""
         self.finish_diagnostics: dict = {}
         self._changed: list[np.ndarray] = []
-        self._next_plan = 0.0
         self._goal: Goal | None = None
         self._visited: list[np.ndarray] = []
         self._unreachable: list[tuple[np.ndarray, float]] = []
@@ -223,7 +228,6 @@ class ExplorationPlanner:
         self._no_target_since: float | None = None
         self._start_time: float | None = None
         self._known = 0
-        self._bubble_offsets: np.ndarray | None = None
         # world model state: the raster and pose of the last posterior update
         self.predictive = (
             PredictiveFrontierGenerator(cfg.predictive, cfg.bev)
@@ -264,8 +268,9 @@ class ExplorationPlanner:
             self._start_time = request.now
         if request.reset:
             self._traj = None
-        for scan in request.scans:
-            self._integrate(scan)
+        updates = request.map_updates or (None,) * len(request.scans)
+        for scan, update in zip(request.scans, updates):
+            self._integrate(scan, update)
         self._command = PlanCommand()
         if not self.finished:
             self._t_start = request.now + self.config.replan_period
@@ -280,21 +285,18 @@ class ExplorationPlanner:
         """End-of-mission figures: per-module timing means and the planning events."""
         return {"timing_ms": self.timer.means(), "events": self.events_array()}
 
-    def timing_means(self) -> dict[str, float]:
-        """Mean wall-clock ms per call of each module (mapping, frontiers, viewpoints, ...)."""
-        return self.timer.means()
-
     def events_array(self) -> np.ndarray:
         """(K, len(EVENT_COLUMNS)) planning events."""
         return np.asarray(self.events, dtype=np.float64).reshape(-1, len(self.EVENT_COLUMNS))
 
     # ------------------------------------------------------------------ mapping
-    def _integrate(self, scan: Scan) -> None:
+    def _integrate(self, scan: Scan, update: MapUpdate | None = None) -> None:
+        """Fuse a scan (or replay its `update`, cast by the caller's mirror of the map)."""
         with self.timer.section("mapping"):
-            changed = self.map.integrate(scan)
-            bubble = self._clear_self_bubble(np.asarray(scan.origin, dtype=float))
-            if bubble.size:
-                changed = union_ints(changed, bubble)
+            if update is None:
+                changed = self.fuser.fuse(scan)[1]
+            else:
+                changed = self.fuser.replay(update)
             self.quality.update(scan)
         if (
             self.predictor is not None
@@ -367,24 +369,6 @@ class ExplorationPlanner:
                     taken_arr = np.vstack([taken_arr, vp.position[None]])
                     break
         return out
-
-    def _clear_self_bubble(self, position: np.ndarray) -> np.ndarray:
-        """Mark UNKNOWN cells within self_clear_radius of the vehicle FREE; changed flat indices."""
-        r = self.config.self_clear_radius
-        if r <= 0:
-            return np.zeros(0, dtype=np.int64)
-        if self._bubble_offsets is None:
-            k = int(np.ceil(r / self.map.resolution))
-            g = np.arange(-k, k + 1)
-            off = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
-            self._bubble_offsets = off[np.linalg.norm(off, axis=1) * self.map.resolution <= r]
-        idx = self.map.world_to_index(position[None])[0] + self._bubble_offsets
-        idx = idx[self.map.in_bounds(idx)]
-        flat = self.map.index_to_flat(idx)
-        flat = flat[self.map.state.reshape(-1)[flat] == UNKNOWN]
-        if flat.size == 0:
-            return flat
-        return self.map.set_cells(flat, FREE)
 
     # ------------------------------------------------------------------ planning
     def _plan(self, now: float, state: VehicleState, start: Setpoint) -> None:
@@ -696,7 +680,9 @@ class Explorer:
     last cycle and the stream's reference one period ahead to an `ExplorationPlanner`; the
     cycle's command is applied at the next cycle's tick. process=True runs the planner in its
     own process, computing while the caller flies on (one more core, the same mission); the
-    predictor then has to be made there, by `predictor_factory` (a picklable callable).
+    predictor then has to be made there, by `predictor_factory` (a picklable callable). The
+    scans' ray casting then happens here, on a mirror of the measured map, as they arrive (this
+    process waits on the planner most of a cycle), and the planner replays the cell changes.
     """
 
     EVENT_COLUMNS = ExplorationPlanner.EVENT_COLUMNS
@@ -724,7 +710,13 @@ class Explorer:
         self.spec = spec
         args = (box_min, box_max, spec, cfg, rng)
         self.planner: ExplorationPlanner | None = None  # in-process planner (None: a process)
+        self._mirror: ScanFuser | None = None  # casts the planner process's scans
+        self.timer = ModuleTimer()  # this process's share of the planner's modules
         if process:
+            self._mirror = ScanFuser(
+                VoxelMap(np.asarray(box_min, float), np.asarray(box_max, float), cfg.map),
+                cfg.self_clear_radius,
+            )
             factory = functools.partial(_make_planner, *args, predictor_factory=predictor_factory)
             self._runner = PlannerProcess(factory)
         else:
@@ -738,6 +730,7 @@ class Explorer:
         )
         self._gen: SetpointGenerator | None = None
         self._scans: list[Scan] = []
+        self._updates: list[MapUpdate] = []
         self._next_plan = 0.0
         self._in_flight = False  # a cycle was submitted and its reply not yet applied
         self._discard = False  # the in-flight command predates a resync: drop it
@@ -791,6 +784,9 @@ class Explorer:
             self._gen.time = now
         if scan is not None:
             self._scans.append(scan)
+            if self._mirror is not None:
+                with self.timer.section("mapping"):
+                    self._updates.append(self._mirror.fuse(scan)[0])
         if now + 1e-9 >= self._next_plan:
             self._next_plan = now + self.config.replan_period
             if self._in_flight:
@@ -822,9 +818,10 @@ class Explorer:
             twin.time = now + i * cfg.control_dt
             twin.step()
         request = CycleRequest(
-            now, state, tuple(self._scans), twin.reference, twin.mode == MODE_TRACK, self._reset
-        )
-        self._scans, self._reset = [], False
+            now, state, tuple(self._scans), twin.reference, twin.mode == MODE_TRACK, self._reset,
+            tuple(self._updates) if self._mirror is not None else None,
+        )  # fmt: skip
+        self._scans, self._updates, self._reset = [], [], False
         self._runner.submit(request)
         self._in_flight = True
 
@@ -845,8 +842,13 @@ class Explorer:
         return self._summary if self._summary is not None else self._runner.summary()
 
     def timing_means(self) -> dict[str, float]:
-        """Mean wall-clock ms per call of each planner module (mapping, frontiers, ...)."""
-        return self.summary()["timing_ms"]
+        """Mean wall-clock ms per call of each planner module (mapping, frontiers, ...). With a
+        planner process, `mapping` adds this process's ray casting to the planner's replay:
+        both are per scan, so the sum is the mean mapping cost of a scan."""
+        means = dict(self.summary()["timing_ms"])
+        for name, ms in self.timer.means().items():
+            means[name] = round(means.get(name, 0.0) + ms, 4)
+        return means
 
     def events_array(self) -> np.ndarray:
         """(K, len(EVENT_COLUMNS)) planning events."""

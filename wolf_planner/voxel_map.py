@@ -321,6 +321,12 @@ class VoxelMap:
 
     def integrate(self, scan: Scan) -> np.ndarray:
         """Fuse one scan. Returns (K,) sorted int64 flat indices of cells whose state changed."""
+        freed, occupied = self.integrate_update(scan)
+        return union_ints(freed, occupied).astype(np.int64, copy=False)
+
+    def integrate_update(self, scan: Scan) -> tuple[np.ndarray, np.ndarray]:
+        """Fuse one scan; returns the flat int64 cells it made FREE and those it then made
+        OCCUPIED, which `apply_update` replays on an identical map (a planner process's)."""
         cfg = self.config
         origin = np.asarray(scan.origin, dtype=np.float64).reshape(3)
         dirs_w = np.asarray(scan.directions, dtype=np.float64) @ np.asarray(scan.rotation).T
@@ -387,7 +393,16 @@ class VoxelMap:
             self._clear_counts[end_flat] = 0
         self._write(new_occ, OCCUPIED)
         self._skip_age += 1
-        return union_ints(cand, new_occ).astype(np.int64, copy=False)
+        return cand.astype(np.int64, copy=False), new_occ.astype(np.int64, copy=False)
+
+    def apply_update(self, freed: np.ndarray, occupied: np.ndarray) -> np.ndarray:
+        """Replay an `integrate_update` result that was computed on a map identical to this one:
+        the same cell states, block counts and distance field as integrating the scan here,
+        without its ray casting. Returns the changed cells, as `integrate` does."""
+        self._write(np.asarray(freed, dtype=np.int64), FREE)
+        self._write(np.asarray(occupied, dtype=np.int64), OCCUPIED)
+        self._skip_age += 1
+        return union_ints(freed, occupied).astype(np.int64, copy=False)
 
     def _integrate_compiled(self, origin, dirs_w, ranges, hit, valid_hit, far, max_range):
         """integrate() through the compiled kernel: clipping, DDA carving and endpoint marking
@@ -435,7 +450,7 @@ class VoxelMap:
         if nf or no:
             self.version += 1
         self._skip_age += 1
-        return union_ints(freed, new_occ).astype(np.int64, copy=False)
+        return freed.copy(), new_occ.copy()  # copies: the free buffer is reused next scan
 
     def set_cells(self, flat, value: int) -> np.ndarray:
         """Write `value` into cells (K,) flat indices (tests, imported priors). Returns the

@@ -1,0 +1,74 @@
+"""Scans into the measured map: ray casting, then the vehicle's own bubble.
+
+A `ScanFuser` either fuses a scan into its map (`fuse`, which also returns the `MapUpdate` it
+made) or replays a `MapUpdate` that another fuser made on an identical map (`replay`). The
+explorer uses the pair to cast a planner process's scans next to the sensor, in the process
+that receives them, so the planner process only replays the cell changes: ray casting is the
+largest single cost of a planning cycle (two 20 k-ray scans per cycle).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from wolf_planner.int_sets import union_ints
+from wolf_planner.types import Scan
+from wolf_planner.voxel_map import FREE, UNKNOWN, VoxelMap
+
+
+@dataclass(frozen=True)
+class MapUpdate:
+    """One scan's effect on the map (flat int64 cells): made FREE, then made OCCUPIED by its
+    returns, then the vehicle's UNKNOWN bubble made FREE."""
+
+    freed: np.ndarray
+    occupied: np.ndarray
+    bubble: np.ndarray
+
+
+class ScanFuser:
+    """Fuses scans into `voxel_map`. self_clear_radius (m): UNKNOWN cells this close to the
+    sensor become FREE after each scan (the vehicle occupies that space; ExplorerConfig)."""
+
+    def __init__(self, voxel_map: VoxelMap, self_clear_radius: float) -> None:
+        self.map = voxel_map
+        self.radius = float(self_clear_radius)
+        self._offsets: np.ndarray | None = None
+
+    def fuse(self, scan: Scan) -> tuple[MapUpdate, np.ndarray]:
+        """Integrate one scan; returns its MapUpdate and the sorted changed cells."""
+        freed, occupied = self.map.integrate_update(scan)
+        bubble = self._clear_bubble(np.asarray(scan.origin, dtype=float))
+        update = MapUpdate(freed, occupied, bubble)
+        return update, self._changed(update)
+
+    def replay(self, update: MapUpdate) -> np.ndarray:
+        """Apply an update fused on an identical map; returns the changed cells like `fuse`."""
+        self.map.apply_update(update.freed, update.occupied)
+        self.map.set_cells(update.bubble, FREE)
+        return self._changed(update)
+
+    @staticmethod
+    def _changed(update: MapUpdate) -> np.ndarray:
+        changed = union_ints(update.freed, update.occupied).astype(np.int64, copy=False)
+        return union_ints(changed, update.bubble) if update.bubble.size else changed
+
+    def _clear_bubble(self, position: np.ndarray) -> np.ndarray:
+        """Mark UNKNOWN cells within the radius of `position` FREE; the changed flat cells."""
+        vm = self.map
+        if self.radius <= 0:
+            return np.zeros(0, dtype=np.int64)
+        if self._offsets is None:
+            k = int(np.ceil(self.radius / vm.resolution))
+            g = np.arange(-k, k + 1)
+            off = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+            self._offsets = off[np.linalg.norm(off, axis=1) * vm.resolution <= self.radius]
+        idx = vm.world_to_index(position[None])[0] + self._offsets
+        idx = idx[vm.in_bounds(idx)]
+        flat = vm.index_to_flat(idx)
+        flat = flat[vm.state.reshape(-1)[flat] == UNKNOWN]
+        if flat.size == 0:
+            return flat.astype(np.int64)
+        return vm.set_cells(flat, FREE)
