@@ -78,3 +78,16 @@ def test_resync_drops_the_command_in_flight_and_tells_the_next_cycle():
     assert cycles[-1][0].reset and not cycles[-2][0].reset
     assert explorer._gen.mode == "hold"  # the stale command was not applied
     assert len(applied) == n_applied + 1
+
+
+def test_a_planner_process_mirror_map_matches_the_in_process_planners_map():
+    maps = {}
+    for process in (False, True):
+        backend = SimBackend(two_rooms(), SimConfig(), seed=0)
+        scene = backend.scene
+        with Explorer(scene.box_min, scene.box_max, "epic", process=process) as explorer:
+            fly(explorer, backend, 2.81)  # ends on a planning tick: every scan was sent
+            maps[process] = (explorer.map.state.copy(), explorer.known_cells)
+    (inline, known_inline), (mirror, known_mirror) = maps[False], maps[True]
+    np.testing.assert_array_equal(inline, mirror)
+    assert known_inline == known_mirror > 1000

@@ -770,10 +770,9 @@ class Explorer:
 
     @property
     def map(self) -> VoxelMap:
-        """The measured map (in-process planners only)."""
-        if self.planner is None:
-            raise WolfError("the measured map lives in the planner process")
-        return self.planner.map
+        """The measured map: the planner's, or with a planner process its mirror here (the same
+        cells, up to the scans of the cycle in flight)."""
+        return self.planner.map if self.planner is not None else self._mirror.map
 
     # ---- loop -------------------------------------------------------------------------------
     def step(self, now: float, state: VehicleState, scan: Scan | None) -> Setpoint:
