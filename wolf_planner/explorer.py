@@ -720,10 +720,9 @@ class Explorer:
             factory = functools.partial(_make_planner, *args, predictor_factory=predictor_factory)
             self._runner = PlannerProcess(factory)
         else:
-            self.planner = _make_planner(
-                *args, predictor_factory=(lambda: predictor) if predictor is not None
-                else predictor_factory,
-            )  # fmt: skip
+            if predictor is None and predictor_factory is not None:
+                predictor = predictor_factory()
+            self.planner = ExplorationPlanner(*args, predictor=predictor)
             self._runner = InlinePlanner(self.planner)
         self.setpoint_config = SetpointConfig(
             dt=cfg.control_dt, vmax=cfg.vmax, amax=cfg.amax, jmax=cfg.jmax
