@@ -70,7 +70,9 @@ def record(scene: str, max_time: float) -> dict:
         wrap(NavigationGraph, n)
     try:
         t0 = time.perf_counter()
-        m = run_mission(MissionConfig(scene=scene, planner="epic", max_time=max_time), None, False)
+        # in-process planner: the recording wrappers must see the planner's calls
+        cfg = MissionConfig(scene=scene, planner="epic", max_time=max_time, planner_process=False)
+        m = run_mission(cfg, None, False)
         meta["mission_wall_s"] = time.perf_counter() - t0
         meta["real_time_factor"] = m["real_time_factor"]
     finally:

@@ -106,7 +106,9 @@ def audit(scene: str, max_time: float, checkpoint: str | None, seed: int) -> dic
     predictor_module.load_predictor = lambda *a, **k: holder["audited"]
     try:
         mission.run_mission(
-            mission.MissionConfig(scene=scene, planner="wolf", max_time=max_time, seed=seed),
+            mission.MissionConfig(  # in-process planner: the patches above must reach it
+                scene=scene, planner="wolf", max_time=max_time, seed=seed, planner_process=False
+            ),
             progress=False,
         )
     finally:

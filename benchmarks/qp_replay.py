@@ -40,9 +40,10 @@ def capture(scenes: list[str], max_time: float) -> list[tuple]:
     trajectory.MinJerkQP.plan = recording_plan
     try:
         for scene in scenes:
-            run_mission(
-                MissionConfig(scene=scene, planner="epic", max_time=max_time), progress=False
+            cfg = MissionConfig(  # in-process planner: the recording patch must reach it
+                scene=scene, planner="epic", max_time=max_time, planner_process=False
             )
+            run_mission(cfg, progress=False)
     finally:
         trajectory.MinJerkQP.plan = original
     return cases
