@@ -369,14 +369,16 @@ def test_fast_queries_match_reference_on_random_maps():
 def test_replayed_updates_rebuild_the_same_map_without_casting():
     """A planner process replays the cell changes its caller cast on a mirror map: the same
     states, counts, distances and changed cells, for the compiled kernel and the numpy path
-    (where occupied cells can be cleared), the vehicle's bubble included."""
+    (where occupied cells can be cleared), the vehicle's bubble and observation quality
+    included."""
+    from wolf_planner.quality import ObservationQuality
     from wolf_planner.scan_fusion import ScanFuser
 
     for backend, clear_count in (("numba", 0), ("numpy", 2)):
         cfg = MapConfig(backend=backend, occupied_clear_count=clear_count)
         _, scans = _random_scene_map(3, fast=True)
-        caster = ScanFuser(VoxelMap(ROOM_MIN, ROOM_MAX, cfg), self_clear_radius=0.7)
-        replayer = ScanFuser(VoxelMap(ROOM_MIN, ROOM_MAX, cfg), self_clear_radius=0.7)
+        caster = ScanFuser(VoxelMap(ROOM_MIN, ROOM_MAX, cfg), 0.7, ObservationQuality())
+        replayer = ScanFuser(VoxelMap(ROOM_MIN, ROOM_MAX, cfg), 0.7, ObservationQuality())
         for k, sc in enumerate(scans):
             update, changed = caster.fuse(sc)
             np.testing.assert_array_equal(replayer.replay(update), changed)
@@ -390,3 +392,8 @@ def test_replayed_updates_rebuild_the_same_map_without_casting():
         probe = a.index_to_world(np.indices(a.shape).reshape(3, -1).T)
         np.testing.assert_array_equal(a.occupied_distance(probe), b.occupied_distance(probe))
         assert np.count_nonzero(b.state == FREE) > 1000  # the scans did something
+        # the observation quality store follows too
+        np.testing.assert_array_equal(
+            caster.quality.poorly_observed_cells(), replayer.quality.poorly_observed_cells()
+        )
+        assert len(replayer.quality) == len(caster.quality) > 100

@@ -202,8 +202,8 @@ class ExplorationPlanner:
         self.box_min = np.asarray(box_min, dtype=float).reshape(3)
         self.box_max = np.asarray(box_max, dtype=float).reshape(3)
         self.map = VoxelMap(self.box_min, self.box_max, cfg.map)
-        self.fuser = ScanFuser(self.map, cfg.self_clear_radius)
         self.quality = ObservationQuality(cfg.quality)
+        self.fuser = ScanFuser(self.map, cfg.self_clear_radius, self.quality)
         self.frontiers = FrontierManager(cfg.frontier)
         self.graph = NavigationGraph(cfg.graph)
         self.viewpoints = ViewpointGenerator(
@@ -297,7 +297,6 @@ class ExplorationPlanner:
                 changed = self.fuser.fuse(scan)[1]
             else:
                 changed = self.fuser.replay(update)
-            self.quality.update(scan)
         if (
             self.predictor is not None
             and scan.time - self._wm_time >= self.config.wm_observe_period - 1e-9
@@ -716,6 +715,7 @@ class Explorer:
             self._mirror = ScanFuser(
                 VoxelMap(np.asarray(box_min, float), np.asarray(box_max, float), cfg.map),
                 cfg.self_clear_radius,
+                ObservationQuality(cfg.quality),
             )
             factory = functools.partial(_make_planner, *args, predictor_factory=predictor_factory)
             self._runner = PlannerProcess(factory)

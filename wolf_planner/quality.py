@@ -182,11 +182,20 @@ class ObservationQuality:
     def update(self, scan: Scan) -> np.ndarray:
         """Fuse one scan's returns. Returns (C, 3) centres of the cells whose well/poor status
         changed or that are new surface cells (for incremental consumers)."""
+        counts = self.scan_counts(scan)
+        return self.merge_counts(*counts) if counts is not None else np.zeros((0, 3))
+
+    def scan_counts(self, scan: Scan) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """One scan's (U,) sorted cell keys, returns and well returns per cell (None without
+        returns): the part of `update` that does not read the store, so another process can
+        compute it for `merge_counts`."""
         d, r = _returns(scan)
         if len(r) == 0:
-            return np.zeros((0, 3))
-        well = self._well_mask(d, r)
-        uk, seen_add, well_add = self._cell_counts(scan, well)
+            return None
+        return self._cell_counts(scan, self._well_mask(d, r))
+
+    def merge_counts(self, uk: np.ndarray, seen_add: np.ndarray, well_add: np.ndarray):
+        """Add `scan_counts` to the store; (C, 3) centres as `update` returns them."""
         return self._centres(uk[self._merge(uk, seen_add, well_add)])
 
     def _merge(self, uk: np.ndarray, seen_add: np.ndarray, well_add: np.ndarray) -> np.ndarray:

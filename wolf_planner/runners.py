@@ -3,8 +3,8 @@
 Both runners take one planning cycle with `submit` and hand its reply over with `collect` at the
 next cycle's tick, re-raising a planner exception there as `PlannerError`. `InlinePlanner` works
 during `submit`; `PlannerProcess` returns at once and works in a child process while the
-caller keeps stepping the simulation (or streaming setpoints to a vehicle), so one mission uses
-two cores. The planner object only needs `run_cycle(request)` and `summary()`.
+caller keeps stepping the simulation, so one mission uses two cores (flights and dataset
+episodes plan in-process). The planner object only needs `run_cycle(request)` and `summary()`.
 """
 
 from __future__ import annotations

@@ -1,10 +1,11 @@
-"""Scans into the measured map: ray casting, then the vehicle's own bubble.
+"""Scans into the measured map and its observation quality: ray casting, the vehicle's own
+bubble, and the per-surface-cell return counts.
 
-A `ScanFuser` either fuses a scan into its map (`fuse`, which also returns the `MapUpdate` it
-made) or replays a `MapUpdate` that another fuser made on an identical map (`replay`). The
-explorer uses the pair to cast a planner process's scans next to the sensor, in the process
-that receives them, so the planner process only replays the cell changes: ray casting is the
-largest single cost of a planning cycle (two 20 k-ray scans per cycle).
+A `ScanFuser` either fuses a scan (`fuse`, which also returns the `MapUpdate` it made) or
+replays a `MapUpdate` that another fuser made on an identical map and store (`replay`). The
+explorer uses the pair to do a planner process's scan work next to the sensor, in the process
+that receives the scans, so the planner process only replays cell changes and merges counts:
+ray casting is the largest single cost of a planning cycle (two 20 k-ray scans per cycle).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wolf_planner.int_sets import union_ints
+from wolf_planner.quality import ObservationQuality
 from wolf_planner.types import Scan
 from wolf_planner.voxel_map import FREE, UNKNOWN, VoxelMap
 
@@ -21,19 +23,25 @@ from wolf_planner.voxel_map import FREE, UNKNOWN, VoxelMap
 @dataclass(frozen=True)
 class MapUpdate:
     """One scan's effect on the map (flat int64 cells): made FREE, then made OCCUPIED by its
-    returns, then the vehicle's UNKNOWN bubble made FREE."""
+    returns, then the vehicle's UNKNOWN bubble made FREE; and its observation-quality counts
+    (`ObservationQuality.scan_counts`, None for a scan without returns)."""
 
     freed: np.ndarray
     occupied: np.ndarray
     bubble: np.ndarray
+    quality_counts: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
 
 class ScanFuser:
-    """Fuses scans into `voxel_map`. self_clear_radius (m): UNKNOWN cells this close to the
-    sensor become FREE after each scan (the vehicle occupies that space; ExplorerConfig)."""
+    """Fuses scans into `voxel_map` and `quality`. self_clear_radius (m): UNKNOWN cells this
+    close to the sensor become FREE after each scan (the vehicle occupies that space;
+    ExplorerConfig)."""
 
-    def __init__(self, voxel_map: VoxelMap, self_clear_radius: float) -> None:
+    def __init__(
+        self, voxel_map: VoxelMap, self_clear_radius: float, quality: ObservationQuality
+    ) -> None:
         self.map = voxel_map
+        self.quality = quality
         self.radius = float(self_clear_radius)
         self._offsets: np.ndarray | None = None
 
@@ -41,14 +49,21 @@ class ScanFuser:
         """Integrate one scan; returns its MapUpdate and the sorted changed cells."""
         freed, occupied = self.map.integrate_update(scan)
         bubble = self._clear_bubble(np.asarray(scan.origin, dtype=float))
-        update = MapUpdate(freed, occupied, bubble)
+        update = MapUpdate(freed, occupied, bubble, self.quality.scan_counts(scan))
+        self._merge(update)
         return update, self._changed(update)
 
     def replay(self, update: MapUpdate) -> np.ndarray:
-        """Apply an update fused on an identical map; returns the changed cells like `fuse`."""
+        """Apply an update fused on an identical map and store; returns the changed cells
+        like `fuse`."""
         self.map.apply_update(update.freed, update.occupied)
         self.map.set_cells(update.bubble, FREE)
+        self._merge(update)
         return self._changed(update)
+
+    def _merge(self, update: MapUpdate) -> None:
+        if update.quality_counts is not None:
+            self.quality.merge_counts(*update.quality_counts)
 
     @staticmethod
     def _changed(update: MapUpdate) -> np.ndarray:
