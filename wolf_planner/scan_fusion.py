@@ -32,6 +32,12 @@ class MapUpdate:
     quality_counts: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
 
+def _with_bubble(changed: np.ndarray, bubble: np.ndarray) -> np.ndarray:
+    """The sorted int64 changed cells of a scan, its bubble cells included."""
+    changed = changed.astype(np.int64, copy=False)
+    return union_ints(changed, bubble) if bubble.size else changed
+
+
 class ScanFuser:
     """Fuses scans into `voxel_map` and `quality`. self_clear_radius (m): UNKNOWN cells this
     close to the sensor become FREE after each scan (the vehicle occupies that space;
@@ -51,24 +57,19 @@ class ScanFuser:
         bubble = self._clear_bubble(np.asarray(scan.origin, dtype=float))
         update = MapUpdate(freed, occupied, bubble, self.quality.scan_counts(scan))
         self._merge(update)
-        return update, self._changed(update)
+        return update, _with_bubble(union_ints(freed, occupied), bubble)
 
     def replay(self, update: MapUpdate) -> np.ndarray:
         """Apply an update fused on an identical map and store; returns the changed cells
         like `fuse`."""
-        self.map.apply_update(update.freed, update.occupied)
+        changed = self.map.apply_update(update.freed, update.occupied)
         self.map.set_cells(update.bubble, FREE)
         self._merge(update)
-        return self._changed(update)
+        return _with_bubble(changed, update.bubble)
 
     def _merge(self, update: MapUpdate) -> None:
         if update.quality_counts is not None:
             self.quality.merge_counts(*update.quality_counts)
-
-    @staticmethod
-    def _changed(update: MapUpdate) -> np.ndarray:
-        changed = union_ints(update.freed, update.occupied).astype(np.int64, copy=False)
-        return union_ints(changed, update.bubble) if update.bubble.size else changed
 
     def _clear_bubble(self, position: np.ndarray) -> np.ndarray:
         """Mark UNKNOWN cells within the radius of `position` FREE; the changed flat cells."""
