@@ -146,7 +146,8 @@ class CycleRequest:
     setpoint stream's reference one replan period ahead (`start`, where the plan begins).
     tracking: the stream will still be tracking a trajectory at start.time; reset: the stream
     was restarted (resync), so the trajectory the planner last sent is no longer flown;
-    map_updates: the scans' ray casting, done on the caller's mirror of the map."""
+    map_updates: the scans' ray casting, done on the caller's mirror of the map (scans is then
+    empty unless the planner feeds a world model: nothing else reads them)."""
 
     now: float
     state: VehicleState
@@ -269,7 +270,8 @@ class ExplorationPlanner:
         if request.reset:
             self._traj = None
         updates = request.map_updates or (None,) * len(request.scans)
-        for scan, update in zip(request.scans, updates):
+        scans = request.scans or (None,) * len(updates)  # with updates, only a world model's
+        for scan, update in zip(scans, updates):
             self._integrate(scan, update)
         self._command = PlanCommand()
         if not self.finished:
@@ -290,8 +292,9 @@ class ExplorationPlanner:
         return np.asarray(self.events, dtype=np.float64).reshape(-1, len(self.EVENT_COLUMNS))
 
     # ------------------------------------------------------------------ mapping
-    def _integrate(self, scan: Scan, update: MapUpdate | None = None) -> None:
-        """Fuse a scan (or replay its `update`, cast by the caller's mirror of the map)."""
+    def _integrate(self, scan: Scan | None, update: MapUpdate | None = None) -> None:
+        """Fuse a scan (or replay its `update`, cast by the caller's mirror of the map; the
+        scan is then None unless a world model observes it)."""
         with self.timer.section("mapping"):
             if update is None:
                 changed = self.fuser.fuse(scan)[1]
@@ -299,6 +302,7 @@ class ExplorationPlanner:
                 changed = self.fuser.replay(update)
         if (
             self.predictor is not None
+            and scan is not None
             and scan.time - self._wm_time >= self.config.wm_observe_period - 1e-9
         ):
             self._observe_world_model(scan)
@@ -815,9 +819,12 @@ class Explorer:
         for i in range(max(1, round(cfg.replan_period / cfg.control_dt))):
             twin.time = now + i * cfg.control_dt
             twin.step()
+        mirrored = self._mirror is not None
+        # a planner process reads the scans (1.6 MB each) only to feed its world model
+        scans = () if mirrored and not self.spec.needs_predictor else tuple(self._scans)
         request = CycleRequest(
-            now, state, tuple(self._scans), twin.reference, twin.mode == MODE_TRACK, self._reset,
-            tuple(self._updates) if self._mirror is not None else None,
+            now, state, scans, twin.reference, twin.mode == MODE_TRACK, self._reset,
+            tuple(self._updates) if mirrored else None,
         )  # fmt: skip
         self._scans, self._updates, self._reset = [], [], False
         self._runner.submit(request)
