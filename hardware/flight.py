@@ -3,7 +3,7 @@
 Sequence (DESIGN 7): preflight gate (telemetry, first LiDAR sweep, `PreflightGate`) -> arm ->
 PX4 Takeoff to a height inside the box -> OFFBOARD seeded at the current pose -> the same
 exploration loop as a simulated mission -> on finish, time limit or stuck: brake, land, wait for
-disarm. Two threads: the planner thread runs `ExplorationLoop.tick` (Explorer.step with the
+disarm. Two threads: the planner thread runs `ExplorationLoop.tick` (SetpointStream.step with the
 newest scan) at 100 Hz real time; the main thread is the safety loop at 50 Hz: it feeds the
 `SafetySupervisor` (link, state, planner and LiDAR freshness, fence), passes every planner
 setpoint through the `SetpointFilter`, sends it, and executes the supervisor's decisions
@@ -41,9 +41,10 @@ from hardware.safety import (
     SetpointFilter,
 )
 from wolf_planner.errors import WolfError
-from wolf_planner.explorer import Explorer, ExplorerConfig
 from wolf_planner.loop import ExplorationLoop, LoopRecord
+from wolf_planner.planner import ExplorerConfig
 from wolf_planner.planners import PLANNERS
+from wolf_planner.stream import SetpointStream
 from wolf_planner.types import Setpoint, VehicleState
 
 # PX4 modes of WOLF's own take-off: Takeoff, and Hold where PX4 goes when it reaches the height.
@@ -275,7 +276,7 @@ class _Flight:
         self.sent: list[bool] = []
         self.planner: PlannerThread | None = None
         self.loop: ExplorationLoop | None = None
-        self.explorer: Explorer | None = None
+        self.explorer: SetpointStream | None = None
         self.make_explorer = None
         self.predictor = None
         self.warmup_s = 0.0
@@ -736,7 +737,7 @@ def run_flight(
             control_dt=config.control_dt,
             lidar_pitch_deg=mount_pitch_deg(config.link.extrinsic_rotation),
         )
-        flight.make_explorer = lambda: Explorer(
+        flight.make_explorer = lambda: SetpointStream(
             config.box_min,
             config.box_max,
             config.planner,

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from wolf_planner.trajectory import SetpointConfig, SetpointGenerator
+from wolf_planner.stream import SetpointConfig, SetpointGenerator
 from wolf_planner.types import Backend, Setpoint
 from wolf_sim.backend import SimBackend
 from wolf_sim.world import box_room_scene
@@ -41,7 +41,7 @@ def test_hover_and_tracking_at_default_control_rate():
 
 
 def test_replanned_qp_trajectories_track_within_centimetres():
-    """Explorer-like use: a new min-jerk plan every second, streamed through ruckig at 100 Hz."""
+    """SetpointStream-like use: a new min-jerk plan every second, streamed through ruckig at 100 Hz."""
     import dataclasses
 
     from wolf_planner.trajectory import CorridorConfig, MinJerkQP, SafeCorridor

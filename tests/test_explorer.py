@@ -4,11 +4,12 @@ ahead, and its command takes over at the next cycle's tick, exactly where that p
 import numpy as np
 
 from tests.test_mission import two_rooms
-from wolf_planner.explorer import ACTION_FOLLOW, Explorer
+from wolf_planner.cycle import ACTION_FOLLOW
+from wolf_planner.stream import SetpointStream
 from wolf_sim.backend import SimBackend, SimConfig
 
 
-def fly(explorer: Explorer, backend: SimBackend, seconds: float, on_tick=None):
+def fly(explorer: SetpointStream, backend: SimBackend, seconds: float, on_tick=None):
     """Step the explorer against the simulator for `seconds`; newest scans passed on once."""
     last = -1
     for _ in range(int(round(seconds / explorer.config.control_dt))):
@@ -24,7 +25,7 @@ def fly(explorer: Explorer, backend: SimBackend, seconds: float, on_tick=None):
 def spied_explorer():
     backend = SimBackend(two_rooms(), SimConfig(), seed=0)
     scene = backend.scene
-    explorer = Explorer(scene.box_min, scene.box_max, "epic")
+    explorer = SetpointStream(scene.box_min, scene.box_max, "epic")
     cycles = []  # (request, reply) per cycle
     applied = []  # (now, stream reference just before the command, reply)
     run_cycle, apply = explorer.planner.run_cycle, explorer._apply
@@ -85,7 +86,7 @@ def test_a_planner_process_mirror_map_matches_the_in_process_planners_map():
     for process in (False, True):
         backend = SimBackend(two_rooms(), SimConfig(), seed=0)
         scene = backend.scene
-        with Explorer(scene.box_min, scene.box_max, "epic", process=process) as explorer:
+        with SetpointStream(scene.box_min, scene.box_max, "epic", process=process) as explorer:
             fly(explorer, backend, 2.81)  # ends on a planning tick: every scan was sent
             maps[process] = (explorer.map.state.copy(), explorer.known_cells)
     (inline, known_inline), (mirror, known_mirror) = maps[False], maps[True]

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from wolf_planner.errors import WolfError
-from wolf_planner.explorer import ExplorationPlanner, Explorer, ExplorerConfig
 from wolf_planner.loop import ExplorationLoop
+from wolf_planner.planner import ExplorationPlanner, ExplorerConfig
+from wolf_planner.stream import SetpointStream
 from wolf_sim.backend import SimBackend, SimConfig
 from wolf_sim.mission import MissionConfig, run_mission
 from wolf_sim.scenes.builder import Layout
@@ -66,7 +67,7 @@ def test_run_folder_contents(epic_run):
     assert np.all(np.diff(cov[:, 1]) >= 0)  # coverage never decreases
     with h5py.File(out / "mission.h5") as f:
         assert f["pose"].shape[1] == 7 and len(f["pose"]) == len(f["time"])
-        assert f["planning_events"].shape[1] == len(Explorer.EVENT_COLUMNS)
+        assert f["planning_events"].shape[1] == len(SetpointStream.EVENT_COLUMNS)
 
 
 def test_planner_exception_ends_mission_as_error_and_keeps_folder(tmp_path, monkeypatch):
@@ -93,7 +94,7 @@ class BrokenPredictor:
 def test_a_planner_process_error_ends_the_loop_as_error_with_the_childs_reason():
     backend = SimBackend(two_rooms(), SimConfig(), seed=0)
     scene = backend.scene
-    with Explorer(
+    with SetpointStream(
         scene.box_min, scene.box_max, "wolf", process=True, predictor_factory=BrokenPredictor
     ) as explorer:
         loop = ExplorationLoop(explorer)
@@ -158,8 +159,8 @@ def test_a_goal_that_never_gets_a_safe_trajectory_is_given_up(tmp_path, monkeypa
     run_mission(cfg, out_dir=tmp_path, progress=False)
     with h5py.File(tmp_path / "mission.h5") as f:
         ev = f["planning_events"][:]
-    col = Explorer.EVENT_COLUMNS.index
-    brake = ev[:, col("status")] == Explorer.STATUS_CODES["brake"]
+    col = SetpointStream.EVENT_COLUMNS.index
+    brake = ev[:, col("status")] == SetpointStream.STATUS_CODES["brake"]
     goals = ev[:, [col("goal_x"), col("goal_y"), col("goal_z")]]
     assert brake.sum() >= 5
     run, longest = 0, 0

@@ -749,7 +749,7 @@ def test_predictive_module_imports_without_torch_or_mujoco():
 def test_predictive_gate_keeps_the_paper_rule_by_default_and_skips_near_measured_targets():
     """predictive_gate_distance 0 (default): predictive viewpoints always join; > 0: only while
     every measured viewpoint is farther than the gate."""
-    from wolf_planner.explorer import ExplorationPlanner, ExplorerConfig
+    from wolf_planner.planner import ExplorationPlanner, ExplorerConfig
     from wolf_planner.viewpoints import Viewpoint
 
     box = (np.zeros(3), np.array([10.0, 10.0, 3.0]))

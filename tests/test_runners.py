@@ -86,7 +86,7 @@ def test_a_script_without_a_main_guard_can_start_a_planner_process():
     re-run the calling script (and fail) when it has no `if __name__ == '__main__'`."""
     code = (
         "import functools\n"
-        "from wolf_planner.explorer import ExplorationPlanner\n"
+        "from wolf_planner.planner import ExplorationPlanner\n"
         "from wolf_planner.runners import PlannerProcess\n"
         "p = PlannerProcess(functools.partial(ExplorationPlanner, (0, 0, 0), (4, 4, 3), 'epic'))\n"
         "print(sorted(p.summary()))\n"

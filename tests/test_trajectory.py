@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from scipy.ndimage import distance_transform_edt
 
+from wolf_planner.stream import SetpointConfig, SetpointGenerator
 from wolf_planner.trajectory import (
     STATUS_BRAKE,
     STATUS_OK,
@@ -12,8 +13,6 @@ from wolf_planner.trajectory import (
     MinJerkQP,
     PolyTrajectory,
     SafeCorridor,
-    SetpointConfig,
-    SetpointGenerator,
     TrajectoryConfig,
     brake_trajectory,
 )

@@ -1,6 +1,7 @@
 """The exploration loop body that simulated missions and real flights share.
 
-Each tick: the newest scan (or None) and the state go into `Explorer.step`, a setpoint comes out,
+Each tick: the newest scan (or None) and the state go into `SetpointStream.step`, a setpoint
+comes out,
 and the loop checks the three ways the planner side ends a mission: the explorer finished, it
 raised (a planner bug ends the mission as 'error' and keeps the run folder), or the measured map
 stopped growing ('stuck', `ProgressWatchdog`). The caller owns the clock, the backend and the
@@ -62,7 +63,7 @@ class LoopRecord:
 
 
 class ExplorationLoop:
-    """Explorer.step plus the planner-side terminations, one tick at a time.
+    """SetpointStream.step plus the planner-side terminations, one tick at a time.
 
     `termination` is None while the loop runs, then 'finished', 'error' or 'stuck' with a
     one-line `reason` (`error_traceback` holds the full traceback of an 'error').

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from wolf_planner.errors import WolfError
+
 
 @dataclass(frozen=True)
 class PlannerSpec:
@@ -50,3 +52,12 @@ PLANNERS: dict[str, PlannerSpec] = {
                                "wolf with perfect next-scan predictions (simulation only: an "
                                "upper bound on what better world models can give)", "oracle"),
 }  # fmt: skip
+
+
+def planner_spec(planner: str | PlannerSpec) -> PlannerSpec:
+    """The strategy for a planner name (a one-line WolfError for an unknown one)."""
+    if isinstance(planner, PlannerSpec):
+        return planner
+    if planner not in PLANNERS:
+        raise WolfError(f"unknown planner '{planner}' (choose from {', '.join(PLANNERS)})")
+    return PLANNERS[planner]

@@ -9,7 +9,7 @@ and is_first; action[t] is the increment t -> t+1 (actions_from_poses), so with 
 0.5 s and vmax <= 4 m/s the increments stay <= 2 m, inside the 3 m candidate bound (eq. 12).
 
 Modes: "fast" flies a KinematicBackend (the pose is the setpoint; no physics), "full" the
-SimBackend (rigid-body quadrotor + SE(3) controller). Both run the same Explorer loop below.
+SimBackend (rigid-body quadrotor + SE(3) controller). Both run the same SetpointStream loop below.
 
 Shards: episodes are split into `parts` partitions, k % parts == p, one file per partition,
 ``DIR/shard-PPP-of-NNN.h5``. `--shard i/n` with `--workers W` gives partitions p = i + n * w
@@ -38,10 +38,11 @@ from pathlib import Path
 import numpy as np
 
 from wolf_planner.errors import WolfError
-from wolf_planner.explorer import Explorer, ExplorerConfig
 from wolf_planner.observation import BevConfig, actions_from_poses, rasterize
+from wolf_planner.planner import ExplorerConfig
 from wolf_planner.planners import PLANNERS
 from wolf_planner.progress import ProgressWatchdog
+from wolf_planner.stream import SetpointStream
 from wolf_sim.lidar import LidarConfig
 from wolf_sim.scenes.scene import Scene
 
@@ -277,7 +278,7 @@ def run_episode(
     cache: SceneCache,
     abort: Callable[[], None] | None = None,
 ) -> EpisodeResult:
-    """Fly one episode with the Explorer on the mode's backend and record its transitions.
+    """Fly one episode with the SetpointStream on the mode's backend and record its transitions.
 
     The loop follows wolf_sim.mission._fly (explorer.step at control_dt, new scans passed on,
     termination on finish / collision / time limit / stuck / planner error) and adds the
@@ -293,7 +294,7 @@ def run_episode(
         control_dt=config.control_dt,
         lidar_pitch_deg=config.lidar.mount_pitch,
     )
-    explorer = Explorer(
+    explorer = SetpointStream(
         scene.box_min,
         scene.box_max,
         spec.planner,

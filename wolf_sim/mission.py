@@ -1,7 +1,7 @@
-"""A simulated exploration mission: scene + SimBackend + Explorer, stepped to termination.
+"""A simulated exploration mission: scene + SimBackend + SetpointStream, stepped to termination.
 
 The mission owns episode logic (termination, metrics, run folder); SimBackend owns physics;
-the Explorer (wolf_planner) owns decisions and sees only poses and scans.
+the SetpointStream (wolf_planner) owns decisions and sees only poses and scans.
 """
 
 from __future__ import annotations
@@ -18,9 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from wolf_planner.errors import WolfError
-from wolf_planner.explorer import Explorer, ExplorerConfig
 from wolf_planner.loop import ExplorationLoop, LoopRecord, write_mission_datasets
+from wolf_planner.planner import ExplorerConfig
 from wolf_planner.planners import PLANNERS
+from wolf_planner.stream import SetpointStream
 from wolf_sim.backend import SimBackend, SimConfig
 from wolf_sim.scenes.scene import Scene
 
@@ -139,7 +140,7 @@ def run_mission(
         from wolf_sim.predictor import load_predictor
 
         predictor_factory = functools.partial(load_predictor, config.checkpoint)
-    explorer = Explorer(
+    explorer = SetpointStream(
         scene.box_min,
         scene.box_max,
         config.planner,

@@ -25,7 +25,7 @@ import pytest
 from hardware.flight import FlightConfig, fly
 from hardware.lidar import PACKET_SIZE
 from hardware.safety import SafetyConfig
-from wolf_planner.explorer import Explorer
+from wolf_planner.stream import SetpointStream
 from wolf_planner.types import Setpoint
 from wolf_planner.voxel_map import box_room_scan, mid360_like_directions
 
@@ -152,7 +152,7 @@ def warm_planner():
         np.array([0.0, 0.0, 1.2]), (-4.0, -3.0, 0.0), (4.0, 3.0, 3.0),
         mid360_like_directions(4000, rng),
     )  # fmt: skip
-    ex = Explorer((-4.0, -3.0, 0.0), (4.0, 3.0, 3.0), "epic")
+    ex = SetpointStream((-4.0, -3.0, 0.0), (4.0, 3.0, 3.0), "epic")
     from wolf_planner.types import VehicleState
 
     state = VehicleState(0.0, np.array([0.0, 0.0, 1.2]), np.zeros(3))
@@ -358,7 +358,7 @@ def test_planner_hang_holds_and_fence_clamps(scenes, tmp_path, monkeypatch):
     fence_y = box[1][1] + margin  # 3.0 m, 1 m from the walls at y = +-4
     sitl = Sitl(scenes["four"], f"--geofence=-7,{-fence_y - 0.5},-1,19,{fence_y + 0.5},4")
     out = tmp_path / "run"
-    real_step = Explorer.step
+    real_step = SetpointStream.step
     phase = {"hung": False}
     first_step: dict[int, float] = {}  # per explorer (the flight's warm-up uses its own)
 
@@ -374,7 +374,7 @@ def test_planner_hang_holds_and_fence_clamps(scenes, tmp_path, monkeypatch):
             time.sleep(2.0)  # the planner blocks (MAVSDK keeps resending the last setpoint)
         return sp
 
-    monkeypatch.setattr(Explorer, "step", misbehaving_step)
+    monkeypatch.setattr(SetpointStream, "step", misbehaving_step)
     try:
         safety = SafetyConfig(fence_margin=margin)
         cfg = flight_config(sitl, box, max_time=22.0, safety=safety)

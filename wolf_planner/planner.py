@@ -1,34 +1,37 @@
-"""The exploration loop: scans in, setpoints out.
+"""The planner side of exploration: scans in, one `PlanCommand` per planning cycle out.
 
-`Explorer.step(now, state, scan)` is called at the setpoint rate (100 Hz) and streams ruckig
-setpoints. At 5 Hz it hands the scans since the last cycle to an `ExplorationPlanner`, which
-updates the measured map G_t and observation quality, then frontiers and the navigation graph,
-samples viewpoints, orders them with an open ATSP (or picks the nearest) and, for the chosen
-goal, plans an osqp trajectory inside a safe corridor.
+`ExplorationPlanner.run_cycle(CycleRequest)` updates the measured map G_t and observation
+quality from the cycle's scans, then frontiers and the navigation graph, samples viewpoints,
+orders them with an open ATSP (or picks the cheapest), and for the chosen goal plans an osqp
+trajectory inside a safe corridor (`wolf_planner.trajectory`). With a world model (the `wolf`
+planner) it also proposes predictive frontiers (Algorithm 1 of the paper, `predictive.py`).
 
-Each cycle plans from the reference one replan period ahead, and its command takes effect at the
-next cycle's tick (EPIC/FUEL plan from a future state so that planning time does not stall the
-stream). The planner can therefore run in its own process (`wolf_planner.runners`) while the
-caller keeps flying; in-process and out-of-process give the same mission. The explorer never sees
-the simulator (DESIGN.md 2).
+Each cycle plans from the stream's reference one replan period ahead; its command takes effect
+at the next cycle's tick (EPIC/FUEL plan from a future state so that planning time does not
+stall the stream). The planner owns no setpoint stream (that is `wolf_planner.stream`), so it
+can run in its own process (`wolf_planner.runners`); it never sees the simulator.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import functools
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from wolf_planner.cycle import (
+    ACTION_BRAKE,
+    ACTION_FOLLOW,
+    CycleReply,
+    CycleRequest,
+    PlanCommand,
+)
 from wolf_planner.errors import WolfError
 from wolf_planner.frontiers import FrontierCluster, FrontierConfig, FrontierManager
 from wolf_planner.graph import GraphConfig, NavigationGraph
 from wolf_planner.int_sets import unique_ints
 from wolf_planner.observation import BevConfig, action, rasterize
-from wolf_planner.planners import PLANNERS, PlannerSpec
+from wolf_planner.planners import PlannerSpec, planner_spec
 from wolf_planner.predictive import (
     PredictiveFrontierConfig,
     PredictiveFrontierGenerator,
@@ -38,20 +41,10 @@ from wolf_planner.predictive import (
     to_frontier_cluster,
 )
 from wolf_planner.quality import ObservationQuality, QualityConfig
-from wolf_planner.runners import InlinePlanner, PlannerError, PlannerProcess
 from wolf_planner.scan_fusion import MapUpdate, ScanFuser
 from wolf_planner.timing import ModuleTimer
 from wolf_planner.tour import TourCostConfig, build_cost_matrix, make_tour_solver
-from wolf_planner.trajectory import (
-    MODE_TRACK,
-    CorridorConfig,
-    MinJerkQP,
-    PolyTrajectory,
-    SafeCorridor,
-    SetpointConfig,
-    SetpointGenerator,
-    TrajectoryConfig,
-)
+from wolf_planner.trajectory import CorridorConfig, MinJerkQP, SafeCorridor, TrajectoryConfig
 from wolf_planner.types import Scan, Setpoint, VehicleState
 from wolf_planner.viewpoints import Viewpoint, ViewpointConfig, ViewpointGenerator
 from wolf_planner.voxel_map import UNKNOWN, MapConfig, VoxelMap
@@ -109,15 +102,6 @@ class ExplorerConfig:
     corridor: CorridorConfig = field(default_factory=CorridorConfig)
 
 
-def planner_spec(planner: str | PlannerSpec) -> PlannerSpec:
-    """The strategy for a planner name (a one-line WolfError for an unknown one)."""
-    if isinstance(planner, PlannerSpec):
-        return planner
-    if planner not in PLANNERS:
-        raise WolfError(f"unknown planner '{planner}' (choose from {', '.join(PLANNERS)})")
-    return PLANNERS[planner]
-
-
 @dataclass
 class Goal:
     """The viewpoint being flown to and its cost when it was chosen."""
@@ -125,51 +109,6 @@ class Goal:
     viewpoint: Viewpoint
     cost: float
     chosen_at: float
-
-
-ACTION_KEEP, ACTION_FOLLOW, ACTION_BRAKE = "keep", "follow", "brake"
-
-
-@dataclass(frozen=True)
-class PlanCommand:
-    """What one planning cycle asks of the setpoint stream from the next cycle's tick on:
-    keep what it does, follow `trajectory` (its t = 0 at that tick) turning to `yaw`, or brake."""
-
-    action: str = ACTION_KEEP
-    trajectory: PolyTrajectory | None = None
-    yaw: float | None = None
-
-
-@dataclass(frozen=True)
-class CycleRequest:
-    """One planning cycle's input: the scans since the last cycle, the state at `now` and the
-    setpoint stream's reference one replan period ahead (`start`, where the plan begins).
-    tracking: the stream will still be tracking a trajectory at start.time; reset: the stream
-    was restarted (resync), so the trajectory the planner last sent is no longer flown;
-    map_updates: the scans' ray casting, done on the caller's mirror of the map (scans is then
-    empty unless the planner feeds a world model: nothing else reads them)."""
-
-    now: float
-    state: VehicleState
-    scans: tuple[Scan, ...]
-    start: Setpoint
-    tracking: bool
-    reset: bool = False
-    map_updates: tuple[MapUpdate, ...] | None = None  # per scan, cast by the caller (or None)
-
-
-@dataclass(frozen=True)
-class CycleReply:
-    """One planning cycle's output: the command and the planner's counters after the cycle."""
-
-    command: PlanCommand
-    known_cells: int
-    finished: bool
-    finish_reason: str
-    finish_diagnostics: dict
-    cycles: int
-    predicted_frontiers: int
-    predicted_goals: int
 
 
 class ExplorationPlanner:
@@ -670,215 +609,7 @@ class ExplorationPlanner:
         )  # fmt: skip
 
 
-def _make_planner(box_min, box_max, spec, config, rng, predictor_factory=None):
+def make_planner(box_min, box_max, spec, config, rng, predictor_factory=None):
     """Build an ExplorationPlanner, creating its predictor first (picklable: runs in the child)."""
     predictor = predictor_factory() if predictor_factory is not None else None
     return ExplorationPlanner(box_min, box_max, spec, config, rng=rng, predictor=predictor)
-
-
-class Explorer:
-    """Closed-loop exploration: scans in, 100 Hz setpoints out.
-
-    The explorer streams ruckig setpoints and, every replan period, sends the scans since the
-    last cycle and the stream's reference one period ahead to an `ExplorationPlanner`; the
-    cycle's command is applied at the next cycle's tick. process=True runs the planner in its
-    own process, computing while the caller flies on (one more core, the same mission); the
-    predictor then has to be made there, by `predictor_factory` (a picklable callable). The
-    scans' ray casting then happens here, on a mirror of the measured map, as they arrive (this
-    process waits on the planner most of a cycle), and the planner replays the cell changes.
-    """
-
-    EVENT_COLUMNS = ExplorationPlanner.EVENT_COLUMNS
-    STATUS_CODES = ExplorationPlanner.STATUS_CODES
-
-    def __init__(
-        self,
-        box_min,
-        box_max,
-        planner: str | PlannerSpec = "epic",
-        config: ExplorerConfig | None = None,
-        rng: np.random.Generator | None = None,
-        predictor=None,
-        *,
-        process: bool = False,
-        predictor_factory: Callable[[], object] | None = None,
-    ):
-        self.config = config or ExplorerConfig()
-        cfg = self.config
-        spec = planner_spec(planner)
-        if spec.needs_predictor and predictor is None and predictor_factory is None:
-            raise WolfError(f"planner '{spec.name}' needs a world-model predictor")
-        if process and predictor is not None:
-            raise WolfError("a planner process makes its own predictor: pass predictor_factory")
-        self.spec = spec
-        args = (box_min, box_max, spec, cfg, rng)
-        self.planner: ExplorationPlanner | None = None  # in-process planner (None: a process)
-        self._mirror: ScanFuser | None = None  # casts the planner process's scans
-        self.timer = ModuleTimer()  # this process's share of the planner's modules
-        if process:
-            self._mirror = ScanFuser(
-                VoxelMap(np.asarray(box_min, float), np.asarray(box_max, float), cfg.map),
-                cfg.self_clear_radius,
-                ObservationQuality(cfg.quality),
-            )
-            factory = functools.partial(_make_planner, *args, predictor_factory=predictor_factory)
-            self._runner = PlannerProcess(factory)
-        else:
-            if predictor is None and predictor_factory is not None:
-                predictor = predictor_factory()
-            self.planner = ExplorationPlanner(*args, predictor=predictor)
-            self._runner = InlinePlanner(self.planner)
-        self.setpoint_config = SetpointConfig(
-            dt=cfg.control_dt, vmax=cfg.vmax, amax=cfg.amax, jmax=cfg.jmax
-        )
-        self._gen: SetpointGenerator | None = None
-        self._scans: list[Scan] = []
-        self._updates: list[MapUpdate] = []
-        self._next_plan = 0.0
-        self._in_flight = False  # a cycle was submitted and its reply not yet applied
-        self._discard = False  # the in-flight command predates a resync: drop it
-        self._reset = False  # tell the next cycle that the stream was restarted
-        self._reply: CycleReply | None = None
-        self._summary: dict | None = None
-
-    # ---- the planner's counters, as of the last applied cycle --------------------------------
-    @property
-    def known_cells(self) -> int:
-        """Measured cells that are FREE or OCCUPIED (progress measure for 'stuck')."""
-        return self._reply.known_cells if self._reply is not None else 0
-
-    @property
-    def finished(self) -> bool:
-        return self._reply is not None and self._reply.finished
-
-    @property
-    def finish_reason(self) -> str:
-        return self._reply.finish_reason if self._reply is not None else ""
-
-    @property
-    def finish_diagnostics(self) -> dict:
-        return self._reply.finish_diagnostics if self._reply is not None else {}
-
-    @property
-    def cycles(self) -> int:
-        return self._reply.cycles if self._reply is not None else 0
-
-    @property
-    def predicted_frontiers(self) -> int:
-        return self._reply.predicted_frontiers if self._reply is not None else 0
-
-    @property
-    def predicted_goals(self) -> int:
-        return self._reply.predicted_goals if self._reply is not None else 0
-
-    @property
-    def map(self) -> VoxelMap:
-        """The measured map: the planner's, or with a planner process its mirror here (the same
-        cells, up to the scans of the cycle in flight)."""
-        return self.planner.map if self.planner is not None else self._mirror.map
-
-    # ---- loop -------------------------------------------------------------------------------
-    def step(self, now: float, state: VehicleState, scan: Scan | None) -> Setpoint:
-        """Take the newest scan (or None), run the planning cycle when due, return the setpoint
-        for `now`. A planner exception surfaces here, one cycle after it happened."""
-        if self._gen is None:
-            self._gen = SetpointGenerator(Setpoint.hold(state), self.setpoint_config)
-            self._gen.time = now
-        if scan is not None:
-            self._scans.append(scan)
-            if self._mirror is not None:
-                with self.timer.section("mapping"):
-                    self._updates.append(self._mirror.fuse(scan)[0])
-        if now + 1e-9 >= self._next_plan:
-            self._next_plan = now + self.config.replan_period
-            if self._in_flight:
-                self._in_flight = False
-                self._apply(self._runner.collect(), now)
-            if not self.finished:
-                self._submit(now, state)
-        self._gen.time = now  # follow the backend clock exactly
-        sp = self._gen.step()
-        return dataclasses.replace(sp, time=now)
-
-    def resync(self, state: VehicleState, now: float) -> None:
-        """Restart the setpoint stream braking at `state` and replan at the next step: on a
-        real vehicle the open-loop stream and the vehicle can part (a safety hold, a planner
-        whose clock jumped after a hang)."""
-        if self._gen is None:
-            return  # the first step starts from the state anyway
-        self._gen.reset(dataclasses.replace(Setpoint.hold(state), time=now))
-        self._next_plan = now
-        self._discard = self._in_flight
-        self._reset = True
-
-    def _submit(self, now: float, state: VehicleState) -> None:
-        """Send this cycle: the reference one replan period ahead comes from stepping a copy of
-        the stream, which is exactly where the stream will be when the command applies."""
-        cfg = self.config
-        twin = self._gen.copy()
-        for i in range(max(1, round(cfg.replan_period / cfg.control_dt))):
-            twin.time = now + i * cfg.control_dt
-            twin.step()
-        mirrored = self._mirror is not None
-        # a planner process reads the scans (1.6 MB each) only to feed its world model
-        scans = () if mirrored and not self.spec.needs_predictor else tuple(self._scans)
-        request = CycleRequest(
-            now, state, scans, twin.reference, twin.mode == MODE_TRACK, self._reset,
-            tuple(self._updates) if mirrored else None,
-        )  # fmt: skip
-        self._scans, self._updates, self._reset = [], [], False
-        self._runner.submit(request)
-        self._in_flight = True
-
-    def _apply(self, reply: CycleReply, now: float) -> None:
-        self._reply = reply
-        if self._discard:
-            self._discard = False
-            return
-        command = reply.command
-        if command.action == ACTION_FOLLOW:
-            self._gen.follow(command.trajectory, yaw=command.yaw, t0=now)
-        elif command.action == ACTION_BRAKE:
-            self._gen.brake()
-
-    # ---- results ----------------------------------------------------------------------------
-    def summary(self) -> dict:
-        """Timing means and planning events (kept after `close`)."""
-        return self._summary if self._summary is not None else self._runner.summary()
-
-    def timing_means(self) -> dict[str, float]:
-        """Mean wall-clock ms per call of each planner module (mapping, frontiers, ...). With a
-        planner process, `mapping` adds this process's ray casting to the planner's replay:
-        both are per scan, so the sum is the mean mapping cost of a scan."""
-        means = dict(self.summary()["timing_ms"])
-        for name, ms in self.timer.means().items():
-            means[name] = round(means.get(name, 0.0) + ms, 4)
-        return means
-
-    def events_array(self) -> np.ndarray:
-        """(K, len(EVENT_COLUMNS)) planning events."""
-        return self.summary()["events"]
-
-    def close(self) -> None:
-        """Stop the planner process (if any), keeping its summary; safe to call twice."""
-        if self._summary is not None:
-            return
-        try:
-            if self._in_flight:  # the last cycle's reply is not needed, only its end
-                self._in_flight = False
-                with contextlib.suppress(PlannerError):
-                    self._runner.collect()
-            self._summary = self._runner.summary()
-        except PlannerError:  # a dead planner process has no summary to keep
-            self._summary = {
-                "timing_ms": {},
-                "events": np.zeros((0, len(self.EVENT_COLUMNS))),
-            }
-        finally:
-            self._runner.close()
-
-    def __enter__(self) -> Explorer:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
