@@ -43,7 +43,8 @@ from hardware.safety import (
 from wolf_planner.errors import WolfError
 from wolf_planner.loop import ExplorationLoop, LoopRecord
 from wolf_planner.planner import ExplorerConfig
-from wolf_planner.planners import PLANNERS
+from wolf_planner.planners import Foresight, planner_strategy
+from wolf_planner.sensor import VLP16, SensorModel
 from wolf_planner.stream import SetpointStream
 from wolf_planner.types import Setpoint, VehicleState
 
@@ -108,17 +109,31 @@ class FlightConfig:
     # out than a Mid-360's, and a corridor with margin m needs d * tan(15 deg) >= m; 1.2 m of
     # self-clearing bridges the smallest margin (0.3 m needs d >= 1.12 m). Measured on
     # `wolf sitl`: with the simulator's 0.7 m every planning cycle at a steady hover braked.
-    # (explorer.lidar_pitch_deg is replaced by the pitch of link.extrinsic_rotation, the mount)
+    # (explorer.sensor is replaced by `flight_sensor_model`: the LiDAR's on the extrinsic's pitch)
     explorer: ExplorerConfig = field(default_factory=lambda: ExplorerConfig(self_clear_radius=1.2))
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     link: BackendConfig = field(default_factory=BackendConfig)
 
 
 def mount_pitch_deg(extrinsic_rotation) -> float:
-    """Nose-down pitch (deg) of a row-major LiDAR->body rotation: the planner's viewpoints model
-    the mount as this pitch alone (R = Ry(p) has R[0, 2] = sin p, R[2, 2] = cos p)."""
+    """Nose-down pitch (deg) of a row-major LiDAR->body rotation: the planner's sensor model
+    has the mount as this pitch alone (R = Ry(p) has R[0, 2] = sin p, R[2, 2] = cos p)."""
     r = np.asarray(extrinsic_rotation, dtype=float).reshape(3, 3)
     return float(np.degrees(np.arctan2(r[0, 2], r[2, 2])))
+
+
+# lidar URL scheme -> the sensor its source delivers: `velodyne://` is a live VLP-16, and
+# `replay://` replays a VLP-16 capture or a recording of one (hardware/lidar/__init__.py)
+LIDAR_SENSORS: dict[str, SensorModel] = {"velodyne": VLP16, "replay": VLP16}
+
+
+def flight_sensor_model(lidar_url: str, extrinsic_rotation) -> SensorModel:
+    """The planner's model of the flight's LiDAR: the driver's field of view and ranges on the
+    extrinsic's mount pitch (a VLP-16 plans with its +-15 deg, not a Mid-360's -7..52)."""
+    scheme = str(lidar_url).split("://", 1)[0].lower()
+    if scheme not in LIDAR_SENSORS:
+        raise WolfError(f"no sensor model for lidar URL {lidar_url!r} ({', '.join(LIDAR_SENSORS)})")
+    return LIDAR_SENSORS[scheme].mounted(mount_pitch_deg(extrinsic_rotation))
 
 
 def parse_box(text: str) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -141,9 +156,7 @@ def parse_box(text: str) -> tuple[tuple[float, float, float], tuple[float, float
 def validate(config: FlightConfig) -> None:
     """Reject bad user input with a one-line WolfError before anything connects."""
     Geofence(config.box_min, config.box_max)  # raises WolfError for a bad box
-    if config.planner not in PLANNERS:
-        raise WolfError(f"unknown planner '{config.planner}' (choose from {', '.join(PLANNERS)})")
-    if PLANNERS[config.planner].predictor != "model":
+    if planner_strategy(config.planner).foresight is Foresight.ORACLE:
         raise WolfError(f"planner '{config.planner}' needs the simulator's scene; it cannot fly")
     if config.backend not in BACKEND_NAMES:
         raise WolfError(
@@ -726,7 +739,7 @@ def run_flight(
             config.vmax,
             config.max_time,
         )
-        if predictor is None and PLANNERS[config.planner].needs_predictor:
+        if predictor is None and planner_strategy(config.planner).needs_predictor:
             from wolf_model.loading import load_predictor
 
             predictor = load_predictor(config.checkpoint)
@@ -735,7 +748,7 @@ def run_flight(
             config.explorer,
             vmax=config.vmax,
             control_dt=config.control_dt,
-            lidar_pitch_deg=mount_pitch_deg(config.link.extrinsic_rotation),
+            sensor=flight_sensor_model(config.lidar, config.link.extrinsic_rotation),
         )
         flight.make_explorer = lambda: SetpointStream(
             config.box_min,
@@ -926,7 +939,9 @@ def fly(config: FlightConfig, out_dir: str | Path | None, progress: bool = True)
     validate(config)
     lidar = open_lidar(config.lidar)  # a bad URL fails here; nothing is bound until start()
     predictor = None
-    if PLANNERS[config.planner].needs_predictor:  # fail on a bad checkpoint before connecting
+    if planner_strategy(
+        config.planner
+    ).needs_predictor:  # fail on a bad checkpoint before connecting
         from wolf_model.loading import load_predictor
 
         predictor = load_predictor(config.checkpoint)

@@ -49,7 +49,7 @@ def test_outputs_and_layout(bench):
     for run in runs:
         config = json.loads((run / "config.json").read_text())
         assert config["sim"]["lidar"]["mount_pitch_deg"] == 0.0
-        assert config["explorer"]["lidar_pitch_deg"] == 0.0
+        assert config["explorer"]["sensor"]["mount_pitch_deg"] == 0.0
 
 
 def test_rerun_keeps_finished_runs(bench):

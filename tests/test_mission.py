@@ -62,7 +62,7 @@ def test_run_folder_contents(epic_run):
     # the planner's viewpoints assume the simulated sensor's mount (the Mid-360's 40 deg)
     config = json.loads((out / "config.json").read_text())
     assert config["sim"]["lidar"]["pattern"] == "mid360"
-    assert config["explorer"]["lidar_pitch_deg"] == 40.0
+    assert config["explorer"]["sensor"]["mount_pitch_deg"] == 40.0
     cov = np.loadtxt(out / "coverage.csv", delimiter=",", skiprows=1)
     assert np.all(np.diff(cov[:, 1]) >= 0)  # coverage never decreases
     with h5py.File(out / "mission.h5") as f:

@@ -12,6 +12,7 @@ from wolf_planner.quality import (
     QualityConfig,
     range_image_smoothness,
 )
+from wolf_planner.sensor import MID360
 from wolf_planner.types import Scan
 
 
@@ -56,7 +57,8 @@ def test_mid_range_wall_depends_on_range_image_smoothness():
 def test_fov_edge_returns_are_not_well_observed_by_the_near_rule():
     cfg = QualityConfig()
     # Ragged (so the smooth rule cannot apply) and near: only the near rule can help.
-    edge = _wall_scan(2.0, ragged=True, el_range=(cfg.elev_max_deg - 2.0, cfg.elev_max_deg))
+    top = MID360.elevation_max_deg
+    edge = _wall_scan(2.0, ragged=True, el_range=(top - 2.0, top))
     inner = _wall_scan(2.0, ragged=True, el_range=(20.0, 22.0))
     q = ObservationQuality(cfg)
     assert not q.well_mask(edge).any()
@@ -150,7 +152,12 @@ def _edge_scan() -> Scan:
     elevation at and next to the FOV border limits and on bin edges, points on cell faces."""
     cfg = QualityConfig()
     el_deg = np.array(
-        [cfg.elev_min_deg + cfg.fov_border_deg, cfg.elev_max_deg - cfg.fov_border_deg, 0.0, 10.0]
+        [
+            MID360.elevation_min_deg + cfg.fov_border_deg,
+            MID360.elevation_max_deg - cfg.fov_border_deg,
+            0.0,
+            10.0,
+        ]
     )
     el = np.radians(np.concatenate([el_deg, np.nextafter(el_deg, 90.0), [-7.0, 52.0]]))
     az = np.radians([-180.0, 180.0, 0.0, 90.0, -90.0, 179.5, -179.5])

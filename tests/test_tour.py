@@ -1,5 +1,6 @@
 """Tour: EPIC/FUEL cost matrix and open ATSP solvers against exhaustive search (DESIGN 5.9)."""
 
+import dataclasses
 import importlib.util
 
 import numpy as np
@@ -7,6 +8,7 @@ import pytest
 
 from wolf_planner.errors import WolfError
 from wolf_planner.tour import (
+    FUEL_TOUR_COST,
     TOUR_SOLVERS,
     ExhaustiveTourSolver,
     GreedyTourSolver,
@@ -196,7 +198,7 @@ def test_fuel_cost_takes_the_slower_of_travel_and_yaw():
     yaws = np.array([np.pi, 0.1])
     nodes = np.vstack([p0, vps])
     lengths = np.linalg.norm(nodes[:, None] - nodes[None], axis=-1)
-    cfg = TourCostConfig(style="fuel", vmax=4.0, velocity_weight=0.0)
+    cfg = dataclasses.replace(FUEL_TOUR_COST, vmax=4.0, velocity_weight=0.0)
     c = build_cost_matrix(p0, np.zeros(3), 0.0, vps, yaws, lengths, cfg)
     assert c[0, 1] == pytest.approx(np.pi / np.deg2rad(60.0))  # yaw-bound
     assert c[0, 2] == pytest.approx(8.0 / 4.0)  # travel-bound

@@ -1,25 +1,27 @@
 """Viewpoint sampling and scoring (wolf_planner.viewpoints) on hand-built measured maps."""
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
 
+from wolf_planner.sensor import MID360, SensorModel
 from wolf_planner.types import wrap_angle
 from wolf_planner.viewpoints import (
+    EPIC_VIEWPOINTS,
+    FUEL_VIEWPOINTS,
     Viewpoint,
     ViewpointConfig,
     ViewpointGenerator,
     candidate_positions,
     choose_yaw,
     grazing_score,
-    in_sensor_fov,
     visibility,
 )
 from wolf_planner.voxel_map import FREE, OCCUPIED, UNKNOWN, MapConfig, VoxelMap
 
 RES = 0.2
-LEVEL = {"sensor_pitch_deg": 0.0}  # a level Mid-360: every heading sees the same cells
+LEVEL = MID360.mounted(0.0)  # a level Mid-360: every heading sees the same cells
 
 
 @dataclass(frozen=True)
@@ -71,7 +73,7 @@ def test_epic_candidates_layout():
 
 
 def test_fuel_candidates_layout():
-    cfg = ViewpointConfig.for_strategy("fuel")
+    cfg = FUEL_VIEWPOINTS
     c = np.array([5.0, 5.0, 1.7])
     p = candidate_positions(c, cfg, np.zeros(3), np.array([10.0, 10.0, 4.0]))
     assert p.shape == (3 * 24, 3)
@@ -79,15 +81,16 @@ def test_fuel_candidates_layout():
     r = np.hypot(p[:, 0] - 5, p[:, 1] - 5)
     assert r.min() == pytest.approx(1.5) and r.max() == pytest.approx(2.5)
     with pytest.raises(ValueError):
-        ViewpointConfig.for_strategy("nope")
+        candidate_positions(c, ViewpointConfig(layout="nope"), np.zeros(3), np.ones(3))
 
 
 @pytest.mark.parametrize("strategy", ["epic", "fuel"])
 def test_viewpoints_are_free_clear_visible_and_ranked(strategy):
+    preset = {"epic": EPIC_VIEWPOINTS, "fuel": FUEL_VIEWPOINTS}[strategy]
     vm, cl = frontier_world()
     set_box(vm, (5.0, 6.5, 0.0), (5.4, 7.0, 4.0), OCCUPIED)  # a pillar near some candidates
-    cfg = ViewpointConfig.for_strategy(strategy, max_per_cluster=5, **LEVEL)
-    gen = ViewpointGenerator(cfg)
+    cfg = replace(preset, max_per_cluster=5)
+    gen = ViewpointGenerator(cfg, LEVEL)
     vps = gen.for_cluster(vm, cl)
     assert 1 <= len(vps) <= 5
     pos = np.stack([v.position for v in vps])
@@ -99,12 +102,11 @@ def test_viewpoints_are_free_clear_visible_and_ranked(strategy):
     assert all(isinstance(v, Viewpoint) and v.cluster_id == 7 for v in vps)
     # the best gain is the largest visible count over all filtered candidates
     cand = gen.candidates(vm, cl.centroid)
-    vis = visibility(vm, cand, cl.cells, cl.normal, cfg)
+    vis = visibility(vm, cand, cl.cells, cl.normal, cfg, LEVEL)
     assert gains[0] == vis.sum(axis=1).max()  # level 360 deg sensor: the yaw loses no cells
     # on EPIC's 40 deg mount a heading sees part of what the viewpoint sees at some heading
-    tilted = ViewpointConfig.for_strategy(strategy, max_per_cluster=5)
-    best = ViewpointGenerator(tilted).for_cluster(vm, cl)[0]
-    vis = visibility(vm, cand, cl.cells, cl.normal, tilted)
+    best = ViewpointGenerator(cfg, MID360).for_cluster(vm, cl)[0]
+    vis = visibility(vm, cand, cl.cells, cl.normal, cfg, MID360)
     assert 0 < best.gain <= vis.sum(axis=1).max()
     # the FUEL rings sit at the centroid height
     if strategy == "fuel":
@@ -155,31 +157,33 @@ def test_grazing_filter_rejects_near_parallel_views():
 
 def test_vertical_fov_and_range():
     vm, cl = frontier_world()
-    cfg = ViewpointConfig(**LEVEL)
+    cfg = ViewpointConfig()
     cell = np.array([[7.9, 5.1, 2.9]])
     dx = 1.5
 
-    def seen(elev_deg, dist=dx, c=cfg):
+    def seen(elev_deg, dist=dx, sensor=LEVEL):
         o = np.array([[7.9 - dist, 5.1, 2.9 - dist * np.tan(np.radians(elev_deg))]])
-        return bool(visibility(vm, o, cell, cl.normal, c)[0, 0])
+        return bool(visibility(vm, o, cell, cl.normal, cfg, sensor)[0, 0])
 
     # the cell is 8 deg below the sensor (outside -7 deg), 6 deg below, 50 and 60 deg above
     assert not seen(-8.0) and seen(-6.0)
     assert seen(50.0) and not seen(60.0, dist=0.3)
     far = np.array([[0.5, 5.1, 2.9]])
-    assert visibility(vm, far, cell, cl.normal, cfg).all()
-    assert not visibility(vm, far, cell, cl.normal, ViewpointConfig(max_range=5.0)).any()
+    assert visibility(vm, far, cell, cl.normal, cfg, LEVEL).all()
+    assert not visibility(vm, far, cell, cl.normal, ViewpointConfig(max_range=5.0), LEVEL).any()
+    short = replace(LEVEL, max_range=5.0)  # the sensor's own range caps the planning range
+    assert not visibility(vm, far, cell, cl.normal, cfg, short).any()
     # 40 deg nose-down: the union of the headings' FOVs reaches -47 deg (ahead), and above the
     # 52 deg limit (behind, up to the zenith)
-    tilted = ViewpointConfig(sensor_pitch_deg=40.0)
+    tilted = MID360.mounted(40.0)
     low = np.array([[7.9, 5.1, 0.5]])
 
-    def seen_low(elev_deg, c):
+    def seen_low(elev_deg, sensor):
         o = np.array([[7.9 - dx, 5.1, 0.5 - dx * np.tan(np.radians(elev_deg))]])
-        return bool(visibility(vm, o, low, cl.normal, c)[0, 0])
+        return bool(visibility(vm, o, low, cl.normal, cfg, sensor)[0, 0])
 
-    assert seen_low(-45.0, tilted) and not seen_low(-49.0, tilted) and not seen_low(-45.0, cfg)
-    assert seen(60.0, dist=0.3, c=tilted)
+    assert seen_low(-45.0, tilted) and not seen_low(-49.0, tilted) and not seen_low(-45.0, LEVEL)
+    assert seen(60.0, dist=0.3, sensor=tilted)
 
 
 def test_yaw_bins_face_cluster():
@@ -189,7 +193,7 @@ def test_yaw_bins_face_cluster():
     vis = np.ones((20, 30), dtype=bool)
     centroid = cells.mean(axis=0)
     # level 360 deg sensor: every bin sees all; the tie goes to the bin facing the centroid
-    yaw, gain = choose_yaw(origins, cells, vis, centroid, ViewpointConfig(**LEVEL))
+    yaw, gain = choose_yaw(origins, cells, vis, centroid, ViewpointConfig(), LEVEL)
     assert np.all(gain == 30)
     az_c = np.arctan2(centroid[1] - origins[:, 1], centroid[0] - origins[:, 0])
     assert np.all(np.abs(np.angle(np.exp(1j * (yaw - az_c)))) <= np.pi / 8 + 1e-9)
@@ -201,13 +205,12 @@ def test_yaw_bins_face_cluster():
         back,
         np.ones((1, 10), bool),
         np.array([10.0, 0, 0]),
-        ViewpointConfig(horizontal_fov_deg=90.0, **LEVEL),
+        ViewpointConfig(),
+        replace(LEVEL, azimuth_fov_deg=90.0),
     )
     assert yaw[0] == pytest.approx(np.pi) and gain[0] == 10
     # FUEL mean mode: the mean direction of visible cells
-    yaw, gain = choose_yaw(
-        o, back, np.ones((1, 10), bool), back.mean(0), ViewpointConfig.for_strategy("fuel", **LEVEL)
-    )
+    yaw, gain = choose_yaw(o, back, np.ones((1, 10), bool), back.mean(0), FUEL_VIEWPOINTS, LEVEL)
     assert abs(np.angle(np.exp(1j * (yaw[0] - np.pi)))) < 0.1 and gain[0] == 10
 
 
@@ -247,10 +250,10 @@ def test_pipeline_scan_frontiers_viewpoints_graph():
             assert np.all(graph.is_safe(path[1:]))
 
 
-def _fov_reference(origins, cells, yaws, cfg):
+def _fov_reference(origins, cells, yaws, sensor: SensorModel):
     """(M, K, B) bool by rotation matrices and arctan2: cell k inside the FOV of a level body at
     origin m, heading yaws[m, b], with the sensor on its mount pitch."""
-    p = np.radians(cfg.sensor_pitch_deg)
+    p = np.radians(sensor.mount_pitch_deg)
     body_to_sensor = np.array([[np.cos(p), 0, -np.sin(p)], [0, 1, 0], [np.sin(p), 0, np.cos(p)]])
     out = np.zeros((len(origins), len(cells), yaws.shape[1]), dtype=bool)
     for m, o in enumerate(origins):
@@ -261,8 +264,8 @@ def _fov_reference(origins, cells, yaws, cfg):
             v = (cells - o) @ (body_to_sensor @ world_to_body).T
             el = np.degrees(np.arctan2(v[:, 2], np.hypot(v[:, 0], v[:, 1])))
             az = np.degrees(np.arctan2(v[:, 1], v[:, 0]))
-            out[m, :, b] = (el >= cfg.elevation_min_deg) & (el <= cfg.elevation_max_deg)
-            out[m, :, b] &= np.abs(az) <= cfg.horizontal_fov_deg / 2.0
+            out[m, :, b] = (el >= sensor.elevation_min_deg) & (el <= sensor.elevation_max_deg)
+            out[m, :, b] &= np.abs(az) <= sensor.azimuth_fov_deg / 2.0
     return out
 
 
@@ -274,18 +277,19 @@ def test_choose_yaw_counts_match_rotated_fov(yaw_mode, pitch, hfov):
     rng = np.random.default_rng(4)
     origins = rng.uniform(-5.0, 5.0, (12, 3))
     cells = rng.uniform(-8.0, 8.0, (40, 3))
-    cfg = ViewpointConfig(yaw_mode=yaw_mode, sensor_pitch_deg=pitch, horizontal_fov_deg=hfov)
+    cfg = ViewpointConfig(yaw_mode=yaw_mode)
+    sensor = replace(MID360, mount_pitch_deg=pitch, azimuth_fov_deg=hfov)
     visible = rng.random((12, 40)) < 0.4
     if pitch == 0.0:  # visibility's elevation test, which the shortcut relies on
         d = cells[None] - origins[:, None]
         el = np.degrees(np.arctan2(d[..., 2], np.hypot(d[..., 0], d[..., 1])))
-        visible &= (el >= cfg.elevation_min_deg) & (el <= cfg.elevation_max_deg)
+        visible &= (el >= sensor.elevation_min_deg) & (el <= sensor.elevation_max_deg)
     visible[3] = False  # an origin that sees nothing
     centroid = cells.mean(axis=0)
-    yaw, count = choose_yaw(origins, cells, visible, centroid, cfg)
+    yaw, count = choose_yaw(origins, cells, visible, centroid, cfg, sensor)
     if yaw_mode == "bins":
         bins = 2.0 * np.pi * np.arange(cfg.n_yaw_bins) / cfg.n_yaw_bins
-        inside = _fov_reference(origins, cells, np.tile(bins, (12, 1)), cfg)
+        inside = _fov_reference(origins, cells, np.tile(bins, (12, 1)), sensor)
         counts = np.sum(inside & visible[:, :, None], axis=1)
         to_c = centroid[None, :2] - origins[:, :2]
         off = np.abs(wrap_angle(bins[None, :] - np.arctan2(to_c[:, 1], to_c[:, 0])[:, None]))
@@ -299,7 +303,7 @@ def test_choose_yaw_counts_match_rotated_fov(yaw_mode, pitch, hfov):
         np.testing.assert_allclose(
             wrap_angle(yaw[visible.any(1)] - mean[visible.any(1)]), 0.0, atol=1e-9
         )
-        inside = _fov_reference(origins, cells, yaw[:, None], cfg)[..., 0]
+        inside = _fov_reference(origins, cells, yaw[:, None], sensor)[..., 0]
         np.testing.assert_array_equal(count, np.sum(inside & visible, axis=1))
     assert count[3] == 0
 
@@ -310,13 +314,13 @@ def test_tilted_sensor_faces_the_floor_and_not_the_ceiling():
     front sees up to 12 deg) but with its back or side to it."""
     rng = np.random.default_rng(1)
     o = np.zeros((1, 3))
-    cfg = ViewpointConfig()  # sensor_pitch_deg 40
+    cfg = ViewpointConfig()  # and the default sensor, MID360 on its 40 deg mount
     floor = rng.normal([3.0, 0.0, -3.0 * np.tan(np.radians(30))], 0.05, (20, 3))
     yaw, count = choose_yaw(o, floor, np.ones((1, 20), bool), floor.mean(0), cfg)
     assert abs(wrap_angle(yaw[0])) < 1e-9 and count[0] == 20
-    assert not in_sensor_fov(floor - o, np.pi / 2, cfg).any()
+    assert not MID360.in_fov(floor - o, np.pi / 2).any()
     ceiling = rng.normal([0.0, 1.5, 1.5 * np.tan(np.radians(60))], 0.05, (20, 3))
-    assert not in_sensor_fov(ceiling - o, np.pi / 2, cfg).any()
-    assert in_sensor_fov(ceiling - o, -np.pi / 2, cfg).all()
+    assert not MID360.in_fov(ceiling - o, np.pi / 2).any()
+    assert MID360.in_fov(ceiling - o, -np.pi / 2).all()
     yaw, count = choose_yaw(o, ceiling, np.ones((1, 20), bool), ceiling.mean(0), cfg)
     assert count[0] == 20 and abs(wrap_angle(yaw[0] - np.pi / 2)) > np.pi / 4

@@ -31,7 +31,7 @@ from wolf_planner.frontiers import FrontierCluster, FrontierConfig, FrontierMana
 from wolf_planner.graph import GraphConfig, NavigationGraph
 from wolf_planner.int_sets import unique_ints
 from wolf_planner.observation import BevConfig, action, rasterize
-from wolf_planner.planners import PlannerSpec, planner_spec
+from wolf_planner.planners import PlannerStrategy, planner_strategy
 from wolf_planner.predictive import (
     PredictiveFrontierConfig,
     PredictiveFrontierGenerator,
@@ -42,11 +42,12 @@ from wolf_planner.predictive import (
 )
 from wolf_planner.quality import ObservationQuality, QualityConfig
 from wolf_planner.scan_fusion import MapUpdate, ScanFuser
+from wolf_planner.sensor import MID360, SensorModel
 from wolf_planner.timing import ModuleTimer
-from wolf_planner.tour import TourCostConfig, build_cost_matrix, make_tour_solver
+from wolf_planner.tour import build_cost_matrix, make_tour_solver
 from wolf_planner.trajectory import CorridorConfig, MinJerkQP, SafeCorridor, TrajectoryConfig
 from wolf_planner.types import Scan, Setpoint, VehicleState
-from wolf_planner.viewpoints import Viewpoint, ViewpointConfig, ViewpointGenerator
+from wolf_planner.viewpoints import Viewpoint, ViewpointGenerator
 from wolf_planner.voxel_map import UNKNOWN, MapConfig, VoxelMap
 
 
@@ -71,12 +72,14 @@ class ExplorerConfig:
     cost_cache_period: float = 1.0  # s, viewpoint-to-viewpoint path lengths are reused this long
     empty_viewpoint_retry: float = 2.0  # s before a cluster without viewpoints is resampled
     # m: unknown cells within this radius of the vehicle become FREE at each scan. The vehicle
-    # occupies that space, but a Mid-360 (elevation >= -7 deg) never sees the cells just below
-    # it, so without this the start pose sits in an unknown bubble the planner cannot leave.
+    # occupies that space, but a LiDAR whose FOV stops above the nadir (a Mid-360 at
+    # elevation >= -7 deg) never sees the cells just below it, so without this the start pose
+    # sits in an unknown bubble the planner cannot leave.
     self_clear_radius: float = 0.7
-    # deg, the LiDAR's nose-down mount pitch (EPIC's 40; `LidarConfig.mount_pitch` in the
-    # simulator, which missions copy here): viewpoints choose their yaw for the tilted FOV
-    lidar_pitch_deg: float = 40.0
+    # the LiDAR as the planner models it (FOV, mount pitch, ranges): missions and datasets
+    # convert the simulator's `LidarConfig` (`wolf_sim.lidar.sensor_model`), `wolf fly` its
+    # LiDAR and extrinsic; viewpoints and observation quality ask it what the sensor sees
+    sensor: SensorModel = MID360
     trajectory_margins: tuple[float, ...] = (0.6, 0.45, 0.3)  # m, corridor margins tried in turn
     # s: while the goal is kept and the flown trajectory stays safe on the updated map, a new
     # local trajectory is planned at most this often (the goal/tour is still revised at 5 Hz)
@@ -126,14 +129,14 @@ class ExplorationPlanner:
         self,
         box_min,
         box_max,
-        planner: str | PlannerSpec = "epic",
+        planner: str | PlannerStrategy = "epic",
         config: ExplorerConfig | None = None,
         rng: np.random.Generator | None = None,
         predictor=None,
     ):
         self.config = config or ExplorerConfig()
         cfg = self.config
-        planner = planner_spec(planner)
+        planner = planner_strategy(planner)
         if planner.needs_predictor and predictor is None:
             raise WolfError(f"planner '{planner.name}' needs a world-model predictor")
         self.spec = planner
@@ -142,16 +145,14 @@ class ExplorationPlanner:
         self.box_min = np.asarray(box_min, dtype=float).reshape(3)
         self.box_max = np.asarray(box_max, dtype=float).reshape(3)
         self.map = VoxelMap(self.box_min, self.box_max, cfg.map)
-        self.quality = ObservationQuality(cfg.quality)
+        self.quality = ObservationQuality(cfg.quality, cfg.sensor)
         self.fuser = ScanFuser(self.map, cfg.self_clear_radius, self.quality)
         self.frontiers = FrontierManager(cfg.frontier)
         self.graph = NavigationGraph(cfg.graph)
-        self.viewpoints = ViewpointGenerator(
-            ViewpointConfig.for_strategy(
-                planner.viewpoints, skip_dormant=False, sensor_pitch_deg=cfg.lidar_pitch_deg
-            )
-        )
-        self.tour_cost = TourCostConfig(style=planner.cost, vmax=cfg.vmax)
+        # dormancy is the planner's rule (`skip_dormant` of the strategy), not the generator's
+        vp_config = dataclasses.replace(planner.viewpoints, skip_dormant=False)
+        self.viewpoints = ViewpointGenerator(vp_config, cfg.sensor)
+        self.tour_cost = dataclasses.replace(planner.tour_cost, vmax=cfg.vmax)
         self.tour_solver = make_tour_solver(cfg.tour_solver)
         self.qp = MinJerkQP(TrajectoryConfig(vmax=cfg.vmax, amax=cfg.amax))
         self.timer = ModuleTimer()
@@ -175,10 +176,8 @@ class ExplorationPlanner:
             else None
         )
         self.predictive_viewpoints = ViewpointGenerator(
-            ViewpointConfig.for_strategy(planner.viewpoints, skip_dormant=False,
-                                         rays_through_unknown=True,
-                                         sensor_pitch_deg=cfg.lidar_pitch_deg)
-        )  # fmt: skip
+            dataclasses.replace(vp_config, rays_through_unknown=True), cfg.sensor
+        )
         self._wm_raster: np.ndarray | None = None
         self._wm_pose: np.ndarray | None = None  # x, y, z, yaw of the last observe
         self._wm_time = -np.inf
@@ -350,7 +349,7 @@ class ExplorationPlanner:
         with self.timer.section("cost_matrix"):
             cost = self._cost_matrix(now, position, np.asarray(ref.velocity), ref.yaw, candidates)
         with self.timer.section("tsp"):
-            if self.spec.ordering == "tour" and len(candidates) > 1:
+            if self.spec.tour and len(candidates) > 1:
                 order = self.tour_solver.solve(cost)
                 first = int(order[1]) - 1
             else:
@@ -464,7 +463,7 @@ class ExplorationPlanner:
         n = len(pts) + 1
         lengths = np.zeros((n, n))
         lengths[0, 1:] = self.graph.costs_from(self.map, p0, pts)
-        if self.spec.ordering == "tour" and len(candidates) > 1:
+        if self.spec.tour and len(candidates) > 1:
             lengths[1:, 1:] = self._pair_lengths(now, candidates, pts)
         yaws = np.array([vp.yaw for vp in candidates])
         return build_cost_matrix(p0, v0, yaw0, pts, yaws, lengths, self.tour_cost)

@@ -1,62 +1,85 @@
-"""Planner strategies by name: one exploration loop, shared parts, different rules.
+"""Planner strategies: one exploration loop, shared parts, different rules.
 
 `epic` is the geometric planner WOLF builds on (cylinder viewpoints, EPIC's tour cost over the
 20 nearest active clusters); `fuel` uses FUEL's ring viewpoints and its cost over all clusters;
 `nearest` flies to the cheapest viewpoint (classic nearest frontier); `wolf` is `epic` plus
 predictive frontiers from the world model; `wolf-oracle` is `wolf` fed the true next scans
 by the simulator, to separate the planner's use of predictions from the model's quality.
+
+A strategy is resolved once, when the planner is built (`planner_strategy`); adding a planner
+means adding one `PlannerStrategy` to `PLANNERS`.
 """
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 from wolf_planner.errors import WolfError
+from wolf_planner.tour import EPIC_TOUR_COST, FUEL_TOUR_COST, TourCostConfig
+from wolf_planner.viewpoints import EPIC_VIEWPOINTS, FUEL_VIEWPOINTS, ViewpointConfig
+
+
+class Foresight(enum.Enum):
+    """Where a planner's predictive frontiers come from."""
+
+    NONE = "none"  # measured frontiers only
+    WORLD_MODEL = "world_model"  # the world-model checkpoint (a `Predictor`)
+    ORACLE = "oracle"  # the simulator renders the true next scans: an upper bound, sim only
 
 
 @dataclass(frozen=True)
-class PlannerSpec:
+class PlannerStrategy:
     """How a named planner combines the shared parts.
 
-    viewpoints: ViewpointConfig strategy ("epic" cylinders or "fuel" rings).
-    cost: TourCostConfig style ("epic" or "fuel").
-    ordering: "tour" (open ATSP) or "nearest" (cheapest first viewpoint).
-    max_clusters: clusters considered, nearest first (EPIC: 20); None = all.
-    skip_dormant: plan only for active (>= 2 m) clusters while any exist (EPIC).
-    needs_predictor: the planner queries a world model (predictive frontiers).
-    predictor: where predictions come from: "model" (the world model checkpoint) or "oracle"
-        (the simulator renders the true next scan: an upper bound, simulation only).
+    viewpoints: viewpoint layout and scoring; tour_cost: the cost matrix (its vmax is the
+    mission's); tour: order the viewpoints with the open ATSP (False: fly to the cheapest);
+    max_clusters: clusters considered, nearest first (EPIC: 20), None = all; skip_dormant: plan
+    only for active (>= 2 m) clusters while any exist (EPIC); foresight: predictive frontiers.
     """
 
     name: str
-    viewpoints: str
-    cost: str
-    ordering: str
-    max_clusters: int | None
-    skip_dormant: bool
-    needs_predictor: bool = False
-    description: str = ""
-    predictor: str = "model"
+    description: str
+    viewpoints: ViewpointConfig = EPIC_VIEWPOINTS
+    tour_cost: TourCostConfig = EPIC_TOUR_COST
+    tour: bool = True
+    max_clusters: int | None = None
+    skip_dormant: bool = False
+    foresight: Foresight = Foresight.NONE
+
+    @property
+    def needs_predictor(self) -> bool:
+        """The planner queries a predictor (a world model or the simulator's oracle)."""
+        return self.foresight is not Foresight.NONE
 
 
-PLANNERS: dict[str, PlannerSpec] = {
-    "epic": PlannerSpec("epic", "epic", "epic", "tour", 20, True, False,
-                        "EPIC-style geometric planner (measured frontiers only)"),
-    "fuel": PlannerSpec("fuel", "fuel", "fuel", "tour", None, False, False,
-                        "FUEL's frontier, viewpoint and cost rules"),
-    "nearest": PlannerSpec("nearest", "epic", "epic", "nearest", None, False, False,
-                           "classic nearest-frontier exploration"),
-    "wolf": PlannerSpec("wolf", "epic", "epic", "tour", 20, True, True,
-                        "EPIC plus predictive frontiers from the world model (the paper)"),
-    "wolf-oracle": PlannerSpec("wolf-oracle", "epic", "epic", "tour", 20, True, True,
-                               "wolf with perfect next-scan predictions (simulation only: an "
-                               "upper bound on what better world models can give)", "oracle"),
-}  # fmt: skip
+_STRATEGIES = (
+    PlannerStrategy(
+        "epic", "EPIC-style geometric planner (measured frontiers only)",
+        max_clusters=20, skip_dormant=True,
+    ),
+    PlannerStrategy(
+        "fuel", "FUEL's frontier, viewpoint and cost rules",
+        viewpoints=FUEL_VIEWPOINTS, tour_cost=FUEL_TOUR_COST,
+    ),
+    PlannerStrategy("nearest", "classic nearest-frontier exploration", tour=False),
+    PlannerStrategy(
+        "wolf", "EPIC plus predictive frontiers from the world model (the paper)",
+        max_clusters=20, skip_dormant=True, foresight=Foresight.WORLD_MODEL,
+    ),
+    PlannerStrategy(
+        "wolf-oracle",
+        "wolf with perfect next-scan predictions (simulation only: an upper bound on what "
+        "better world models can give)",
+        max_clusters=20, skip_dormant=True, foresight=Foresight.ORACLE,
+    ),
+)  # fmt: skip
+PLANNERS: dict[str, PlannerStrategy] = {s.name: s for s in _STRATEGIES}
 
 
-def planner_spec(planner: str | PlannerSpec) -> PlannerSpec:
+def planner_strategy(planner: str | PlannerStrategy) -> PlannerStrategy:
     """The strategy for a planner name (a one-line WolfError for an unknown one)."""
-    if isinstance(planner, PlannerSpec):
+    if isinstance(planner, PlannerStrategy):
         return planner
     if planner not in PLANNERS:
         raise WolfError(f"unknown planner '{planner}' (choose from {', '.join(PLANNERS)})")

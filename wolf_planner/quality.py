@@ -24,6 +24,7 @@ from types import ModuleType
 import numpy as np
 
 from wolf_planner.compiled import compiled_module
+from wolf_planner.sensor import MID360, SensorModel
 from wolf_planner.types import Scan
 
 _BITS = 21
@@ -39,8 +40,6 @@ class QualityConfig:
     near_range: float = 4.0  # m, closer than this is well observed (away from the FOV edge)
     far_range: float = 12.0  # m, closer than this is well observed if the range image is smooth
     smooth_ratio: float = 0.8  # min/max neighbour range ratio of a smooth range image
-    elev_min_deg: float = -7.0  # deg, sensor elevation FOV (Livox Mid-360, DESIGN.md 5.3)
-    elev_max_deg: float = 52.0  # deg
     fov_border_deg: float = 3.0  # deg, returns this close to an elevation limit are "at the edge"
     image_az_deg: float = 1.0  # deg, range-image bin width in azimuth
     image_el_deg: float = 1.0  # deg, range-image bin height in elevation
@@ -153,8 +152,13 @@ def _kernels(backend: str) -> ModuleType | None:
 class ObservationQuality:
     """Per-surface-cell observation counts and the EPIC well/poorly observed split."""
 
-    def __init__(self, config: QualityConfig = QualityConfig()):  # noqa: B008 (frozen)
+    def __init__(
+        self,
+        config: QualityConfig = QualityConfig(),  # noqa: B008 (frozen)
+        sensor: SensorModel = MID360,
+    ):
         self.config = config
+        self.sensor = sensor  # its elevation limits are the FOV edge
         self.cell_size = float(config.cell_size)
         self._keys = np.zeros(0, dtype=np.int64)  # sorted
         self._seen = np.zeros(0, dtype=np.int64)
@@ -172,8 +176,9 @@ class ObservationQuality:
         """`well_mask` from the returns' sensor-frame rays d (K, 3) and ranges r (K,) m."""
         cfg = self.config
         el, az = _image_angles(d)
-        inner = (el >= cfg.elev_min_deg + cfg.fov_border_deg) & (
-            el <= cfg.elev_max_deg - cfg.fov_border_deg
+        sensor = self.sensor
+        inner = (el >= sensor.elevation_min_deg + cfg.fov_border_deg) & (
+            el <= sensor.elevation_max_deg - cfg.fov_border_deg
         )
         near = (r < cfg.near_range) & inner
         smooth = (r < cfg.far_range) & (_image_ratio(el, az, r, cfg) >= cfg.smooth_ratio)

@@ -30,7 +30,7 @@ from ruckig import (
 from wolf_planner.cycle import ACTION_BRAKE, ACTION_FOLLOW, CycleReply, CycleRequest
 from wolf_planner.errors import WolfError
 from wolf_planner.planner import ExplorationPlanner, ExplorerConfig, make_planner
-from wolf_planner.planners import PlannerSpec, planner_spec
+from wolf_planner.planners import PlannerStrategy, planner_strategy
 from wolf_planner.quality import ObservationQuality
 from wolf_planner.runners import InlinePlanner, PlannerError, PlannerProcess
 from wolf_planner.scan_fusion import MapUpdate, ScanFuser
@@ -322,7 +322,7 @@ class SetpointStream:
         self,
         box_min,
         box_max,
-        planner: str | PlannerSpec = "epic",
+        planner: str | PlannerStrategy = "epic",
         config: ExplorerConfig | None = None,
         rng: np.random.Generator | None = None,
         predictor=None,
@@ -332,7 +332,7 @@ class SetpointStream:
     ):
         self.config = config or ExplorerConfig()
         cfg = self.config
-        spec = planner_spec(planner)
+        spec = planner_strategy(planner)
         if spec.needs_predictor and predictor is None and predictor_factory is None:
             raise WolfError(f"planner '{spec.name}' needs a world-model predictor")
         if process and predictor is not None:
@@ -346,7 +346,7 @@ class SetpointStream:
             self._mirror = ScanFuser(
                 VoxelMap(np.asarray(box_min, float), np.asarray(box_max, float), cfg.map),
                 cfg.self_clear_radius,
-                ObservationQuality(cfg.quality),
+                ObservationQuality(cfg.quality, cfg.sensor),
             )
             factory = functools.partial(make_planner, *args, predictor_factory=predictor_factory)
             self._runner = PlannerProcess(factory)

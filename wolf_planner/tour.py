@@ -36,18 +36,23 @@ PathLengths = np.ndarray | Callable[[np.ndarray, np.ndarray], float]
 
 @dataclass(frozen=True)
 class TourCostConfig:
-    """Cost-matrix parameters. EPIC (DESIGN 5.9) by default; `style="fuel"` for the baseline."""
+    """Cost-matrix parameters: c_ij = max((L_ij + z_weight |dz_ij|) / (speed_fraction vmax),
+    |wrap(yaw_j - yaw_i)| / yaw_rate_max). EPIC's cost by default (no yaw term, the paper);
+    `FUEL_TOUR_COST` is FUEL's (path time at vmax against the yaw change at 60 deg/s)."""
 
-    style: Literal["epic", "fuel"] = "epic"
     vmax: float = 4.0  # m/s, the paper's mission speed for all methods
     z_weight: float = 0.5  # EPIC: path length + 0.5 |dz| (m per m of height change)
     speed_fraction: float = 0.5  # EPIC: divide by 0.5 vmax (an average-speed estimate)
     unreachable_cost: float = 2000.0  # EPIC: unreachable = 2000 + straight distance
-    yaw_rate_max: float = np.deg2rad(60.0)  # rad/s, FUEL: yaw change / 60 deg/s
+    yaw_rate_max: float = np.inf  # rad/s of the yaw term (inf: none, EPIC; FUEL: 60 deg/s)
     # Start row only: a heading-consistency penalty, in the manner of EPIC/FUEL, that prefers
     # viewpoints ahead of the current velocity: weight * angle(v, p_j - p_0) * |v| / vmax
     # (s per rad at full speed). 0 disables it.
     velocity_weight: float = 1.0  # s/rad
+
+
+EPIC_TOUR_COST = TourCostConfig()
+FUEL_TOUR_COST = TourCostConfig(z_weight=0.0, speed_fraction=1.0, yaw_rate_max=np.deg2rad(60.0))
 
 
 def _pairwise_lengths(nodes: np.ndarray, path_lengths: PathLengths) -> np.ndarray:
@@ -83,8 +88,8 @@ def build_cost_matrix(
     viewpoint_positions: (N, 3) m; viewpoint_yaws: (N,) rad.
     path_lengths: (N+1, N+1) graph path lengths (m; node 0 = start; inf = unreachable), or a
     callable `(a (3,), b (3,)) -> m` (called for every ordered pair).
-    EPIC: c_ij = (L_ij + 0.5 |dz_ij|) / (0.5 vmax); unreachable c_ij = 2000 + |p_j - p_i|.
-    FUEL: c_ij = max(L_ij / vmax, |wrap(yaw_j - yaw_i)| / yaw_rate_max).
+    EPIC_TOUR_COST: c_ij = (L_ij + 0.5 |dz_ij|) / (0.5 vmax); unreachable c_ij = 2000 + |p_j - p_i|.
+    FUEL_TOUR_COST: c_ij = max(L_ij / vmax, |wrap(yaw_j - yaw_i)| / yaw_rate_max).
     Both add the start-row heading penalty (see `TourCostConfig.velocity_weight`).
     Column 0 is 0 (open tour), the diagonal is 0.
     """
@@ -102,13 +107,10 @@ def build_cost_matrix(
     straight = np.linalg.norm(diff, axis=-1)
     reachable = np.isfinite(lengths)
     safe_len = np.where(reachable, lengths, 0.0)
-    if cfg.style == "epic":
-        cost = (safe_len + cfg.z_weight * np.abs(diff[..., 2])) / (cfg.speed_fraction * cfg.vmax)
-    elif cfg.style == "fuel":
+    cost = (safe_len + cfg.z_weight * np.abs(diff[..., 2])) / (cfg.speed_fraction * cfg.vmax)
+    if np.isfinite(cfg.yaw_rate_max):
         yaw_change = np.abs(wrap_angle(yaws[None, :] - yaws[:, None]))
-        cost = np.maximum(safe_len / cfg.vmax, yaw_change / cfg.yaw_rate_max)
-    else:
-        raise WolfError(f"unknown tour cost style {cfg.style!r}; use 'epic' or 'fuel'")
+        cost = np.maximum(cost, yaw_change / cfg.yaw_rate_max)
     cost = np.where(reachable, cost, cfg.unreachable_cost + straight)
 
     speed = float(np.linalg.norm(v0))

@@ -1,32 +1,35 @@
-"""Viewpoints for frontier clusters (EPIC cylinders or FUEL rings, DESIGN.md 5.9).
+"""Viewpoints for frontier clusters: EPIC cylinders or FUEL rings.
 
 For each cluster, candidate positions are sampled around the cluster centroid, filtered by the
 measured map (inside the exploration box, FREE, clearance >= 0.9 m from occupied cells) and
-scored by how many of the cluster's cells they see: in sensor range, on an unobstructed ray of
-the measured map, not at a grazing angle to the cluster surface, and inside the LiDAR's field of
-view at the viewpoint's yaw. Visibility is computed for all candidates x cells of a cluster in
-one batch.
+scored by how many of the cluster's cells they see (the viewpoint's coverage gain): in sensor
+range, on an unobstructed ray of the measured map, not at a grazing angle to the cluster
+surface, and inside the LiDAR's field of view at the viewpoint's yaw. What the sensor sees is the
+`SensorModel`'s (`wolf_planner.sensor`); visibility is computed for all candidates x cells of a
+cluster in one batch.
 
-Candidate layouts (strategy):
-- "epic": cylinders, heights 1.0 / 1.83 / 2.67 m, radii 1.5 / 2.33 / 3.17 m, 8 azimuths (EPIC).
+Candidate layouts (`ViewpointConfig.layout`; presets `EPIC_VIEWPOINTS`, `FUEL_VIEWPOINTS`):
+- "cylinders" (EPIC): heights 1.0 / 1.83 / 2.67 m, radii 1.5 / 2.33 / 3.17 m, 8 azimuths.
   Heights are read as flight levels above the exploration box floor (box_min z), which is how
   EPIC's absolute sampling heights behave in its ground-level scenes; `height_reference=
   "centroid"` instead centres the levels on the cluster centroid (offsets -0.83 / 0 / +0.84 m).
   z is clamped into the box. The yaw comes from 8 bins: the bin whose tilted FOV holds most
   cells, ties going to the bin facing the centroid (for a level 360 deg LiDAR all bins tie).
-- "fuel": rings at radii 1.5 / 2.0 / 2.5 m every 15 deg at the centroid height (FUEL); yaw is
-  the circular mean direction of the visible cells.
+- "rings" (FUEL): radii 1.5 / 2.0 / 2.5 m every 15 deg at the centroid height; yaw is the
+  circular mean direction of the visible cells.
 
 Frames: world ENU, metres, yaw rad (0 = +x, counter-clockwise); a viewpoint's body is level and
-its sensor sits on the mount pitch (`sensor_pitch_deg`, EPIC's 40 deg nose-down).
+its sensor sits on the sensor model's mount pitch.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
+from wolf_planner.sensor import MID360, SensorModel
 from wolf_planner.types import wrap_angle
 from wolf_planner.voxel_map import FREE
 
@@ -47,9 +50,10 @@ class Viewpoint:
 
 @dataclass(frozen=True)
 class ViewpointConfig:
-    """Viewpoint sampling and scoring (EPIC defaults; `for_strategy("fuel")` for FUEL's)."""
+    """Viewpoint sampling and scoring (EPIC defaults; `FUEL_VIEWPOINTS` for FUEL's). What the
+    sensor sees (FOV, mount, blind zone) is the `SensorModel` given next to this config."""
 
-    strategy: str = "epic"  # "epic" cylinders or "fuel" rings
+    layout: Literal["cylinders", "rings"] = "cylinders"  # EPIC cylinders or FUEL rings
     heights: tuple[float, ...] = (1.0, 1.83, 2.67)  # m, EPIC sampling heights
     height_reference: str = "floor"  # "floor": z = box_min z + h; "centroid": levels centred on it
     radii: tuple[float, ...] = (1.5, 2.33, 3.17)  # m, EPIC cylinder radii
@@ -57,18 +61,12 @@ class ViewpointConfig:
     fuel_radii: tuple[float, ...] = (1.5, 2.0, 2.5)  # m, FUEL candidate_rmin..rmax, 3 rings
     fuel_azimuth_step_deg: float = 15.0  # deg, FUEL candidate_dphi
     clearance: float = 0.9  # m, min occupied distance of a viewpoint (EPIC)
-    max_range: float = 12.0  # m, cells farther away do not count: beyond 12 m a surface can never
-    # become well observed (DESIGN 5.5); the Mid-360 itself reaches 40 m
-    min_range: float = 0.1  # m, Mid-360 blind zone
-    elevation_min_deg: float = -7.0  # deg, Mid-360 vertical FOV (DESIGN 5.3)
-    elevation_max_deg: float = 52.0  # deg
-    horizontal_fov_deg: float = 360.0  # deg, Mid-360 azimuth coverage
-    # deg, the sensor's nose-down mount pitch about the body y axis (EPIC's `lidar_pitch`, 40);
-    # the FOV limits above are in the sensor frame, so the yaw decides what a viewpoint sees
-    sensor_pitch_deg: float = 40.0
+    # m, cells farther away do not count (also capped at the sensor's range): beyond
+    # `QualityConfig.far_range` (12 m) a surface can never become well observed
+    max_range: float = 12.0
     grazing_threshold: float = 0.8  # min sin t / (sin t + (pi/100) cos t), t = ray-to-surface angle
     n_yaw_bins: int = 8  # EPIC yaw bins
-    yaw_mode: str = "bins"  # "bins" (EPIC) or "mean" (FUEL: mean direction of visible cells)
+    yaw_mode: Literal["bins", "mean"] = "bins"  # EPIC bins or FUEL's mean direction of the cells
     rays_through_unknown: bool = False  # unknown cells block rays (True for predicted frontiers
     # whose cells lie in measured-unknown space)
     max_cells: int = 400  # cells per cluster evaluated (evenly strided subsample beyond this)
@@ -76,14 +74,9 @@ class ViewpointConfig:
     min_gain: int = 1  # viewpoints that see fewer cells are dropped
     skip_dormant: bool = True  # EPIC plans only for active (>= 2 m) clusters
 
-    @staticmethod
-    def for_strategy(strategy: str, **overrides) -> ViewpointConfig:
-        """Defaults of a planner strategy: "epic"/"wolf" (cylinders) or "fuel" (rings)."""
-        if strategy in ("epic", "wolf", "nearest"):
-            return replace(ViewpointConfig(), **overrides)
-        if strategy == "fuel":
-            return replace(ViewpointConfig(strategy="fuel", yaw_mode="mean"), **overrides)
-        raise ValueError(f"unknown viewpoint strategy {strategy!r} (epic, wolf, nearest, fuel)")
+
+EPIC_VIEWPOINTS = ViewpointConfig()
+FUEL_VIEWPOINTS = ViewpointConfig(layout="rings", yaw_mode="mean")
 
 
 def grazing_score(sin_t: np.ndarray) -> np.ndarray:
@@ -98,7 +91,7 @@ def candidate_positions(
 ) -> np.ndarray:
     """(M, 3) candidate positions around a cluster centroid (3,), z clamped into the box."""
     c = np.asarray(centroid, dtype=float).reshape(3)
-    if config.strategy == "epic":
+    if config.layout == "cylinders":
         az = 2.0 * np.pi * np.arange(config.n_azimuths) / config.n_azimuths
         radii = np.asarray(config.radii, dtype=float)
         h = np.asarray(config.heights, dtype=float)
@@ -110,13 +103,13 @@ def candidate_positions(
             raise ValueError(
                 f"height_reference must be floor or centroid, got {config.height_reference!r}"
             )
-    elif config.strategy == "fuel":
+    elif config.layout == "rings":
         n = int(round(360.0 / config.fuel_azimuth_step_deg))
         az = np.radians(config.fuel_azimuth_step_deg) * np.arange(n)
         radii = np.asarray(config.fuel_radii, dtype=float)
         z = np.array([c[2]])
     else:
-        raise ValueError(f"unknown viewpoint strategy {config.strategy!r}")
+        raise ValueError(f"layout must be cylinders or rings, got {config.layout!r}")
     zz, rr, aa = np.meshgrid(z, radii, az, indexing="ij")
     pts = np.stack([c[0] + rr * np.cos(aa), c[1] + rr * np.sin(aa), zz], axis=-1).reshape(-1, 3)
     pts[:, 2] = np.clip(pts[:, 2], box_min[2], box_max[2])
@@ -129,9 +122,11 @@ def visibility(
     cells: np.ndarray,
     normal: np.ndarray | None,
     config: ViewpointConfig,
+    sensor: SensorModel = MID360,
 ) -> np.ndarray:
-    """(M, K) bool: cell k is seen from origin m at some heading (range, vertical FOV of any
-    heading, grazing angle, ray-checked); `choose_yaw` then picks the heading and its count.
+    """(M, K) bool: cell k is seen from origin m at some heading (range, `sensor`'s vertical FOV
+    of any heading, grazing angle, ray-checked); `choose_yaw` then picks the heading and its
+    count.
 
     origins (M, 3), cells (K, 3) world m; normal (3,) cluster surface normal (None or ~0 skips the
     grazing test). Rays are checked with `voxel_map.line_of_sight` for the pairs that pass the
@@ -144,12 +139,10 @@ def visibility(
     dist = np.linalg.norm(d, axis=2)
     horiz = np.hypot(d[..., 0], d[..., 1])
     elev = np.degrees(np.arctan2(d[..., 2], horiz))
-    ok = (dist >= config.min_range) & (dist <= config.max_range)
-    # every heading's vertical FOV, united: a pitched sensor sees elevation e at some yaw iff
-    # [e - |pitch|, e + |pitch|] meets its FOV (level: exactly the FOV; choose_yaw then counts
-    # per heading what the tilted FOV holds)
-    tilt = abs(config.sensor_pitch_deg)
-    ok &= (elev >= config.elevation_min_deg - tilt) & (elev <= config.elevation_max_deg + tilt)
+    ok = (dist >= sensor.min_range) & (dist <= min(config.max_range, sensor.max_range))
+    # every heading's vertical FOV, united (choose_yaw then counts per heading what the tilted
+    # FOV holds)
+    ok &= sensor.elevation_at_some_heading(elev)
     if normal is not None:
         n = np.asarray(normal, dtype=float).reshape(3)
         nn = np.linalg.norm(n)
@@ -165,41 +158,19 @@ def visibility(
     return ok
 
 
-def in_sensor_fov(d: np.ndarray, yaw, config: ViewpointConfig) -> np.ndarray:
-    """Bool, d[..., 0]'s shape broadcast with yaw's: offset d (..., 3) (cell - origin, world m)
-    lies inside the FOV of the sensor on a level body heading `yaw` (rad), on its mount pitch.
-
-    The offset is turned into the sensor frame (body: rotate by -yaw about z; sensor: by -pitch
-    about y); its elevation is tested as sin(el) = z / |d| against the limits (no arctan per
-    pair), its azimuth only for a sensor narrower than 360 deg."""
-    pitch = np.radians(config.sensor_pitch_deg)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    forward = d[..., 0] * cy + d[..., 1] * sy
-    z = sp * forward + cp * d[..., 2]
-    dist = np.sqrt(np.einsum("...i,...i->...", d, d))
-    ok = (z >= np.sin(np.radians(config.elevation_min_deg)) * dist) & (
-        z <= np.sin(np.radians(config.elevation_max_deg)) * dist
-    )
-    if config.horizontal_fov_deg < 360.0:
-        left = -d[..., 0] * sy + d[..., 1] * cy
-        x = cp * forward - sp * d[..., 2]
-        ok &= np.abs(np.arctan2(left, x)) <= np.radians(config.horizontal_fov_deg) / 2.0 + 1e-9
-    return ok
-
-
 def choose_yaw(
     origins: np.ndarray,
     cells: np.ndarray,
     visible: np.ndarray,
     centroid: np.ndarray,
     config: ViewpointConfig,
+    sensor: SensorModel = MID360,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Yaw (M,) rad and visible-cell count (M,) int for each origin, per `config.yaw_mode`.
 
     visible (M, K): the cells each origin sees at some heading (`visibility`). "bins":
     n_yaw_bins headings; each counts the visible cells inside the sensor FOV at that heading
-    (`in_sensor_fov`); the best count wins, ties going to the bin nearest the direction of the
+    (`SensorModel.in_fov`); the best count wins, ties going to the bin nearest the direction of the
     centroid. "mean": the circular mean direction of the visible cells (centroid direction when
     none), the visible cells inside the FOV at that heading counted.
     """
@@ -207,8 +178,7 @@ def choose_yaw(
     m = len(origins)
     to_c = np.asarray(centroid, dtype=float)[None, :2] - origins[:, :2]
     az_c = np.arctan2(to_c[:, 1], to_c[:, 0])  # (M,)
-    # a level 360 deg sensor (a level Mid-360) holds every visible cell at every heading
-    all_in_fov = config.horizontal_fov_deg >= 360.0 and config.sensor_pitch_deg == 0.0
+    all_in_fov = sensor.heading_invariant  # every visible cell is in the FOV at every heading
     mi, ki = np.nonzero(visible)
     d = cells[ki] - origins[mi]  # (P, 3), the visible pairs only
     if config.yaw_mode == "bins":
@@ -216,7 +186,7 @@ def choose_yaw(
         if all_in_fov:
             counts = np.repeat(np.sum(visible, axis=1)[:, None], len(bins), axis=1)  # (M, B)
         else:
-            inside = in_sensor_fov(d[:, None, :], bins[None, :], config)  # (P, B)
+            inside = sensor.in_fov(d[:, None, :], bins[None, :])  # (P, B)
             slot = mi[:, None] * len(bins) + np.arange(len(bins))  # (P, B) flat (m, b) index
             counts = np.bincount(slot[inside], minlength=m * len(bins)).reshape(m, len(bins))
         best = counts.max(axis=1, keepdims=True)
@@ -230,7 +200,7 @@ def choose_yaw(
         yaw = np.where(visible.any(axis=1), np.arctan2(s, c), az_c)
         if all_in_fov:
             return yaw, np.sum(visible, axis=1)
-        inside = in_sensor_fov(d, yaw[mi], config)
+        inside = sensor.in_fov(d, yaw[mi])
         return yaw, np.bincount(mi, weights=inside, minlength=m).astype(np.int64)
     raise ValueError(f"yaw_mode must be bins or mean, got {config.yaw_mode!r}")
 
@@ -238,8 +208,9 @@ def choose_yaw(
 class ViewpointGenerator:
     """Samples, filters and ranks viewpoints for frontier clusters on the measured map."""
 
-    def __init__(self, config: ViewpointConfig | None = None):
+    def __init__(self, config: ViewpointConfig | None = None, sensor: SensorModel = MID360):
         self.config = config if config is not None else ViewpointConfig()
+        self.sensor = sensor
 
     def candidates(self, voxel_map, centroid: np.ndarray, box_min=None, box_max=None) -> np.ndarray:
         """(M, 3) sampled candidates that are inside the box, FREE and >= clearance from occupied."""
@@ -266,8 +237,9 @@ class ViewpointGenerator:
         k_all = len(cells)
         if k_all > cfg.max_cells:
             cells = cells[np.linspace(0, k_all - 1, cfg.max_cells).round().astype(np.int64)]
-        vis = visibility(voxel_map, cand, cells, cluster.normal, cfg)
-        yaw, count = choose_yaw(cand, cells, vis, np.asarray(cluster.centroid, float), cfg)
+        vis = visibility(voxel_map, cand, cells, cluster.normal, cfg, self.sensor)
+        centroid = np.asarray(cluster.centroid, float)
+        yaw, count = choose_yaw(cand, cells, vis, centroid, cfg, self.sensor)
         gain = np.round(count * (k_all / len(cells))).astype(np.int64)
         order = np.argsort(-gain, kind="stable")
         order = order[gain[order] >= cfg.min_gain][: cfg.max_per_cluster]

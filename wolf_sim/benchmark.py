@@ -77,11 +77,10 @@ def run_benchmark(config: BenchmarkConfig, out: Path, progress: bool = True) -> 
     """Fly every missing run, then write the report; returns {scene: {planner: [metrics]}}."""
     from tqdm import tqdm
 
-    from wolf_planner.planners import PLANNERS
+    from wolf_planner.planners import planner_strategy
 
     for p in config.planners:
-        if p not in PLANNERS:
-            raise WolfError(f"unknown planner '{p}' (choose from {', '.join(PLANNERS)})")
+        planner_strategy(p)  # a one-line WolfError for an unknown one
     if config.runs < 1:
         raise WolfError(f"--runs must be >= 1, got {config.runs}")
     if config.workers < 1:

@@ -45,6 +45,7 @@ from wolf_planner.progress import ProgressWatchdog
 from wolf_planner.stream import SetpointStream
 from wolf_sim.lidar import LidarConfig
 from wolf_sim.scenes.scene import Scene
+from wolf_sim.sensor import sensor_model
 
 MODES = ("fast", "full")
 GENERATOR_VERSION = "wolf-dataset-generate/1"
@@ -292,7 +293,7 @@ def run_episode(
         config.explorer,
         vmax=spec.vmax,
         control_dt=config.control_dt,
-        lidar_pitch_deg=config.lidar.mount_pitch,
+        sensor=sensor_model(config.lidar),
     )
     explorer = SetpointStream(
         scene.box_min,

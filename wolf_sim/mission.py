@@ -20,10 +20,11 @@ import numpy as np
 from wolf_planner.errors import WolfError
 from wolf_planner.loop import ExplorationLoop, LoopRecord, write_mission_datasets
 from wolf_planner.planner import ExplorerConfig
-from wolf_planner.planners import PLANNERS
+from wolf_planner.planners import Foresight, planner_strategy
 from wolf_planner.stream import SetpointStream
 from wolf_sim.backend import SimBackend, SimConfig
 from wolf_sim.scenes.scene import Scene
+from wolf_sim.sensor import sensor_model
 
 TERMINATIONS = ("finished", "time_limit", "collision", "stuck", "error")
 
@@ -90,8 +91,7 @@ def validate(config: MissionConfig) -> None:
         raise WolfError(f"--vmax must be > 0 m/s, got {config.vmax}")
     if not config.max_time > 0:
         raise WolfError(f"--max-time must be > 0 s, got {config.max_time}")
-    if config.planner not in PLANNERS:
-        raise WolfError(f"unknown planner '{config.planner}' (choose from {', '.join(PLANNERS)})")
+    planner_strategy(config.planner)
 
 
 def run_mission(
@@ -106,7 +106,7 @@ def run_mission(
     else:
         scene = load_scene(config.scene, start=config.start)
     explorer_cfg = dataclasses.replace(
-        config.explorer, vmax=config.vmax, lidar_pitch_deg=config.sim.lidar.mount_pitch
+        config.explorer, vmax=config.vmax, sensor=sensor_model(config.sim.lidar)
     )
     if out_dir is not None:
         out_dir = Path(out_dir)
@@ -131,12 +131,12 @@ def run_mission(
             f"the start pose {scene.start[:3].tolist()} of scene {scene.name} is inside an obstacle"
         )
     predictor = predictor_factory = None
-    spec = PLANNERS[config.planner]
-    if spec.needs_predictor and spec.predictor == "oracle":
+    foresight = planner_strategy(config.planner).foresight
+    if foresight is Foresight.ORACLE:
         from wolf_sim.oracle import OraclePredictor
 
         predictor = OraclePredictor(backend, config.explorer.bev, seed=config.seed)
-    elif spec.needs_predictor:
+    elif foresight is Foresight.WORLD_MODEL:
         from wolf_sim.predictor import load_predictor
 
         predictor_factory = functools.partial(load_predictor, config.checkpoint)
