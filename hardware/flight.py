@@ -228,17 +228,12 @@ class PlannerThread:
 
     def _run(self) -> None:
         backend, loop = self.backend, self.loop
-        last_count = -1
         next_t = backend.time()
         try:
             while not self._stop.is_set() and not loop.done:
                 now = backend.time()
                 state = backend.state()
-                scan = None
-                count = backend.scan_count
-                if count != last_count:
-                    last_count = count
-                    scan = backend.latest_scan()
+                scan = loop.new_scan(backend)
                 if np.all(np.isfinite(state.position)):
                     if self._resync.is_set():
                         self._resync.clear()

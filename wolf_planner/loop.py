@@ -1,12 +1,12 @@
-"""The exploration loop body that simulated missions and real flights share.
+"""The exploration loop that simulated missions, dataset episodes and real flights share.
 
-Each tick: the newest scan (or None) and the state go into `SetpointStream.step`, a setpoint
-comes out,
-and the loop checks the three ways the planner side ends a mission: the explorer finished, it
-raised (a planner bug ends the mission as 'error' and keeps the run folder), or the measured map
-stopped growing ('stuck', `ProgressWatchdog`). The caller owns the clock, the backend and the
-other terminations (time limit, collision, safety), so the same body serves a stepped simulation
-and a real-time flight. `LoopRecord` keeps the pose/setpoint series that mission.h5 stores.
+Each tick: the newest scan (`new_scan`, by the backend's `scan_count`) and the state go into
+`SetpointStream.step`, a setpoint comes out, and the loop checks the three ways the planner side
+ends a mission: the planner finished, it raised (a planner bug ends the mission as 'error' and
+keeps the run folder), or the measured map stopped growing ('stuck', `ProgressWatchdog`). The
+caller owns the clock, the backend and the other terminations (time limit, collision, safety),
+so the same body serves a stepped simulation and a real-time flight. `LoopRecord` keeps the
+pose/setpoint series that mission.h5 stores.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 
 from wolf_planner.progress import ProgressWatchdog
 from wolf_planner.runners import PlannerError
-from wolf_planner.types import Scan, Setpoint, VehicleState
+from wolf_planner.types import Backend, Scan, Setpoint, VehicleState
 
 POSE_COLUMNS = ("x", "y", "z", "yaw", "vx", "vy", "vz")
 SETPOINT_COLUMNS = ("px", "py", "pz", "vx", "vy", "vz", "ax", "ay", "az", "yaw")
@@ -63,7 +63,7 @@ class LoopRecord:
 
 
 class ExplorationLoop:
-    """SetpointStream.step plus the planner-side terminations, one tick at a time.
+    """`SetpointStream.step` plus the planner-side terminations, one tick at a time.
 
     `termination` is None while the loop runs, then 'finished', 'error' or 'stuck' with a
     one-line `reason` (`error_traceback` holds the full traceback of an 'error').
@@ -89,11 +89,21 @@ class ExplorationLoop:
         self.error_traceback = ""
         self.ticks = 0
         self.scans = 0
+        self._scan_count: int | None = None  # the backend's scan_count at the last new scan
 
     @property
     def done(self) -> bool:
         """True once the planner side has ended the mission."""
         return self.termination is not None
+
+    def new_scan(self, backend: Backend) -> Scan | None:
+        """The backend's newest scan if it arrived since the last call (by `scan_count`), else
+        None: every caller detects new scans this one way."""
+        count = backend.scan_count
+        if count == self._scan_count:
+            return None
+        self._scan_count = count
+        return backend.latest_scan()
 
     def tick(self, now: float, state: VehicleState, scan: Scan | None) -> Setpoint | None:
         """One loop step at time `now` (s). Returns the setpoint to send, or None when the loop

@@ -1,6 +1,7 @@
 """The backend boundary: the only things the planner sees of a vehicle (sim or real).
 
-Frames: world ENU (x east, y north, z up), body FLU, SI units, yaw in radians (DESIGN.md 4).
+Frames: world ENU (x east, y north, z up), body FLU, SI units, yaw in radians
+(docs/ARCHITECTURE.md).
 Quaternions are (w, x, y, z) like MuJoCo. NED never appears here; `hardware/` converts.
 """
 
@@ -114,6 +115,12 @@ class Backend(Protocol):
 
     def latest_scan(self) -> Scan | None:
         """Newest complete scan, or None before the first one."""
+        ...
+
+    @property
+    def scan_count(self) -> int:
+        """Scans completed so far: a new value means `latest_scan` holds a new scan (how the
+        loop detects new scans, `ExplorationLoop.new_scan`)."""
         ...
 
     def send_setpoint(self, setpoint: Setpoint) -> None:

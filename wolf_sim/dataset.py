@@ -9,7 +9,7 @@ and is_first; action[t] is the increment t -> t+1 (actions_from_poses), so with 
 0.5 s and vmax <= 4 m/s the increments stay <= 2 m, inside the 3 m candidate bound (eq. 12).
 
 Modes: "fast" flies a KinematicBackend (the pose is the setpoint; no physics), "full" the
-SimBackend (rigid-body quadrotor + SE(3) controller). Both run the same SetpointStream loop below.
+SimBackend (rigid-body quadrotor + SE(3) controller). Both run the same Explorer loop below.
 
 Shards: episodes are split into `parts` partitions, k % parts == p, one file per partition,
 ``DIR/shard-PPP-of-NNN.h5``. `--shard i/n` with `--workers W` gives partitions p = i + n * w
@@ -38,10 +38,10 @@ from pathlib import Path
 import numpy as np
 
 from wolf_planner.errors import WolfError
+from wolf_planner.loop import ExplorationLoop
 from wolf_planner.observation import BevConfig, actions_from_poses, rasterize
 from wolf_planner.planner import ExplorerConfig
 from wolf_planner.planners import PLANNERS
-from wolf_planner.progress import ProgressWatchdog
 from wolf_planner.stream import SetpointStream
 from wolf_sim.lidar import LidarConfig
 from wolf_sim.scenes.scene import Scene
@@ -279,12 +279,12 @@ def run_episode(
     cache: SceneCache,
     abort: Callable[[], None] | None = None,
 ) -> EpisodeResult:
-    """Fly one episode with the SetpointStream on the mode's backend and record its transitions.
+    """Fly one episode with the planner on the mode's backend and record its transitions.
 
-    The loop follows wolf_sim.mission._fly (explorer.step at control_dt, new scans passed on,
-    termination on finish / collision / time limit / stuck / planner error) and adds the
-    recording; it uses only the Backend protocol. `abort` is called once per scan (it may
-    raise to stop, e.g. when the parent process died).
+    The shared `ExplorationLoop` (as in wolf_sim.mission._fly: a tick per control_dt, new
+    scans passed on, termination on finish / collision / time limit / stuck / planner error)
+    plus the recording; it uses only the Backend protocol. `abort` is called once per scan
+    (it may raise to stop, e.g. when the parent process died).
     """
     wall0 = time.perf_counter()
     scene = dataclasses.replace(cache.scene(spec.scene), start=np.asarray(spec.start))
@@ -302,11 +302,10 @@ def run_episode(
         explorer_cfg,
         rng=np.random.default_rng(spec.seed),
     )
+    loop = ExplorationLoop(explorer, config.stuck_timeout, config.stuck_min_growth)
     obs: list[np.ndarray] = []
     poses: list[list[float]] = []
     next_record = 0.0
-    last_scan_time: float | None = None
-    watchdog = ProgressWatchdog(config.stuck_timeout, config.stuck_min_growth)
     termination, reason = "time_limit", ""
     limit = config.transitions_per_episode
     while True:
@@ -317,11 +316,8 @@ def run_episode(
         if now >= config.max_time:
             break
         state = backend.state()
-        scan = backend.latest_scan()
-        if scan is not None and scan.time == last_scan_time:
-            scan = None
+        scan = loop.new_scan(backend)
         if scan is not None:
-            last_scan_time = scan.time
             if abort is not None:
                 abort()
             if scan.time + 1e-9 >= next_record:
@@ -332,17 +328,13 @@ def run_episode(
                 if limit is not None and len(obs) >= limit:
                     termination = "transitions"
                     break
-        try:
-            setpoint = explorer.step(now, state, scan)
-        except Exception as exc:  # planner bug: keep what was recorded, say why it ended
-            termination, reason = "error", f"{type(exc).__name__}: {exc}".splitlines()[0]
-            break
-        if explorer.finished:
-            termination, reason = "finished", explorer.finish_reason
+        setpoint = loop.tick(now, state, scan)
+        if setpoint is None:  # finished, or a planner bug: keep what was recorded, say why
+            termination, reason = loop.termination, loop.reason.partition("\n")[0]
             break
         backend.send_setpoint(setpoint)
-        if watchdog.stuck(explorer.known_cells, now):
-            termination, reason = "stuck", watchdog.reason
+        if loop.done:  # stuck
+            termination, reason = loop.termination, loop.reason
             break
         backend.spin(config.control_dt)
     if not obs:  # ended before the first scan (collision at the start): record the start pose

@@ -180,7 +180,6 @@ def _fly(config, backend, explorer, record, log, progress, viewer):
     )
     handle = _open_viewer(backend) if viewer else None
     loop = ExplorationLoop(explorer, config.stuck_timeout, config.stuck_min_growth)
-    last_scan = -1
     next_cov = 0.0
     termination, reason = "time_limit", ""
     try:
@@ -193,11 +192,7 @@ def _fly(config, backend, explorer, record, log, progress, viewer):
                 termination = "time_limit"
                 break
             state = backend.state()
-            scan = None
-            if backend.scan_count != last_scan:
-                last_scan = backend.scan_count
-                scan = backend.latest_scan()
-            setpoint = loop.tick(now, state, scan)
+            setpoint = loop.tick(now, state, loop.new_scan(backend))
             if setpoint is None:  # finished, or a planner exception: keep the folder
                 termination, reason = loop.termination, loop.reason
                 if termination == "error":

@@ -159,6 +159,9 @@ class RunAway:
     scans = catch_up_steps = 0
     explorer = SimpleNamespace(resync=lambda state, now: None, known_cells=0)
 
+    def new_scan(self, backend):
+        return None
+
     def tick(self, now, state, scan):
         p = np.asarray(state.position) + np.array([0.3, 0.0, 0.0])
         return Setpoint(position=p, velocity=np.array([1.0, 0.0, 0.0]), time=now)
