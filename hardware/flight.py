@@ -1,10 +1,10 @@
 """Flying the WOLF exploration loop on a PX4 quadrotor (or `wolf sitl`): `wolf fly`.
 
-Sequence (DESIGN 7): preflight gate (telemetry, first LiDAR sweep, `PreflightGate`) -> arm ->
-PX4 Takeoff to a height inside the box -> OFFBOARD seeded at the current pose -> the same
-exploration loop as a simulated mission -> on finish, time limit or stuck: brake, land, wait for
-disarm. Two threads: the planner thread runs `ExplorationLoop.tick` (SetpointStream.step with the
-newest scan) at 100 Hz real time; the main thread is the safety loop at 50 Hz: it feeds the
+Sequence (docs/PHYSICAL_DRONE.md): preflight gate (telemetry, first LiDAR sweep,
+`PreflightGate`) -> arm -> PX4 Takeoff to a height inside the box -> OFFBOARD seeded at the
+current pose -> the same exploration loop as a simulated mission -> on finish, time limit or
+stuck: brake, land, wait for disarm. Two threads: the planner thread runs `ExplorationLoop.tick`
+(`SetpointStream.step` with the newest scan) at 100 Hz real time; the main thread is the safety loop at 50 Hz: it feeds the
 `SafetySupervisor` (link, state, planner and LiDAR freshness, fence), passes every planner
 setpoint through the `SetpointFilter`, sends it, and executes the supervisor's decisions
 through `VehicleControl` (hold = a brake setpoint in OFFBOARD, land / return / kill commands,
@@ -106,9 +106,9 @@ class FlightConfig:
     scan_record_period: float = 1.0  # s between scans kept in scans.h5 (0: none; a VLP-16
     # sweep is ~0.5 MB, so every sweep would be ~5 MB/s)
     # A VLP-16 sees +-15 deg: the cones above and below the vehicle stay unknown much farther
-    # out than a Mid-360's, and a corridor with margin m needs d * tan(15 deg) >= m; 1.2 m of
-    # self-clearing bridges the smallest margin (0.3 m needs d >= 1.12 m). Measured on
-    # `wolf sitl`: with the simulator's 0.7 m every planning cycle at a steady hover braked.
+    # out than a Mid-360's, and a corridor with margin m needs d * tan(15 deg) >= m; the
+    # self-clearing radius must bridge the smallest margin (0.3 m needs d >= 1.12 m: 1.2 m;
+    # the simulator's 0.7 m leaves every planning cycle at a hover braking)
     # (explorer.sensor is replaced by `flight_sensor_model`: the LiDAR's on the extrinsic's pitch)
     explorer: ExplorerConfig = field(default_factory=lambda: ExplorerConfig(self_clear_radius=1.2))
     safety: SafetyConfig = field(default_factory=SafetyConfig)

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from wolf_planner import astar_kernel
+from wolf_planner.compiled import numba_available
 from wolf_planner.graph import GridAStar
 
-pytestmark = pytest.mark.skipif(not astar_kernel.available(), reason="numba is a dependency")
+pytestmark = pytest.mark.skipif(not numba_available(), reason="numba is a dependency")
 
 
 @pytest.mark.parametrize("seed", range(6))

@@ -344,7 +344,7 @@ def test_fast_paths_match_reference(seed):
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_compiled_dijkstra_matches_scipy(seed):
-    from wolf_planner import map_kernels
+    from wolf_planner.compiled import kernel_module
 
     rng = np.random.default_rng(seed)
     m = 300
@@ -365,7 +365,7 @@ def test_compiled_dijkstra_matches_scipy(seed):
     g._csr_cache = (list(range(m)), u, v, w, None)
     indptr, indices, weights = g._adjacency()
     dist, pred = np.empty(m), np.empty(m, dtype=np.int64)
-    map_kernels.kernels().dijkstra_seeded(indptr, indices, weights, seeds, sw, dist, pred)
+    kernel_module("map").dijkstra_seeded(indptr, indices, weights, seeds, sw, dist, pred)
     np.testing.assert_allclose(dist, ref, rtol=1e-12)
     assert np.array_equal(np.isinf(dist), pred == -9999)
     # predecessors are consistent with the distances

@@ -1,7 +1,7 @@
 """WOLF planner: measured map, frontiers (measured and predictive), viewpoints, tour, trajectory.
 
 Runs on a companion computer: imports numpy, scipy, osqp, ruckig and a tour solver only —
-never mujoco, torch or another project package (DESIGN.md section 3).
+never mujoco, torch or another project package (tests/test_boundaries.py checks it).
 """
 
 from wolf_planner.errors import WolfError

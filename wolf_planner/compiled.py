@@ -1,8 +1,10 @@
-"""Resolve a `backend` setting ("auto" | "numpy" | "numba") to a compiled kernel module.
+"""The one loading rule of the compiled (numba) kernels: a `backend` setting ("auto" | "numpy"
+| "numba") resolved to a kernel module.
 
 numba is optional for the planner side: every compiled kernel has a numpy reference that gives
-the same results, and the numba modules (wolf_planner/_*_numba.py, quality_kernels.py,
-wolf_sim/coverage_kernels.py) are imported only through here, only when asked for.
+the same results, and the kernel modules (wolf_planner/kernels/, and the simulator's
+wolf_sim/coverage_kernels.py and raycast.py) are imported only through here, only when asked
+for.
 """
 
 from __future__ import annotations
@@ -40,3 +42,10 @@ def compiled_module(backend: str, module: str, setting: str) -> ModuleType | Non
         if backend == "auto":
             return None
         raise WolfError(f"{setting} 'numba' needs the numba package") from exc
+
+
+def kernel_module(name: str) -> ModuleType:
+    """The planner's kernel module `wolf_planner.kernels.NAME` for a caller that has already
+    chosen the compiled path (`numba_available()` decided its setting, e.g.
+    `MapConfig.fast_queries`); compiled on first use."""
+    return compiled_module("numba", f"wolf_planner.kernels.{name}", f"wolf_planner.kernels.{name}")

@@ -1,6 +1,6 @@
 """Measured frontiers F_cur: free/unknown boundary voxels clustered by EPIC's rules.
 
-DESIGN.md 5.9. A *frontier cell* is a FREE cell of the `VoxelMap` inside the exploration box
+EPIC's frontier rules (the paper's "Closed-Loop Exploration Planning"). A *frontier cell* is a FREE cell of the `VoxelMap` inside the exploration box
 (and inside [min_z, max_z]) with at least one 6-neighbour that is UNKNOWN and also inside the
 box; unknown space outside the box (the grid margin, behind the boundary) never makes a
 frontier. This is the FUEL voxel frontier; EPIC's surface frontiers (poorly observed surfaces)
@@ -18,7 +18,7 @@ dissolved, and their cells plus the new frontier cells are re-clustered; all oth
 keep their ids.
 
 With numba installed, `FrontierConfig.backend` "auto" runs the clustering recursion and the
-update's bookkeeping in wolf_planner/_frontier_numba.py; the numpy code here is the reference
+update's bookkeeping in wolf_planner/kernels/frontiers.py; the numpy code here is the reference
 and gives the same clusters (tests compare them).
 """
 
@@ -42,7 +42,7 @@ _NEIGHBOURS = np.array(
 
 @dataclass(frozen=True)
 class FrontierConfig:
-    """Frontier clustering parameters (DESIGN.md 5.9, EPIC's defaults)."""
+    """Frontier clustering parameters (EPIC's defaults)."""
 
     grow_radius: float = 1.0  # m, region growth radius between frontier cells
     normal_dot: float = 0.15  # cells' normals must have dot > this with the cluster mean normal
@@ -164,10 +164,6 @@ class FrontierManager:
             nb = flat[ok] + sgn * int(vmap._strides[axis])
             out[ok, k] = st[nb] == UNKNOWN
         return out
-
-    def frontier_status(self, vmap: VoxelMap, flat: np.ndarray) -> np.ndarray:
-        """(K,) flat map cells -> (K,) bool frontier status under the current map."""
-        return self._direction_bits(vmap, flat) != 0
 
     def _direction_bits(self, vmap: VoxelMap, flat: np.ndarray) -> np.ndarray:
         """(K,) flat map cells -> (K,) uint8 unknown-direction bits (bit k: _NEIGHBOURS[k] is
@@ -312,10 +308,10 @@ class FrontierManager:
         return made
 
     def _kernels(self):
-        """The compiled kernel module (wolf_planner._frontier_numba) for config.backend, or
+        """The compiled kernel module (wolf_planner.kernels.frontiers) for config.backend, or
         None for the numpy reference path."""
         return compiled_module(
-            self.config.backend, "wolf_planner._frontier_numba", "FrontierConfig.backend"
+            self.config.backend, "wolf_planner.kernels.frontiers", "FrontierConfig.backend"
         )
 
     def _groups(
@@ -442,7 +438,3 @@ class FrontierManager:
     def cluster_list(self) -> list[FrontierCluster]:
         """All clusters sorted by id."""
         return [self.clusters[k] for k in sorted(self.clusters)]
-
-    def active_clusters(self) -> list[FrontierCluster]:
-        """Clusters that are not dormant."""
-        return [c for c in self.cluster_list() if not c.dormant]

@@ -1,4 +1,4 @@
-"""Navigation graph and grid A* on the measured map (EPIC's graph, DESIGN.md 5.9).
+"""Navigation graph and grid A* on the measured map (EPIC's graph).
 
 The graph has one free-space node per 2.5 x 2.5 x 2 m region of the voxel grid (the safest cell
 of the region: largest distance to an occupied cell), plus a history node every 5 m of travel.
@@ -28,7 +28,7 @@ cell per side, so 26-neighbour offsets never leave the array; "padded flat" indi
 Speed (`NavigationGraph.fast_paths`, default on with numba; the reference paths stay selectable
 and give the same results, compared in tests and benchmarks/loop_bench.py): segment checks,
 region node picks, box connectivity pre-checks and costs_from's Dijkstra are compiled kernels
-(wolf_planner/map_kernels.py, astar_kernel.py); start/goal attachments are cached per point until
+(wolf_planner/kernels/map.py, kernels/astar.py); start/goal attachments are cached per point until
 the node set or safe mask changes (costs_from is called once per cost-matrix row with the same
 goals); region refreshes read the map's distance field per cell without a full-grid mask.
 """
@@ -44,14 +44,14 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from wolf_planner import astar_kernel, map_kernels
+from wolf_planner.compiled import kernel_module, numba_available
 from wolf_planner.int_sets import unique_ints
 from wolf_planner.voxel_map import FREE, VoxelMap
 
 
 @dataclass(frozen=True)
 class GraphConfig:
-    """Navigation graph and A* settings (EPIC defaults, DESIGN.md 5.9)."""
+    """Navigation graph and A* settings (EPIC defaults)."""
 
     region_size: tuple[float, float, float] = (2.5, 2.5, 2.0)  # m, one node per region (EPIC)
     safety_margin: float = 0.6  # m, min occupied distance of a traversable cell (EPIC)
@@ -188,7 +188,7 @@ class GridAStar:
         ii = np.indices(self.shape, dtype=np.int32).reshape(3, -1)
         self.cx, self.cy, self.cz = ii[0], ii[1], ii[2]
         self.expansions = 0  # of the last search
-        self.compiled = use_compiled and astar_kernel.available()
+        self.compiled = use_compiled and numba_available()
         self._touched = np.empty(0, dtype=np.int64)
 
     def _search_compiled(self, start, goal, max_expansions, box, weight, f_limit):
@@ -205,10 +205,10 @@ class GridAStar:
         flat[start] = flat[goal] = True
         nt = 0
         try:
-            found, n_exp, nt = astar_kernel.kernel()(
+            found, n_exp, nt = kernel_module("astar").astar(
                 flat, self.g, self.closed, self.parent, self.cx, self.cy, self.cz,
                 self.offsets, self.step_cost, int(start), int(goal), int(max_expansions),
-                use_box, lo, hi, wr, astar_kernel.SQ2M1, astar_kernel.SQ3MSQ2, self._touched,
+                use_box, lo, hi, wr, _SQ2M1, _SQ3MSQ2, self._touched,
                 self.doff, float(f_limit),
             )  # fmt: skip
             self.expansions = int(n_exp)
@@ -358,7 +358,7 @@ class NavigationGraph:
     direct region-cell listing; False is the reference implementation (same results).
     """
 
-    fast_paths: bool = map_kernels.available()
+    fast_paths: bool = numba_available()
 
     def __init__(self, config: GraphConfig | None = None):
         self.config = config if config is not None else GraphConfig()
@@ -474,7 +474,7 @@ class NavigationGraph:
             cells = np.empty(n, dtype=np.int64)
             pcells = np.empty(n, dtype=np.int64)
             _, sy, sz = self._shape
-            map_kernels.kernels().region_cells(lo, hi, sy, sz, self._astar.strides, cells, pcells)
+            kernel_module("map").region_cells(lo, hi, sy, sz, self._astar.strides, cells, pcells)
             if isinstance(vm, VoxelMap):
                 # the cells' own distances (a cell centre maps back onto its cell exactly, so
                 # this is occupied_distance(centres) without the world round trip)
@@ -536,7 +536,7 @@ class NavigationGraph:
         hi = np.stack([self._reg_hi[a][rc[a]] for a in range(3)], axis=1).astype(np.int64)
         cell = np.empty((len(regions), 3), dtype=np.int64)
         score = np.zeros(len(regions))
-        map_kernels.kernels().pick_nodes(self._safe_pad, self._occ, lo, hi, cell, score)
+        kernel_module("map").pick_nodes(self._safe_pad, self._occ, lo, hi, cell, score)
         pos = self._origin + (cell + 0.5) * self._res
         return [None if cell[k, 0] < 0 else (pos[k], float(score[k])) for k in range(len(regions))]
 
@@ -580,7 +580,7 @@ class NavigationGraph:
             return np.zeros(0, dtype=bool)
         out = np.empty(len(a), dtype=bool)
         if self.fast_paths:
-            map_kernels.kernels().segments_safe(
+            kernel_module("map").segments_safe(
                 self._safe_pad.reshape(-1),
                 self._origin,
                 self._res,
@@ -638,7 +638,7 @@ class NavigationGraph:
         flat[fa] = flat[fb] = True
         try:
             return bool(
-                astar_kernel.connected_kernel()(
+                kernel_module("astar").connected(
                     flat,
                     self._bfs_seen,
                     st.cx,
@@ -1160,7 +1160,7 @@ class NavigationGraph:
                     indptr, indices, weights = self._adjacency()
                     dist = np.empty(m)
                     pred = np.empty(m, dtype=np.int64)
-                    map_kernels.kernels().dijkstra_seeded(
+                    kernel_module("map").dijkstra_seeded(
                         indptr, indices, weights, vv, vw, dist, pred
                     )
                 else:

@@ -1,4 +1,4 @@
-"""The world model's observation and action spaces (paper eqs. 1-3, 12; DESIGN.md 5.6).
+"""The world model's observation and action spaces (paper eqs. 1-3, 12).
 
 Observation O_t = R(o_t, x_t): a bird's-eye-view raster of ONE scan, 96 x 96 cells over
 50 m x 50 m, axes fixed to the world frame (ENU), centred on the UAV position.

@@ -86,8 +86,8 @@ class ExplorerConfig:
     trajectory_replan_period: float = 1.0
     trajectory_check_margin: float = 0.3  # m, clearance the remaining trajectory must keep
     # planning cycles in a row that found a path to the goal but no safe trajectory before the
-    # goal counts as unreachable (without it a goal whose corridor always fails holds the
-    # vehicle braking forever: fuel on tunnel, seed 0, braked 1,243 cycles and ended 'stuck')
+    # goal counts as unreachable: a goal whose corridor always fails must not hold the vehicle
+    # braking in place until the mission ends 'stuck'
     max_brakes_per_goal: int = 5
     # world model (wolf planner): posterior update period and candidate budget
     wm_observe_period: float = 0.5  # s between posterior updates (the dataset transition period)

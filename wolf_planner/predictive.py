@@ -1,5 +1,5 @@
 """Predictive frontiers F_pred from world-model predictions (paper Sec. "Predictive Frontier
-Generation", Algorithm 1, eqs. 12-17; DESIGN.md 5.8).
+Generation", Algorithm 1, eqs. 12-17).
 
 Pipeline per planning step (all rasters are BEV windows of `BevConfig`: 96 x 96 cells over
 50 m, world-aligned, ``grid[i, j]`` with i = world-x index, j = world-y index, centred on the UAV
@@ -96,8 +96,7 @@ class Predictor(Protocol):
 # ---------------------------------------------------------------------------- config
 @dataclass(frozen=True)
 class PredictiveFrontierConfig:
-    """Predictive frontier parameters (paper Sec. "Predictive Frontier Generation";
-    DESIGN.md 5.8). Paper values unless marked as a documented choice (module docstring)."""
+    """Predictive frontier parameters (paper Sec. "Predictive Frontier Generation"). Paper values unless marked as a documented choice (module docstring)."""
 
     tau_free: float = 0.75  # strict confidence threshold, free (eq. 16)
     tau_occ: float = 0.97  # strict confidence threshold, occupied (eq. 16)

@@ -1,4 +1,4 @@
-"""EPIC-style observation quality of measured surfaces (DESIGN.md 5.5).
+"""EPIC-style observation quality of measured surfaces (the paper's observation quality).
 
 Surfaces are tracked on coarse cells (0.4 m, world ENU, cell (i, j, k) spans
 ``[i, i+1) * cell_size`` from the world origin): a cell is a *surface cell* once a LiDAR return
@@ -13,7 +13,7 @@ A surface cell is *well observed* once any return observed it well, otherwise *p
 Counts per cell (returns seen, returns well seen) are kept so callers can weigh evidence.
 Storage is sparse (sorted packed int64 keys), so no map bounds are needed.
 With numba installed, `QualityConfig.backend` "auto" runs the compiled kernels of
-wolf_planner/quality_kernels.py; the numpy code here stays the reference (same results).
+wolf_planner/kernels/quality.py; the numpy code here stays the reference (same results).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ _MASK = (1 << _BITS) - 1
 
 @dataclass(frozen=True)
 class QualityConfig:
-    """Observation-quality parameters (DESIGN.md 5.5; EPIC's surface quality rules)."""
+    """Observation-quality parameters (EPIC's surface quality rules)."""
 
     cell_size: float = 0.4  # m, surface cell edge
     near_range: float = 4.0  # m, closer than this is well observed (away from the FOV edge)
@@ -146,7 +146,7 @@ def _returns(scan: Scan) -> tuple[np.ndarray, np.ndarray]:
 
 def _kernels(backend: str) -> ModuleType | None:
     """The compiled kernel module for QualityConfig.backend, or None for the numpy path."""
-    return compiled_module(backend, "wolf_planner.quality_kernels", "QualityConfig.backend")
+    return compiled_module(backend, "wolf_planner.kernels.quality", "QualityConfig.backend")
 
 
 class ObservationQuality:

@@ -46,7 +46,7 @@ from wolf_planner.voxel_map import VoxelMap
 
 @dataclass(frozen=True)
 class SetpointConfig:
-    """Jerk-limited setpoint streaming (DESIGN 5.10)."""
+    """Jerk-limited setpoint streaming (ruckig, 100 Hz)."""
 
     dt: float = 0.01  # s, 100 Hz
     vmax: float = 4.0  # m/s, speed limit for go_to/brake (norm) and tracking (per axis)
@@ -160,11 +160,6 @@ class SetpointGenerator:
         if self.mode == MODE_TRACK:
             return bool(at_rest and self.time - self._t0 >= self._traj.duration)
         return bool(at_rest)
-
-    def predicted_extent(self) -> tuple[np.ndarray, np.ndarray]:
-        """(min (3,), max (3,)) positions of the last ruckig plan (ruckig ignores position limits)."""
-        ext = self._out.trajectory.position_extrema
-        return np.array([e.min for e in ext]), np.array([e.max for e in ext])
 
     # ---- stepping ---------------------------------------------------------------------------
     def _limits(self, direction: np.ndarray | None, scale: float = 1.0) -> tuple[list, list, list]:

@@ -28,6 +28,3 @@ class ModuleTimer:
 
     def means(self) -> dict[str, float]:
         return {k: round(self._total[k] / self._count[k], 4) for k in sorted(self._total)}
-
-    def totals(self) -> dict[str, float]:
-        return {k: round(v, 2) for k, v in sorted(self._total.items())}

@@ -1,4 +1,4 @@
-"""Viewpoint tour: the EPIC/FUEL cost matrix and open asymmetric TSP solvers (DESIGN.md 5.9).
+"""Viewpoint tour: the EPIC/FUEL cost matrix and open asymmetric TSP solvers (EPIC/FUEL).
 
 Node 0 is the current pose; nodes 1..N are viewpoints. A tour is a list of node indices that
 starts at 0, visits every other node exactly once and does not return (an *open* tour). Every

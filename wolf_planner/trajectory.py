@@ -37,7 +37,7 @@ STATUS_BRAKE = "BRAKE"
 
 @dataclass(frozen=True)
 class CorridorConfig:
-    """Box growth around path segments (DESIGN 5.9/5.10)."""
+    """Box growth around path segments (the safe corridor)."""
 
     margin: float = 0.6  # m, clearance of every box point to occupied cells (EPIC A* safety)
     resolution: float = 0.2  # m, growth step and sampling spacing (the map resolution)
@@ -241,10 +241,6 @@ class PolyTrajectory:
     def start_position(self) -> np.ndarray:
         return self.control_points[0, 0].copy()
 
-    @property
-    def end_position(self) -> np.ndarray:
-        return self.control_points[-1, -1].copy()
-
     def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Position, velocity, acceleration, jerk at time(s) t (s since the start)."""
         if np.ndim(t) == 0:
@@ -309,7 +305,7 @@ def brake_trajectory(p0, v0, a0, amax: float, degree: int = 5) -> PolyTrajectory
 
 @dataclass(frozen=True)
 class TrajectoryConfig:
-    """Minimum-jerk Bezier QP settings (DESIGN 5.10)."""
+    """Minimum-jerk Bezier QP settings."""
 
     vmax: float = 4.0  # m/s, the paper's mission speed
     amax: float = 3.0  # m/s^2 (the paper gives none; an EPIC/FUEL-like quadrotor value)

@@ -1,6 +1,6 @@
 """The measured map G_t: a 3-D occupancy grid (UNKNOWN / FREE / OCCUPIED) built from LiDAR scans.
 
-DESIGN.md 5.5. Grid cells are axis-aligned cubes of `resolution` metres in the world ENU frame;
+Grid cells are axis-aligned cubes of `resolution` metres in the world ENU frame;
 cell (i, j, k) spans ``origin + [i, i+1) * res`` (likewise j, k). The grid covers the exploration
 box plus `margin` on every side.
 
@@ -15,7 +15,7 @@ the same result. Costs per 20 k-return scan are in `benchmarks/map_bench.py`.
 `occupied_distance` is a Euclidean distance transform of the OCCUPIED mask, capped at
 `edt_cap` (1.2 m by default). With numba (`VoxelMap.fast_queries`, the default) the capped field
 is kept exact incrementally: a new OCCUPIED cell can only lower distances within the cap, so it
-min()-writes a precomputed ball of centre distances (wolf_planner/map_kernels.py) and queries are
+min()-writes a precomputed ball of centre distances (wolf_planner/kernels/map.py) and queries are
 a plain gather. Cells that stop being OCCUPIED (set_cells, occupied_clear_count > 0) instead
 dirty the chunks within the cap, which are recomputed lazily by one scipy EDT over chunk + halo
 when a query touches them (the cap makes that window exact); without numba every change does.
@@ -38,17 +38,15 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from wolf_planner import map_kernels
-from wolf_planner.compiled import compiled_module
+from wolf_planner.cells import FREE, OCCUPIED, UNKNOWN
+from wolf_planner.compiled import compiled_module, kernel_module, numba_available
 from wolf_planner.int_sets import union_ints, unique_ints
 from wolf_planner.types import Scan
-
-UNKNOWN, FREE, OCCUPIED = 0, 1, 2
 
 
 @dataclass(frozen=True)
 class MapConfig:
-    """Measured-map parameters (DESIGN.md 5.5; EPIC/FUEL use 0.1-0.2 m voxels)."""
+    """Measured-map parameters (EPIC/FUEL use 0.1-0.2 m voxels)."""
 
     resolution: float = 0.2  # m, cell edge
     max_range: float = 40.0  # m, returns beyond this only free space up to it (Mid-360 40 m)
@@ -92,7 +90,7 @@ class VoxelMap:
     is the reference (chunked scipy EDT, vectorised numpy DDA). Both give the same results.
     """
 
-    fast_queries: bool = map_kernels.available()
+    fast_queries: bool = numba_available()
 
     def __init__(self, box_min, box_max, config: MapConfig = MapConfig()):  # noqa: B008 (frozen)
         self.config = config
@@ -470,13 +468,13 @@ class VoxelMap:
             self._edt_dirty = True
             return
         if added and self.fast_queries and self._ball is None:
-            self._ball = map_kernels.ball_offsets(self._cap, self.resolution)
+            self._ball = ball_offsets(self._cap, self.resolution)
         # Stamping costs |ball| per new cell (905 at 1.2 m / 0.2 m); past ~8 writes per grid
         # cell (huge caps or bulk imports) the lazy chunked EDT below is cheaper.
         if added and self.fast_queries and len(flat) * len(self._ball[1]) <= 8 * self.size:
             # Exact incremental update: min() with the new cells' balls. Dirty chunks are
             # recomputed from state later anyway, so stamping them too is harmless.
-            stamp = map_kernels.kernels().stamp_occupied
+            stamp = kernel_module("map").stamp_occupied
             stamp(
                 self._field.reshape(-1),
                 self._shape_arr,
@@ -580,7 +578,7 @@ class VoxelMap:
             # a clean distance field: the whole query in one compiled loop (same cells)
             pts = np.ascontiguousarray(_as_points(p))
             out = np.empty(len(pts), dtype=bool)
-            map_kernels.kernels().safe_points(
+            kernel_module("map").safe_points(
                 pts, self.origin, float(self.resolution), self._shape_arr, self._strides,
                 self.state.reshape(-1), self._field.reshape(-1), float(margin),
                 bool(allow_unknown), out,
@@ -645,12 +643,12 @@ class VoxelMap:
         return ~blocked & (whole | allow_unknown)
 
     def _line_of_sight_compiled(self, origin, tg: np.ndarray, allow_unknown: bool) -> np.ndarray:
-        """line_of_sight in one compiled pass per ray (map_kernels' line_of_sight): the clipping
+        """line_of_sight in one compiled pass per ray (kernels/map.py's line_of_sight): the clipping
         and end cells of `_clipped_segments` in the same arithmetic, then the `_dda` cells with
         an early exit, without the (N, 3) intermediate arrays."""
         org = np.ascontiguousarray(np.broadcast_to(_as_points(origin), tg.shape))
         out = np.zeros(len(tg), dtype=np.bool_)
-        map_kernels.kernels().line_of_sight(
+        kernel_module("map").line_of_sight(
             self.state.reshape(-1),
             self._shape_arr,
             self._strides,
@@ -753,14 +751,29 @@ def _dda(
     return np.concatenate(flats), np.concatenate(rays), t
 
 
+def ball_offsets(cap: float, resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    """Integer offsets (K, 3) int64 with centre distance < cap and their float32 distances (K,),
+    computed like scipy's distance_transform_edt(sampling=resolution): sqrt of the summed
+    squares of offset * resolution, in float64, then min(d, cap) cast to float32 (the ball
+    that kernels/map.py's `stamp_occupied` writes around each new occupied cell)."""
+    r = int(np.ceil(cap / resolution)) + 1
+    g = np.arange(-r, r + 1)
+    off = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+    dt = off.astype(np.float64) * resolution
+    dt *= dt
+    d = np.sqrt(dt[:, 0] + dt[:, 1] + dt[:, 2])
+    keep = d < cap
+    return np.ascontiguousarray(off[keep]), np.minimum(d[keep], cap).astype(np.float32)
+
+
 def _use_numba(backend: str) -> bool:
     """Resolve MapConfig.backend: "auto" takes numba when it imports (3x faster, map_bench.py)."""
-    return compiled_module(backend, "wolf_planner._scan_numba", "MapConfig.backend") is not None
+    return compiled_module(backend, "wolf_planner.kernels.scan", "MapConfig.backend") is not None
 
 
 def _compiled_kernels():
     """The numba-compiled scan kernel (numba is an optional package)."""
-    module = compiled_module("numba", "wolf_planner._scan_numba", "MapConfig.backend")
+    module = compiled_module("numba", "wolf_planner.kernels.scan", "MapConfig.backend")
     return module.scan_kernel
 
 
@@ -769,7 +782,7 @@ def mid360_like_directions(
     n: int, rng: np.random.Generator, elev_min_deg: float = -7.0, elev_max_deg: float = 52.0
 ) -> np.ndarray:
     """(n, 3) sensor-frame unit rays spread over 360 deg azimuth and the Mid-360 elevation band
-    (DESIGN.md 5.3), uniformly in solid angle, for tests and benchmarks."""
+    (`sensor.MID360`), uniformly in solid angle, for tests and benchmarks."""
     az = rng.uniform(-np.pi, np.pi, n)
     s0, s1 = np.sin(np.radians(elev_min_deg)), np.sin(np.radians(elev_max_deg))
     el = np.arcsin(rng.uniform(s0, s1, n))

@@ -1,7 +1,8 @@
-"""A simulated exploration mission: scene + SimBackend + SetpointStream, stepped to termination.
+"""A simulated exploration mission: scene + SimBackend + the planner, stepped to termination.
 
 The mission owns episode logic (termination, metrics, run folder); SimBackend owns physics;
-the SetpointStream (wolf_planner) owns decisions and sees only poses and scans.
+the planner (wolf_planner: `SetpointStream` and its `ExplorationPlanner`, driven by the shared
+`ExplorationLoop`) owns decisions and sees only poses and scans.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ TERMINATIONS = ("finished", "time_limit", "collision", "stuck", "error")
 
 @dataclass(frozen=True)
 class MissionConfig:
-    """One mission = one config = one seed = one result (DESIGN 4). Paper: vmax 4 m/s, 2400 s."""
+    """One mission = one config = one seed = one result. Paper: vmax 4 m/s, 2400 s."""
 
     scene: str | Scene = "garage"  # a registry name, an MJCF path, or a built Scene
     planner: str = "epic"

@@ -68,11 +68,6 @@ class QuadrotorParams:
         return self.weight / 4.0
 
     @property
-    def inertia_matrix(self) -> np.ndarray:
-        """(3, 3) body inertia, kg m^2."""
-        return np.diag(self.inertia)
-
-    @property
     def rotor_positions(self) -> np.ndarray:
         """(4, 3) rotor centres in the body frame, m, in rotor order FR, RL, FL, RR."""
         a, h = self.arm_offset, self.rotor_height
@@ -82,11 +77,6 @@ class QuadrotorParams:
     def yaw_signs(self) -> np.ndarray:
         """(4,) sign of each rotor's yaw moment about body +z (+1: counter-clockwise on body)."""
         return np.array([-1.0, -1.0, 1.0, 1.0])
-
-    @property
-    def arm_length(self) -> float:
-        """Distance from the centre to a rotor axis, m."""
-        return float(np.hypot(self.arm_offset, self.arm_offset))
 
 
 class Mixer:
@@ -118,11 +108,6 @@ class Mixer:
     def condition_number(self) -> float:
         """2-norm condition number of A with rows scaled to (N, N, N, N) units (1 = ideal)."""
         return float(np.linalg.cond(self._scale[:, None] * self.matrix))
-
-    @property
-    def raw_condition_number(self) -> float:
-        """Condition number of A in SI units (large only because k_m << arm length << 1)."""
-        return float(np.linalg.cond(self.matrix))
 
     def wrench(self, thrusts) -> np.ndarray:
         """(4,) rotor thrusts N -> (4,) (T N, tau_x, tau_y, tau_z N m), body frame."""

@@ -1,8 +1,22 @@
-"""numba kernels of wolf_planner.map_kernels (see there for what each computes).
+"""numba kernels of the measured-map queries (voxel_map.py) and the graph's checks (graph.py).
 
-numba compiles these on first call and caches the machine code next to this file
-(`cache=True` works only for module-level functions: closures recompile in every process).
-Import this module only where numba is available (see `map_kernels.available()`).
+Each kernel reproduces the float arithmetic of the numpy reference it replaces operation for
+operation (same products and sums in the same order, no fast-math), so results are identical,
+not just close; tests compare them against the reference paths on seeded random maps.
+
+- `stamp_occupied`: incremental capped distance field. A newly OCCUPIED cell can only lower
+  the capped distance of cells within the cap, to exactly the centre-to-centre distance, so
+  each new cell min()-writes a precomputed ball of offsets (scipy's EDT distance formula).
+- `line_of_sight`: VoxelMap.line_of_sight per ray: the grid clipping of `_clipped_segments`,
+  then a test of exactly the cells `_dda` visits (start cell plus one cell per plane crossing,
+  with `_dda`'s affine plane arithmetic), with an early exit at the first blocking cell.
+- `segments_safe`: NavigationGraph.segments_safe's sampling (every resolution/3) without the
+  (N, S, 3) sample arrays, exiting at the first unsafe sample.
+- `pick_nodes`: NavigationGraph._pick_node for many regions in one call.
+- `dijkstra_seeded`: single-source Dijkstra from a virtual source joined to seed nodes, on a
+  symmetric CSR adjacency (costs_from; the same distances as scipy's csgraph.dijkstra up to
+  the summation order of equal-length routes).
+- `heap_push` / `heap_pop`: the array binary heap of Dijkstra and the grid A* (astar.py).
 """
 
 from __future__ import annotations
@@ -10,7 +24,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from wolf_planner.voxel_map import FREE, UNKNOWN
+from wolf_planner.cells import FREE, UNKNOWN
 
 
 @numba.njit(cache=True, nogil=True)

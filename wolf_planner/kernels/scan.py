@@ -1,9 +1,4 @@
-"""numba kernel of VoxelMap.integrate: clip each ray to the grid and walk it (DDA).
-
-numba compiles these on first call and caches the machine code next to this file
-(`cache=True` works only for module-level functions: closures recompile in every process).
-Import this module only where numba is available (see `compiled.numba_available()`).
-"""
+"""numba kernel of VoxelMap.integrate: clip each ray to the grid and walk it (DDA)."""
 
 from __future__ import annotations
 

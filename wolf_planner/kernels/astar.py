@@ -1,8 +1,14 @@
-"""numba kernels of wolf_planner.astar_kernel: grid A* and the box connectivity test.
+"""numba kernels of graph.GridAStar: the 26-connected grid A* and the box connectivity test.
 
-numba compiles these on first call and caches the machine code next to this file
-(`cache=True` works only for module-level functions: closures recompile in every process).
-Import this module only where numba is available (see `astar_kernel.available()`).
+The pure-Python heapq search spends ~15-20 us per expansion (a 20 m detour around a wall: tens
+of thousands of expansions, over a second); `astar` does the same search with an array binary
+heap in well under a microsecond per expansion, with GridAStar.search's semantics.
+`connected(flat, seen, cx, cy, cz, offsets, start, goal, lo, hi, queue) -> bool`: is goal
+reachable from start through passable cells whose padded coordinates lie in [lo, hi]
+(inclusive)? False when start or goal lies outside the box. The same answer as labelling the
+box's components (scipy.ndimage.label with a 3x3x3 structure) and comparing the two labels, but
+it stops as soon as the goal is reached. The caller makes start and goal passable; `seen` (bool,
+all False) is restored on return; `queue` needs room for every cell of the box.
 """
 
 from __future__ import annotations
@@ -10,7 +16,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from wolf_planner._map_numba import heap_pop, heap_push
+from wolf_planner.kernels.map import heap_pop, heap_push
 
 
 @numba.njit(cache=True, nogil=True)

@@ -9,7 +9,6 @@
 - `with_neighbours`: changed cells plus their 6-neighbours, sorted, by a 7-way merge.
 - `labels_in_blocks`: the cluster ids found inside a set of grow_radius blocks.
 
-Import only through `wolf_planner.compiled` (FrontierConfig.backend).
 """
 
 from __future__ import annotations

@@ -10,10 +10,6 @@ Each kernel repeats the float arithmetic of the numpy reference it replaces oper
 operation (same divisions, floors, min/max with NaN propagating like np.minimum/np.maximum,
 no fast-math), so the outputs are bit-for-bit the same; tests/test_quality.py compares them.
 Trigonometry stays in numpy (its SIMD arcsin/arctan2 may differ from libm by an ulp).
-
-numba compiles these on first call and caches the machine code next to this file
-(`cache=True` works only for module-level functions: closures recompile in every process).
-Imported lazily by wolf_planner.quality, which falls back to numpy when numba is missing.
 """
 
 from __future__ import annotations
