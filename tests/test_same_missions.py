@@ -1,0 +1,35 @@
+"""Short fixed-seed missions fly exactly as they did before the planner's restructuring.
+
+The numbers were recorded on commit 6384208 (before `explorer.py` was split into cycle.py,
+planner.py and stream.py, the strategies became `PlannerStrategy` objects and the sensor a
+`SensorModel`). Missions are deterministic (the simulation waits for the planner), so any change
+in what the planner decides shows here as different coverage, path or cycle count. A deliberate
+behaviour change re-records them and says why in its commit.
+"""
+
+import pytest
+
+from wolf_sim.mission import MissionConfig, run_mission
+
+# scene, planner, max_time s -> covered 0.1 m voxels, path length m, planning cycles (6384208)
+RECORDED = {
+    ("tunnel", "epic", 15.0): (58912, 19.924, 74),
+    ("tunnel", "fuel", 10.0): (58099, 12.655, 49),
+    ("tunnel", "wolf", 10.0): (48160, 13.28, 49),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key", list(RECORDED), ids=lambda k: f"{k[0]}-{k[1]}-{k[2]:g}s")
+def test_a_short_mission_flies_as_recorded(key):
+    scene, planner, max_time = key
+    metrics = run_mission(
+        MissionConfig(scene=scene, planner=planner, seed=0, max_time=max_time), progress=False
+    )
+    covered, path, cycles = RECORDED[key]
+    assert metrics["termination"] == "time_limit"
+    assert (
+        metrics["coverage_voxels_covered"],
+        metrics["path_length_m"],
+        metrics["planning_cycles"],
+    ) == (covered, path, cycles)
