@@ -136,10 +136,10 @@ class ExplorationPlanner:
     ):
         self.config = config or ExplorerConfig()
         cfg = self.config
-        planner = planner_strategy(planner)
-        if planner.needs_predictor and predictor is None:
-            raise WolfError(f"planner '{planner.name}' needs a world-model predictor")
-        self.spec = planner
+        strategy = planner_strategy(planner)
+        if strategy.needs_predictor and predictor is None:
+            raise WolfError(f"planner '{strategy.name}' needs a world-model predictor")
+        self.strategy = strategy
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.predictor = predictor
         self.box_min = np.asarray(box_min, dtype=float).reshape(3)
@@ -150,9 +150,9 @@ class ExplorationPlanner:
         self.frontiers = FrontierManager(cfg.frontier)
         self.graph = NavigationGraph(cfg.graph)
         # dormancy is the planner's rule (`skip_dormant` of the strategy), not the generator's
-        vp_config = dataclasses.replace(planner.viewpoints, skip_dormant=False)
+        vp_config = dataclasses.replace(strategy.viewpoints, skip_dormant=False)
         self.viewpoints = ViewpointGenerator(vp_config, cfg.sensor)
-        self.tour_cost = dataclasses.replace(planner.tour_cost, vmax=cfg.vmax)
+        self.tour_cost = dataclasses.replace(strategy.tour_cost, vmax=cfg.vmax)
         self.tour_solver = make_tour_solver(cfg.tour_solver)
         self.qp = MinJerkQP(TrajectoryConfig(vmax=cfg.vmax, amax=cfg.amax))
         self.timer = ModuleTimer()
@@ -172,7 +172,7 @@ class ExplorationPlanner:
         # world model state: the raster and pose of the last posterior update
         self.predictive = (
             PredictiveFrontierGenerator(cfg.predictive, cfg.bev)
-            if planner.needs_predictor
+            if strategy.needs_predictor
             else None
         )
         self.predictive_viewpoints = ViewpointGenerator(
@@ -349,7 +349,7 @@ class ExplorationPlanner:
         with self.timer.section("cost_matrix"):
             cost = self._cost_matrix(now, position, np.asarray(ref.velocity), ref.yaw, candidates)
         with self.timer.section("tsp"):
-            if self.spec.tour and len(candidates) > 1:
+            if self.strategy.tour and len(candidates) > 1:
                 order = self.tour_solver.solve(cost)
                 first = int(order[1]) - 1
             else:
@@ -380,14 +380,14 @@ class ExplorationPlanner:
         ).reshape(-1, 3)
         live = {int(c.id) for c in self.clusters}
         self._vp_cache = {k: v for k, v in self._vp_cache.items() if k in live}
-        if self.spec.skip_dormant:
+        if self.strategy.skip_dormant:
             groups = [
                 [c for c in self.clusters if not c.dormant],
                 [c for c in self.clusters if c.dormant],
             ]
         else:
             groups = [list(self.clusters)]
-        limit = self.spec.max_clusters or len(self.clusters)
+        limit = self.strategy.max_clusters or len(self.clusters)
         out: list[Viewpoint] = []
         with self.timer.section("viewpoints"):
             for group in groups:
@@ -463,7 +463,7 @@ class ExplorationPlanner:
         n = len(pts) + 1
         lengths = np.zeros((n, n))
         lengths[0, 1:] = self.graph.costs_from(self.map, p0, pts)
-        if self.spec.tour and len(candidates) > 1:
+        if self.strategy.tour and len(candidates) > 1:
             lengths[1:, 1:] = self._pair_lengths(now, candidates, pts)
         yaws = np.array([vp.yaw for vp in candidates])
         return build_cost_matrix(p0, v0, yaw0, pts, yaws, lengths, self.tour_cost)
@@ -608,7 +608,7 @@ class ExplorationPlanner:
         )  # fmt: skip
 
 
-def make_planner(box_min, box_max, spec, config, rng, predictor_factory=None):
+def make_planner(box_min, box_max, strategy, config, rng, predictor_factory=None):
     """Build an ExplorationPlanner, creating its predictor first (picklable: runs in the child)."""
     predictor = predictor_factory() if predictor_factory is not None else None
-    return ExplorationPlanner(box_min, box_max, spec, config, rng=rng, predictor=predictor)
+    return ExplorationPlanner(box_min, box_max, strategy, config, rng=rng, predictor=predictor)

@@ -7,7 +7,7 @@ predictive frontiers from the world model; `wolf-oracle` is `wolf` fed the true 
 by the simulator, to separate the planner's use of predictions from the model's quality.
 
 A strategy is resolved once, when the planner is built (`planner_strategy`); adding a planner
-means adding one `PlannerStrategy` to `PLANNERS`.
+means adding one `PlannerStrategy` to `_STRATEGIES`.
 """
 
 from __future__ import annotations

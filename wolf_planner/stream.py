@@ -327,13 +327,13 @@ class SetpointStream:
     ):
         self.config = config or ExplorerConfig()
         cfg = self.config
-        spec = planner_strategy(planner)
-        if spec.needs_predictor and predictor is None and predictor_factory is None:
-            raise WolfError(f"planner '{spec.name}' needs a world-model predictor")
+        strategy = planner_strategy(planner)
+        if strategy.needs_predictor and predictor is None and predictor_factory is None:
+            raise WolfError(f"planner '{strategy.name}' needs a world-model predictor")
         if process and predictor is not None:
             raise WolfError("a planner process makes its own predictor: pass predictor_factory")
-        self.spec = spec
-        args = (box_min, box_max, spec, cfg, rng)
+        self.strategy = strategy
+        args = (box_min, box_max, strategy, cfg, rng)
         self.planner: ExplorationPlanner | None = None  # in-process planner (None: a process)
         self._mirror: ScanFuser | None = None  # casts the planner process's scans
         self.timer = ModuleTimer()  # this process's share of the planner's modules
@@ -443,7 +443,7 @@ class SetpointStream:
             twin.step()
         mirrored = self._mirror is not None
         # a planner process reads the scans (1.6 MB each) only to feed its world model
-        scans = () if mirrored and not self.spec.needs_predictor else tuple(self._scans)
+        scans = () if mirrored and not self.strategy.needs_predictor else tuple(self._scans)
         request = CycleRequest(
             now, state, scans, twin.reference, twin.mode == MODE_TRACK, self._reset,
             tuple(self._updates) if mirrored else None,
