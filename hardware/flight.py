@@ -4,12 +4,13 @@ Sequence (docs/PHYSICAL_DRONE.md): preflight gate (telemetry, first LiDAR sweep,
 `PreflightGate`) -> arm -> PX4 Takeoff to a height inside the box -> OFFBOARD seeded at the
 current pose -> the same exploration loop as a simulated mission -> on finish, time limit or
 stuck: brake, land, wait for disarm. Two threads: the planner thread runs `ExplorationLoop.tick`
-(`SetpointStream.step` with the newest scan) at 100 Hz real time; the main thread is the safety loop at 50 Hz: it feeds the
-`SafetySupervisor` (link, state, planner and LiDAR freshness, fence), passes every planner
-setpoint through the `SetpointFilter`, sends it, and executes the supervisor's decisions
-through `VehicleControl` (hold = a brake setpoint in OFFBOARD, land / return / kill commands,
-yield = send nothing, the pilot owns the vehicle). A hung planner therefore cannot stall the
-safety loop: its setpoints go stale and the supervisor holds.
+(`SetpointStream.step` with the newest scan) at 100 Hz real time; the main thread is the
+safety loop at 50 Hz: it feeds the `SafetySupervisor` (link, state, planner and LiDAR
+freshness, fence), passes every planner setpoint through the `SetpointFilter`, sends it, and
+executes the supervisor's decisions through `VehicleControl` (hold = a brake setpoint in
+OFFBOARD, land / return / kill commands, yield = send nothing, the pilot owns the vehicle). A
+hung planner therefore cannot stall the safety loop: its setpoints go stale and the supervisor
+holds.
 
 Dry run (`dry_run=True`): the same planning on live telemetry and scans, every setpoint filtered
 and recorded as "would send", the supervisor's decisions logged; nothing is sent, nothing is
