@@ -96,7 +96,8 @@ class Predictor(Protocol):
 # ---------------------------------------------------------------------------- config
 @dataclass(frozen=True)
 class PredictiveFrontierConfig:
-    """Predictive frontier parameters (paper Sec. "Predictive Frontier Generation"). Paper values unless marked as a documented choice (module docstring)."""
+    """Predictive frontier parameters (paper Sec. "Predictive Frontier Generation").
+    Paper values unless marked as a documented choice (module docstring)."""
 
     tau_free: float = 0.75  # strict confidence threshold, free (eq. 16)
     tau_occ: float = 0.97  # strict confidence threshold, occupied (eq. 16)
