@@ -225,8 +225,8 @@ class SetpointGenerator:
                 p, np.clip(v, -cfg.vmax, cfg.vmax), np.zeros(3), limits
             ):
                 # Feed forward the plan's smooth jerk, not ruckig's bang-bang jerk: through the
-                # controller's body-rate feed-forward the latter tripled the tracking error
-                # (median 17 -> 1.8 cm on replanned QP trajectories in the quadrotor sim).
+                # controller's body-rate feed-forward a bang-bang jerk multiplies the tracking
+                # error (tests/test_backend.py tracks replanned QP trajectories)
                 t_now = min(tau + cfg.dt, self._traj.duration)
                 self._j = np.asarray(self._traj.sample(t_now)[3], dtype=np.float64).reshape(3)
                 return
