@@ -24,7 +24,7 @@ import pytest
 
 from hardware.flight import FlightConfig, fly
 from hardware.lidar import PACKET_SIZE
-from hardware.safety import SafetyConfig
+from hardware.safety import SafetyConfig, SafetySupervisor, SetpointFilter
 from wolf_planner.explorer import Explorer
 from wolf_planner.types import Setpoint
 from wolf_planner.voxel_map import box_room_scan, mid360_like_directions
@@ -349,43 +349,104 @@ def test_lidar_stream_stop_holds_then_lands(scenes, tmp_path):
 
 
 def test_planner_hang_holds_and_fence_clamps(scenes, tmp_path, monkeypatch):
-    """(c) + (f): a planner that first pushes setpoints out through the geofence, then blocks for
-    2 s. The filter clamps onto the box (the vehicle stays inside the fence; the vehicle's own,
-    wider geofence never trips); the hang makes the companion hold in place in OFFBOARD; the
-    flight then resumes and lands."""
+    """(c) + (f): a planner that first pushes setpoints out through the geofence, then blocks.
+    The filter clamps onto the box (the vehicle stays inside the fence; the vehicle's own, wider
+    geofence never trips); the hang makes the companion hold in place in OFFBOARD; the flight
+    then resumes and lands.
+
+    Each phase of the script ends on what the flight did, never on elapsed time (a loaded
+    machine flies the same script more slowly): the run-away lasts until the filter has clamped
+    `clamps` setpoints and the vehicle has reached the box's edge; the hang lasts until the
+    supervisor has held for `held` s of its own clock over `hold_ticks` of its ticks; the planner
+    declares itself finished `resume` s after the hang."""
+    clamps, held, hold_ticks, resume = 20, 2.0, 8, 2.0
     box = ((-6.0, -2.5, 0.0), (18.0, 2.5, 3.0))
     margin = 0.5
     fence_y = box[1][1] + margin  # 3.0 m, 1 m from the walls at y = +-4
     sitl = Sitl(scenes["four"], f"--geofence=-7,{-fence_y - 0.5},-1,19,{fence_y + 0.5},4")
     out = tmp_path / "run"
-    real_step = Explorer.step
-    phase = {"hung": False}
+    seen = {"clamped": 0, "now": -np.inf, "hold": None, "ticks_held": 0}
+    phase = {"name": "explore"}
     first_step: dict[int, float] = {}  # per explorer (the flight's warm-up uses its own)
+
+    real_apply = SetpointFilter.apply
+
+    def counting_apply(self, setpoint, state):
+        result = real_apply(self, setpoint, state)
+        seen["clamped"] = self.clamped_fence
+        return result
+
+    real_update = SafetySupervisor.update
+
+    def watched_update(self, now, *args, **kwargs):
+        decision = real_update(self, now, *args, **kwargs)
+        seen["now"] = now
+        stale = decision.action == "hold" and "no plan for" in decision.reason
+        if stale and phase["name"] == "hang" and seen["hold"] is None:
+            seen["hold"] = now
+        if seen["hold"] is not None and now > seen["hold"] + 0.6:
+            seen["ticks_held"] += 1
+        return decision
+
+    def hang() -> None:
+        """Block (MAVSDK keeps resending the last setpoint) until the supervisor has held."""
+        phase["hang"] = [seen["now"], None]
+        deadline = time.monotonic() + 60.0  # a hold that never comes fails the asserts below
+        while time.monotonic() < deadline:
+            h = seen["hold"]
+            if h is not None and seen["now"] - h >= held and seen["ticks_held"] >= hold_ticks:
+                break
+            time.sleep(0.02)
+        phase["hang"][1] = seen["now"]
+
+    real_step = Explorer.step
 
     def misbehaving_step(self, now, state, scan):
         sp = real_step(self, now, state, scan)
         t = now - first_step.setdefault(id(self), now)
-        if 3.0 <= t < 7.0:  # run away to +y, 2.5 m ahead of the vehicle
-            p = np.asarray(state.position, dtype=float) + np.array([0.0, 2.5, 0.0])
-            return Setpoint(position=p, velocity=np.array([0.0, 1.0, 0.0]), yaw=sp.yaw, time=now)
-        if t >= 10.0 and not phase["hung"]:
-            phase["hung"] = True
-            phase["hang"] = (now, now + 2.0)
-            time.sleep(2.0)  # the planner blocks (MAVSDK keeps resending the last setpoint)
+        name = phase["name"]
+        if name == "explore" and t >= 3.0:
+            name = phase["name"] = "runaway"
+        if name == "runaway":
+            at_edge = state.position[1] >= box[1][1] - 0.3
+            if seen["clamped"] >= clamps and at_edge:
+                phase["name"], phase["back_at"] = "back", t
+            else:  # run away to +y, 2.5 m ahead of the vehicle
+                p = np.asarray(state.position, dtype=float) + np.array([0.0, 2.5, 0.0])
+                v = np.array([0.0, 1.0, 0.0])
+                return Setpoint(position=p, velocity=v, yaw=sp.yaw, time=now)
+        if name == "back" and t >= phase["back_at"] + 2.0:
+            phase["name"] = "hang"
+            hang()
+            phase["name"], phase["resumed_at"] = "resumed", t
+        if name == "resumed" and t >= phase["resumed_at"] + resume:
+            phase["name"] = "done"
         return sp
 
+    real_finished, real_reason = Explorer.finished, Explorer.finish_reason
+    done = property(lambda self: phase["name"] == "done" or real_finished.fget(self))
+    reason = property(
+        lambda self: "script done" if phase["name"] == "done" else real_reason.fget(self)
+    )
+
+    monkeypatch.setattr(SetpointFilter, "apply", counting_apply)
+    monkeypatch.setattr(SafetySupervisor, "update", watched_update)
     monkeypatch.setattr(Explorer, "step", misbehaving_step)
+    monkeypatch.setattr(Explorer, "finished", done)  # the script's end ends the exploration
+    monkeypatch.setattr(Explorer, "finish_reason", reason)
     try:
         safety = SafetyConfig(fence_margin=margin)
-        cfg = flight_config(sitl, box, max_time=22.0, safety=safety)
+        # max_time only bounds a script that never completes; the script ends the flight
+        cfg = flight_config(sitl, box, max_time=120.0, safety=safety)
         metrics = fly(cfg, out, progress=False)
         assert_landed_and_disarmed(sitl, offboard_time(sitl))
     finally:
         sitl.stop()
-    assert phase["hung"]
-    assert metrics["termination"] in ("time_limit", "finished"), metrics["termination_reason"]
+    assert phase["name"] == "done", phase
+    assert metrics["termination"] == "finished", metrics["termination_reason"]
+    assert metrics["termination_reason"] == "script done"
     # fence: setpoints were clamped onto it and the vehicle never left it
-    assert metrics["safety"]["filter"]["clamped_fence"] > 10
+    assert metrics["safety"]["filter"]["clamped_fence"] >= clamps
     with h5py.File(out / "mission.h5") as f:
         t, pose, sent = f["time"][:], f["pose"][:], f["setpoint"][:]
     assert np.max(sent[:, 1]) <= box[1][1] + 1e-6  # every sent setpoint inside the box
@@ -394,14 +455,13 @@ def test_planner_hang_holds_and_fence_clamps(scenes, tmp_path, monkeypatch):
     assert metrics["max_distance_outside_box_m"] < margin
     assert not sitl.first(r"failsafe|geofence")
     # hang: a hold for a stale planner while it blocked, in OFFBOARD, in place; then resumed
-    rec = decisions(out)
     h0, h1 = phase["hang"]
-    holds = [r for r in rec if r["event"] == "transition" and r["action"] == "hold"
-             and "no plan for" in r["reason"] and h0 - 0.1 <= r["time"] <= h1 + 0.1]  # fmt: skip
-    assert holds, [(r["time"], r["action"], r["reason"]) for r in rec]
-    resumed = [r for r in rec if r["event"] == "transition" and r["action"] == "continue"
-               and r["time"] > holds[0]["time"]]  # fmt: skip
-    assert resumed and resumed[0]["time"] < h1 + 1.0
+    tr = [r for r in decisions(out) if r["event"] == "transition"]
+    holds = [r for r in tr if r["action"] == "hold" and "no plan for" in r["reason"]
+             and h0 < r["time"] <= h1]  # fmt: skip
+    assert holds, [(r["time"], r["action"], r["reason"]) for r in tr]
+    after = [r for r in tr if r["time"] > holds[0]["time"]]
+    assert after and after[0]["action"] == "continue" and after[0]["time"] > h1, after[:3]
     during = pose[(t > holds[0]["time"] + 0.5) & (t < h1)]
     assert len(during) > 5 and np.ptp(during[:, :3], axis=0).max() < 0.5
     modes = [text for tv, text in sitl.events() if "mode" in text and tv > 0]

@@ -144,6 +144,16 @@ class SetpointStreamer:
         self._thread.join(2.0)
 
 
+def wait_until(predicate, timeout: float = 20.0, period: float = 0.02) -> bool:
+    """Poll `predicate` until it holds (True) or `timeout` s pass (False)."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(period)
+    return True
+
+
 @pytest.fixture
 def client():
     c = Client()
@@ -286,7 +296,7 @@ def test_offboard_goto_then_offboard_loss_holds_and_returns(client):
         assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
         stream = SetpointStreamer(client, (0.0, 0.0, -GROUND_Z))  # seed: the current pose
         try:
-            time.sleep(0.6)
+            assert wait_until(lambda: v.status().setpoints_received >= 3)
             assert client.set_mode("offboard") == ACCEPTED
             assert client.wait_mode("offboard") is not None
             target = np.array([1.0, 1.5, -1.5])  # NED: 1 m north, 1.5 m east, 1.5 m up
@@ -318,7 +328,8 @@ def test_takeoff_geofence_hold_then_land(client):
     with vehicle(client, params=params, geofence=fence) as v:
         assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
         assert client.command(M.MAV_CMD_NAV_TAKEOFF) == ACCEPTED  # all params NaN
-        assert v.status().mode == "takeoff"  # (for about a second: too short for a 1 Hz heartbeat)
+        assert any("mode hold -> takeoff" in line for line in v.events)  # (too short for a 1 Hz
+        # heartbeat to show: the climb to the fence takes about a second)
         assert client.wait_landed_state(M.MAV_LANDED_STATE_TAKEOFF) is not None
         assert client.wait_mode("hold", timeout=10.0) is not None  # GF_ACTION 2: hold
         assert v.status().failsafe.startswith("geofence")
@@ -409,12 +420,15 @@ def test_malformed_input_is_counted_and_fault_knobs_act(client):
         assert v.status().acks_dropped >= 1
 
         v.update_faults(drop_acks=0.0, heartbeats=False)
-        time.sleep(0.3)
-        t0 = time.monotonic()
-        time.sleep(2.0)
-        t1 = time.monotonic()
-        assert client.count("HEARTBEAT", t0, t1) == 0
-        assert client.count("ATTITUDE", t0, t1) > 0  # only the heartbeats stop
+        sent = v.status().heartbeats_sent  # final: the next send reads the new knobs
+        t_off = v.status().time
+
+        def two_heartbeat_periods_later(msg) -> bool:
+            return msg.time_boot_ms > 1000 * (t_off + 2.0)
+
+        # attitude keeps flowing over two heartbeat periods of vehicle time, heartbeats do not
+        assert client.wait("ATTITUDE", two_heartbeat_periods_later, 30.0, time.monotonic())
+        assert v.status().heartbeats_sent == sent  # only the heartbeats stop
         v.update_faults(heartbeats=True, misreport_mode="offboard")
         hb = client.heartbeat()
         assert hb is not None and px4.mode_name(hb.custom_mode) == "offboard"
@@ -427,19 +441,23 @@ def test_lidar_streams_vlp16_packets_of_the_room(client):
     lidar.settimeout(0.05)
     lidar.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
 
-    def receive(seconds: float) -> list[bytes]:
-        out, deadline = [], time.monotonic() + seconds
-        while time.monotonic() < deadline:
+    def receive(count: int, until=lambda p: True, timeout: float = 30.0) -> list[bytes]:
+        """The first `count` datagrams from the first one that satisfies `until`."""
+        out, deadline = [], time.monotonic() + timeout
+        while len(out) < count and time.monotonic() < deadline:
             try:
-                out.append(lidar.recv(4096))
+                pkt = lidar.recv(4096)
             except TimeoutError:
-                pass
+                continue
+            if out or until(pkt):
+                out.append(pkt)
         return out
 
     try:
         with vehicle(client, lidar_target=lidar.getsockname(), lidar_noise_std=0.0) as v:
-            packets = receive(0.6)
-            assert len(packets) > 75 and {len(p) for p in packets} == {PACKET_SIZE}
+            rotation = 75  # packets of one VLP-16 rotation (1,800 firings, 24 per packet)
+            packets = receive(5 * rotation)
+            assert len(packets) == 5 * rotation and {len(p) for p in packets} == {PACKET_SIZE}
             assert all(packet_error(p) is None for p in packets)
             pk = np.frombuffer(b"".join(packets), dtype=PACKET_DTYPE)
             dist = pk["blocks"]["data"]["distance"].reshape(-1, 2, 16) * 0.002  # m, 0 = none
@@ -451,15 +469,17 @@ def test_lidar_streams_vlp16_packets_of_the_room(client):
             assert level.min() < 4.05 and level.max() > 5.55  # both the walls and the corners
             assert v.status().lidar_rotations >= 5
 
-            v.update_faults(lidar_garble=True)
-            receive(0.2)
-            garbled = receive(0.5)
-            assert len(garbled) > 10 and len({len(p) for p in garbled}) > 5
+            v.update_faults(lidar_garble=True)  # from the first garbled datagram on, all are
+            garbled = receive(40, until=lambda p: packet_error(p) is not None)
+            assert len(garbled) == 40 and len({len(p) for p in garbled}) > 5
             assert sum(packet_error(p) is not None for p in garbled) == len(garbled)
 
             v.update_faults(lidar_garble=False, lidar_stop_after=v.status().time)
-            receive(0.3)
-            assert receive(0.5) == []
+            stopped = v.status()  # final: the next send reads the new knobs
+            assert wait_until(lambda: v.status().lidar_rotations >= stopped.lidar_rotations + 3)
+            after = v.status()  # three more rotations cast, not one packet of them sent
+            assert after.lidar_packets_sent == stopped.lidar_packets_sent
+            assert after.lidar_garbage_sent == stopped.lidar_garbage_sent
     finally:
         lidar.close()
 
