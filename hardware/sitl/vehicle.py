@@ -162,7 +162,8 @@ class SitlVehicle:
 
         'stopped', 'duration' or 'collision'. Paced by the wall clock: each tick of
         `config.tick` s runs when its time has come; if the loop falls more than `max_lag` s
-        behind, the missed time is skipped (counted in `skipped_time`).
+        behind (a busy machine), the missed time is skipped (counted in `skipped_time`) and the
+        messages that came meanwhile are taken in at the time it resumes from.
         """
         cfg, board = self.config, self.board
         try:
@@ -170,14 +171,17 @@ class SitlVehicle:
             next_tick = wall0 + cfg.tick
             while not self._stop.is_set():
                 with self._lock:
-                    for msg in self.link.receive():
-                        self.receiver.handle(msg)
                     now = time.monotonic()
                     if now - next_tick > cfg.max_lag:
                         missed = math.floor((now - next_tick) / cfg.tick)
                         self._skipped += missed * cfg.tick
                         board.t += missed * cfg.tick
                         next_tick += missed * cfg.tick
+                    # after the skip: what arrived during a stall arrives when the vehicle
+                    # resumes (the skipped time never passed for it, so no stall can pose as
+                    # an offboard or data-link loss)
+                    for msg in self.link.receive():
+                        self.receiver.handle(msg)
                     while now >= next_tick and self.end_reason is None:
                         self._tick()
                         next_tick += cfg.tick

@@ -32,6 +32,9 @@ from wolf_planner.voxel_map import box_room_scan, mid360_like_directions
 pytestmark = pytest.mark.slow
 
 READY_TIMEOUT = 120.0  # s for `wolf sitl` to load MuJoCo and bind (a loaded 2-core machine)
+# s a planning cycle may take on a loaded machine (the companion's planner thread waits for the
+# planner process's reply): the planner watchdog of a test that is not about it waits this long
+SLOW_CYCLE = 15.0
 EVENT = re.compile(r"^\[\s*([0-9.]+)\]\s+(.*)$")
 
 
@@ -224,7 +227,9 @@ def test_fly_explores_the_small_scene_and_lands_despite_garbage(scenes, tmp_path
 
     injector = threading.Thread(target=garbage, daemon=True)
     try:
-        cfg = flight_config(sitl, ((-6, -4, 0), (6, 4, 3)))
+        cfg = flight_config(
+            sitl, ((-6, -4, 0), (6, 4, 3)), safety=SafetyConfig(planner_timeout=SLOW_CYCLE)
+        )
         t0 = time.monotonic()
         injector.start()
         metrics = fly(cfg, out, progress=False)
@@ -281,8 +286,7 @@ def test_heartbeat_loss_holds_then_lands(scenes, tmp_path):
     )
     out = tmp_path / "run"
     try:
-        # a long planning cycle on a loaded machine must not pose as the fault under test
-        safety = SafetyConfig(hold_before_land=3.0, planner_timeout=3.0)
+        safety = SafetyConfig(hold_before_land=3.0, planner_timeout=SLOW_CYCLE)
         cfg = flight_config(sitl, ((-6, -4, 0), (18, 4, 3)), max_time=120.0, safety=safety)
         metrics = fly(cfg, out, progress=False)
         t_fault = offboard_time(sitl) + stop_after
@@ -322,8 +326,7 @@ def test_lidar_stream_stop_holds_then_lands(scenes, tmp_path):
     sitl = Sitl(scenes["four"], "--fault-clock", "offboard", "--lidar-stop-after", str(stop_after))
     out = tmp_path / "run"
     try:
-        # a long planning cycle on a loaded machine must not pose as the fault under test
-        safety = SafetyConfig(hold_before_land=3.0, planner_timeout=3.0)
+        safety = SafetyConfig(hold_before_land=3.0, planner_timeout=SLOW_CYCLE)
         cfg = flight_config(sitl, ((-6, -4, 0), (18, 4, 3)), max_time=120.0, safety=safety)
         metrics = fly(cfg, out, progress=False)
         t_fault = offboard_time(sitl) + stop_after
@@ -435,7 +438,8 @@ def test_planner_hang_holds_and_fence_clamps(scenes, tmp_path, monkeypatch):
     monkeypatch.setattr(Explorer, "finished", done)  # the script's end ends the exploration
     monkeypatch.setattr(Explorer, "finish_reason", reason)
     try:
-        safety = SafetyConfig(fence_margin=margin)
+        # the hang must trip the 0.5 s planner watchdog, but a slow cycle's hold must not land
+        safety = SafetyConfig(fence_margin=margin, hold_before_land=SLOW_CYCLE)
         # max_time only bounds a script that never completes; the script ends the flight
         cfg = flight_config(sitl, box, max_time=120.0, safety=safety)
         metrics = fly(cfg, out, progress=False)
