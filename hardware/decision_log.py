@@ -1,8 +1,8 @@
 """The companion's decision log: one JSON object per line, flushed as it is written.
 
-Every safety transition and command result lands here (DESIGN 7: logs are the MAVLink tlog,
-this decision log and the PX4 ULog), so a flight can be reconstructed after the fact and a
-crash of the companion loses at most the line being written. A record holds `time` (backend
+Every safety transition and command result lands here (a flight's logs are the MAVLink tlog,
+this decision log and the PX4 ULog; see docs/PHYSICAL_DRONE.md), so a flight can be
+reconstructed after the fact and a crash of the companion loses at most the line being written. A record holds `time` (backend
 clock, s), `wall` (Unix time, s, to line it up with the tlog and the ULog), `event`, `action`,
 `reason` and any extra fields. Numpy values become JSON numbers or lists; non-finite floats
 become the strings "inf", "-inf" and "nan" so every line stays standard JSON.

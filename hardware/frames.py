@@ -1,4 +1,4 @@
-"""ENU/FLU <-> NED/FRD conversions: the one place where MAVLink's frames meet WOLF's (DESIGN 4).
+"""ENU/FLU <-> NED/FRD conversions: the one place where MAVLink's frames meet WOLF's.
 
 WOLF: world ENU (x east, y north, z up), body FLU, yaw 0 = +x (east), counter-clockwise.
 PX4/MAVLink: local NED (x north, y east, z down), body FRD, yaw 0 = north, clockwise.

@@ -1,5 +1,6 @@
 """Companion-side safety for `wolf fly`: fence, setpoint filter, telemetry guard, watchdogs,
-preflight gate and the supervisor that runs the abort ladder (issue 6 section 3, DESIGN 7).
+preflight gate and the supervisor that runs the abort ladder (docs/PHYSICAL_DRONE.md, "The
+companion-side safety layer").
 
 Pure and deterministic: no network I/O and no clock of its own. The flight runner passes the
 backend clock (`Backend.time()`, s), `VehicleStatus` snapshots and `VehicleState`s in, and acts
@@ -78,11 +79,11 @@ ACCEPTED, CLAMPED, REJECTED = "accepted", "clamped", "rejected"
 class SafetyConfig:
     """Limits and timeouts of the companion-side safety layer (m, s, m/s; backend clock).
 
-    fence_margin: m the soft fence reaches beyond the exploration box (issue 6: box + margin);
+    fence_margin: m the soft fence reaches beyond the exploration box (box + margin);
         it judges the vehicle's position only: setpoints are clamped to the box itself.
     hard_fence_margin: m beyond the soft fence where the supervisor lands (kills if allowed).
     vmax: m/s, setpoint speed clamp (norm of the velocity feedforward); the planner's vmax
-        (DESIGN 5.10). Set PX4's MPC_XY_VEL_MAX a little above it: PX4 truncates the rest.
+        (`ExplorerConfig.vmax`). Set PX4's MPC_XY_VEL_MAX a little above it: PX4 truncates the rest.
     position_lead_time: s; a setpoint position may lie at most vmax * position_lead_time from
         the vehicle (farther ones are pulled toward the vehicle, direction kept): PX4's position
         loop turns the position error into speed (MPC_XY_P ~0.95/s), so an unlimited 3 m lead
@@ -95,9 +96,11 @@ class SafetyConfig:
     state_jump_slack: m allowed on top of max_state_speed * dt (noise, equal time stamps).
     state_timeout: s after which the state estimate counts as stale (PX4 streams the local
         position at tens of Hz to an onboard link).
-    planner_timeout: s without a fresh plan before holding (DESIGN 7: 0.5 s).
+    planner_timeout: s without a fresh plan before holding (MAVSDK resends the last setpoint, so
+        PX4's offboard-loss failsafe never sees a hung planner: this watchdog does).
     lidar_timeout: s without a scan before holding (5 sweeps of a 10 Hz LiDAR).
-    link_timeout: s after the last heartbeat before the link counts as lost (DESIGN 7: 3 s).
+    link_timeout: s after the last heartbeat before the link counts as lost (three missed 1 Hz
+        heartbeats).
     hold_before_land: s a hold may last before the supervisor lands.
     command_timeout: s for a land/return/kill to show in the telemetry (flight mode, landed,
         disarmed) before the next rung; also the retry period of a command.
@@ -588,7 +591,6 @@ class SafetySupervisor:
         self._confirmed = False
         self._sent_link_down = 0  # the rung's commands sent while the link was down
         self._gave_up = False
-        self.last_decision: Decision | None = None
 
     @property
     def action(self) -> str:
@@ -731,7 +733,6 @@ class SafetySupervisor:
             hold = Setpoint(position=self._hold_target.copy(), yaw=self._hold_yaw, time=now)
         decision = Decision(now, self._action, self._reason, self._changed, command, hold)
         self._changed = False
-        self.last_decision = decision
         return decision
 
     def _transition(self, now: float, action: str, reason: str) -> None:

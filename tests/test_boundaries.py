@@ -1,4 +1,5 @@
-"""Package boundaries (DESIGN.md 3): the planner runs without mujoco, torch or the simulator."""
+"""Package boundaries (README "Layout", docs/ARCHITECTURE.md): the planner runs without mujoco,
+torch or the simulator."""
 
 import subprocess
 import sys

@@ -1,4 +1,5 @@
-"""Ground-truth surface coverage in the manner of EPIC (DESIGN.md 5.4).
+"""Ground-truth surface coverage in the manner of EPIC (the paper, Sec. IV: "Coverage rate
+follows EPIC").
 
 Ground truth: the visible surfaces of the scene's geoms (geom group 0) are sampled densely
 (spacing voxel/2 by default), samples outside the exploration box or strictly inside another

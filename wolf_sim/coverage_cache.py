@@ -1,7 +1,7 @@
-"""On-disk cache of coverage ground truths (DESIGN.md 5.4).
+"""On-disk cache of coverage ground truths (`wolf_sim.coverage`).
 
 Building a scene's ground truth samples every surface at voxel/2 and tests each sample against
-every solid: 3-8 s per mission on the bundled scenes, paid again by every run of a benchmark.
+every solid: seconds per mission, paid again by every run of a benchmark.
 The result depends only on the scene geometry in the coverage geom group, the box, the start,
 the voxel sizes and this package's coverage code, so it is stored under a SHA-256 of exactly
 those (`ground_truth_digest`; the code is coverage.py and the int_sets it sorts keys with) and

@@ -6,9 +6,9 @@ seen from above (their drag yaws the body clockwise: yaw sign -1), rotors 2 and 
 (+1). This is the convention of `assets/quadrotor.xml`; `SimWorld` writes these parameters into
 the compiled model, so the mixer and the simulated drone cannot disagree.
 
-Sources: mass and tilt limit from EPIC's simulator (DESIGN.md 5.2); inertia of the PX4/RotorS
+Sources: mass (1.9 kg) and tilt limit (0.5 rad) from EPIC's simulator; inertia of the PX4/RotorS
 Iris order for a ~450 mm frame; moment constant k_m = 0.016 m and a rotor time constant of
-~25 ms as in RotorS' multirotor models; drag 0.4 N s/m (DESIGN: "simple linear drag").
+~25 ms as in RotorS' multirotor models; a simple linear drag of 0.4 N s/m.
 """
 
 from __future__ import annotations
@@ -68,11 +68,6 @@ class QuadrotorParams:
         return self.weight / 4.0
 
     @property
-    def inertia_matrix(self) -> np.ndarray:
-        """(3, 3) body inertia, kg m^2."""
-        return np.diag(self.inertia)
-
-    @property
     def rotor_positions(self) -> np.ndarray:
         """(4, 3) rotor centres in the body frame, m, in rotor order FR, RL, FL, RR."""
         a, h = self.arm_offset, self.rotor_height
@@ -82,11 +77,6 @@ class QuadrotorParams:
     def yaw_signs(self) -> np.ndarray:
         """(4,) sign of each rotor's yaw moment about body +z (+1: counter-clockwise on body)."""
         return np.array([-1.0, -1.0, 1.0, 1.0])
-
-    @property
-    def arm_length(self) -> float:
-        """Distance from the centre to a rotor axis, m."""
-        return float(np.hypot(self.arm_offset, self.arm_offset))
 
 
 class Mixer:
@@ -118,11 +108,6 @@ class Mixer:
     def condition_number(self) -> float:
         """2-norm condition number of A with rows scaled to (N, N, N, N) units (1 = ideal)."""
         return float(np.linalg.cond(self._scale[:, None] * self.matrix))
-
-    @property
-    def raw_condition_number(self) -> float:
-        """Condition number of A in SI units (large only because k_m << arm length << 1)."""
-        return float(np.linalg.cond(self.matrix))
 
     def wrench(self, thrusts) -> np.ndarray:
         """(4,) rotor thrusts N -> (4,) (T N, tau_x, tau_y, tau_z N m), body frame."""

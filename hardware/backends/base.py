@@ -3,7 +3,7 @@
 A backend is two things at once: the planner's `wolf_planner.types.Backend` (state, scans,
 setpoints, clock) and the safety layer's `hardware.vehicle.VehicleControl` (status, commands).
 `MavlinkVehicleBase` keeps the latest telemetry in NED/FRD exactly as MAVLink delivers it and
-converts to ENU/FLU only when the planner asks, through `hardware.frames` (DESIGN 4). The one
+converts to ENU/FLU only when the planner asks, through `hardware.frames`. The one
 place where a setpoint becomes NED and degrees is `setpoint_to_ned` below.
 
 Clock: `time()` is `time.monotonic()` minus the moment the backend was created, in seconds; all
@@ -42,7 +42,7 @@ CONNECTION_SCHEMES = ("udpin", "udpout", "serial", "tcpout")
 
 @dataclass(frozen=True)
 class BackendConfig:
-    """Link and offboard settings shared by the MAVSDK and pymavlink backends (DESIGN 7 numbers).
+    """Link and offboard settings shared by the MAVSDK and pymavlink backends.
 
     extrinsic_rotation: row-major (3, 3) LiDAR->body FLU rotation; extrinsic_translation: (3,)
     LiDAR origin in the body FLU frame, m (a Mid-360/VLP-16 on top of the frame: a few cm up).
@@ -92,7 +92,7 @@ def parse_connection_url(url: str) -> tuple[str, str, int]:
 
 
 def setpoint_to_ned(setpoint: Setpoint) -> dict:
-    """The one ENU->NED conversion of a setpoint (DESIGN 4): world ENU, yaw rad from east CCW ->
+    """The one ENU->NED conversion of a setpoint (`hardware.frames`): world ENU, yaw rad from east CCW ->
     local NED, yaw from north CW. Returns position/velocity/acceleration (3,) NED arrays, yaw
     (rad) and yaw_deg, and yaw_rate (rad/s, NED: the sign flips with the axis).
     """

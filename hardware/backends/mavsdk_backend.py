@@ -5,7 +5,7 @@ state, health), Action (arm, disarm, takeoff, hold, land, return, kill), Offboar
 velocity + acceleration NED setpoints; MAVSDK resends the last one at 20 Hz from its own thread)
 and MavlinkDirect (the raw HEARTBEAT, for the link age and PX4's custom mode, and optionally every
 received message for the MAVLink log). Callbacks only copy numbers into `Telemetry` or a queue:
-they never block and never call back into MAVSDK (that deadlocks, DESIGN 7).
+they never block and never call back into MAVSDK (that deadlocks).
 
 MAVLink log: MAVSDK does not hand out its raw bytes on a UDP/serial link, so `vehicle.tlog` of
 this backend holds every received message re-encoded by pymavlink from MavlinkDirect's fields

@@ -4,7 +4,7 @@ Threads: a receive thread keeps the latest telemetry and wakes command waiters o
 stream thread sends our HEARTBEAT at 1 Hz and, while offboard streaming is on, the latest
 SET_POSITION_TARGET_LOCAL_NED (84, frame LOCAL_NED) at `BackendConfig.setpoint_rate`. Commands
 are COMMAND_LONG with a 0.5 s ACK wait and 3 attempts (confirmation 0, 1, 2); the link counts as
-lost 3 s after the last autopilot HEARTBEAT (DESIGN 7). Everything received and sent goes to a
+lost 3 s after the last autopilot HEARTBEAT. Everything received and sent goes to a
 MAVLink telemetry log (.tlog: 8-byte big-endian UNIX microseconds + the raw packet, the format
 `mavutil.mavlink_connection` reads back).
 """

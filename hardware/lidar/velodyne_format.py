@@ -103,11 +103,6 @@ def packet_error(data: bytes | bytearray | memoryview) -> str | None:
     return None
 
 
-def packet_timestamp_us(data: bytes) -> int:
-    """The packet's timestamp field: microseconds past the top of the hour."""
-    return int(np.frombuffer(data, dtype="<u4", count=1, offset=PACKET_SIZE - 6)[0])
-
-
 class Vlp16PacketEncoder:
     """Writes one sensor rotation of ranges as real VLP-16 data packets (for the SITL vehicle).
 
