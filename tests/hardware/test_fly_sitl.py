@@ -517,27 +517,51 @@ def test_pymavlink_backend_flies_the_sitl(scenes):
     assert sitl.first(r"^disarmed")
 
 
-def test_dry_run_plans_on_live_data_and_sends_nothing(scenes, tmp_path):
-    """`wolf fly --dry-run` (the CLI, as a user runs it): plans on the vehicle's telemetry and
-    scans and logs what it would send; the vehicle is never armed, never changes mode."""
+def test_dry_run_plans_on_live_data_and_sends_nothing(scenes, tmp_path, monkeypatch, capsys):
+    """`wolf fly --dry-run` (the CLI's argument path, as a user runs it): plans on the vehicle's
+    telemetry and scans and logs what it would send; the vehicle is never armed, never changes
+    mode. The run ends once it has planned `cycles` cycles and filtered `filtered` setpoints
+    (however long a loaded machine takes), not after a fixed time."""
+    from wolf_cli.main import main
+
+    cycles, filtered = 10, 150
+    count = {"filtered": 0}
+    real_apply = SetpointFilter.apply
+
+    def counting_apply(self, setpoint, state):
+        count["filtered"] += 1
+        return real_apply(self, setpoint, state)
+
+    real_finished, real_reason = Explorer.finished, Explorer.finish_reason
+
+    def enough(explorer) -> bool:
+        return explorer.cycles >= cycles and count["filtered"] >= filtered
+
+    monkeypatch.setattr(SetpointFilter, "apply", counting_apply)
+    monkeypatch.setattr(
+        Explorer, "finished", property(lambda e: enough(e) or real_finished.fget(e))
+    )
+    monkeypatch.setattr(
+        Explorer, "finish_reason",
+        property(lambda e: "enough planned" if enough(e) else real_reason.fget(e)),
+    )  # fmt: skip
     sitl = Sitl(scenes["two"])
     out = tmp_path / "dry"
     try:
-        cmd = [
-            sys.executable, "-m", "wolf_cli.main", "fly", "--dry-run", "--quiet",
-            "--connect", sitl.connect, "--lidar", sitl.lidar, "--box=-6,-4,0,6,4,3",
-            "--planner", "nearest", "--max-time", "6", "--out", str(out),
-        ]  # fmt: skip
-        res = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
-        time.sleep(0.5)
+        code = main([
+            "fly", "--dry-run", "--quiet", "--connect", sitl.connect, "--lidar", sitl.lidar,
+            "--box=-6,-4,0,6,4,3", "--planner", "nearest", "--max-time", "240",
+            "--out", str(out),
+        ])  # fmt: skip
     finally:
         sitl.stop()
-    assert res.returncode == 0, res.stdout + res.stderr
-    assert "time_limit" in res.stdout and "disarmed" in res.stdout
+    stdout = capsys.readouterr().out
+    assert code == 0, stdout
+    assert "finished" in stdout and "disarmed" in stdout, stdout
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["mode"] == "dry_run"
-    assert metrics["setpoints"]["sent"] == 0 and metrics["setpoints"]["would_send"] > 50
-    assert metrics["known_cells"] > 1000 and metrics["planning_cycles"] > 5
+    assert metrics["mode"] == "dry_run" and metrics["termination_reason"] == "enough planned"
+    assert metrics["setpoints"]["sent"] == 0 and metrics["setpoints"]["would_send"] >= filtered
+    assert metrics["known_cells"] > 1000 and metrics["planning_cycles"] >= cycles
     assert not metrics["vehicle"]["armed"] and metrics["vehicle"]["landed"]
     assert not [r for r in decisions(out) if r["event"] == "command"]
     with h5py.File(out / "mission.h5") as f:
