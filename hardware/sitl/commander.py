@@ -65,7 +65,10 @@ class OffboardTarget:
 
 
 @dataclass
-class _Failsafe:
+class Failsafe:
+    """An active failsafe: why, the reaction, since when (vehicle clock, s), and whether the
+    reaction has run (a Land or Return first holds for COM_FAIL_ACT_T)."""
+
     reason: str
     action: str
     since: float
@@ -94,7 +97,7 @@ class Commander:
         self._mode_after_disarm = "hold"
         self._took_off = False
         self._landed_at = 0.0
-        self.failsafe: _Failsafe | None = None
+        self.failsafe: Failsafe | None = None
         self._outside_fence = False
         self._gcs_heartbeat_at: float | None = None
         self._dll_triggered = False
@@ -387,7 +390,7 @@ class Commander:
         if action in ("terminate", "disarm"):
             self.disarm(f"failsafe ({reason})", forced=True)
             return
-        self.failsafe = _Failsafe(reason, action, self.board.t, executed=action == "hold")
+        self.failsafe = Failsafe(reason, action, self.board.t, executed=action == "hold")
         self._set_mode("hold", intent=False)
         if self.body.landed and action != "hold":
             self.failsafe.executed = True
