@@ -35,6 +35,9 @@ READY_TIMEOUT = 120.0  # s for `wolf sitl` to load MuJoCo and bind (a loaded 2-c
 # s a planning cycle may take on a loaded machine (the companion's planner thread waits for the
 # planner process's reply): the planner watchdog of a test that is not about it waits this long
 SLOW_CYCLE = 15.0
+# poses recorded over the last 2 s of a 3 s hold: 20 at the flight loop's 10 Hz record rate, 8
+# seen with the loop slowed by a loaded machine; this many show the hold stayed in place
+HOLD_SAMPLES = 5
 EVENT = re.compile(r"^\[\s*([0-9.]+)\]\s+(.*)$")
 
 
@@ -314,7 +317,7 @@ def test_heartbeat_loss_holds_then_lands(scenes, tmp_path):
     )
     t_land = next(r["time"] for r in rec if r["event"] == "transition" and r["action"] == "land")
     during = pose[(t > t_hold + 1.0) & (t < t_land)]
-    assert len(during) > 10
+    assert len(during) >= HOLD_SAMPLES
     assert np.ptp(during[:, 0]) < 1.0 and np.ptp(during[:, 1]) < 1.0
     assert touchdown[2] < 0.2
 
@@ -347,7 +350,7 @@ def test_lidar_stream_stop_holds_then_lands(scenes, tmp_path):
     with h5py.File(out / "mission.h5") as f:
         t, pose = f["time"][:], f["pose"][:]
     during = pose[(t > t_hold + 1.0) & (t < t_land)]
-    assert len(during) > 5 and np.ptp(during[:, :3], axis=0).max() < 0.6
+    assert len(during) >= HOLD_SAMPLES and np.ptp(during[:, :3], axis=0).max() < 0.6
     assert touchdown[2] < 0.2
 
 
