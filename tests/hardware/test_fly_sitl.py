@@ -32,11 +32,11 @@ from wolf_planner.voxel_map import box_room_scan, mid360_like_directions
 pytestmark = pytest.mark.slow
 
 READY_TIMEOUT = 120.0  # s for `wolf sitl` to load MuJoCo and bind (a loaded 2-core machine)
-# s a planning cycle may take on a loaded machine (the companion's planner thread waits for the
-# planner process's reply): the planner watchdog of a test that is not about it waits this long
+# s a planning cycle (the first one above all) may take on a loaded machine: the planner
+# watchdog of a test that is not about it waits this long, and so does a hold before it lands
 SLOW_CYCLE = 15.0
-# poses recorded over the last 2 s of a 3 s hold: 20 at the flight loop's 10 Hz record rate, 8
-# seen with the loop slowed by a loaded machine; this many show the hold stayed in place
+# poses recorded in a hold after its first second: the flight loop records at 10 Hz, a loaded
+# machine slows it to a few Hz; this many show the hold stayed in place
 HOLD_SAMPLES = 5
 EVENT = re.compile(r"^\[\s*([0-9.]+)\]\s+(.*)$")
 
@@ -230,9 +230,8 @@ def test_fly_explores_the_small_scene_and_lands_despite_garbage(scenes, tmp_path
 
     injector = threading.Thread(target=garbage, daemon=True)
     try:
-        cfg = flight_config(
-            sitl, ((-6, -4, 0), (6, 4, 3)), safety=SafetyConfig(planner_timeout=SLOW_CYCLE)
-        )
+        safety = SafetyConfig(planner_timeout=SLOW_CYCLE, hold_before_land=SLOW_CYCLE)
+        cfg = flight_config(sitl, ((-6, -4, 0), (6, 4, 3)), safety=safety)
         t0 = time.monotonic()
         injector.start()
         metrics = fly(cfg, out, progress=False)
@@ -289,7 +288,8 @@ def test_heartbeat_loss_holds_then_lands(scenes, tmp_path):
     )
     out = tmp_path / "run"
     try:
-        safety = SafetyConfig(hold_before_land=3.0, planner_timeout=SLOW_CYCLE)
+        # a slow first plan's hold must not land before the fault: holds may last SLOW_CYCLE
+        safety = SafetyConfig(hold_before_land=SLOW_CYCLE, planner_timeout=SLOW_CYCLE)
         cfg = flight_config(sitl, ((-6, -4, 0), (18, 4, 3)), max_time=120.0, safety=safety)
         metrics = fly(cfg, out, progress=False)
         t_fault = offboard_time(sitl) + stop_after
@@ -329,7 +329,8 @@ def test_lidar_stream_stop_holds_then_lands(scenes, tmp_path):
     sitl = Sitl(scenes["four"], "--fault-clock", "offboard", "--lidar-stop-after", str(stop_after))
     out = tmp_path / "run"
     try:
-        safety = SafetyConfig(hold_before_land=3.0, planner_timeout=SLOW_CYCLE)
+        # a slow first plan's hold must not land before the fault: holds may last SLOW_CYCLE
+        safety = SafetyConfig(hold_before_land=SLOW_CYCLE, planner_timeout=SLOW_CYCLE)
         cfg = flight_config(sitl, ((-6, -4, 0), (18, 4, 3)), max_time=120.0, safety=safety)
         metrics = fly(cfg, out, progress=False)
         t_fault = offboard_time(sitl) + stop_after
