@@ -16,12 +16,14 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
 
+from hardware import flight
 from hardware.flight import FlightConfig, fly
 from hardware.lidar import PACKET_SIZE
 from hardware.safety import SafetyConfig, SafetySupervisor, SetpointFilter
@@ -545,9 +547,18 @@ def test_dry_run_plans_on_live_data_and_sends_nothing(scenes, tmp_path, monkeypa
         planned = explorer.cycles >= cycles or real_finished.fget(explorer)
         return planned and count["filtered"] >= filtered
 
+    real_fly = flight.fly
+
+    def patient_fly(config, out_dir, progress=True):
+        """The CLI's config, with the watchdog patience a loaded machine needs (as above)."""
+        slow = replace(config.safety, planner_timeout=SLOW_CYCLE, hold_before_land=SLOW_CYCLE)
+        count["flights"] = count.get("flights", 0) + 1
+        return real_fly(replace(config, safety=slow), out_dir, progress)
+
     monkeypatch.setattr(SetpointFilter, "apply", counting_apply)
     monkeypatch.setattr(Explorer, "finished", property(enough))
     monkeypatch.setattr(Explorer, "finish_reason", property(lambda e: "enough planned"))
+    monkeypatch.setattr(flight, "fly", patient_fly)  # `wolf fly` imports it when it runs
     sitl = Sitl(scenes["two"])
     out = tmp_path / "dry"
     try:
@@ -559,7 +570,7 @@ def test_dry_run_plans_on_live_data_and_sends_nothing(scenes, tmp_path, monkeypa
     finally:
         sitl.stop()
     stdout = capsys.readouterr().out
-    assert code == 0, stdout
+    assert code == 0 and count["flights"] == 1, stdout
     assert "finished" in stdout and "disarmed" in stdout, stdout
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["mode"] == "dry_run" and metrics["termination_reason"] == "enough planned"
