@@ -35,7 +35,8 @@ pytestmark = pytest.mark.slow
 
 READY_TIMEOUT = 120.0  # s for `wolf sitl` to load MuJoCo and bind (a loaded 2-core machine)
 # s a planning cycle (the first one above all) may take on a loaded machine: the planner
-# watchdog of a test that is not about it waits this long, and so does a hold before it lands
+# watchdog still brakes after 0.5 s (a stale setpoint's feed-forward would carry the drone on),
+# but a hold may last this long before the companion lands
 SLOW_CYCLE = 15.0
 # poses recorded in a hold after its first second: the flight loop records at 10 Hz, a loaded
 # machine slows it to a few Hz; this many show the hold stayed in place
@@ -183,8 +184,18 @@ def decisions(out: Path) -> list[dict]:
     return [json.loads(line) for line in (out / "decisions.jsonl").read_text().splitlines()]
 
 
-def transitions(out: Path) -> list[tuple[str, str]]:
-    return [(r["action"], r["reason"]) for r in decisions(out) if r["event"] == "transition"]
+def hold_that_landed(out: Path, *causes: str) -> tuple[dict, dict]:
+    """(the first record of the hold that ended in the landing whose reason names one of
+    `causes`, the land transition). A hold may already be on for a slow planning cycle when the
+    fault comes: the fault then shows as a change of the hold's causes, not as a transition."""
+    rec = [r for r in decisions(out) if r["event"] in ("transition", "hold_reason")]
+    land = next(
+        i for i, r in enumerate(rec) if r["event"] == "transition" and r["action"] == "land"
+    )
+    start = max((i for i in range(land) if rec[i]["action"] == "continue"), default=-1) + 1
+    named = [r for r in rec[start:land] if any(c in r["reason"] for c in causes)]
+    assert named, [(r["time"], r["action"], r["reason"]) for r in rec]
+    return named[0], rec[land]
 
 
 def offboard_time(sitl: Sitl) -> float:
@@ -232,8 +243,9 @@ def test_fly_explores_the_small_scene_and_lands_despite_garbage(scenes, tmp_path
 
     injector = threading.Thread(target=garbage, daemon=True)
     try:
-        safety = SafetyConfig(planner_timeout=SLOW_CYCLE, hold_before_land=SLOW_CYCLE)
-        cfg = flight_config(sitl, ((-6, -4, 0), (6, 4, 3)), safety=safety)
+        cfg = flight_config(
+            sitl, ((-6, -4, 0), (6, 4, 3)), safety=SafetyConfig(hold_before_land=SLOW_CYCLE)
+        )
         t0 = time.monotonic()
         injector.start()
         metrics = fly(cfg, out, progress=False)
@@ -291,7 +303,7 @@ def test_heartbeat_loss_holds_then_lands(scenes, tmp_path):
     out = tmp_path / "run"
     try:
         # a slow first plan's hold must not land before the fault: holds may last SLOW_CYCLE
-        safety = SafetyConfig(hold_before_land=SLOW_CYCLE, planner_timeout=SLOW_CYCLE)
+        safety = SafetyConfig(hold_before_land=SLOW_CYCLE)
         cfg = flight_config(sitl, ((-6, -4, 0), (18, 4, 3)), max_time=120.0, safety=safety)
         metrics = fly(cfg, out, progress=False)
         t_fault = offboard_time(sitl) + stop_after
@@ -299,26 +311,13 @@ def test_heartbeat_loss_holds_then_lands(scenes, tmp_path):
     finally:
         sitl.stop()
     assert metrics["termination"] == "aborted"
-    tr = transitions(out)
-    holds = [i for i, (a, r) in enumerate(tr) if a == "hold" and ("heartbeat" in r or "link" in r)]
-    lands = [i for i, (a, _) in enumerate(tr) if a == "land"]
-    assert holds and lands and holds[0] < lands[0], tr
+    fault, land = hold_that_landed(out, "heartbeat", "link")  # held for the link, then landed
     land_t = sitl.first(r"-> land")[0]
     assert land_t > t_fault + 3.0  # held first (the link counts as lost after 3 s)
     # while holding, the vehicle stayed near where the hold began
     with h5py.File(out / "mission.h5") as f:
         t, pose = f["time"][:], f["pose"][:]
-    rec = decisions(out)
-    t_hold = next(
-        r["time"]
-        for r in rec
-        if r["event"] == "transition"
-        and r["action"] == "hold"
-        and r["time"] > 5.0
-        and ("heartbeat" in r["reason"] or "link" in r["reason"])
-    )
-    t_land = next(r["time"] for r in rec if r["event"] == "transition" and r["action"] == "land")
-    during = pose[(t > t_hold + 1.0) & (t < t_land)]
+    during = pose[(t > fault["time"] + 1.0) & (t < land["time"])]
     assert len(during) >= HOLD_SAMPLES
     assert np.ptp(during[:, 0]) < 1.0 and np.ptp(during[:, 1]) < 1.0
     assert touchdown[2] < 0.2
@@ -332,7 +331,7 @@ def test_lidar_stream_stop_holds_then_lands(scenes, tmp_path):
     out = tmp_path / "run"
     try:
         # a slow first plan's hold must not land before the fault: holds may last SLOW_CYCLE
-        safety = SafetyConfig(hold_before_land=SLOW_CYCLE, planner_timeout=SLOW_CYCLE)
+        safety = SafetyConfig(hold_before_land=SLOW_CYCLE)
         cfg = flight_config(sitl, ((-6, -4, 0), (18, 4, 3)), max_time=120.0, safety=safety)
         metrics = fly(cfg, out, progress=False)
         t_fault = offboard_time(sitl) + stop_after
@@ -340,19 +339,14 @@ def test_lidar_stream_stop_holds_then_lands(scenes, tmp_path):
     finally:
         sitl.stop()
     assert metrics["termination"] == "aborted" and "no scan" in metrics["abort_reason"]
-    tr = transitions(out)
-    hold = next(i for i, (a, r) in enumerate(tr) if a == "hold" and "no scan" in r)
-    assert tr[hold + 1][0] == "land", tr
+    fault, land = hold_that_landed(out, "no scan")  # held for the LiDAR, then landed
     # the vehicle: OFFBOARD until our LAND (no PX4 failsafe), then down and disarmed
     land_t, text = sitl.first(r"mode offboard -> land")
     assert land_t > t_fault + 2.0 and not sitl.first(r"failsafe")
     assert metrics["vehicle"]["landed"] and not metrics["vehicle"]["armed"]
-    rec = decisions(out)
-    t_hold = next(r["time"] for r in rec if r["event"] == "transition" and "no scan" in r["reason"])
-    t_land = next(r["time"] for r in rec if r["event"] == "transition" and r["action"] == "land")
     with h5py.File(out / "mission.h5") as f:
         t, pose = f["time"][:], f["pose"][:]
-    during = pose[(t > t_hold + 1.0) & (t < t_land)]
+    during = pose[(t > fault["time"] + 1.0) & (t < land["time"])]
     assert len(during) >= HOLD_SAMPLES and np.ptp(during[:, :3], axis=0).max() < 0.6
     assert touchdown[2] < 0.2
 
@@ -550,7 +544,8 @@ def test_dry_run_plans_on_live_data_and_sends_nothing(scenes, tmp_path, monkeypa
     real_fly = flight.fly
 
     def patient_fly(config, out_dir, progress=True):
-        """The CLI's config, with the watchdog patience a loaded machine needs (as above)."""
+        """The CLI's config with the patience a loaded machine needs (a dry run flies nothing,
+        so a stale plan needs no brake either)."""
         slow = replace(config.safety, planner_timeout=SLOW_CYCLE, hold_before_land=SLOW_CYCLE)
         count["flights"] = count.get("flights", 0) + 1
         return real_fly(replace(config, safety=slow), out_dir, progress)
