@@ -6,9 +6,9 @@ seen from above (their drag yaws the body clockwise: yaw sign -1), rotors 2 and 
 (+1). This is the convention of `assets/quadrotor.xml`; `SimWorld` writes these parameters into
 the compiled model, so the mixer and the simulated drone cannot disagree.
 
-Sources: mass and tilt limit from EPIC's simulator (DESIGN.md 5.2); inertia of the PX4/RotorS
+Sources: mass (1.9 kg) and tilt limit (0.5 rad) from EPIC's simulator; inertia of the PX4/RotorS
 Iris order for a ~450 mm frame; moment constant k_m = 0.016 m and a rotor time constant of
-~25 ms as in RotorS' multirotor models; drag 0.4 N s/m (DESIGN: "simple linear drag").
+~25 ms as in RotorS' multirotor models; a simple linear drag of 0.4 N s/m.
 """
 
 from __future__ import annotations

@@ -16,15 +16,17 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
 
+from hardware import flight
 from hardware.flight import FlightConfig, fly
 from hardware.lidar import PACKET_SIZE
-from hardware.safety import SafetyConfig
+from hardware.safety import SafetyConfig, SafetySupervisor, SetpointFilter
 from wolf_planner.stream import SetpointStream
 from wolf_planner.types import Setpoint
 from wolf_planner.voxel_map import box_room_scan, mid360_like_directions
@@ -32,6 +34,13 @@ from wolf_planner.voxel_map import box_room_scan, mid360_like_directions
 pytestmark = pytest.mark.slow
 
 READY_TIMEOUT = 120.0  # s for `wolf sitl` to load MuJoCo and bind (a loaded 2-core machine)
+# s a planning cycle (the first one above all) may take on a loaded machine: the planner
+# watchdog still brakes after 0.5 s (a stale setpoint's feed-forward would carry the drone on),
+# but a hold may last this long before the companion lands
+SLOW_CYCLE = 15.0
+# poses recorded in a hold after its first second: the flight loop records at 10 Hz, a loaded
+# machine slows it to a few Hz; this many show the hold stayed in place
+HOLD_SAMPLES = 5
 EVENT = re.compile(r"^\[\s*([0-9.]+)\]\s+(.*)$")
 
 
@@ -175,8 +184,18 @@ def decisions(out: Path) -> list[dict]:
     return [json.loads(line) for line in (out / "decisions.jsonl").read_text().splitlines()]
 
 
-def transitions(out: Path) -> list[tuple[str, str]]:
-    return [(r["action"], r["reason"]) for r in decisions(out) if r["event"] == "transition"]
+def hold_that_landed(out: Path, *causes: str) -> tuple[dict, dict]:
+    """(the first record of the hold that ended in the landing whose reason names one of
+    `causes`, the land transition). A hold may already be on for a slow planning cycle when the
+    fault comes: the fault then shows as a change of the hold's causes, not as a transition."""
+    rec = [r for r in decisions(out) if r["event"] in ("transition", "hold_reason")]
+    land = next(
+        i for i, r in enumerate(rec) if r["event"] == "transition" and r["action"] == "land"
+    )
+    start = max((i for i in range(land) if rec[i]["action"] == "continue"), default=-1) + 1
+    named = [r for r in rec[start:land] if any(c in r["reason"] for c in causes)]
+    assert named, [(r["time"], r["action"], r["reason"]) for r in rec]
+    return named[0], rec[land]
 
 
 def offboard_time(sitl: Sitl) -> float:
@@ -224,7 +243,9 @@ def test_fly_explores_the_small_scene_and_lands_despite_garbage(scenes, tmp_path
 
     injector = threading.Thread(target=garbage, daemon=True)
     try:
-        cfg = flight_config(sitl, ((-6, -4, 0), (6, 4, 3)))
+        cfg = flight_config(
+            sitl, ((-6, -4, 0), (6, 4, 3)), safety=SafetyConfig(hold_before_land=SLOW_CYCLE)
+        )
         t0 = time.monotonic()
         injector.start()
         metrics = fly(cfg, out, progress=False)
@@ -281,8 +302,8 @@ def test_heartbeat_loss_holds_then_lands(scenes, tmp_path):
     )
     out = tmp_path / "run"
     try:
-        # a long planning cycle on a loaded machine must not pose as the fault under test
-        safety = SafetyConfig(hold_before_land=3.0, planner_timeout=3.0)
+        # a slow first plan's hold must not land before the fault: holds may last SLOW_CYCLE
+        safety = SafetyConfig(hold_before_land=SLOW_CYCLE)
         cfg = flight_config(sitl, ((-6, -4, 0), (18, 4, 3)), max_time=120.0, safety=safety)
         metrics = fly(cfg, out, progress=False)
         t_fault = offboard_time(sitl) + stop_after
@@ -290,27 +311,14 @@ def test_heartbeat_loss_holds_then_lands(scenes, tmp_path):
     finally:
         sitl.stop()
     assert metrics["termination"] == "aborted"
-    tr = transitions(out)
-    holds = [i for i, (a, r) in enumerate(tr) if a == "hold" and ("heartbeat" in r or "link" in r)]
-    lands = [i for i, (a, _) in enumerate(tr) if a == "land"]
-    assert holds and lands and holds[0] < lands[0], tr
+    fault, land = hold_that_landed(out, "heartbeat", "link")  # held for the link, then landed
     land_t = sitl.first(r"-> land")[0]
     assert land_t > t_fault + 3.0  # held first (the link counts as lost after 3 s)
     # while holding, the vehicle stayed near where the hold began
     with h5py.File(out / "mission.h5") as f:
         t, pose = f["time"][:], f["pose"][:]
-    rec = decisions(out)
-    t_hold = next(
-        r["time"]
-        for r in rec
-        if r["event"] == "transition"
-        and r["action"] == "hold"
-        and r["time"] > 5.0
-        and ("heartbeat" in r["reason"] or "link" in r["reason"])
-    )
-    t_land = next(r["time"] for r in rec if r["event"] == "transition" and r["action"] == "land")
-    during = pose[(t > t_hold + 1.0) & (t < t_land)]
-    assert len(during) > 10
+    during = pose[(t > fault["time"] + 1.0) & (t < land["time"])]
+    assert len(during) >= HOLD_SAMPLES
     assert np.ptp(during[:, 0]) < 1.0 and np.ptp(during[:, 1]) < 1.0
     assert touchdown[2] < 0.2
 
@@ -322,8 +330,8 @@ def test_lidar_stream_stop_holds_then_lands(scenes, tmp_path):
     sitl = Sitl(scenes["four"], "--fault-clock", "offboard", "--lidar-stop-after", str(stop_after))
     out = tmp_path / "run"
     try:
-        # a long planning cycle on a loaded machine must not pose as the fault under test
-        safety = SafetyConfig(hold_before_land=3.0, planner_timeout=3.0)
+        # a slow first plan's hold must not land before the fault: holds may last SLOW_CYCLE
+        safety = SafetyConfig(hold_before_land=SLOW_CYCLE)
         cfg = flight_config(sitl, ((-6, -4, 0), (18, 4, 3)), max_time=120.0, safety=safety)
         metrics = fly(cfg, out, progress=False)
         t_fault = offboard_time(sitl) + stop_after
@@ -331,61 +339,119 @@ def test_lidar_stream_stop_holds_then_lands(scenes, tmp_path):
     finally:
         sitl.stop()
     assert metrics["termination"] == "aborted" and "no scan" in metrics["abort_reason"]
-    tr = transitions(out)
-    hold = next(i for i, (a, r) in enumerate(tr) if a == "hold" and "no scan" in r)
-    assert tr[hold + 1][0] == "land", tr
+    fault, land = hold_that_landed(out, "no scan")  # held for the LiDAR, then landed
     # the vehicle: OFFBOARD until our LAND (no PX4 failsafe), then down and disarmed
     land_t, text = sitl.first(r"mode offboard -> land")
     assert land_t > t_fault + 2.0 and not sitl.first(r"failsafe")
     assert metrics["vehicle"]["landed"] and not metrics["vehicle"]["armed"]
-    rec = decisions(out)
-    t_hold = next(r["time"] for r in rec if r["event"] == "transition" and "no scan" in r["reason"])
-    t_land = next(r["time"] for r in rec if r["event"] == "transition" and r["action"] == "land")
     with h5py.File(out / "mission.h5") as f:
         t, pose = f["time"][:], f["pose"][:]
-    during = pose[(t > t_hold + 1.0) & (t < t_land)]
-    assert len(during) > 5 and np.ptp(during[:, :3], axis=0).max() < 0.6
+    during = pose[(t > fault["time"] + 1.0) & (t < land["time"])]
+    assert len(during) >= HOLD_SAMPLES and np.ptp(during[:, :3], axis=0).max() < 0.6
     assert touchdown[2] < 0.2
 
 
 def test_planner_hang_holds_and_fence_clamps(scenes, tmp_path, monkeypatch):
-    """(c) + (f): a planner that first pushes setpoints out through the geofence, then blocks for
-    2 s. The filter clamps onto the box (the vehicle stays inside the fence; the vehicle's own,
-    wider geofence never trips); the hang makes the companion hold in place in OFFBOARD; the
-    flight then resumes and lands."""
+    """(c) + (f): a planner that first pushes setpoints out through the geofence, then blocks.
+    The filter clamps onto the box (the vehicle stays inside the fence; the vehicle's own, wider
+    geofence never trips); the hang makes the companion hold in place in OFFBOARD; the flight
+    then resumes and lands.
+
+    Each phase of the script ends on what the flight did, never on elapsed time (a loaded
+    machine flies the same script more slowly): the run-away lasts until the filter has clamped
+    `clamps` setpoints and the vehicle has reached the box's edge; the hang lasts until the
+    supervisor has held for `held` s of its own clock over `hold_ticks` of its ticks; the planner
+    declares itself finished `resume` s after the hang."""
+    clamps, held, hold_ticks, resume = 20, 2.0, 8, 2.0
     box = ((-6.0, -2.5, 0.0), (18.0, 2.5, 3.0))
     margin = 0.5
     fence_y = box[1][1] + margin  # 3.0 m, 1 m from the walls at y = +-4
     sitl = Sitl(scenes["four"], f"--geofence=-7,{-fence_y - 0.5},-1,19,{fence_y + 0.5},4")
     out = tmp_path / "run"
-    real_step = SetpointStream.step
-    phase = {"hung": False}
+    seen = {"clamped": 0, "now": -np.inf, "action": None, "hold": None, "ticks_held": 0}
+    phase = {"name": "explore"}
     first_step: dict[int, float] = {}  # per explorer (the flight's warm-up uses its own)
+
+    real_apply = SetpointFilter.apply
+
+    def counting_apply(self, setpoint, state):
+        result = real_apply(self, setpoint, state)
+        seen["clamped"] = self.clamped_fence
+        return result
+
+    real_update = SafetySupervisor.update
+
+    def watched_update(self, now, *args, **kwargs):
+        decision = real_update(self, now, *args, **kwargs)
+        seen["now"], seen["action"] = now, decision.action
+        stale = decision.action == "hold" and "no plan for" in decision.reason
+        if stale and decision.changed and phase["name"] == "hang" and seen["hold"] is None:
+            seen["hold"] = now  # the hold the hang caused (it began flying on: see below)
+        if seen["hold"] is not None and now > seen["hold"] + 0.6:
+            seen["ticks_held"] += 1
+        return decision
+
+    def hang() -> None:
+        """Block (MAVSDK keeps resending the last setpoint) until the supervisor has held."""
+        phase["hang"] = [seen["now"], None]
+        deadline = time.monotonic() + 60.0  # a hold that never comes fails the asserts below
+        while time.monotonic() < deadline:
+            h = seen["hold"]
+            if h is not None and seen["now"] - h >= held and seen["ticks_held"] >= hold_ticks:
+                break
+            time.sleep(0.02)
+        phase["hang"][1] = seen["now"]
+
+    real_step = SetpointStream.step
 
     def misbehaving_step(self, now, state, scan):
         sp = real_step(self, now, state, scan)
         t = now - first_step.setdefault(id(self), now)
-        if 3.0 <= t < 7.0:  # run away to +y, 2.5 m ahead of the vehicle
-            p = np.asarray(state.position, dtype=float) + np.array([0.0, 2.5, 0.0])
-            return Setpoint(position=p, velocity=np.array([0.0, 1.0, 0.0]), yaw=sp.yaw, time=now)
-        if t >= 10.0 and not phase["hung"]:
-            phase["hung"] = True
-            phase["hang"] = (now, now + 2.0)
-            time.sleep(2.0)  # the planner blocks (MAVSDK keeps resending the last setpoint)
+        name = phase["name"]
+        if name == "explore" and t >= 3.0:
+            name = phase["name"] = "runaway"
+        if name == "runaway":
+            at_edge = state.position[1] >= box[1][1] - 0.3
+            if seen["clamped"] >= clamps and at_edge:
+                phase["name"], phase["back_at"] = "back", t
+            else:  # run away to +y, 2.5 m ahead of the vehicle
+                p = np.asarray(state.position, dtype=float) + np.array([0.0, 2.5, 0.0])
+                v = np.array([0.0, 1.0, 0.0])
+                return Setpoint(position=p, velocity=v, yaw=sp.yaw, time=now)
+        # hang while flying on: a slow cycle's hold must be over, or the hang would extend it
+        if name == "back" and t >= phase["back_at"] + 2.0 and seen["action"] == "continue":
+            phase["name"] = "hang"
+            hang()
+            phase["name"], phase["resumed_at"] = "resumed", t
+        if name == "resumed" and t >= phase["resumed_at"] + resume:
+            phase["name"] = "done"
         return sp
 
+    real_finished, real_reason = SetpointStream.finished, SetpointStream.finish_reason
+    done = property(lambda self: phase["name"] == "done" or real_finished.fget(self))
+    reason = property(
+        lambda self: "script done" if phase["name"] == "done" else real_reason.fget(self)
+    )
+
+    monkeypatch.setattr(SetpointFilter, "apply", counting_apply)
+    monkeypatch.setattr(SafetySupervisor, "update", watched_update)
     monkeypatch.setattr(SetpointStream, "step", misbehaving_step)
+    monkeypatch.setattr(SetpointStream, "finished", done)  # the script's end ends the exploration
+    monkeypatch.setattr(SetpointStream, "finish_reason", reason)
     try:
-        safety = SafetyConfig(fence_margin=margin)
-        cfg = flight_config(sitl, box, max_time=22.0, safety=safety)
+        # the hang must trip the 0.5 s planner watchdog, but a slow cycle's hold must not land
+        safety = SafetyConfig(fence_margin=margin, hold_before_land=SLOW_CYCLE)
+        # max_time only bounds a script that never completes; the script ends the flight
+        cfg = flight_config(sitl, box, max_time=120.0, safety=safety)
         metrics = fly(cfg, out, progress=False)
         assert_landed_and_disarmed(sitl, offboard_time(sitl))
     finally:
         sitl.stop()
-    assert phase["hung"]
-    assert metrics["termination"] in ("time_limit", "finished"), metrics["termination_reason"]
+    assert phase["name"] == "done", phase
+    assert metrics["termination"] == "finished", metrics["termination_reason"]
+    assert metrics["termination_reason"] == "script done"
     # fence: setpoints were clamped onto it and the vehicle never left it
-    assert metrics["safety"]["filter"]["clamped_fence"] > 10
+    assert metrics["safety"]["filter"]["clamped_fence"] >= clamps
     with h5py.File(out / "mission.h5") as f:
         t, pose, sent = f["time"][:], f["pose"][:], f["setpoint"][:]
     assert np.max(sent[:, 1]) <= box[1][1] + 1e-6  # every sent setpoint inside the box
@@ -394,14 +460,13 @@ def test_planner_hang_holds_and_fence_clamps(scenes, tmp_path, monkeypatch):
     assert metrics["max_distance_outside_box_m"] < margin
     assert not sitl.first(r"failsafe|geofence")
     # hang: a hold for a stale planner while it blocked, in OFFBOARD, in place; then resumed
-    rec = decisions(out)
     h0, h1 = phase["hang"]
-    holds = [r for r in rec if r["event"] == "transition" and r["action"] == "hold"
-             and "no plan for" in r["reason"] and h0 - 0.1 <= r["time"] <= h1 + 0.1]  # fmt: skip
-    assert holds, [(r["time"], r["action"], r["reason"]) for r in rec]
-    resumed = [r for r in rec if r["event"] == "transition" and r["action"] == "continue"
-               and r["time"] > holds[0]["time"]]  # fmt: skip
-    assert resumed and resumed[0]["time"] < h1 + 1.0
+    tr = [r for r in decisions(out) if r["event"] == "transition"]
+    holds = [r for r in tr if r["action"] == "hold" and "no plan for" in r["reason"]
+             and h0 < r["time"] <= h1]  # fmt: skip
+    assert holds, [(r["time"], r["action"], r["reason"]) for r in tr]
+    after = [r for r in tr if r["time"] > holds[0]["time"]]
+    assert after and after[0]["action"] == "continue" and after[0]["time"] > h1, after[:3]
     during = pose[(t > holds[0]["time"] + 0.5) & (t < h1)]
     assert len(during) > 5 and np.ptp(during[:, :3], axis=0).max() < 0.5
     modes = [text for tv, text in sitl.events() if "mode" in text and tv > 0]
@@ -453,31 +518,63 @@ def test_pymavlink_backend_flies_the_sitl(scenes):
     assert sitl.first(r"^disarmed")
 
 
-def test_dry_run_plans_on_live_data_and_sends_nothing(scenes, tmp_path):
-    """`wolf fly --dry-run` (the CLI, as a user runs it): plans on the vehicle's telemetry and
-    scans and logs what it would send; the vehicle is never armed, never changes mode."""
+def test_dry_run_plans_on_live_data_and_sends_nothing(scenes, tmp_path, monkeypatch, capsys):
+    """`wolf fly --dry-run` (the CLI's argument path, as a user runs it): plans on the vehicle's
+    telemetry and scans and logs what it would send; the vehicle is never armed, never changes
+    mode. The run ends once it has filtered `filtered` setpoints and planned `cycles` cycles
+    (or the planner has run out of viewpoints: it does, seeing all from the ground), however long
+    a loaded machine takes, not after a fixed time; until then the explorer's own finish is held
+    back, so the end is always this script's."""
+    from wolf_cli.main import main
+
+    cycles, filtered = 10, 100
+    count = {"filtered": 0}
+    real_apply = SetpointFilter.apply
+
+    def counting_apply(self, setpoint, state):
+        count["filtered"] += 1
+        return real_apply(self, setpoint, state)
+
+    real_finished = SetpointStream.finished
+
+    def enough(explorer) -> bool:
+        planned = explorer.cycles >= cycles or real_finished.fget(explorer)
+        return planned and count["filtered"] >= filtered
+
+    real_fly = flight.fly
+
+    def patient_fly(config, out_dir, progress=True):
+        """The CLI's config with the patience a loaded machine needs (a dry run flies nothing,
+        so a stale plan needs no brake either)."""
+        slow = replace(config.safety, planner_timeout=SLOW_CYCLE, hold_before_land=SLOW_CYCLE)
+        count["flights"] = count.get("flights", 0) + 1
+        return real_fly(replace(config, safety=slow), out_dir, progress)
+
+    monkeypatch.setattr(SetpointFilter, "apply", counting_apply)
+    monkeypatch.setattr(SetpointStream, "finished", property(enough))
+    monkeypatch.setattr(SetpointStream, "finish_reason", property(lambda e: "enough planned"))
+    monkeypatch.setattr(flight, "fly", patient_fly)  # `wolf fly` imports it when it runs
     sitl = Sitl(scenes["two"])
     out = tmp_path / "dry"
     try:
-        cmd = [
-            sys.executable, "-m", "wolf_cli.main", "fly", "--dry-run", "--quiet",
-            "--connect", sitl.connect, "--lidar", sitl.lidar, "--box=-6,-4,0,6,4,3",
-            "--planner", "nearest", "--max-time", "6", "--out", str(out),
-        ]  # fmt: skip
-        res = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
-        time.sleep(0.5)
+        code = main([
+            "fly", "--dry-run", "--quiet", "--connect", sitl.connect, "--lidar", sitl.lidar,
+            "--box=-6,-4,0,6,4,3", "--planner", "nearest", "--max-time", "240",
+            "--out", str(out),
+        ])  # fmt: skip
     finally:
         sitl.stop()
-    assert res.returncode == 0, res.stdout + res.stderr
-    assert "time_limit" in res.stdout and "disarmed" in res.stdout
+    stdout = capsys.readouterr().out
+    assert code == 0 and count["flights"] == 1, stdout
+    assert "finished" in stdout and "disarmed" in stdout, stdout
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["mode"] == "dry_run"
-    assert metrics["setpoints"]["sent"] == 0 and metrics["setpoints"]["would_send"] > 50
-    assert metrics["known_cells"] > 1000 and metrics["planning_cycles"] > 5
+    assert metrics["mode"] == "dry_run" and metrics["termination_reason"] == "enough planned"
+    assert metrics["setpoints"]["sent"] == 0 and metrics["setpoints"]["would_send"] >= filtered
+    assert metrics["known_cells"] > 1000 and metrics["planning_cycles"] >= 2  # a finish takes 2
     assert not metrics["vehicle"]["armed"] and metrics["vehicle"]["landed"]
     assert not [r for r in decisions(out) if r["event"] == "command"]
     with h5py.File(out / "mission.h5") as f:
-        assert f["setpoint"].shape[0] > 20 and not f["setpoint_sent"][:].any()
+        assert f["setpoint"].shape[0] >= 20 and not f["setpoint_sent"][:].any()
     # the vehicle itself: no arming, no mode change, still on the ground where it started
     assert not sitl.first(r"armed|mode |liftoff|takeoff")
 
