@@ -104,7 +104,8 @@ def test_torchscript_export_parity(checkpoint, tmp_path):
     assert (h - pred._state.h).abs().max().item() <= 1e-4
     assert torch.equal(z, pred._state.z)
     acts = np.random.default_rng(0).uniform(-3, 3, (5, 4)).astype(np.float32)  # N != traced 8
-    out = ts.predict(h, z, torch.from_numpy(acts)).numpy()
+    last = torch.from_numpy(ep["obs"][1].astype(np.int64))[None]  # the skip's source
+    out = ts.predict(h, z, last, torch.from_numpy(acts)).numpy()
     assert out.shape == (5, 3, 96, 96)
     assert np.abs(out - pred.predict(acts)).max() <= 1e-4
     with pytest.raises(ModelError):
@@ -142,10 +143,11 @@ def test_export_torchscript_tiny_roundtrip(tmp_path):
     h = torch.randn(1, 64, generator=g)
     z = torch.nn.functional.one_hot(torch.randint(4, (1, 8), generator=g), 4).float()
     a = torch.randn(3, 4, generator=g)
+    obs = torch.randint(0, 3, (1, 96, 96), generator=g)
     with torch.no_grad():
         s, _ = m.img_step(State(h.expand(3, -1), z.expand(3, -1, -1)), a)
-        ref = torch.softmax(m.decode(s), 1)
-    assert (ts.predict(h, z, a) - ref).abs().max().item() <= 1e-4
+        ref = torch.softmax(m.decode(s, m.skip_raster(obs.expand(3, -1, -1), a)), 1)
+    assert (ts.predict(h, z, obs, a) - ref).abs().max().item() <= 1e-4
 
 
 # ----------------------------------------------------------------- metrics

@@ -50,7 +50,11 @@ def test_observe_and_decode_shapes():
     assert torch.allclose(states.z.sum(-1), torch.ones(2, 4, 8))
     assert post.exp().min() >= 0.01 / 4 - 1e-7
     assert torch.allclose(post.exp().sum(-1), torch.ones(2, 4, 8), atol=1e-5)
-    assert m.decode(states).shape == (2, 4, 3, 96, 96)
+    skip = m.skip_sequence(obs, shift_actions(act, first), first)
+    assert skip.shape == (2, 4, 96, 96)
+    assert m.decode(states, skip).shape == (2, 4, 3, 96, 96)
+    with pytest.raises(ValueError):
+        m.decode(states)  # the shift decoder needs its skip
     s1, p1 = m.img_step(states.at(-1), act[:, -1])
     assert s1.h.shape == (2, 64) and p1.shape == (2, 8, 4)
 
@@ -122,14 +126,124 @@ def test_straight_through_gradient_and_seeded_sampling():
     z2 = m.observe(obs, prev, first, generator=torch.Generator().manual_seed(3))[2].z
     assert torch.equal(z1, z2)
     states = m.observe(obs, prev, first)[2]
-    (m.decode(states)[..., 0, :, :].mean()).backward()
+    (m.decode(states, m.skip_sequence(obs, prev, first))[..., 0, :, :].mean()).backward()
     assert m.post_net[-1].weight.grad is not None
     assert m.post_net[-1].weight.grad.abs().sum() > 0
 
 
 def test_transpose_decoder_variant_shapes():
-    m = RSSM(dataclasses.replace(MICRO, decoder_upsample="transpose"))
+    m = RSSM(dataclasses.replace(MICRO, decoder="pure", decoder_upsample="transpose"))
     s = m.initial(3)
     assert m.decode(s).shape == (3, 3, 96, 96)
     with pytest.raises(ModelError):
         ModelConfig(decoder_upsample="bilinear")
+
+
+def test_presets_paper_and_noact_suffixes():
+    assert get_config("tiny").decoder == "shift"
+    paper = get_config("tiny-paper")
+    assert (paper.decoder, paper.encoder, paper.action_input) == ("pure", "pool", True)
+    both = get_config("tiny-paper-noact")
+    assert (both.decoder, both.action_input) == ("pure", False)
+    assert get_config("tiny-noact-paper") == dataclasses.replace(both, name="tiny-noact-paper")
+    for bad in ("tiny-noact-noact", "tiny-fast", "tiny-"):
+        with pytest.raises(ModelError):
+            get_config(bad)
+    with pytest.raises(ModelError):
+        ModelConfig(decoder="skip")
+    assert ModelConfig.from_dict(both.to_dict()) == both
+
+
+def test_skip_raster_is_the_shift_last_baseline():
+    """The decoder's skip is exactly wolf_planner.observation.shift_window(O, -(dx, dy))."""
+    import numpy as np
+
+    from wolf_planner.observation import UNKNOWN, shift_window
+
+    m = RSSM(MICRO)
+    g = torch.Generator().manual_seed(1)
+    obs = torch.randint(0, 3, (6, 96, 96), generator=g)
+    act = torch.tensor(
+        [[0.0, 0, 0, 0], [1.3, -0.2, 0.1, 1.0], [-2.9, 2.9, 0, -3.1], [0.26, 0.0, 0, 0],
+         [0.7812, -0.7812, 0, 0], [60.0, 0, 0, 0]]
+    )  # fmt: skip
+    skip = m.skip_raster(obs, act)
+    for i in range(6):
+        ref = shift_window(obs[i].numpy(), -act[i, :2].numpy(), fill=UNKNOWN)
+        assert np.array_equal(skip[i].numpy(), ref), i
+    invalid = m.skip_raster(obs, act, torch.tensor([True, False, True, True, True, True]))
+    assert int(invalid[1].max()) == UNKNOWN
+    noact = RSSM(dataclasses.replace(MICRO, action_input=False))
+    assert torch.equal(noact.skip_raster(obs, act), obs)  # no action: the last obs unshifted
+
+
+def _objective(cfg=MICRO):
+    from wolf_model.losses import WorldModelObjective
+
+    torch.manual_seed(0)
+    return WorldModelObjective(RSSM(cfg), [1.0, 1.0, 1.0])
+
+
+def test_prior_prediction_of_o_t_plus_1_never_sees_o_t_plus_1():
+    """No leakage: the prior decoding for step t+1 (trained by the pred term, used for
+    prediction) is built from O_<=t and a_<=t. Perturbing O_{t+1}.. leaves it unchanged,
+    while perturbing O_t changes it (the skip and the posterior do use O_t)."""
+    obj = _objective()
+    obs, act, first = _inputs(b=2, t=6, seed=4)
+    t = 3
+    _, _, _, prior = obj.decode_sequence(obs, act, first, sample=False)
+    later = obs.clone()
+    later[:, t + 1 :] = torch.randint(0, 3, later[:, t + 1 :].shape).to(obs.dtype)
+    _, _, _, prior2 = obj.decode_sequence(later, act, first, sample=False)
+    assert torch.equal(prior[:, : t + 2], prior2[:, : t + 2])  # steps <= t+1 unchanged
+    assert not torch.equal(prior[:, t + 2 :], prior2[:, t + 2 :])
+    earlier = obs.clone()
+    earlier[:, t] = (earlier[:, t] + 1) % 3
+    _, _, _, prior3 = obj.decode_sequence(earlier, act, first, sample=False)
+    assert not torch.equal(prior[:, t + 1], prior3[:, t + 1])
+    # the skip of step t+1 is O_t shifted by a_t: built from O_t and a_t only
+    prev = shift_actions(act, first)
+    skip = obj.rssm.skip_sequence(obs, prev, first)
+    assert torch.equal(skip[:, t + 1], obj.rssm.skip_raster(obs[:, t].long(), act[:, t]))
+
+
+def test_loss_has_prior_prediction_term_and_paper_objective_without_it():
+    from wolf_model.losses import LossConfig, WorldModelObjective
+
+    obs, act, first = _inputs(b=2, t=4, seed=2)
+    mask = torch.ones(2, 4, dtype=torch.bool)
+    obj = _objective()
+    loss, metrics = obj(obs, act, first, mask, generator=torch.Generator().manual_seed(0))
+    assert metrics["pred"] > 0
+    paper = WorldModelObjective(obj.rssm, [1.0, 1.0, 1.0], LossConfig(pred_scale=0.0))
+    loss0, m0 = paper(obs, act, first, mask, generator=torch.Generator().manual_seed(0))
+    assert float(m0["pred"]) == 0.0
+    assert torch.isclose(loss0, m0["occ"] + m0["dyn"] + 0.1 * m0["rep"])
+    assert torch.isclose(
+        loss, metrics["occ"] + metrics["pred"] + metrics["dyn"] + 0.1 * metrics["rep"]
+    )
+
+
+def test_untrained_shift_decoder_leans_towards_shift_last():
+    m = RSSM(MICRO)
+    obs = torch.randint(0, 3, (4, 96, 96), generator=torch.Generator().manual_seed(0))
+    act = torch.tensor([[1.0, 2.0, 0, 0]]).expand(4, -1)
+    skip = m.skip_raster(obs, act)
+    with torch.no_grad():
+        nxt, _ = m.img_step(m.initial(4), act)
+        pred = m.decode(nxt, skip).argmax(1)
+    assert (pred == skip).float().mean() > 0.9
+
+
+def test_predict_probs_fold_the_calibration_exactly():
+    m = RSSM(MICRO).eval()
+    m.calib_temperature.fill_(1.7)
+    m.calib_bias.copy_(torch.tensor([0.3, -0.5, 0.2]))
+    obs = torch.randint(0, 3, (3, 96, 96), generator=torch.Generator().manual_seed(5))
+    act = torch.randn(3, 4)
+    with torch.no_grad():
+        nxt, _ = m.img_step(m.initial(3), act)
+        skip = m.skip_raster(obs, act)
+        ref = m.calibrated_probs(m.decode(nxt, skip))
+        got = m.predict_probs(nxt, skip)
+    assert torch.allclose(ref, got, atol=1e-5)

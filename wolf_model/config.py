@@ -1,8 +1,10 @@
-"""World-model configurations (DESIGN.md 6; sizes from DreamerV3's own table).
+"""World-model configurations (paper Sec. "World Model Training"; sizes from DreamerV3's table).
 
 `ModelConfig` describes the RSSM; presets `tiny` (CPU, shipped checkpoint), `1m`, `12m`,
-`25m`, `50m`. A trailing ``-noact`` on any preset name gives the no-action ablation
-(paper Table III, "Ours w/o action").
+`25m`, `50m`. Suffixes on any preset name: ``-noact`` gives the no-action ablation (paper
+Table III, "Ours w/o action"), ``-paper`` the paper's pure decoder D(h, z) and its k5+pool
+encoder instead of the motion-compensated decoder (see `ModelConfig.decoder`); both may be
+combined (``tiny-paper-noact``).
 """
 
 from __future__ import annotations
@@ -31,6 +33,18 @@ class ModelConfig:
         convolutions"; ~6x fewer decoder FLOPs, which keeps a 16-candidate prediction within
         the planner's budget on a CPU) or "upconv" (2x nearest upsample + conv k5, DreamerV3).
     obs_size, obs_classes, action_dim: the spaces of wolf_planner.observation.
+    decoder: "shift" (default) or "pure". "pure" is the paper's decoder D(h, z): a 6 x 6 seed
+        from the latent state, transposed convolutions, 3-class logits; it must redraw the
+        whole 96 x 96 window from a flat latent. "shift" also sees the motion-compensated last
+        observation: O_{t-1} translated by a_{t-1} to the window of step t (the shift-last
+        raster, one-hot, average-pooled to each decoder resolution) enters every stage, and a
+        per-cell residual adds it to the logits, so the network predicts corrections to
+        shift-last. For step t it is built from O_{t-1} and a_{t-1} only (never O_t). The
+        no-action ablation uses O_{t-1} unshifted (it has no action).
+    encoder: "strided" (k4 stride-2 convolutions, 6x fewer FLOPs, for CPU training) or
+        "pool" (conv k5 -> 2x2 max pool, the original design).
+    decoder_channels: channels of the "shift" decoder at 12, 24 and 48 cells.
+    cell: m per raster cell (the shift of the last observation is in whole cells).
     """
 
     name: str = "tiny"
@@ -48,8 +62,18 @@ class ModelConfig:
     obs_size: int = 96
     obs_classes: int = 3
     action_dim: int = 4
+    decoder: str = "shift"
+    encoder: str = "strided"
+    decoder_channels: tuple[int, ...] = (24, 16, 8)
+    cell: float = 50.0 / 96
 
     def __post_init__(self) -> None:
+        if self.decoder not in ("shift", "pure"):
+            raise ModelError(f"decoder must be shift or pure, got {self.decoder!r}")
+        if self.encoder not in ("strided", "pool"):
+            raise ModelError(f"encoder must be strided or pool, got {self.encoder!r}")
+        if self.decoder == "shift" and len(self.decoder_channels) != len(self.enc_mults) - 1:
+            raise ModelError("decoder_channels needs one entry per stage from 12 to 48 cells")
         if self.deter % self.blocks:
             raise ModelError(f"deter {self.deter} is not divisible by blocks {self.blocks}")
         if self.obs_size % (2 ** len(self.enc_mults)):
@@ -85,6 +109,7 @@ class ModelConfig:
         d = asdict(self)
         d["enc_mults"] = list(self.enc_mults)
         d["action_scale"] = list(self.action_scale)
+        d["decoder_channels"] = list(self.decoder_channels)
         return d
 
     @staticmethod
@@ -94,7 +119,7 @@ class ModelConfig:
         if unknown:
             raise ModelError(f"unknown model config keys: {sorted(unknown)}")
         d = dict(d)
-        for k in ("enc_mults", "action_scale"):
+        for k in ("enc_mults", "action_scale", "decoder_channels"):
             if k in d:
                 d[k] = tuple(d[k])
         return ModelConfig(**d)
@@ -111,13 +136,21 @@ PRESETS: dict[str, ModelConfig] = {
 
 
 def get_config(name: str) -> ModelConfig:
-    """Preset by name; ``<preset>-noact`` is the no-action ablation of that preset."""
-    base, _, suffix = name.partition("-")
-    if base not in PRESETS or suffix not in ("", "noact"):
+    """Preset by name; suffixes ``-paper`` (the paper's pure decoder and pooling encoder) and
+    ``-noact`` (the no-action ablation) modify it."""
+    base, *suffixes = name.split("-")
+    if (
+        base not in PRESETS
+        or not set(suffixes) <= {"noact", "paper"}
+        or len(set(suffixes)) < len(suffixes)
+    ):
         raise ModelError(
-            f"unknown model config {name!r}; choose from {sorted(PRESETS)} (optionally '-noact')"
+            f"unknown model config {name!r}; choose from {sorted(PRESETS)} "
+            "(optionally '-paper' and/or '-noact')"
         )
     cfg = PRESETS[base]
-    if suffix == "noact":
-        cfg = replace(cfg, name=name, action_input=False)
-    return cfg
+    if "paper" in suffixes:
+        cfg = replace(cfg, decoder="pure", encoder="pool")
+    if "noact" in suffixes:
+        cfg = replace(cfg, action_input=False)
+    return replace(cfg, name=name)

@@ -3,7 +3,8 @@
 Two graphs, both deterministic (categorical modes, as in inference.py):
   observe_step(h (1, D), z (1, S, K), prev_action (1, 4), obs (1, 96, 96) int64,
                is_first (1,) bool) -> (h, z)
-  predict(h (1, D), z (1, S, K), actions (N, 4)) -> probs (N, 3, 96, 96)
+  predict(h (1, D), z (1, S, K), obs (1, 96, 96) int64 the last observation, actions (N, 4))
+          -> calibrated probs (N, 3, 96, 96)
 TorchScript: one file with both methods (`torch.jit.load(p).predict(...)`).
 ONNX (`.onnx`): two files `<stem>.observe.onnx` and `<stem>.predict.onnx`, N dynamic.
 """
@@ -39,14 +40,17 @@ class InferenceGraph(nn.Module):
         state, _, _ = self.model.obs_step(State(h, z), prev_action, e, is_first, sample=False)
         return state.h, state.z
 
-    def predict(self, h, z, actions):
+    def predict(self, h, z, obs, actions):
         n = actions.shape[0]
         s = State(h.expand(n, h.shape[1]), z.expand(n, z.shape[1], z.shape[2]))
         nxt, _ = self.model.img_step(s, actions, sample=False)
-        return torch.softmax(self.model.decode(nxt), dim=1)
+        skip = None
+        if self.model.uses_skip:
+            skip = self.model.skip_raster(obs.expand(n, obs.shape[1], obs.shape[2]), actions)
+        return self.model.predict_probs(nxt, skip)
 
-    def forward(self, h, z, actions):
-        return self.predict(h, z, actions)
+    def forward(self, h, z, obs, actions):
+        return self.predict(h, z, obs, actions)
 
 
 def example_inputs(model: RSSM, n: int = 8):
@@ -59,7 +63,7 @@ def example_inputs(model: RSSM, n: int = 8):
     obs = torch.randint(cfg.obs_classes, (1, cfg.obs_size, cfg.obs_size), generator=g)
     return {
         "observe_step": (h, z, torch.randn(1, 4, generator=g), obs, torch.tensor([False])),
-        "predict": (h, z, torch.randn(n, 4, generator=g)),
+        "predict": (h, z, obs, torch.randn(n, 4, generator=g)),
     }
 
 
@@ -116,7 +120,7 @@ def export_onnx(model: RSSM, path: str | os.PathLike) -> list[Path]:
         )  # fmt: skip
         torch.onnx.export(
             graph, ex["predict"], str(outs[1]),
-            input_names=["h", "z", "actions"], output_names=["probs"],
+            input_names=["h", "z", "obs", "actions"], output_names=["probs"],
             dynamic_axes={"actions": {0: "n"}, "probs": {0: "n"}}, dynamo=False,
         )  # fmt: skip
     return outs

@@ -7,6 +7,9 @@ Deterministic by design: the posterior and the branch priors use the categorical
 (argmax one-hot) rather than a sample, so the same history and candidates always give
 the same predictions (the planner's fusion thresholds then act on stable probabilities).
 Candidate actions should already be bounded (wolf_planner.observation.bound_action).
+The "shift" decoder also sees the last observation translated by each candidate action
+(RSSM.skip_raster); the predictor keeps that observation. Probabilities are calibrated
+(RSSM.calibrated_probs, wolf_model.calibration).
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ class WorldModelPredictor:
         self.model = model.to(self.device).eval()
         self.config = model.cfg
         self._state: State | None = None
+        self._last_obs: torch.Tensor | None = None  # (1, 96, 96) long, O_t
+        self._skip_now: torch.Tensor | None = None  # skip of step t (from O_{t-1}, a_{t-1})
 
     @classmethod
     def load(cls, checkpoint_path: str | os.PathLike, device: str = "cpu") -> WorldModelPredictor:
@@ -46,6 +51,8 @@ class WorldModelPredictor:
     def reset(self) -> None:
         """Forget the history (next observe starts a new sequence)."""
         self._state = None
+        self._last_obs = None
+        self._skip_now = None
 
     @property
     def has_state(self) -> bool:
@@ -70,13 +77,15 @@ class WorldModelPredictor:
         state = self._state if not first else self.model.initial(1, self.device)
         o = torch.from_numpy(obs.astype(np.int64))[None].to(self.device)
         e = self.model.encode(o)
+        a_t = torch.from_numpy(a)[None].to(self.device)
+        if self.model.uses_skip:
+            prev = o if first else self._last_obs
+            valid = torch.tensor([not first], device=self.device)
+            self._skip_now = self.model.skip_raster(prev, a_t, valid)
         self._state, _, _ = self.model.obs_step(
-            state,
-            torch.from_numpy(a)[None].to(self.device),
-            e,
-            torch.tensor([first], device=self.device),
-            sample=False,
+            state, a_t, e, torch.tensor([first], device=self.device), sample=False
         )
+        self._last_obs = o
 
     @torch.no_grad()
     def predict(self, actions: np.ndarray) -> np.ndarray:
@@ -92,16 +101,19 @@ class WorldModelPredictor:
             size = self.config.obs_size
             return np.zeros((0, self.config.obs_classes, size, size), np.float32)
         s = State(self._state.h.expand(n, -1), self._state.z.expand(n, -1, -1))
-        nxt, _ = self.model.img_step(s, torch.from_numpy(a).to(self.device), sample=False)
-        probs = torch.softmax(self.model.decode(nxt).float(), dim=1)
-        return probs.cpu().numpy()
+        a_t = torch.from_numpy(a).to(self.device)
+        nxt, _ = self.model.img_step(s, a_t, sample=False)
+        skip = None
+        if self.model.uses_skip:
+            skip = self.model.skip_raster(self._last_obs.expand(n, -1, -1), a_t)
+        return self.model.predict_probs(nxt, skip).cpu().numpy()
 
     @torch.no_grad()
     def reconstruct(self) -> np.ndarray:
         """(3, 96, 96) probabilities decoded from the current posterior."""
         if self._state is None:
             raise ModelError("reconstruct() before any observe()")
-        return torch.softmax(self.model.decode(self._state).float(), 1)[0].cpu().numpy()
+        return self.model.predict_probs(self._state, self._skip_now)[0].cpu().numpy()
 
 
 class TorchScriptPredictor:
@@ -116,6 +128,7 @@ class TorchScriptPredictor:
         self.device = torch.device(device)
         self._h: torch.Tensor | None = None
         self._z: torch.Tensor | None = None
+        self._obs: torch.Tensor | None = None
 
     @classmethod
     def load(cls, path: str | os.PathLike, device: str = "cpu") -> TorchScriptPredictor:
@@ -135,7 +148,7 @@ class TorchScriptPredictor:
 
     def reset(self) -> None:
         """Forget the history (next observe starts a new sequence)."""
-        self._h = self._z = None
+        self._h = self._z = self._obs = None
 
     @torch.no_grad()
     def observe(self, obs: np.ndarray, prev_action: np.ndarray | None = None) -> None:
@@ -149,11 +162,12 @@ class TorchScriptPredictor:
             self._h = torch.zeros(1, sp["deter"], device=self.device)
             self._z = torch.zeros(1, sp["stoch"], sp["classes"], device=self.device)
         a = np.zeros(4, np.float32) if prev_action is None else np.asarray(prev_action, np.float32)
+        self._obs = torch.from_numpy(obs.astype(np.int64))[None].to(self.device)
         self._h, self._z = self.module.observe_step(
             self._h,
             self._z,
             torch.from_numpy(a.reshape(1, -1)).to(self.device),
-            torch.from_numpy(obs.astype(np.int64))[None].to(self.device),
+            self._obs,
             torch.tensor([first], device=self.device),
         )
 
@@ -168,5 +182,7 @@ class TorchScriptPredictor:
         if a.shape[0] == 0:
             size = self.spaces["obs_size"]
             return np.zeros((0, self.spaces["obs_classes"], size, size), np.float32)
-        probs = self.module.predict(self._h, self._z, torch.from_numpy(a).to(self.device))
+        probs = self.module.predict(
+            self._h, self._z, self._obs, torch.from_numpy(a).to(self.device)
+        )
         return probs.float().cpu().numpy()

@@ -7,6 +7,8 @@ from pathlib import Path
 from wolf_model.errors import ModelError
 
 BUNDLED_CHECKPOINT = Path(__file__).resolve().parents[1] / "assets" / "models" / "wolf_tiny.pt"
+# its no-action ablation (paper Table III "Ours w/o action"), for `wolf eval-prediction`
+BUNDLED_NOACT_CHECKPOINT = BUNDLED_CHECKPOINT.with_name("wolf_tiny_noact.pt")
 
 
 def load_predictor(checkpoint: str | Path | None = None, device: str = "cpu", threads: int = 1):

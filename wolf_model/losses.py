@@ -1,11 +1,21 @@
-"""World-model objective (paper eqs. 9-11, DESIGN.md 6).
+"""World-model objective (paper eqs. 9-11, with one addition).
 
-L = occ + 1.0 * dyn + 0.1 * rep, where
+L = occ + pred_scale * pred + 1.0 * dyn + 0.1 * rep, where
   occ: class-weighted cross-entropy of the posterior reconstruction, SUMMED over the
        96 x 96 cells of a step (a per-cell mean lets the KL dominate and blurs predictions);
+  pred: the same cross-entropy for the decoded PRIOR state (h_t with a straight-through
+       sample of p(z_t | h_t)): the prediction of O_t from the history up to t-1 and a_{t-1},
+       which is what the planner and Table III ask of the model. The paper trains the
+       decoder on posterior states only (eq. 9) and the prior through the KL alone; this
+       term (pred_scale 1, 0 gives the paper's objective) trains the prior's decoding
+       directly. Steps that start a sequence (nothing to predict from) are left out of it;
   dyn = max(1, KL[sg(q) || p]), rep = max(1, KL[q || sg(p)]), each KL summed over the 32
        latents, clipped below at 1 nat (free nats) per step;
 all averaged over the valid (mask) steps. CE, softmax and KL are computed in fp32.
+Class weights w_c = f_c^-power (normalised so sum_c f_c w_c = 1): power 1 is plain inverse
+frequency (unknown / free / occupied ~0.4 / 1.9 / 10 on these data: the argmax then paints
+occupied where the truth is unknown); the default 0.5 keeps the rare classes' gradients
+without that bias, and the calibration fit (wolf_model.calibration) removes what is left.
 """
 
 from __future__ import annotations
@@ -17,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from wolf_model.rssm import RSSM, State, shift_actions
+from wolf_model.rssm import RSSM, State, mode_onehot, sample_onehot, shift_actions
 
 
 @dataclass(frozen=True)
@@ -28,17 +38,19 @@ class LossConfig:
     dyn_scale: float = 1.0
     rep_scale: float = 0.1
     free_nats: float = 1.0
+    pred_scale: float = 1.0
 
 
-def class_weights_from_frequencies(freqs, min_freq: float = 1e-3) -> np.ndarray:
-    """Inverse-frequency CE weights w_c (3,), normalised so sum_c f_c w_c = 1.
+def class_weights_from_frequencies(freqs, min_freq: float = 1e-3, power: float = 1.0) -> np.ndarray:
+    """CE weights w_c = f_c^-power (3,), normalised so sum_c f_c w_c = 1.
 
     freqs: (3,) class frequencies (unknown, free, occupied) of the training set; classes
-    rarer than `min_freq` are treated as `min_freq` (bounds the weight).
+    rarer than `min_freq` are treated as `min_freq` (bounds the weight). power 1: inverse
+    frequency; 0: unweighted.
     """
     f = np.asarray(freqs, dtype=np.float64)
     f = f / max(f.sum(), 1e-12)
-    w = 1.0 / np.maximum(f, min_freq)
+    w = np.maximum(f, min_freq) ** -float(power)
     w = w / max(float((f * w).sum()), 1e-12)
     return w.astype(np.float32)
 
@@ -88,12 +100,28 @@ class WorldModelObjective(nn.Module):
         state: State | None = None,
         generator: torch.Generator | None = None,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        prev = shift_actions(action, is_first)
-        post, prior, states = self.rssm.observe(obs, prev, is_first, state, True, generator)
-        logits = self.rssm.decode(states)
-        return self.loss_from(logits, obs, post, prior, mask)
+        post, prior, logits, prior_logits = self.decode_sequence(
+            obs, action, is_first, state, generator
+        )
+        return self.loss_from(logits, obs, post, prior, mask, prior_logits, is_first)
 
-    def loss_from(self, logits, obs, post, prior, mask):
+    def decode_sequence(self, obs, action, is_first, state=None, generator=None, sample=True):
+        """Posterior rollout and both decodings: (post, prior log-probs (B, T, S, K), posterior
+        logits, prior logits (B, T, 3, 96, 96) or None when pred_scale is 0). The prior
+        decoding of step t sees O_{<t} and a_{<t} only: h_t, a sample of p(z_t | h_t) and the
+        skip built from O_{t-1} and a_{t-1} (tests/test_rssm.py checks this)."""
+        rssm = self.rssm
+        prev = shift_actions(action, is_first)
+        post, prior, states = rssm.observe(obs, prev, is_first, state, sample, generator)
+        skip = rssm.skip_sequence(obs, prev, is_first) if rssm.uses_skip else None
+        logits = rssm.decode(states, skip)
+        prior_logits = None
+        if self.cfg.pred_scale > 0:
+            z_prior = sample_onehot(prior, generator) if sample else mode_onehot(prior)
+            prior_logits = rssm.decode(State(states.h, z_prior), skip)
+        return post, prior, logits, prior_logits
+
+    def loss_from(self, logits, obs, post, prior, mask, prior_logits=None, is_first=None):
         """Loss and metrics from decoded logits and post/prior log-probs (B, T, S, K)."""
         c = self.cfg
         occ = occupancy_ce(logits, obs, self.class_weights)
@@ -103,9 +131,16 @@ class WorldModelObjective(nn.Module):
         rep = torch.clamp(rep_raw, min=c.free_nats)
         occ_m, dyn_m, rep_m = (masked_mean(x, mask) for x in (occ, dyn, rep))
         loss = c.occ_scale * occ_m + c.dyn_scale * dyn_m + c.rep_scale * rep_m
+        pred_m = torch.zeros((), device=loss.device)
+        if prior_logits is not None:
+            pred = occupancy_ce(prior_logits, obs, self.class_weights)
+            pmask = mask if is_first is None else mask & ~is_first.bool()
+            pred_m = masked_mean(pred, pmask)
+            loss = loss + c.pred_scale * pred_m
         metrics = {
             "loss": loss.detach(),
             "occ": occ_m.detach(),
+            "pred": pred_m.detach(),
             "dyn": dyn_m.detach(),
             "rep": rep_m.detach(),
             "dyn_raw": masked_mean(dyn_raw, mask).detach(),

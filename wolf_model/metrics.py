@@ -82,3 +82,51 @@ def known_only_miou(cm: np.ndarray) -> float:
     sub = np.array(cm, dtype=np.int64)
     sub[0] = 0  # drop cells whose target is unknown
     return mean_iou(sub, classes=(1, 2))
+
+
+class CalibrationMetrics:
+    """Reliability of predicted class probabilities (expected calibration error, ECE).
+
+    For each class c (default free and occupied), the predicted p_c of every cell is binned
+    into `bins` equal-width bins; per bin the mean p_c (confidence) and the fraction of cells
+    whose target is c (frequency). ECE_c = sum_b (n_b / N) |frequency_b - confidence_b|. A
+    calibrated model has frequency ~ confidence in every bin (a 0.75 free probability is free
+    75 % of the time), which is what Algorithm 1's thresholds assume.
+    """
+
+    def __init__(self, classes=(1, 2), bins: int = 10) -> None:
+        self.classes = tuple(classes)
+        self.bins = bins
+        self.count = np.zeros((len(self.classes), bins), np.int64)
+        self.conf = np.zeros((len(self.classes), bins))
+        self.hits = np.zeros((len(self.classes), bins))
+
+    def update(self, probs, target) -> None:
+        """probs (..., 3, H, W) class probabilities; target (..., H, W) class ids."""
+        p = np.asarray(probs, dtype=np.float64)
+        t = np.asarray(target)
+        for k, c in enumerate(self.classes):
+            pc = p[..., c, :, :].reshape(-1)
+            b = np.minimum((pc * self.bins).astype(np.int64), self.bins - 1)
+            self.count[k] += np.bincount(b, minlength=self.bins)
+            self.conf[k] += np.bincount(b, weights=pc, minlength=self.bins)
+            self.hits[k] += np.bincount(b, weights=(t.reshape(-1) == c), minlength=self.bins)
+
+    def summary(self) -> dict:
+        """{class name: {"ece", "confidence" [bins], "frequency" [bins], "count" [bins]}}."""
+        names = ("unknown", "free", "occupied")
+        out = {}
+        for k, c in enumerate(self.classes):
+            n = self.count[k]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                conf = np.where(n > 0, self.conf[k] / n, np.nan)
+                freq = np.where(n > 0, self.hits[k] / n, np.nan)
+            total = max(int(n.sum()), 1)
+            ece = float(np.nansum(n / total * np.abs(freq - conf)))
+            out[names[c]] = {
+                "ece": ece,
+                "confidence": [None if not np.isfinite(v) else float(v) for v in conf],
+                "frequency": [None if not np.isfinite(v) else float(v) for v in freq],
+                "count": n.tolist(),
+            }
+        return out

@@ -1,5 +1,5 @@
-"""Building blocks of the RSSM (DESIGN.md 6): RMSNorm, dense layers, block-diagonal linear,
-the BEV encoder and decoder CNNs.
+"""Building blocks of the RSSM (paper Sec. "World Model Training", DreamerV3 layers): RMSNorm,
+dense layers, block-diagonal linear, the BEV encoder and decoder CNNs.
 
 Norms compute in fp32 whatever the autocast dtype (bf16 norms are unstable).
 Images are (N, C, H, W); BEV index convention of wolf_planner.observation (H = x, W = y).
@@ -73,33 +73,35 @@ class BlockLinear(nn.Module):
 
 
 class Encoder(nn.Module):
-    """BEV one-hot (N, 3, 96, 96) -> embedding (N, 6*6*C).
+    """BEV one-hot (N, 3, 96, 96) -> embedding (N, 6*6*C); 96->48->24->12->6.
 
-    Stages: conv k5 (stride 1) -> 2x2 max pool -> channel RMSNorm -> SiLU; 96->48->24->12->6.
-    Max pooling keeps thin walls (single occupied cells) alive through the downsampling.
+    "pool": conv k5 (stride 1) -> 2x2 max pool -> channel RMSNorm -> SiLU per stage (max
+    pooling keeps thin walls alive). "strided": conv k4 stride 2 -> norm -> SiLU per stage (the
+    4 x 4 kernel covers every input cell, 6x fewer multiply-adds for CPU training).
     """
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         chans = (cfg.obs_classes, *cfg.channels)
+        self.pool = cfg.encoder == "pool"
+        k, stride, pad = (5, 1, 2) if self.pool else (4, 2, 1)
         self.convs = nn.ModuleList(
-            nn.Conv2d(chans[i], chans[i + 1], 5, padding=2) for i in range(len(cfg.channels))
+            nn.Conv2d(chans[i], chans[i + 1], k, stride=stride, padding=pad)
+            for i in range(len(cfg.channels))
         )
         self.norms = nn.ModuleList(ChannelRMSNorm(c) for c in cfg.channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for conv, norm in zip(self.convs, self.norms):
-            x = F.silu(norm(F.max_pool2d(conv(x), 2)))
+            x = conv(x)
+            if self.pool:
+                x = F.max_pool2d(x, 2)
+            x = F.silu(norm(x))
         return x.flatten(1)
 
 
-class Decoder(nn.Module):
-    """(h (N, D), z (N, S*K)) -> class logits (N, 3, 96, 96).
-
-    6x6 seed = block-linear(h) + MLP(z), norm, SiLU; then stages of 2x nearest upsample ->
-    conv k5 -> norm -> SiLU (6->12->24->48), a final upsample to 96 and a k5 conv to the
-    class logits ("upconv"); or ConvTranspose k4 s2 stages ("transpose").
-    """
+class LatentSeed(nn.Module):
+    """(h (N, D), z (N, S*K)) -> 6 x 6 seed (N, C, 6, 6): block-linear(h) + MLP(z), norm, SiLU."""
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
@@ -112,6 +114,97 @@ class Decoder(nn.Module):
             Dense(cfg.stoch_dim, 2 * cfg.hidden), nn.Linear(2 * cfg.hidden, seed)
         )
         self.seed_norm = ChannelRMSNorm(c_top)
+
+    def forward(self, h: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        cfg = self.cfg
+        n = h.shape[0]
+        c_top, r = cfg.channels[-1], cfg.min_res
+        x0 = self.from_h(h.reshape(n, cfg.blocks, cfg.deter // cfg.blocks)).reshape(n, r, r, c_top)
+        x1 = self.from_z(z).reshape(n, r, r, c_top)
+        return F.silu(self.seed_norm((x0 + x1).permute(0, 3, 1, 2)))
+
+
+def _pool2(x: torch.Tensor) -> torch.Tensor:
+    """2 x 2 average pooling of (N, C, H, W) (strided adds: ~2x cheaper than avg_pool2d on CPU)."""
+    return (x[..., ::2, ::2] + x[..., 1::2, ::2] + x[..., ::2, 1::2] + x[..., 1::2, 1::2]) * 0.25
+
+
+class ShiftDecoder(nn.Module):
+    """(h, z, skip (N, 96, 96) class ids of the shift-last raster) -> logits (N, 3, 96, 96).
+
+    The latent seed (6 x 6) goes through ConvTranspose k4 s2 stages to 12, 24 and 48 cells; the
+    skip, average-pooled to each stage's input resolution (12, 24, 48 cells), is concatenated
+    to the stage input, so every stage knows where the last observation's walls and free space
+    lie in the new window. The logits at 96 cells are the sum of a correction, a linear map of
+    each 48-cell feature vector (with the pooled skip) to its 2 x 2 block of 3-class logits,
+    and a per-cell linear map of the skip itself, initialised to 3 x the identity: an
+    untrained decoder already leans towards shift-last, and training learns where the next
+    scan differs from it (new ground at the window edge, cells the new pose cannot see).
+    The 96-cell maps are a matrix product with a pixel shuffle and a table lookup (a 1 x 1
+    convolution there costs ~15x more on a CPU).
+    Multiply-adds per window: ~3 M for the tiny preset (the pure decoder: ~8 M).
+    """
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.seed = LatentSeed(cfg)
+        k = cfg.obs_classes
+        chans = (cfg.channels[-1], *cfg.decoder_channels)
+        self.convs = nn.ModuleList(
+            nn.ConvTranspose2d(chans[i] + (k if i else 0), chans[i + 1], 4, stride=2, padding=1)
+            for i in range(len(cfg.decoder_channels))
+        )
+        self.norms = nn.ModuleList(ChannelRMSNorm(c) for c in cfg.decoder_channels)
+        c_in = chans[-1] + k
+        self.block = nn.Parameter(torch.randn(4 * k, c_in) / math.sqrt(c_in))  # (3*2*2, C)
+        self.skip_logits = nn.Parameter(3.0 * torch.eye(k))  # [skip class, logit class]
+
+    def forward(
+        self,
+        h: torch.Tensor,
+        z: torch.Tensor,
+        skip: torch.Tensor,
+        scale: torch.Tensor | None = None,
+        bias: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Logits (N, 3, 96, 96). scale / bias: the calibration logits * scale + bias, folded
+        into the two last (linear) maps (exact: every cell takes one row of `skip_logits`),
+        so it costs no pass over the window."""
+        x = self.seed(h, z)
+        k = self.skip_logits.shape[0]
+        n, size = skip.shape[0], skip.shape[-1]
+        classes = torch.arange(k, device=skip.device).reshape(1, k, 1, 1)
+        onehot = (skip[:, None] == classes).to(x.dtype)
+        pyramid = [_pool2(onehot)]  # 48, 24, 12 cells
+        for _ in range(len(self.convs) - 1):
+            pyramid.append(_pool2(pyramid[-1]))
+        for i, (conv, norm) in enumerate(zip(self.convs, self.norms)):
+            if i > 0:
+                x = torch.cat([x, pyramid[len(self.convs) - i]], 1)
+            x = F.silu(norm(conv(x)))
+        x = torch.cat([x, pyramid[0]], 1)  # (N, C + 3, 48, 48)
+        half = size // 2
+        block, table = self.block.to(x.dtype), self.skip_logits.to(x.dtype)
+        if scale is not None:
+            block, table = block * scale, table * scale
+        if bias is not None:
+            table = table + bias
+        blocks = block @ x.reshape(n, x.shape[1], half * half)  # rows (class, dy, dx)
+        corr = F.pixel_shuffle(blocks.reshape(n, 4 * k, half, half), 2)  # (N, 3, 96, 96)
+        return corr + F.embedding(skip, table).permute(0, 3, 1, 2)
+
+
+class Decoder(nn.Module):
+    """The paper's pure decoder: (h (N, D), z (N, S*K)) -> class logits (N, 3, 96, 96).
+
+    6x6 seed = block-linear(h) + MLP(z), norm, SiLU (`LatentSeed`); then stages of 2x nearest
+    upsample -> conv k5 -> norm -> SiLU (6->12->24->48), a final upsample to 96 and a k5 conv
+    to the class logits ("upconv"); or ConvTranspose k4 s2 stages ("transpose").
+    """
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.seed = LatentSeed(cfg)
         rev = tuple(reversed(cfg.channels))  # e.g. (32, 32, 24, 16)
         self.transpose = cfg.decoder_upsample == "transpose"
         outs = (*rev[1:], cfg.obs_classes)
@@ -125,14 +218,9 @@ class Decoder(nn.Module):
             )
         self.norms = nn.ModuleList(ChannelRMSNorm(c) for c in rev[1:])
 
-    def forward(self, h: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        cfg = self.cfg
-        n = h.shape[0]
-        c_top, r = cfg.channels[-1], cfg.min_res
-        x0 = self.from_h(h.reshape(n, cfg.blocks, cfg.deter // cfg.blocks)).reshape(n, r, r, c_top)
-        x1 = self.from_z(z).reshape(n, r, r, c_top)
-        x = (x0 + x1).permute(0, 3, 1, 2)
-        x = F.silu(self.seed_norm(x))
+    def forward(self, h: torch.Tensor, z: torch.Tensor, skip=None) -> torch.Tensor:
+        """skip: ignored (the pure decoder sees the latent state only)."""
+        x = self.seed(h, z)
         last = len(self.convs) - 1
         for i, conv in enumerate(self.convs):
             if not self.transpose:

@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from wolf_model.config import ModelConfig
-from wolf_model.networks import BlockLinear, Decoder, Dense, Encoder, RMSNorm
+from wolf_model.networks import BlockLinear, Decoder, Dense, Encoder, RMSNorm, ShiftDecoder
 
 
 class State(NamedTuple):
@@ -74,7 +74,11 @@ class RSSM(nn.Module):
         self.cfg = cfg
         d, hdn, g = cfg.deter, cfg.hidden, cfg.blocks
         self.encoder = Encoder(cfg)
-        self.decoder = Decoder(cfg)
+        self.decoder = ShiftDecoder(cfg) if cfg.decoder == "shift" else Decoder(cfg)
+        # Probability calibration p = softmax(logits / T + b), fitted after training
+        # (wolf_model.calibration); identity until then.
+        self.register_buffer("calib_temperature", torch.ones(()))
+        self.register_buffer("calib_bias", torch.zeros(cfg.obs_classes))
         # Sequence model: each input Linear-RMSNorm-SiLU, concatenated, block GRU.
         self.in_h = Dense(d, hdn)
         self.in_z = Dense(cfg.stoch_dim, hdn)
@@ -215,13 +219,86 @@ class RSSM(nn.Module):
         z = sample_onehot(prior, generator) if sample else mode_onehot(prior)
         return State(h, z), prior
 
-    def decode(self, state: State) -> torch.Tensor:
-        """Class logits (..., 3, 96, 96) from a state with any leading dims."""
+    @property
+    def uses_skip(self) -> bool:
+        """True when the decoder takes the motion-compensated last observation."""
+        return self.cfg.decoder == "shift"
+
+    def skip_raster(
+        self, prev_obs: torch.Tensor, action: torch.Tensor, valid: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """The motion-compensated last observation: (N, 96, 96) long class ids.
+
+        prev_obs (N, 96, 96) class ids of the last observation; action (N, 4) the increment
+        from its pose to the pose of the window to predict. The raster is translated by
+        -(dx, dy) in whole cells (rounded half to even in float64, as
+        wolf_planner.observation.shift_window), vacated cells UNKNOWN; the no-action model
+        does not shift. Rows with valid False (no last observation) are all UNKNOWN.
+        """
+        cfg = self.cfg
+        n, size = prev_obs.shape[0], cfg.obs_size
+        src = prev_obs.reshape(n, size * size)
+        if cfg.action_input:
+            ar = torch.arange(size, device=prev_obs.device)
+            shift = torch.round(-action[:, :2].double() / cfg.cell).long()  # (N, 2) cells
+            ii = ar[None, :, None] - shift[:, 0, None, None]  # (N, size, 1)
+            jj = ar[None, None, :] - shift[:, 1, None, None]  # (N, 1, size)
+            inside = ((ii >= 0) & (ii < size)) & ((jj >= 0) & (jj < size))
+            flat = ii.clamp(0, size - 1) * size + jj.clamp(0, size - 1)
+            out = src.gather(1, flat.reshape(n, -1)) * inside.reshape(n, -1)
+        else:
+            out = src
+        if valid is not None:
+            out = out * valid.reshape(n, 1)
+        return out.reshape(n, size, size).long()
+
+    def skip_sequence(
+        self, obs: torch.Tensor, prev_action: torch.Tensor, is_first: torch.Tensor
+    ) -> torch.Tensor:
+        """Skips for a sequence: (B, T, 96, 96); step t from obs[:, t-1] and prev_action[:, t]
+        (the increment t-1 -> t), all UNKNOWN at t = 0 and wherever is_first. Never uses obs[:, t]."""
+        b, t = obs.shape[:2]
+        prev_obs = torch.zeros_like(obs)
+        prev_obs[:, 1:] = obs[:, :-1]
+        valid = ~is_first.bool()
+        valid[:, 0] = False
+        skip = self.skip_raster(
+            prev_obs.reshape(b * t, *obs.shape[2:]),
+            prev_action.reshape(b * t, -1),
+            valid.reshape(b * t),
+        )
+        return skip.reshape(b, t, *skip.shape[1:])
+
+    def decode(self, state: State, skip: torch.Tensor | None = None) -> torch.Tensor:
+        """Class logits (..., 3, 96, 96) from a state with any leading dims; skip (..., 96, 96)
+        is the motion-compensated last observation (`skip_raster`), needed by the "shift"
+        decoder and ignored by the pure one."""
         lead = state.h.shape[:-1]
         h = state.h.reshape(-1, self.cfg.deter)
         z = state.z.reshape(h.shape[0], -1).to(h.dtype)
-        out = self.decoder(h, z)
+        if self.uses_skip:
+            if skip is None:
+                raise ValueError("the shift decoder needs the skip raster (skip_raster)")
+            out = self.decoder(h, z, skip.reshape(h.shape[0], *skip.shape[-2:]))
+        else:
+            out = self.decoder(h, z)
         return out.reshape(*lead, *out.shape[1:])
+
+    def calibrated_probs(self, logits: torch.Tensor) -> torch.Tensor:
+        """Class probabilities softmax(logits / T + b) over dim -3 of (..., 3, H, W), fp32."""
+        x = logits.float() / self.calib_temperature + self.calib_bias[:, None, None]
+        return torch.softmax(x, dim=-3)
+
+    def predict_probs(self, state: State, skip: torch.Tensor | None = None) -> torch.Tensor:
+        """Calibrated class probabilities (N, 3, 96, 96) of a (N,)-batch state: the
+        inference path (the shift decoder folds the calibration into its last linear maps;
+        the same numbers as calibrated_probs(decode(...)))."""
+        if not self.uses_skip:
+            return self.calibrated_probs(self.decode(state, skip))
+        h = state.h
+        z = state.z.reshape(h.shape[0], -1).to(h.dtype)
+        logits = self.decoder(h, z, skip, 1.0 / self.calib_temperature, self.calib_bias)
+        return torch.softmax(logits.float(), dim=1)
 
 
 def count_parameters(module: nn.Module) -> int:

@@ -30,18 +30,25 @@ from wolf_model.losses import LossConfig, WorldModelObjective, class_weights_fro
 from wolf_model.optim import LaProp, global_grad_norm
 from wolf_model.rssm import RSSM, count_parameters
 
-CHECKPOINT_FORMAT = "wolf-checkpoint/1"
+CHECKPOINT_FORMAT = "wolf-checkpoint/2"  # /2: motion-compensated decoder, calibration buffers
+OLD_FORMATS = ("wolf-checkpoint/1",)
 LOG_FIELDS = (
-    "step", "loss", "occ", "dyn", "rep", "dyn_raw", "rep_raw", "lr", "grad_norm", "steps_per_s",
+    "step", "loss", "occ", "pred", "dyn", "rep", "dyn_raw", "rep_raw", "lr", "grad_norm",
+    "steps_per_s",
 )  # fmt: skip
+N_METRICS = 7  # LOG_FIELDS[1 : 1 + N_METRICS] come from the objective
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Training run settings (DESIGN.md 6: batch 16 x 64, LaProp lr 4e-5, warmup).
+    """Training run settings (DreamerV3 defaults: batch 16 x 64, LaProp lr 4e-5, warmup).
 
     model: preset name (config.get_config); model_config overrides it when given.
     device: "auto" (cuda if available), "cpu" or "cuda". bf16 autocast is used on cuda.
+    class_weight_power: CE weights f_c^-power (losses.class_weights_from_frequencies).
+    pred_scale: weight of the prior-decoding CE (losses module docstring; 0: the paper's loss).
+    calibrate: fit the probability calibration (wolf_model.calibration) when the run ends.
+    threads: torch CPU threads (0: torch's default).
     """
 
     data: str
@@ -62,6 +69,10 @@ class TrainConfig:
     workers: int = 0
     exclude_scenes: tuple[str, ...] = ()
     progress: bool = True
+    class_weight_power: float = 0.5
+    pred_scale: float = 1.0
+    calibrate: bool = True
+    threads: int = 0
 
 
 def select_device(name: str) -> torch.device:
@@ -90,14 +101,24 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
         ck = torch.load(p, map_location=map_location, weights_only=False)
     except Exception as exc:  # noqa: BLE001 - any unpickling failure is a bad file
         raise ModelError(f"{p}: not a readable checkpoint ({type(exc).__name__})") from None
-    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
+    fmt = ck.get("format") if isinstance(ck, dict) else None
+    if fmt in OLD_FORMATS:
+        raise ModelError(
+            f"{p}: a checkpoint of the older world-model architecture ({fmt}, pure decoder, "
+            f"no calibration); this WOLF reads {CHECKPOINT_FORMAT}: retrain with `wolf train`"
+        )
+    if fmt != CHECKPOINT_FORMAT:
         raise ModelError(f"{p}: not a WOLF world-model checkpoint")
     return ck
 
 
 def model_from_checkpoint(ck: dict) -> RSSM:
+    """The RSSM of a checkpoint dict; ModelError when the weights do not fit its config."""
     model = RSSM(ModelConfig.from_dict(ck["model_config"]))
-    model.load_state_dict(ck["model"])
+    try:
+        model.load_state_dict(ck["model"])
+    except RuntimeError:
+        raise ModelError("checkpoint weights do not match its model config") from None
     return model
 
 
@@ -126,10 +147,14 @@ def train(cfg: TrainConfig) -> dict:
     if device.type == "cuda" and world > 1:
         device = torch.device("cuda", local_rank)
         torch.cuda.set_device(device)
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
     model_cfg = cfg.model_config or get_config(cfg.model)
     files = find_dataset_files(cfg.data)
     dataset = SequenceDataset(files, cfg.seq, exclude_scenes=cfg.exclude_scenes)
-    weights = class_weights_from_frequencies(dataset.class_frequencies())
+    weights = class_weights_from_frequencies(
+        dataset.class_frequencies(), power=cfg.class_weight_power
+    )
     out = Path(cfg.out)
 
     start_step, ck = 0, None
@@ -156,7 +181,7 @@ def train(cfg: TrainConfig) -> dict:
 def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, rank) -> dict:
     torch.manual_seed(cfg.seed)  # same init on every rank (DDP also broadcasts)
     rssm = RSSM(model_cfg)
-    objective = WorldModelObjective(rssm, weights, LossConfig()).to(device)
+    objective = WorldModelObjective(rssm, weights, LossConfig(pred_scale=cfg.pred_scale)).to(device)
     opt = LaProp(rssm.parameters(), lr=cfg.lr, warmup=cfg.warmup)
     if ck is not None:
         rssm.load_state_dict(ck["model"])
@@ -222,12 +247,12 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
             step += 1
             n_since += 1
             if step % cfg.log_every == 0 or step == cfg.steps:
-                vec = torch.stack([metrics[k].float() for k in LOG_FIELDS[1:7]])
+                vec = torch.stack([metrics[k].float() for k in LOG_FIELDS[1 : 1 + N_METRICS]])
                 if world > 1:
                     dist.all_reduce(vec)
                     vec /= world
                 now = time.perf_counter()
-                last = dict(zip(LOG_FIELDS[1:7], vec.tolist()))
+                last = dict(zip(LOG_FIELDS[1 : 1 + N_METRICS], vec.tolist()))
                 last.update(
                     step=step,
                     lr=opt.current_lr(opt.param_groups[0], step),
@@ -252,6 +277,24 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
             bar.close()
         if log_file is not None:
             log_file.close()
+    if cfg.calibrate and step >= cfg.steps and step > start_step:
+        # fitted on rank 0 (its own window draw), then the same buffers on every rank
+        if is_main:
+            from wolf_model.calibration import fit_calibration
+
+            cal_loader = torch.utils.data.DataLoader(
+                dataset,
+                batch_size=cfg.batch,
+                sampler=_WindowSampler(len(dataset), cfg.seed * 1000 + 424_242),
+                num_workers=0,
+                drop_last=True,
+            )
+            summary["calibration"] = fit_calibration(objective, cal_loader, device=device)
+        if world > 1:
+            dist.broadcast(rssm.calib_temperature, 0)
+            dist.broadcast(rssm.calib_bias, 0)
+        if is_main:
+            ckpt_path = _save(out, rssm, opt, step, cfg, model_cfg, summary, weights)
     result = {"step": step, "metrics": last, "checkpoint": str(ckpt_path), **summary}
     if is_main:
         (out / "metrics.json").write_text(json.dumps(result, indent=2, default=str))
@@ -268,6 +311,7 @@ def _save(out, rssm, opt, step, cfg, model_cfg, summary, weights) -> Path:
         "train_config": {k: v for k, v in asdict(replace(cfg, model_config=None)).items()},
         "data_summary": summary["data"],
         "class_weights": np.asarray(weights, dtype=np.float32).tolist(),
+        "calibration": summary.get("calibration"),
     }
     path = out / f"ckpt_{step:08d}.pt"
     tmp = path.with_suffix(".tmp")

@@ -44,8 +44,10 @@ from wolf_planner.planners import PLANNERS
 from wolf_planner.progress import ProgressWatchdog
 from wolf_sim.lidar import LidarConfig
 from wolf_sim.scenes.scene import Scene
+from wolf_sim.trajectory_sources import ExplorationPathConfig
 
 MODES = ("fast", "full")
+SOURCES = ("mission", "paths")
 GENERATOR_VERSION = "wolf-dataset-generate/1"
 TERMINATIONS = ("finished", "time_limit", "transitions", "collision", "stuck", "error")
 
@@ -66,6 +68,12 @@ class DatasetConfig:
     control_dt: s, setpoint period of the loop (100 Hz).
     start_clearance: m of clearance a random start keeps to all geometry.
     compression: "gzip" (level 1) or "lzf" for obs.
+    source: "mission" (the planner flies the mode's backend, `run_episode`) or "paths"
+        (wolf_sim.trajectory_sources: exploration-like poses drawn without the planner, one
+        scan each; ~30x cheaper, increments 0-3 m and yaw turns up to +-pi; mode, planners,
+        vmax, max_time and period do not apply). Episode length: transitions_per_episode
+        (default trajectory_sources.PATH_EPISODE_LENGTH).
+    paths: the path source's settings.
     """
 
     maps: tuple[str, ...] = ("train_00",)
@@ -85,8 +93,12 @@ class DatasetConfig:
     lidar: LidarConfig = field(default_factory=LidarConfig)
     bev: BevConfig = field(default_factory=BevConfig)
     explorer: ExplorerConfig = field(default_factory=ExplorerConfig)
+    source: str = "mission"
+    paths: ExplorationPathConfig = field(default_factory=ExplorationPathConfig)
 
     def __post_init__(self) -> None:
+        if self.source not in SOURCES:
+            raise WolfError(f"--source must be one of {', '.join(SOURCES)}, got '{self.source}'")
         if not self.maps:
             raise WolfError("--maps selects no scene")
         if self.episodes < 1:
@@ -543,7 +555,12 @@ def generate_partition(
     new_transitions, wall = 0, 0.0
     for k in todo:
         spec = episode_spec(config, k, cache)
-        result = run_episode(config, spec, cache, abort=abort)
+        if config.source == "paths":
+            from wolf_sim.trajectory_sources import run_path_episode
+
+            result = run_path_episode(config, spec, cache, abort=abort)
+        else:
+            result = run_episode(config, spec, cache, abort=abort)
         if result.attrs["termination"] == "error":
             print(
                 f"wolf dataset: episode {spec.episode_id} ({spec.planner} on {spec.scene}) ended "

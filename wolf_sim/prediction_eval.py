@@ -1,4 +1,4 @@
-"""Next-observation prediction on a fixed trajectory: the paper's Table III (DESIGN.md 6).
+"""Next-observation prediction on a fixed trajectory: the paper's Table III.
 
 Protocol. A fixed, deterministic sequence of poses x_0..x_T (world ENU, (x, y, z, yaw) m/rad)
 runs through the scene's free space (`evaluation_trajectory`: seeded, collision-free, steps of
@@ -316,10 +316,12 @@ class WorldModelMethod:
         self.action_conditioned = action_conditioned
         self.reconstruct = reconstruct
         self.last_reconstruction: np.ndarray | None = None
+        self.last_probs: np.ndarray | None = None  # (3, H, W) of the latest prediction
 
     def reset(self) -> None:
         self.predictor.reset()
         self.last_reconstruction = None
+        self.last_probs = None
 
     def observe_only(self, obs, prev_action) -> None:
         """Posterior update without a prediction (the trajectory's last observation)."""
@@ -330,7 +332,8 @@ class WorldModelMethod:
     def step(self, obs, scan, pose, prev_action, action) -> np.ndarray:
         self.observe_only(obs, prev_action)
         a = bound_action(np.asarray(action, np.float32))[None]
-        return self.predictor.predict(a)[0].argmax(0).astype(np.uint8)
+        self.last_probs = self.predictor.predict(a)[0]
+        return self.last_probs.argmax(0).astype(np.uint8)
 
 
 @dataclass(frozen=True)
@@ -599,7 +602,7 @@ def evaluate_prediction(
     poses: (T+1, 4) x, y, z, yaw (T >= 1). methods: name -> method (None: missing, with its
     reason in `missing`). world: a SimWorld of `scene` to reuse (built if None).
     """
-    from wolf_model.metrics import PredictionMetrics
+    from wolf_model.metrics import CalibrationMetrics, PredictionMetrics
 
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim != 2 or poses.shape[1] != 4 or len(poses) < 2:
@@ -619,6 +622,7 @@ def evaluate_prediction(
         if m is None:
             missing.setdefault(k, "not available")
     metrics = {k: PredictionMetrics() for k in active}
+    calibration = {k: CalibrationMetrics() for k, m in active.items() if hasattr(m, "last_probs")}
     preds = {k: np.zeros((t_max, *obs.shape[1:]), np.uint8) for k in active}
     full = active.get("full")
     keep = isinstance(full, WorldModelMethod) and full.reconstruct
@@ -633,12 +637,16 @@ def evaluate_prediction(
                 raise WolfError(f"method {k} returned shape {p.shape}, expected {obs.shape[1:]}")
             preds[k][t] = p
             metrics[k].update(p, obs[t + 1], prev=obs[t])
+            if k in calibration:
+                calibration[k].update(m.last_probs, obs[t + 1])
         if recon is not None:
             recon[t] = full.last_reconstruction
     if recon is not None:
         full.observe_only(obs[-1], actions[-1])
         recon[-1] = full.last_reconstruction
     summaries: dict[str, dict | None] = {k: metrics[k].summary() for k in active}
+    for k, cal in calibration.items():
+        summaries[k]["calibration"] = cal.summary()
     for k in methods:
         summaries.setdefault(k, None)
     return PredictionEvalResult(
@@ -690,6 +698,8 @@ def table3_dict(result: PredictionEvalResult, methods: Sequence[str] = METHODS) 
                 None if miou is None or base is None else 100.0 * (miou - base)
             ),
         }
+        if "calibration" in s:
+            out[k]["calibration"] = s["calibration"]
     missing = {k: result.missing.get(k, "not evaluated") for k in methods if out[k] is None}
     return {
         "scene": result.scene,
@@ -738,6 +748,25 @@ def table3_markdown(table: dict) -> str:
             f"| {label} | {ac} | {_pct(row['miou'])} | {imp_s} | {_pct(per[0])} | {_pct(per[1])} "
             f"| {_pct(per[2])} | {_pct(row['known_miou'])} | {_pct(row['changed_iou'])} |"
         )
+    cal_rows = [
+        (k, table["methods"][k]["calibration"])
+        for k in TABLE_ORDER
+        if table["methods"].get(k) and "calibration" in table["methods"][k]
+    ]
+    if cal_rows:
+        lines += [
+            "",
+            "Calibration of the predicted probabilities (expected calibration error over 10 "
+            "bins, all cells of all predicted frames; reliability.png):",
+            "",
+            "| Method | ECE free (%) | ECE occupied (%) |",
+            "|---|---|---|",
+        ]
+        for k, cal in cal_rows:
+            lines.append(
+                f"| {METHOD_LABELS.get(k, k)} | {100 * cal['free']['ece']:.2f} "
+                f"| {100 * cal['occupied']['ece']:.2f} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -793,8 +822,46 @@ def plot_examples(result: PredictionEvalResult, out: str | Path, n_examples: int
     plt.close(fig)
 
 
+def plot_reliability(table: dict, out: str | Path) -> bool:
+    """reliability.png: frequency against confidence for free and occupied, per world-model
+    method (the diagonal is perfect calibration). False when no method has probabilities."""
+    rows = [
+        (k, row["calibration"])
+        for k, row in table["methods"].items()
+        if row is not None and "calibration" in row
+    ]
+    if not rows:
+        return False
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(8, 4), dpi=110)
+    for ax, cls in zip(axes, ("free", "occupied")):
+        ax.plot([0, 1], [0, 1], "k--", lw=1, label="calibrated")
+        for k, cal in rows:
+            c = cal[cls]
+            pts = [(x, y) for x, y in zip(c["confidence"], c["frequency"]) if x is not None]
+            if pts:
+                xs, ys = zip(*pts)
+                ax.plot(xs, ys, "o-", ms=3, label=f"{METHOD_LABELS.get(k, k)} (ECE {c['ece']:.3f})")
+        ax.set_xlabel(f"predicted p({cls})")
+        ax.set_ylabel(f"observed frequency of {cls}")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"{table['scene']}: reliability of the next-observation probabilities", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+    return True
+
+
 def write_report(result: PredictionEvalResult, out_dir: str | Path, n_examples: int = 4) -> dict:
-    """Write table3.md, table3.json and prediction.png into out_dir; returns the table dict."""
+    """Write table3.md, table3.json, prediction.png and (with world-model probabilities)
+    reliability.png into out_dir; returns the table dict."""
     d = Path(out_dir)
     if d.exists() and not d.is_dir():
         raise WolfError(f"--out {d} exists and is not a directory")
@@ -803,6 +870,7 @@ def write_report(result: PredictionEvalResult, out_dir: str | Path, n_examples: 
     (d / "table3.json").write_text(json.dumps(table, indent=2))
     (d / "table3.md").write_text(table3_markdown(table))
     plot_examples(result, d / "prediction.png", n_examples)
+    plot_reliability(table, d / "reliability.png")
     return table
 
 
@@ -830,6 +898,8 @@ def load_world_model(
     ck = load_checkpoint(path)
     try:
         model = model_from_checkpoint(ck)
+    except ModelError as exc:
+        raise ModelError(f"{path}: {exc}") from None
     except (KeyError, RuntimeError, TypeError, ValueError) as exc:
         raise ModelError(
             f"{path}: checkpoint weights do not match its model config ({type(exc).__name__})"
@@ -851,7 +921,7 @@ def load_world_model(
 
 
 def run_table3(
-    checkpoint: str | Path,
+    checkpoint: str | Path | None = None,
     noact_checkpoint: str | Path | None = None,
     scene: str | Scene = "kth",
     steps: int = 100,
@@ -863,12 +933,19 @@ def run_table3(
     trajectory_config: TrajectoryConfig = TrajectoryConfig(),  # noqa: B008 (frozen)
 ) -> dict:
     """The whole Table III evaluation; returns the table dict (table3_dict), and writes the
-    report into `out` when given. Raises WolfError / ModelError on bad input."""
+    report into `out` when given. checkpoint None: the bundled full model; noact_checkpoint
+    None: the bundled ablation when checkpoint is None too (else it is reported missing).
+    Raises WolfError / ModelError on bad input."""
+    from wolf_model.loading import BUNDLED_CHECKPOINT, BUNDLED_NOACT_CHECKPOINT
     from wolf_sim.scenes import load_scene
     from wolf_sim.world import SimWorld
 
     if steps < 1:
         raise WolfError(f"steps must be >= 1, got {steps}")
+    if checkpoint is None:
+        checkpoint = BUNDLED_CHECKPOINT
+        if noact_checkpoint is None and BUNDLED_NOACT_CHECKPOINT.is_file():
+            noact_checkpoint = BUNDLED_NOACT_CHECKPOINT
     full, full_info = load_world_model(checkpoint, device, True, config.bev)
     noact, noact_info = None, None
     if noact_checkpoint is not None:

@@ -14,7 +14,10 @@ def register(subparsers) -> None:
     )
     p.add_argument("--data", required=True, help="dataset folder (*.h5 below it) or file")
     p.add_argument(
-        "--config", default="tiny", help="model preset: tiny, 1m, 12m, 25m, 50m (+ '-noact')"
+        "--config",
+        default="tiny",
+        help="model preset: tiny, 1m, 12m, 25m, 50m (+ '-paper' for the paper's pure decoder, "
+        "+ '-noact' for the no-action ablation)",
     )
     p.add_argument("--out", default="runs/wm", help="run folder for checkpoints and logs")
     p.add_argument("--steps", type=int, default=10_000)
@@ -34,6 +37,24 @@ def register(subparsers) -> None:
         "--exclude-scene", action="append", default=[], help="hold out a scene (repeatable)"
     )
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument(
+        "--class-weight-power",
+        type=float,
+        default=0.5,
+        help="CE class weights f_c^-power (1: inverse frequency, 0: none)",
+    )
+    p.add_argument(
+        "--pred-scale",
+        type=float,
+        default=1.0,
+        help="weight of the prior-decoding CE (0: the paper's objective, posterior only)",
+    )
+    p.add_argument(
+        "--no-calibrate",
+        action="store_true",
+        help="skip the temperature + class-bias calibration fit at the end of the run",
+    )
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
     p.set_defaults(func=run)
 
 
@@ -48,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
             raise ModelError(f"--{name.replace('_', '-')} must be >= 1")
     if args.lr <= 0:
         raise ModelError("--lr must be positive")
+    if args.threads < 0 or args.class_weight_power < 0 or args.pred_scale < 0:
+        raise ModelError("--threads, --class-weight-power and --pred-scale must be >= 0")
     result = train(
         TrainConfig(
             data=args.data,
@@ -66,6 +89,10 @@ def run(args: argparse.Namespace) -> int:
             workers=args.workers,
             exclude_scenes=tuple(args.exclude_scene),
             progress=not args.no_progress,
+            class_weight_power=args.class_weight_power,
+            pred_scale=args.pred_scale,
+            calibrate=not args.no_calibrate,
+            threads=args.threads,
         )
     )
     m = result.get("metrics") or {}

@@ -1,6 +1,7 @@
 """`wolf dataset`: generate world-model datasets (HDF5 shards) and inspect them.
 
-wolf dataset generate --maps train --episodes N --workers W --out DIR [--mode fast|full]
+wolf dataset generate --maps train --episodes N --workers W --out DIR [--source paths|mission]
+                      [--mode fast|full]
                       [--shard i/n] [--max-time S] [--transitions-per-episode K] [--seed S]
 wolf dataset inspect PATH [--out DIR]
 """
@@ -40,6 +41,7 @@ def _generate(args: argparse.Namespace) -> int:
         vmax_range=args.vmax_range,
         seed=args.seed,
         lidar=lidar,
+        source=args.source,
     )
     summary = generate(config, args.out, shard=shard, workers=args.workers, progress=not args.quiet)
     print(
@@ -110,7 +112,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument("--episodes", type=int, required=True, help="total episodes (all shards)")
     g.add_argument("--workers", type=int, default=1, help="processes on this machine")
     g.add_argument("--out", type=Path, required=True, help="output directory")
-    g.add_argument("--mode", default="fast", help="fast (kinematic) or full (rigid-body)")
+    g.add_argument(
+        "--source",
+        default="paths",
+        choices=("paths", "mission"),
+        help="paths: exploration-like poses without the planner, one scan each (fast, "
+        "increments 0-3 m, yaw up to +-pi); mission: the planner flies the --mode backend",
+    )
+    g.add_argument(
+        "--mode", default="fast", help="mission source: fast (kinematic) or full (rigid-body)"
+    )
     g.add_argument("--shard", default="0/1", help="this machine's share i/n (k %% n == i)")
     g.add_argument("--max-time", type=float, default=200.0, help="sim s per episode")
     g.add_argument(

@@ -1,11 +1,15 @@
 """`wolf eval-prediction`: next-observation prediction on a fixed trajectory (paper Table III).
 
-wolf eval-prediction --checkpoint CKPT [--noact-checkpoint CKPT2] --scene kth [--steps N]
+wolf eval-prediction [--checkpoint CKPT] [--noact-checkpoint CKPT2] --scene kth [--steps N]
                      [--trajectory mission.h5] [--seed S] [--out DIR]
+
+Without --checkpoint the bundled models (assets/models/wolf_tiny.pt and its ablation
+wolf_tiny_noact.pt) are evaluated.
 
 Methods: the full world model, the no-action ablation (a separately trained ``*-noact``
 checkpoint; reported as missing without one), a MapEx-style map-completion baseline, copy-last
-and shift-last. With --out: table3.md, table3.json and prediction.png in DIR.
+and shift-last. With --out: table3.md, table3.json, prediction.png and reliability.png (the
+calibration of the world models' probabilities) in DIR.
 """
 
 from __future__ import annotations
@@ -23,11 +27,16 @@ def register(subparsers) -> None:
         "completion and the copy-last / shift-last baselines at predicting the next BEV "
         "observation along a fixed, seeded trajectory (or a recorded mission's poses).",
     )
-    p.add_argument("--checkpoint", required=True, help="world-model checkpoint (wolf train)")
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        help="world-model checkpoint (wolf train); default: the bundled assets/models/wolf_tiny.pt",
+    )
     p.add_argument(
         "--noact-checkpoint",
         default=None,
-        help="no-action ablation checkpoint (trained with --config <preset>-noact)",
+        help="no-action ablation checkpoint (trained with --config <preset>-noact); default "
+        "without --checkpoint: the bundled wolf_tiny_noact.pt",
     )
     p.add_argument("--scene", default="kth", help="scene name or MJCF file (default kth)")
     p.add_argument("--steps", type=int, default=100, help="predictions to score (default 100)")
@@ -50,7 +59,7 @@ def register(subparsers) -> None:
         default=None,
         help="LiDAR range noise std, m (default: LidarConfig's)",
     )
-    add_lidar_pitch(p, "the bundled checkpoint was trained and scored level, 0")
+    add_lidar_pitch(p)
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     p.add_argument(
         "--threads",
@@ -100,5 +109,5 @@ def run(args: argparse.Namespace) -> int:
     )
     print(table3_markdown(table), end="")
     if args.out:
-        print(f"wrote {args.out}/table3.md, table3.json, prediction.png")
+        print(f"wrote {args.out}/table3.md, table3.json, prediction.png, reliability.png")
     return 0
