@@ -49,7 +49,7 @@ def collect_prior_logits(
     for _ in range(batches):
         batch = {k: v.to(device) for k, v in next(it).items()}
         _, _, _, prior_logits = objective.decode_sequence(
-            batch["obs"], batch["action"], batch["is_first"], sample=False
+            batch["obs"], batch["action"], batch["is_first"], sample=False, with_prior=True
         )
         keep = batch["mask"] & ~batch["is_first"]
         lg = prior_logits[keep].float()  # (K, C, H, W)

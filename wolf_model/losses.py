@@ -105,9 +105,11 @@ class WorldModelObjective(nn.Module):
         )
         return self.loss_from(logits, obs, post, prior, mask, prior_logits, is_first)
 
-    def decode_sequence(self, obs, action, is_first, state=None, generator=None, sample=True):
+    def decode_sequence(
+        self, obs, action, is_first, state=None, generator=None, sample=True, with_prior=None
+    ):
         """Posterior rollout and both decodings: (post, prior log-probs (B, T, S, K), posterior
-        logits, prior logits (B, T, 3, 96, 96) or None when pred_scale is 0). The prior
+        logits, prior logits (B, T, 3, 96, 96); with_prior None: only when pred_scale > 0). The prior
         decoding of step t sees O_{<t} and a_{<t} only: h_t, a sample of p(z_t | h_t) and the
         skip built from O_{t-1} and a_{t-1} (tests/test_rssm.py checks this)."""
         rssm = self.rssm
@@ -116,7 +118,7 @@ class WorldModelObjective(nn.Module):
         skip = rssm.skip_sequence(obs, prev, is_first) if rssm.uses_skip else None
         logits = rssm.decode(states, skip)
         prior_logits = None
-        if self.cfg.pred_scale > 0:
+        if with_prior or (with_prior is None and self.cfg.pred_scale > 0):
             z_prior = sample_onehot(prior, generator) if sample else mode_onehot(prior)
             prior_logits = rssm.decode(State(states.h, z_prior), skip)
         return post, prior, logits, prior_logits

@@ -165,7 +165,14 @@ def train(cfg: TrainConfig) -> dict:
         start_step = int(ck["step"])
         weights = np.asarray(ck["class_weights"], dtype=np.float32)
     if start_step >= cfg.steps:
-        return {"step": start_step, "checkpoint": str(list_checkpoints(out)[-1]), "metrics": {}}
+        path = list_checkpoints(out)[-1]
+        result = {"step": start_step, "checkpoint": str(path), "metrics": {}}
+        if cfg.calibrate and ck.get("calibration") is None and world == 1:
+            # a run stopped early and resumed with --steps at (or below) its last checkpoint:
+            # fit the calibration that the end of the run would have fitted
+            result["calibration"] = _calibrate_checkpoint(cfg, ck, dataset, weights, device, path)
+        dataset.close()
+        return result
 
     own_group = world > 1 and not dist.is_initialized()
     if own_group:
@@ -282,14 +289,9 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
         if is_main:
             from wolf_model.calibration import fit_calibration
 
-            cal_loader = torch.utils.data.DataLoader(
-                dataset,
-                batch_size=cfg.batch,
-                sampler=_WindowSampler(len(dataset), cfg.seed * 1000 + 424_242),
-                num_workers=0,
-                drop_last=True,
+            summary["calibration"] = fit_calibration(
+                objective, _calibration_loader(dataset, cfg), device=device
             )
-            summary["calibration"] = fit_calibration(objective, cal_loader, device=device)
         if world > 1:
             dist.broadcast(rssm.calib_temperature, 0)
             dist.broadcast(rssm.calib_bias, 0)
@@ -299,6 +301,30 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
     if is_main:
         (out / "metrics.json").write_text(json.dumps(result, indent=2, default=str))
     return result
+
+
+def _calibration_loader(dataset, cfg: TrainConfig):
+    return torch.utils.data.DataLoader(
+        dataset,
+        batch_size=cfg.batch,
+        sampler=_WindowSampler(len(dataset), cfg.seed * 1000 + 424_242),
+        num_workers=0,
+        drop_last=True,
+    )
+
+
+def _calibrate_checkpoint(cfg, ck, dataset, weights, device, path) -> dict:
+    """Fit the calibration of a saved checkpoint and write it back (same path)."""
+    from wolf_model.calibration import fit_calibration
+
+    rssm = model_from_checkpoint(ck)
+    objective = WorldModelObjective(rssm, weights, LossConfig(pred_scale=cfg.pred_scale)).to(device)
+    cal = fit_calibration(objective, _calibration_loader(dataset, cfg), device=device)
+    ck = dict(ck, model=rssm.state_dict(), calibration=cal)
+    tmp = Path(path).with_suffix(".tmp")
+    torch.save(ck, tmp)
+    os.replace(tmp, path)
+    return cal
 
 
 def _save(out, rssm, opt, step, cfg, model_cfg, summary, weights) -> Path:

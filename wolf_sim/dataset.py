@@ -823,8 +823,23 @@ def inspect_dataset(path: str | os.PathLike) -> dict:
         "action_stats": stats,
         "dp_percentiles": {f"p{q}": float(np.percentile(dp, q)) for q in pct} if len(dp) else {},
         "dp_fraction_le_3m": float(np.mean(dp <= 3.0)) if len(dp) else 0.0,
+        "dp_histogram": _histogram(dp, DP_EDGES),
+        "dyaw_histogram": _histogram(np.abs(a[:, 3]), DYAW_EDGES),
         "bytes": int(sum(Path(p).stat().st_size for p in files)),
     }
+
+
+DP_EDGES = (0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, np.inf)  # m, increment histogram bins
+DYAW_EDGES = (0.0, 0.1, 0.3, 0.75, 1.5, 2.25, np.pi + 1e-6)  # rad
+
+
+def _histogram(values: np.ndarray, edges) -> list[dict]:
+    """[{"lo", "hi", "count"}] of values over the bins [edges[i], edges[i + 1])."""
+    counts, _ = np.histogram(values, bins=np.asarray(edges, dtype=np.float64))
+    return [
+        {"lo": float(lo), "hi": float(hi), "count": int(c)}
+        for lo, hi, c in zip(edges[:-1], edges[1:], counts)
+    ]
 
 
 def sample_frames(path: str | os.PathLike, n: int = 16) -> list[tuple[str, int, np.ndarray]]:

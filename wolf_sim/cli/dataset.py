@@ -86,6 +86,14 @@ def _inspect(args: argparse.Namespace) -> int:
         if info["dp_percentiles"]:
             pct = ", ".join(f"{k} {v:.2f}" for k, v in info["dp_percentiles"].items())
             print(f"|dp| m: {pct}; fraction <= 3 m: {info['dp_fraction_le_3m']:.3f}")
+        for key, label in (("dp_histogram", "|dp| m"), ("dyaw_histogram", "|dyaw| rad")):
+            bins = info.get(key) or []
+            total = max(sum(b["count"] for b in bins), 1)
+            print(f"increment histogram {label}:")
+            for b in bins:
+                hi = "inf" if b["hi"] == float("inf") else f"{b['hi']:.2f}"
+                bar = "#" * int(round(40 * b["count"] / total))
+                print(f"  [{b['lo']:.2f}, {hi:>4}) {b['count']:>8} {bar}")
     if args.out is not None:
         for p in write_inspection_figures(args.path, args.out):
             print(f"wrote {p}")
