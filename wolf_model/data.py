@@ -1,4 +1,5 @@
-"""HDF5 exploration datasets: the single source of the file layout (DESIGN.md 6).
+"""HDF5 exploration datasets: the single source of the file layout (paper Sec.
+"World Model Training": observation-action trajectories).
 
 Layout (format "wolf-dataset/1"):
   file attrs: format, scene, seed, cell_size (m), extent (m), frame "world_enu",

@@ -12,6 +12,9 @@ L = occ + pred_scale * pred + 1.0 * dyn + 0.1 * rep, where
   dyn = max(1, KL[sg(q) || p]), rep = max(1, KL[q || sg(p)]), each KL summed over the 32
        latents, clipped below at 1 nat (free nats) per step;
 all averaged over the valid (mask) steps. CE, softmax and KL are computed in fp32.
+recon_every k > 1 decodes the posterior (the occ term) on every k-th step of a window only:
+on a CPU the decoder passes dominate a training step, and with the prior decoding trained on
+every step the reconstruction needs fewer samples (the paper: every step, k = 1).
 Class weights w_c = f_c^-power (normalised so sum_c f_c w_c = 1): power 1 is plain inverse
 frequency (unknown / free / occupied ~0.4 / 1.9 / 10 on these data: the argmax then paints
 occupied where the truth is unknown); the default 0.5 keeps the rare classes' gradients
@@ -39,6 +42,7 @@ class LossConfig:
     rep_scale: float = 0.1
     free_nats: float = 1.0
     pred_scale: float = 1.0
+    recon_every: int = 1
 
 
 def class_weights_from_frequencies(freqs, min_freq: float = 1e-3, power: float = 1.0) -> np.ndarray:
@@ -109,14 +113,20 @@ class WorldModelObjective(nn.Module):
         self, obs, action, is_first, state=None, generator=None, sample=True, with_prior=None
     ):
         """Posterior rollout and both decodings: (post, prior log-probs (B, T, S, K), posterior
-        logits, prior logits (B, T, 3, 96, 96); with_prior None: only when pred_scale > 0). The prior
+        logits (B, T / recon_every, ...), prior logits (B, T, 3, 96, 96); with_prior None: only
+        when pred_scale > 0). The prior
         decoding of step t sees O_{<t} and a_{<t} only: h_t, a sample of p(z_t | h_t) and the
         skip built from O_{t-1} and a_{t-1} (tests/test_rssm.py checks this)."""
         rssm = self.rssm
         prev = shift_actions(action, is_first)
         post, prior, states = rssm.observe(obs, prev, is_first, state, sample, generator)
         skip = rssm.skip_sequence(obs, prev, is_first) if rssm.uses_skip else None
-        logits = rssm.decode(states, skip)
+        k = self.cfg.recon_every
+        if k > 1:
+            sub = State(states.h[:, ::k], states.z[:, ::k])
+            logits = rssm.decode(sub, None if skip is None else skip[:, ::k])
+        else:
+            logits = rssm.decode(states, skip)
         prior_logits = None
         if with_prior or (with_prior is None and self.cfg.pred_scale > 0):
             z_prior = sample_onehot(prior, generator) if sample else mode_onehot(prior)
@@ -124,14 +134,17 @@ class WorldModelObjective(nn.Module):
         return post, prior, logits, prior_logits
 
     def loss_from(self, logits, obs, post, prior, mask, prior_logits=None, is_first=None):
-        """Loss and metrics from decoded logits and post/prior log-probs (B, T, S, K)."""
+        """Loss and metrics from decoded logits (every recon_every-th step) and post/prior
+        log-probs (B, T, S, K)."""
         c = self.cfg
-        occ = occupancy_ce(logits, obs, self.class_weights)
+        k = c.recon_every
+        occ = occupancy_ce(logits, obs[:, ::k], self.class_weights)
         dyn_raw = kl_categorical(post.detach(), prior)
         rep_raw = kl_categorical(post, prior.detach())
         dyn = torch.clamp(dyn_raw, min=c.free_nats)
         rep = torch.clamp(rep_raw, min=c.free_nats)
-        occ_m, dyn_m, rep_m = (masked_mean(x, mask) for x in (occ, dyn, rep))
+        occ_m = masked_mean(occ, mask[:, ::k])
+        dyn_m, rep_m = (masked_mean(x, mask) for x in (dyn, rep))
         loss = c.occ_scale * occ_m + c.dyn_scale * dyn_m + c.rep_scale * rep_m
         pred_m = torch.zeros((), device=loss.device)
         if prior_logits is not None:

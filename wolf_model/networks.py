@@ -191,7 +191,13 @@ class ShiftDecoder(nn.Module):
             table = table + bias
         blocks = block @ x.reshape(n, x.shape[1], half * half)  # rows (class, dy, dx)
         corr = F.pixel_shuffle(blocks.reshape(n, 4 * k, half, half), 2)  # (N, 3, 96, 96)
-        return corr + F.embedding(skip, table).permute(0, 3, 1, 2)
+        if torch.is_grad_enabled():
+            # the same numbers as the lookup (one term is table[c], the others exact zeros);
+            # embedding's backward scatters into a 3 x 3 table, ~10x slower than this
+            base = sum(onehot[:, c : c + 1] * table[c].reshape(1, k, 1, 1) for c in range(k))
+        else:
+            base = F.embedding(skip, table).permute(0, 3, 1, 2)
+        return corr + base
 
 
 class Decoder(nn.Module):

@@ -108,7 +108,8 @@ class RSSM(nn.Module):
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """Class ids (N, 96, 96) int -> embedding (N, E)."""
-        x = F.one_hot(obs.long(), self.cfg.obs_classes).permute(0, 3, 1, 2)
+        classes = torch.arange(self.cfg.obs_classes, device=obs.device).reshape(1, -1, 1, 1)
+        x = obs.long()[:, None] == classes  # one-hot (N, 3, H, W), cheaper than F.one_hot
         return self.encoder(x.to(self.action_scale.dtype))
 
     def normalize_action(self, a: torch.Tensor) -> torch.Tensor:

@@ -47,6 +47,7 @@ class TrainConfig:
     device: "auto" (cuda if available), "cpu" or "cuda". bf16 autocast is used on cuda.
     class_weight_power: CE weights f_c^-power (losses.class_weights_from_frequencies).
     pred_scale: weight of the prior-decoding CE (losses module docstring; 0: the paper's loss).
+    recon_every: decode the posterior on every k-th step only (losses.LossConfig).
     calibrate: fit the probability calibration (wolf_model.calibration) when the run ends.
     threads: torch CPU threads (0: torch's default).
     """
@@ -71,6 +72,7 @@ class TrainConfig:
     progress: bool = True
     class_weight_power: float = 0.5
     pred_scale: float = 1.0
+    recon_every: int = 1
     calibrate: bool = True
     threads: int = 0
 
@@ -188,7 +190,9 @@ def train(cfg: TrainConfig) -> dict:
 def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, rank) -> dict:
     torch.manual_seed(cfg.seed)  # same init on every rank (DDP also broadcasts)
     rssm = RSSM(model_cfg)
-    objective = WorldModelObjective(rssm, weights, LossConfig(pred_scale=cfg.pred_scale)).to(device)
+    objective = WorldModelObjective(
+        rssm, weights, LossConfig(pred_scale=cfg.pred_scale, recon_every=cfg.recon_every)
+    ).to(device)
     opt = LaProp(rssm.parameters(), lr=cfg.lr, warmup=cfg.warmup)
     if ck is not None:
         rssm.load_state_dict(ck["model"])
@@ -318,7 +322,9 @@ def _calibrate_checkpoint(cfg, ck, dataset, weights, device, path) -> dict:
     from wolf_model.calibration import fit_calibration
 
     rssm = model_from_checkpoint(ck)
-    objective = WorldModelObjective(rssm, weights, LossConfig(pred_scale=cfg.pred_scale)).to(device)
+    objective = WorldModelObjective(
+        rssm, weights, LossConfig(pred_scale=cfg.pred_scale, recon_every=cfg.recon_every)
+    ).to(device)
     cal = fit_calibration(objective, _calibration_loader(dataset, cfg), device=device)
     ck = dict(ck, model=rssm.state_dict(), calibration=cal)
     tmp = Path(path).with_suffix(".tmp")

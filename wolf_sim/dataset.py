@@ -1,4 +1,4 @@
-"""World-model datasets: many exploration episodes recorded as HDF5 shards (DESIGN.md 1.3, 6).
+"""World-model datasets: many exploration episodes recorded as HDF5 shards (wolf_model.data layout).
 
 An episode is one exploration flight on a training map with a planner (epic / fuel / nearest),
 a maximum speed, a seed and a random collision-free start drawn from a generator seeded by
@@ -59,9 +59,9 @@ class DatasetConfig:
     maps: scene names or MJCF paths the episodes draw from (uniformly).
     episodes: total episode count (indices 0..episodes-1 over all shards).
     mode: "fast" (KinematicBackend) or "full" (SimBackend).
-    max_time: s of sim time per episode (DESIGN: keep short, the planner runs at ~0.5x real time).
+    max_time: s of sim time per episode (keep short: the planner runs at ~0.5x real time).
     transitions_per_episode: stop an episode after this many transitions (None: no limit).
-    period: s of sim time between recorded transitions (DESIGN 6: each planning step or 0.5-1 s).
+    period: s of sim time between recorded transitions (each planning step or 0.5-1 s).
     planners: names from wolf_planner.planners.PLANNERS drawn uniformly (no predictor ones).
     vmax_range: (lo, hi) m/s, vmax drawn uniformly.
     stuck_timeout: s without measured-map growth of stuck_min_growth cells ends the episode.

@@ -1,4 +1,4 @@
-"""Ray-cast LiDAR on a MuJoCo site (DESIGN.md 5.3).
+"""Ray-cast LiDAR on a MuJoCo site (docs/ARCHITECTURE.md, the LiDAR section).
 
 A `LidarPattern` gives the ray directions of scan k in the sensor frame (FLU: x forward, y left,
 z up; unit vectors, shape (M, 3)). `Lidar` rotates them into the world with the mount pitch
@@ -187,7 +187,7 @@ def make_pattern(name: str, n_rays: int | None = None) -> LidarPattern:
 
 @dataclass(frozen=True)
 class LidarConfig:
-    """Sensor settings (DESIGN.md 5.3 defaults: Mid-360-like, 10 Hz, 0.1-40 m, 2 cm noise)."""
+    """Sensor settings (defaults: Mid-360-like, 10 Hz, 0.1-40 m, 2 cm noise)."""
 
     pattern: str = "mid360"  # a LIDAR_PATTERNS name
     n_rays: int | None = None  # rays per scan; None: the pattern's default (mid360: 20 000)

@@ -74,7 +74,7 @@ class TrajectoryConfig:
     """Seeded evaluation trajectory through the reachable free space at the start height.
 
     min_step / max_step: arc length along the path between consecutive poses, m, drawn
-        uniformly (DESIGN.md 6: transitions are taken at planning steps, increments mostly
+        uniformly (transitions are taken at planning steps, increments mostly
         <= 3 m; the candidate bound d_max = 3 m of paper eq. 12). The straight increment is at
         most the arc length, shorter where the path turns back at a waypoint.
     inflate: obstacle inflation of the reachability slice, m (drone radius 0.5 m + margin).
@@ -116,56 +116,25 @@ def evaluation_trajectory(
     arc lengths drawn in [min_step, max_step]. Deterministic for a given rng state.
     """
     import mujoco
-    from scipy import ndimage
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import dijkstra
 
-    from wolf_sim.scenes.free_space import points_clear, reachable_slice
+    from wolf_sim.scenes.free_space import points_clear
+    from wolf_sim.trajectory_sources import FreeSpaceGraph
 
     if n_poses < 1:
         raise WolfError(f"a trajectory needs at least one pose, got {n_poses}")
     cfg = config
     start = np.asarray(scene.start, dtype=np.float64)
-    reach, _, origin = reachable_slice(
-        model, start[:3], scene.box_min, scene.box_max, res=cfg.grid, inflate=cfg.inflate
-    )
-    if not reach.any():
-        raise WolfError(f"scene {scene.name}: the start {start[:3].tolist()} reaches no free space")
-    res = cfg.grid
-    clear = ndimage.distance_transform_edt(reach) * res  # m to the inflated obstacles
-    nx, ny = reach.shape
-    idx = -np.ones(reach.shape, dtype=np.int64)
-    cells = np.argwhere(reach)
-    idx[reach] = np.arange(len(cells))
-    rows, cols, wts = [], [], []
-    for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):
-        a = cells
-        b = cells + (di, dj)
-        ok = (b[:, 0] >= 0) & (b[:, 0] < nx) & (b[:, 1] >= 0) & (b[:, 1] < ny)
-        a, b = a[ok], b[ok]
-        ok = reach[b[:, 0], b[:, 1]]
-        a, b = a[ok], b[ok]
-        length = res * math.hypot(di, dj)
-        ca = clear[a[:, 0], a[:, 1]]
-        cb = clear[b[:, 0], b[:, 1]]
-        w = length * (1.0 + cfg.centre_weight / (0.2 + 0.5 * (ca + cb)))
-        rows.append(idx[a[:, 0], a[:, 1]])
-        cols.append(idx[b[:, 0], b[:, 1]])
-        wts.append(w)
-    n = len(cells)
-    graph = coo_matrix(
-        (np.concatenate(wts), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)
-    ).tocsr()
-    centres = origin + (cells + 0.5) * res  # (n, 2) m
-    good = clear[reach] >= 0.4  # waypoint candidates: >= inflate + 0.4 m from geometry
+    fsg = FreeSpaceGraph(model, scene, start, cfg.grid, cfg.inflate, cfg.centre_weight)
+    centres, n = fsg.centres, fsg.n
+    good = fsg.clear >= 0.4  # waypoint candidates: >= inflate + 0.4 m from geometry
 
-    cur = int(np.argmin(np.linalg.norm(centres - start[:2], axis=1)))
+    cur = fsg.nearest(start)
     path_xy = [start[:2].copy()]
     total = 0.0
     needed = (n_poses - 1) * cfg.max_step + 1e-9
     legs = 0
     while total < needed:
-        dist, pred = dijkstra(graph, directed=False, indices=cur, return_predecessors=True)
+        dist, pred = fsg.shortest(cur)
         far = (
             good
             & np.isfinite(dist)
@@ -176,11 +145,7 @@ def evaluation_trajectory(
         if not far.any():
             raise WolfError(f"scene {scene.name}: too little free space for a trajectory")
         goal = int(rng.choice(np.flatnonzero(far)))
-        chain = [goal]
-        while chain[-1] != cur:
-            chain.append(int(pred[chain[-1]]))
-        chain.reverse()
-        for k in chain[1:]:
+        for k in FreeSpaceGraph.chain(pred, cur, goal)[1:]:
             total += float(np.linalg.norm(centres[k] - path_xy[-1]))
             path_xy.append(centres[k])
         cur = goal

@@ -50,6 +50,12 @@ def register(subparsers) -> None:
         help="weight of the prior-decoding CE (0: the paper's objective, posterior only)",
     )
     p.add_argument(
+        "--recon-every",
+        type=int,
+        default=1,
+        help="decode the posterior (reconstruction CE) on every k-th step only (CPU budget)",
+    )
+    p.add_argument(
         "--no-calibrate",
         action="store_true",
         help="skip the temperature + class-bias calibration fit at the end of the run",
@@ -64,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     from wolf_model.train import TrainConfig, train
 
     get_config(args.config)  # unknown preset -> ModelError before touching data
-    for name in ("steps", "batch", "seq", "ckpt_every", "log_every"):
+    for name in ("steps", "batch", "seq", "ckpt_every", "log_every", "recon_every"):
         if getattr(args, name) < 1:
             raise ModelError(f"--{name.replace('_', '-')} must be >= 1")
     if args.lr <= 0:
@@ -91,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             class_weight_power=args.class_weight_power,
             pred_scale=args.pred_scale,
+            recon_every=args.recon_every,
             calibrate=not args.no_calibrate,
             threads=args.threads,
         )

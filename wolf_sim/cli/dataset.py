@@ -112,7 +112,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "generate",
         help="record exploration episodes into HDF5 shards (parallel, resumable)",
         description="Fly exploration episodes on training maps with varied planners, speeds, "
-        "seeds and starts, and record (obs, action, pose, is_first) per DESIGN 6 into "
+        "seeds and starts, and record (obs, action, pose, is_first) (wolf_model.data layout) into "
         "DIR/shard-PPP-of-NNN.h5. Rerunning the same command resumes.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
