@@ -164,6 +164,8 @@ def train(cfg: TrainConfig) -> dict:
         ck = load_checkpoint(list_checkpoints(out)[-1])
         if ModelConfig.from_dict(ck["model_config"]) != model_cfg:
             raise ModelError(f"checkpoint in {out} has a different model config; use a new --out")
+        if "optimizer" not in ck:
+            raise ModelError(f"{out}: its latest checkpoint is packaged (no optimizer state)")
         start_step = int(ck["step"])
         weights = np.asarray(ck["class_weights"], dtype=np.float32)
     if start_step >= cfg.steps:
@@ -352,3 +354,18 @@ def _save(out, rssm, opt, step, cfg, model_cfg, summary, weights) -> Path:
     for old in list_checkpoints(out)[: -max(1, cfg.keep_checkpoints)]:
         old.unlink()
     return path
+
+
+def package_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
+    """Copy a checkpoint without its optimizer state (a third of the size), for bundling in
+    assets/models/. It loads for inference and evaluation like the original; `--resume`
+    needs the original (the optimizer state is gone)."""
+    ck = load_checkpoint(src)
+    ck = {k: v for k, v in ck.items() if k != "optimizer"}
+    ck["packaged_from"] = str(src)
+    p = Path(dst)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_suffix(".tmp")
+    torch.save(ck, tmp)
+    os.replace(tmp, p)
+    return p
