@@ -230,7 +230,7 @@ def _wolf(*args: str, **kw) -> subprocess.Popen:
 def _generate_args(room_xml: Path, out: Path) -> list[str]:
     return [
         "generate", "--maps", str(room_xml), "--episodes", "3", "--out", str(out),
-        "--max-time", "1.6", "--period", "0.5", "--quiet",
+        "--max-time", "1.6", "--period", "0.5", "--quiet", "--source", "mission",
     ]  # fmt: skip
 
 

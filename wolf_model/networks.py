@@ -137,7 +137,7 @@ class ShiftDecoder(nn.Module):
     to the stage input, so every stage knows where the last observation's walls and free space
     lie in the new window. The logits at 96 cells are the sum of a correction, a linear map of
     each 48-cell feature vector (with the pooled skip) to its 2 x 2 block of 3-class logits,
-    and a per-cell linear map of the skip itself, initialised to 3 x the identity: an
+    and a per-cell linear map of the skip itself, initialised to 2 x the identity: an
     untrained decoder already leans towards shift-last, and training learns where the next
     scan differs from it (new ground at the window edge, cells the new pose cannot see).
     The 96-cell maps are a matrix product with a pixel shuffle and a table lookup (a 1 x 1
@@ -157,7 +157,12 @@ class ShiftDecoder(nn.Module):
         self.norms = nn.ModuleList(ChannelRMSNorm(c) for c in cfg.decoder_channels)
         c_in = chans[-1] + k
         self.block = nn.Parameter(torch.randn(4 * k, c_in) / math.sqrt(c_in))  # (3*2*2, C)
-        self.skip_logits = nn.Parameter(3.0 * torch.eye(k))  # [skip class, logit class]
+        self.skip_logits = nn.Parameter(2.0 * torch.eye(k))  # [skip class, logit class]
+
+    def head_parameters(self) -> list[nn.Parameter]:
+        """The two per-cell maps: few weights that must move by whole logits (train.py gives
+        them a larger learning rate)."""
+        return [self.block, self.skip_logits]
 
     def forward(
         self,

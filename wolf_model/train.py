@@ -48,6 +48,9 @@ class TrainConfig:
     class_weight_power: CE weights f_c^-power (losses.class_weights_from_frequencies).
     pred_scale: weight of the prior-decoding CE (losses module docstring; 0: the paper's loss).
     recon_every: decode the posterior on every k-th step only (losses.LossConfig).
+    head_lr_mult: learning-rate factor of the shift decoder's per-cell maps (its skip table
+        starts at 2 logits for the last class; LaProp moves a weight by about lr per step, so
+        at lr 4e-4 the table would need thousands of steps to learn where shift-last is wrong).
     calibrate: fit the probability calibration (wolf_model.calibration) when the run ends.
     threads: torch CPU threads (0: torch's default).
     """
@@ -73,6 +76,7 @@ class TrainConfig:
     class_weight_power: float = 0.5
     pred_scale: float = 1.0
     recon_every: int = 1
+    head_lr_mult: float = 10.0
     calibrate: bool = True
     threads: int = 0
 
@@ -136,6 +140,17 @@ class _WindowSampler(torch.utils.data.Sampler):
             yield from torch.randint(self.n, (1024,), generator=g).tolist()
 
 
+def _param_groups(rssm: RSSM, cfg: TrainConfig) -> list[dict]:
+    """LaProp groups: the shift decoder's per-cell maps at lr * head_lr_mult, the rest at lr."""
+    head = rssm.decoder.head_parameters() if hasattr(rssm.decoder, "head_parameters") else []
+    ids = {id(p) for p in head}
+    rest = [p for p in rssm.parameters() if id(p) not in ids]
+    groups = [{"params": rest}]
+    if head:
+        groups.append({"params": head, "lr": cfg.lr * cfg.head_lr_mult})
+    return groups
+
+
 def _dist_info() -> tuple[int, int, int]:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     return world, int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0"))
@@ -195,7 +210,7 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
     objective = WorldModelObjective(
         rssm, weights, LossConfig(pred_scale=cfg.pred_scale, recon_every=cfg.recon_every)
     ).to(device)
-    opt = LaProp(rssm.parameters(), lr=cfg.lr, warmup=cfg.warmup)
+    opt = LaProp(_param_groups(rssm, cfg), lr=cfg.lr, warmup=cfg.warmup)
     if ck is not None:
         rssm.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])

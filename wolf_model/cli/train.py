@@ -56,6 +56,12 @@ def register(subparsers) -> None:
         help="decode the posterior (reconstruction CE) on every k-th step only (CPU budget)",
     )
     p.add_argument(
+        "--head-lr-mult",
+        type=float,
+        default=10.0,
+        help="learning-rate factor of the shift decoder's per-cell maps",
+    )
+    p.add_argument(
         "--no-calibrate",
         action="store_true",
         help="skip the temperature + class-bias calibration fit at the end of the run",
@@ -98,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
             class_weight_power=args.class_weight_power,
             pred_scale=args.pred_scale,
             recon_every=args.recon_every,
+            head_lr_mult=args.head_lr_mult,
             calibrate=not args.no_calibrate,
             threads=args.threads,
         )
