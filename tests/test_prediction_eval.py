@@ -273,8 +273,12 @@ def test_cli_writes_table3_on_kth(checkpoints, tmp_path, capsys):
 
 
 def test_cli_bad_input_gives_one_line_errors(checkpoints, tmp_path, capsys):
+    import torch
+
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
+    old = tmp_path / "old.pt"  # a checkpoint of the previous architecture (pure decoder)
+    torch.save({"format": "wolf-checkpoint/1", "model": {}, "model_config": {}}, old)
     cases = [
         (["--checkpoint", str(tmp_path / "missing.pt"), "--scene", "kth"], "checkpoint not found"),
         (["--checkpoint", str(bad), "--scene", "kth"], "not a readable checkpoint"),
@@ -285,6 +289,7 @@ def test_cli_bad_input_gives_one_line_errors(checkpoints, tmp_path, capsys):
             "action-conditioned",
         ),
         (["--checkpoint", checkpoints["full"], "--steps", "0"], "--steps"),
+        (["--checkpoint", str(old), "--scene", "kth"], "older world-model architecture"),
     ]
     for args, msg in cases:
         assert main(["eval-prediction", *args]) == 2, args
@@ -292,3 +297,16 @@ def test_cli_bad_input_gives_one_line_errors(checkpoints, tmp_path, capsys):
         assert msg in err and len(err.splitlines()) == 1, (args, err)
     with pytest.raises(ModelError):
         pe.load_world_model(bad)
+
+
+def test_default_run_evaluates_the_bundled_models_with_calibration(tmp_path):
+    """`wolf eval-prediction --scene kth --out DIR` with no checkpoint flags fills every row."""
+    assert main(["eval-prediction", "--scene", "kth", "--steps", "2", "--out", str(tmp_path)]) == 0
+    table = json.loads((tmp_path / "table3.json").read_text())
+    assert all(table["methods"][k] is not None for k in pe.METHODS), table["missing"]
+    for k in ("full", "no_action"):
+        cal = table["methods"][k]["calibration"]
+        assert 0.0 <= cal["free"]["ece"] <= 1.0 and 0.0 <= cal["occupied"]["ece"] <= 1.0
+        assert sum(cal["free"]["count"]) == 2 * 96 * 96
+    assert "ECE free" in (tmp_path / "table3.md").read_text()
+    assert (tmp_path / "reliability.png").stat().st_size > 5_000
