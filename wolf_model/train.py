@@ -30,18 +30,29 @@ from wolf_model.losses import LossConfig, WorldModelObjective, class_weights_fro
 from wolf_model.optim import LaProp, global_grad_norm
 from wolf_model.rssm import RSSM, count_parameters
 
-CHECKPOINT_FORMAT = "wolf-checkpoint/1"
+CHECKPOINT_FORMAT = "wolf-checkpoint/2"  # /2: motion-compensated decoder, calibration buffers
+OLD_FORMATS = ("wolf-checkpoint/1",)
 LOG_FIELDS = (
-    "step", "loss", "occ", "dyn", "rep", "dyn_raw", "rep_raw", "lr", "grad_norm", "steps_per_s",
+    "step", "loss", "occ", "pred", "dyn", "rep", "dyn_raw", "rep_raw", "lr", "grad_norm",
+    "steps_per_s",
 )  # fmt: skip
+N_METRICS = 7  # LOG_FIELDS[1 : 1 + N_METRICS] come from the objective
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Training run settings (DESIGN.md 6: batch 16 x 64, LaProp lr 4e-5, warmup).
+    """Training run settings (DreamerV3 defaults: batch 16 x 64, LaProp lr 4e-5, warmup).
 
     model: preset name (config.get_config); model_config overrides it when given.
     device: "auto" (cuda if available), "cpu" or "cuda". bf16 autocast is used on cuda.
+    class_weight_power: CE weights f_c^-power (losses.class_weights_from_frequencies).
+    pred_scale: weight of the prior-decoding CE (losses module docstring; 0: the paper's loss).
+    recon_every: decode the posterior on every k-th step only (losses.LossConfig).
+    head_lr_mult: learning-rate factor of the shift decoder's per-cell maps (its skip table
+        starts at 2 logits for the last class; LaProp moves a weight by about lr per step, so
+        at lr 4e-4 the table would need thousands of steps to learn where shift-last is wrong).
+    calibrate: fit the probability calibration (wolf_model.calibration) when the run ends.
+    threads: torch CPU threads (0: torch's default).
     """
 
     data: str
@@ -62,6 +73,12 @@ class TrainConfig:
     workers: int = 0
     exclude_scenes: tuple[str, ...] = ()
     progress: bool = True
+    class_weight_power: float = 0.5
+    pred_scale: float = 1.0
+    recon_every: int = 1
+    head_lr_mult: float = 10.0
+    calibrate: bool = True
+    threads: int = 0
 
 
 def select_device(name: str) -> torch.device:
@@ -90,14 +107,24 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
         ck = torch.load(p, map_location=map_location, weights_only=False)
     except Exception as exc:  # noqa: BLE001 - any unpickling failure is a bad file
         raise ModelError(f"{p}: not a readable checkpoint ({type(exc).__name__})") from None
-    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
+    fmt = ck.get("format") if isinstance(ck, dict) else None
+    if fmt in OLD_FORMATS:
+        raise ModelError(
+            f"{p}: a checkpoint of the older world-model architecture ({fmt}, pure decoder, "
+            f"no calibration); this WOLF reads {CHECKPOINT_FORMAT}: retrain with `wolf train`"
+        )
+    if fmt != CHECKPOINT_FORMAT:
         raise ModelError(f"{p}: not a WOLF world-model checkpoint")
     return ck
 
 
 def model_from_checkpoint(ck: dict) -> RSSM:
+    """The RSSM of a checkpoint dict; ModelError when the weights do not fit its config."""
     model = RSSM(ModelConfig.from_dict(ck["model_config"]))
-    model.load_state_dict(ck["model"])
+    try:
+        model.load_state_dict(ck["model"])
+    except RuntimeError:
+        raise ModelError("checkpoint weights do not match its model config") from None
     return model
 
 
@@ -113,6 +140,17 @@ class _WindowSampler(torch.utils.data.Sampler):
             yield from torch.randint(self.n, (1024,), generator=g).tolist()
 
 
+def _param_groups(rssm: RSSM, cfg: TrainConfig) -> list[dict]:
+    """LaProp groups: the shift decoder's per-cell maps at lr * head_lr_mult, the rest at lr."""
+    head = rssm.decoder.head_parameters() if hasattr(rssm.decoder, "head_parameters") else []
+    ids = {id(p) for p in head}
+    rest = [p for p in rssm.parameters() if id(p) not in ids]
+    groups = [{"params": rest}]
+    if head:
+        groups.append({"params": head, "lr": cfg.lr * cfg.head_lr_mult})
+    return groups
+
+
 def _dist_info() -> tuple[int, int, int]:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     return world, int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0"))
@@ -126,10 +164,14 @@ def train(cfg: TrainConfig) -> dict:
     if device.type == "cuda" and world > 1:
         device = torch.device("cuda", local_rank)
         torch.cuda.set_device(device)
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
     model_cfg = cfg.model_config or get_config(cfg.model)
     files = find_dataset_files(cfg.data)
     dataset = SequenceDataset(files, cfg.seq, exclude_scenes=cfg.exclude_scenes)
-    weights = class_weights_from_frequencies(dataset.class_frequencies())
+    weights = class_weights_from_frequencies(
+        dataset.class_frequencies(), power=cfg.class_weight_power
+    )
     out = Path(cfg.out)
 
     start_step, ck = 0, None
@@ -137,10 +179,19 @@ def train(cfg: TrainConfig) -> dict:
         ck = load_checkpoint(list_checkpoints(out)[-1])
         if ModelConfig.from_dict(ck["model_config"]) != model_cfg:
             raise ModelError(f"checkpoint in {out} has a different model config; use a new --out")
+        if "optimizer" not in ck:
+            raise ModelError(f"{out}: its latest checkpoint is packaged (no optimizer state)")
         start_step = int(ck["step"])
         weights = np.asarray(ck["class_weights"], dtype=np.float32)
     if start_step >= cfg.steps:
-        return {"step": start_step, "checkpoint": str(list_checkpoints(out)[-1]), "metrics": {}}
+        path = list_checkpoints(out)[-1]
+        result = {"step": start_step, "checkpoint": str(path), "metrics": {}}
+        if cfg.calibrate and ck.get("calibration") is None and world == 1:
+            # a run stopped early and resumed with --steps at (or below) its last checkpoint:
+            # fit the calibration that the end of the run would have fitted
+            result["calibration"] = _calibrate_checkpoint(cfg, ck, dataset, weights, device, path)
+        dataset.close()
+        return result
 
     own_group = world > 1 and not dist.is_initialized()
     if own_group:
@@ -156,8 +207,10 @@ def train(cfg: TrainConfig) -> dict:
 def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, rank) -> dict:
     torch.manual_seed(cfg.seed)  # same init on every rank (DDP also broadcasts)
     rssm = RSSM(model_cfg)
-    objective = WorldModelObjective(rssm, weights, LossConfig()).to(device)
-    opt = LaProp(rssm.parameters(), lr=cfg.lr, warmup=cfg.warmup)
+    objective = WorldModelObjective(
+        rssm, weights, LossConfig(pred_scale=cfg.pred_scale, recon_every=cfg.recon_every)
+    ).to(device)
+    opt = LaProp(_param_groups(rssm, cfg), lr=cfg.lr, warmup=cfg.warmup)
     if ck is not None:
         rssm.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
@@ -222,12 +275,12 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
             step += 1
             n_since += 1
             if step % cfg.log_every == 0 or step == cfg.steps:
-                vec = torch.stack([metrics[k].float() for k in LOG_FIELDS[1:7]])
+                vec = torch.stack([metrics[k].float() for k in LOG_FIELDS[1 : 1 + N_METRICS]])
                 if world > 1:
                     dist.all_reduce(vec)
                     vec /= world
                 now = time.perf_counter()
-                last = dict(zip(LOG_FIELDS[1:7], vec.tolist()))
+                last = dict(zip(LOG_FIELDS[1 : 1 + N_METRICS], vec.tolist()))
                 last.update(
                     step=step,
                     lr=opt.current_lr(opt.param_groups[0], step),
@@ -252,10 +305,49 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
             bar.close()
         if log_file is not None:
             log_file.close()
+    if cfg.calibrate and step >= cfg.steps and step > start_step:
+        # fitted on rank 0 (its own window draw), then the same buffers on every rank
+        if is_main:
+            from wolf_model.calibration import fit_calibration
+
+            summary["calibration"] = fit_calibration(
+                objective, _calibration_loader(dataset, cfg), device=device
+            )
+        if world > 1:
+            dist.broadcast(rssm.calib_temperature, 0)
+            dist.broadcast(rssm.calib_bias, 0)
+        if is_main:
+            ckpt_path = _save(out, rssm, opt, step, cfg, model_cfg, summary, weights)
     result = {"step": step, "metrics": last, "checkpoint": str(ckpt_path), **summary}
     if is_main:
         (out / "metrics.json").write_text(json.dumps(result, indent=2, default=str))
     return result
+
+
+def _calibration_loader(dataset, cfg: TrainConfig):
+    return torch.utils.data.DataLoader(
+        dataset,
+        batch_size=cfg.batch,
+        sampler=_WindowSampler(len(dataset), cfg.seed * 1000 + 424_242),
+        num_workers=0,
+        drop_last=True,
+    )
+
+
+def _calibrate_checkpoint(cfg, ck, dataset, weights, device, path) -> dict:
+    """Fit the calibration of a saved checkpoint and write it back (same path)."""
+    from wolf_model.calibration import fit_calibration
+
+    rssm = model_from_checkpoint(ck)
+    objective = WorldModelObjective(
+        rssm, weights, LossConfig(pred_scale=cfg.pred_scale, recon_every=cfg.recon_every)
+    ).to(device)
+    cal = fit_calibration(objective, _calibration_loader(dataset, cfg), device=device)
+    ck = dict(ck, model=rssm.state_dict(), calibration=cal)
+    tmp = Path(path).with_suffix(".tmp")
+    torch.save(ck, tmp)
+    os.replace(tmp, path)
+    return cal
 
 
 def _save(out, rssm, opt, step, cfg, model_cfg, summary, weights) -> Path:
@@ -268,6 +360,7 @@ def _save(out, rssm, opt, step, cfg, model_cfg, summary, weights) -> Path:
         "train_config": {k: v for k, v in asdict(replace(cfg, model_config=None)).items()},
         "data_summary": summary["data"],
         "class_weights": np.asarray(weights, dtype=np.float32).tolist(),
+        "calibration": summary.get("calibration"),
     }
     path = out / f"ckpt_{step:08d}.pt"
     tmp = path.with_suffix(".tmp")
@@ -276,3 +369,18 @@ def _save(out, rssm, opt, step, cfg, model_cfg, summary, weights) -> Path:
     for old in list_checkpoints(out)[: -max(1, cfg.keep_checkpoints)]:
         old.unlink()
     return path
+
+
+def package_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
+    """Copy a checkpoint without its optimizer state (a third of the size), for bundling in
+    assets/models/. It loads for inference and evaluation like the original; `--resume`
+    needs the original (the optimizer state is gone)."""
+    ck = load_checkpoint(src)
+    ck = {k: v for k, v in ck.items() if k != "optimizer"}
+    ck["packaged_from"] = str(src)
+    p = Path(dst)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_suffix(".tmp")
+    torch.save(ck, tmp)
+    os.replace(tmp, p)
+    return p

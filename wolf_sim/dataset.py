@@ -1,4 +1,4 @@
-"""World-model datasets: many exploration episodes recorded as HDF5 shards (DESIGN.md 1.3, 6).
+"""World-model datasets: many exploration episodes recorded as HDF5 shards (wolf_model.data layout).
 
 An episode is one exploration flight on a training map with a planner (epic / fuel / nearest),
 a maximum speed, a seed and a random collision-free start drawn from a generator seeded by
@@ -46,8 +46,10 @@ from wolf_planner.stream import SetpointStream
 from wolf_sim.lidar import LidarConfig
 from wolf_sim.scenes.scene import Scene
 from wolf_sim.sensor import sensor_model
+from wolf_sim.trajectory_sources import ExplorationPathConfig
 
 MODES = ("fast", "full")
+SOURCES = ("mission", "paths")
 GENERATOR_VERSION = "wolf-dataset-generate/1"
 TERMINATIONS = ("finished", "time_limit", "transitions", "collision", "stuck", "error")
 
@@ -59,15 +61,21 @@ class DatasetConfig:
     maps: scene names or MJCF paths the episodes draw from (uniformly).
     episodes: total episode count (indices 0..episodes-1 over all shards).
     mode: "fast" (KinematicBackend) or "full" (SimBackend).
-    max_time: s of sim time per episode (DESIGN: keep short, the planner runs at ~0.5x real time).
+    max_time: s of sim time per episode (keep short: the planner runs at ~0.5x real time).
     transitions_per_episode: stop an episode after this many transitions (None: no limit).
-    period: s of sim time between recorded transitions (DESIGN 6: each planning step or 0.5-1 s).
+    period: s of sim time between recorded transitions (each planning step or 0.5-1 s).
     planners: names from wolf_planner.planners.PLANNERS drawn uniformly (no predictor ones).
     vmax_range: (lo, hi) m/s, vmax drawn uniformly.
     stuck_timeout: s without measured-map growth of stuck_min_growth cells ends the episode.
     control_dt: s, setpoint period of the loop (100 Hz).
     start_clearance: m of clearance a random start keeps to all geometry.
     compression: "gzip" (level 1) or "lzf" for obs.
+    source: "mission" (the planner flies the mode's backend, `run_episode`) or "paths"
+        (wolf_sim.trajectory_sources: exploration-like poses drawn without the planner, one
+        scan each; ~30x cheaper, increments 0-3 m and yaw turns up to +-pi; mode, planners,
+        vmax, max_time and period do not apply). Episode length: transitions_per_episode
+        (default trajectory_sources.PATH_EPISODE_LENGTH).
+    paths: the path source's settings.
     """
 
     maps: tuple[str, ...] = ("train_00",)
@@ -87,8 +95,12 @@ class DatasetConfig:
     lidar: LidarConfig = field(default_factory=LidarConfig)
     bev: BevConfig = field(default_factory=BevConfig)
     explorer: ExplorerConfig = field(default_factory=ExplorerConfig)
+    source: str = "mission"
+    paths: ExplorationPathConfig = field(default_factory=ExplorationPathConfig)
 
     def __post_init__(self) -> None:
+        if self.source not in SOURCES:
+            raise WolfError(f"--source must be one of {', '.join(SOURCES)}, got '{self.source}'")
         if not self.maps:
             raise WolfError("--maps selects no scene")
         if self.episodes < 1:
@@ -537,7 +549,12 @@ def generate_partition(
     new_transitions, wall = 0, 0.0
     for k in todo:
         spec = episode_spec(config, k, cache)
-        result = run_episode(config, spec, cache, abort=abort)
+        if config.source == "paths":
+            from wolf_sim.trajectory_sources import run_path_episode
+
+            result = run_path_episode(config, spec, cache, abort=abort)
+        else:
+            result = run_episode(config, spec, cache, abort=abort)
         if result.attrs["termination"] == "error":
             print(
                 f"wolf dataset: episode {spec.episode_id} ({spec.planner} on {spec.scene}) ended "
@@ -800,8 +817,23 @@ def inspect_dataset(path: str | os.PathLike) -> dict:
         "action_stats": stats,
         "dp_percentiles": {f"p{q}": float(np.percentile(dp, q)) for q in pct} if len(dp) else {},
         "dp_fraction_le_3m": float(np.mean(dp <= 3.0)) if len(dp) else 0.0,
+        "dp_histogram": _histogram(dp, DP_EDGES),
+        "dyaw_histogram": _histogram(np.abs(a[:, 3]), DYAW_EDGES),
         "bytes": int(sum(Path(p).stat().st_size for p in files)),
     }
+
+
+DP_EDGES = (0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, np.inf)  # m, increment histogram bins
+DYAW_EDGES = (0.0, 0.1, 0.3, 0.75, 1.5, 2.25, np.pi + 1e-6)  # rad
+
+
+def _histogram(values: np.ndarray, edges) -> list[dict]:
+    """[{"lo", "hi", "count"}] of values over the bins [edges[i], edges[i + 1])."""
+    counts, _ = np.histogram(values, bins=np.asarray(edges, dtype=np.float64))
+    return [
+        {"lo": float(lo), "hi": float(hi), "count": int(c)}
+        for lo, hi, c in zip(edges[:-1], edges[1:], counts)
+    ]
 
 
 def sample_frames(path: str | os.PathLike, n: int = 16) -> list[tuple[str, int, np.ndarray]]:

@@ -1,6 +1,7 @@
 """`wolf dataset`: generate world-model datasets (HDF5 shards) and inspect them.
 
-wolf dataset generate --maps train --episodes N --workers W --out DIR [--mode fast|full]
+wolf dataset generate --maps train --episodes N --workers W --out DIR [--source paths|mission]
+                      [--mode fast|full]
                       [--shard i/n] [--max-time S] [--transitions-per-episode K] [--seed S]
 wolf dataset inspect PATH [--out DIR]
 """
@@ -40,6 +41,7 @@ def _generate(args: argparse.Namespace) -> int:
         vmax_range=args.vmax_range,
         seed=args.seed,
         lidar=lidar,
+        source=args.source,
     )
     summary = generate(config, args.out, shard=shard, workers=args.workers, progress=not args.quiet)
     print(
@@ -84,6 +86,14 @@ def _inspect(args: argparse.Namespace) -> int:
         if info["dp_percentiles"]:
             pct = ", ".join(f"{k} {v:.2f}" for k, v in info["dp_percentiles"].items())
             print(f"|dp| m: {pct}; fraction <= 3 m: {info['dp_fraction_le_3m']:.3f}")
+        for key, label in (("dp_histogram", "|dp| m"), ("dyaw_histogram", "|dyaw| rad")):
+            bins = info.get(key) or []
+            total = max(sum(b["count"] for b in bins), 1)
+            print(f"increment histogram {label}:")
+            for b in bins:
+                hi = "inf" if b["hi"] == float("inf") else f"{b['hi']:.2f}"
+                bar = "#" * int(round(40 * b["count"] / total))
+                print(f"  [{b['lo']:.2f}, {hi:>4}) {b['count']:>8} {bar}")
     if args.out is not None:
         for p in write_inspection_figures(args.path, args.out):
             print(f"wrote {p}")
@@ -102,7 +112,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "generate",
         help="record exploration episodes into HDF5 shards (parallel, resumable)",
         description="Fly exploration episodes on training maps with varied planners, speeds, "
-        "seeds and starts, and record (obs, action, pose, is_first) per DESIGN 6 into "
+        "seeds and starts, and record (obs, action, pose, is_first) (wolf_model.data layout) into "
         "DIR/shard-PPP-of-NNN.h5. Rerunning the same command resumes.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -110,7 +120,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument("--episodes", type=int, required=True, help="total episodes (all shards)")
     g.add_argument("--workers", type=int, default=1, help="processes on this machine")
     g.add_argument("--out", type=Path, required=True, help="output directory")
-    g.add_argument("--mode", default="fast", help="fast (kinematic) or full (rigid-body)")
+    g.add_argument(
+        "--source",
+        default="paths",
+        choices=("paths", "mission"),
+        help="paths: exploration-like poses without the planner, one scan each (fast, "
+        "increments 0-3 m, yaw up to +-pi); mission: the planner flies the --mode backend",
+    )
+    g.add_argument(
+        "--mode", default="fast", help="mission source: fast (kinematic) or full (rigid-body)"
+    )
     g.add_argument("--shard", default="0/1", help="this machine's share i/n (k %% n == i)")
     g.add_argument("--max-time", type=float, default=200.0, help="sim s per episode")
     g.add_argument(
