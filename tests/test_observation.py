@@ -187,3 +187,28 @@ def test_shift_window_and_recentre():
     r = recentre(g, pos_a, pos_b, CFG)
     xy = cell_centers(pos_a, CFG)[10, 20]
     assert r[_cell(xy, np.r_[pos_b, 0])] == OCCUPIED
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("free_on_miss", [False, True])
+def test_numba_rasterizer_gives_the_reference_raster(seed, free_on_miss):
+    """The compiled free-space pass (`backend="numba"`) paints the numpy reference's raster on
+    random 20 k-ray scans with returns in and out of the slab, misses, steep and level rays,
+    an origin off the window centre, and azimuth binning on and off."""
+    pytest.importorskip("numba")
+    rng = np.random.default_rng(seed)
+    n = 20000
+    az = rng.uniform(-np.pi, np.pi, n)
+    el = rng.uniform(-0.3, 1.2, n)
+    dirs = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+    dirs[:50] = [0.0, 0.0, 1.0]  # straight up: no horizontal extent
+    ranges = rng.uniform(0.2, 45.0, n)
+    hit = rng.random(n) > 0.2
+    origin = np.array([3.0, -2.0, 1.5])
+    scan = _scan(origin, dirs, ranges, hit=hit)
+    for cfg in (BevConfig(free_on_miss=free_on_miss), BevConfig(azimuth_bins=0)):
+        pos = origin + np.array([1.3, -0.7, 0.0])
+        ref = rasterize(scan, pos, cfg)
+        fast = rasterize(scan, pos, cfg, backend="numba")
+        assert (ref == FREE).sum() > 500 and (ref == OCCUPIED).sum() > 100
+        np.testing.assert_array_equal(fast, ref)

@@ -33,3 +33,25 @@ def test_oracle_matches_the_real_scan_and_moves_with_the_action():
     known = (expected != UNKNOWN) & (moved != UNKNOWN)
     assert known.sum() > 200
     assert (moved[known] == expected[known]).mean() > 0.8
+
+
+def test_oracle_renders_the_same_rasters_with_the_compiled_rasterizer():
+    """The oracle's default (numba) rasterizer gives the numpy reference's rasters for the same
+    candidate scans (issue 16: the oracle must be cheap without changing what it predicts)."""
+    import pytest
+
+    pytest.importorskip("numba")
+    backend = SimBackend(box_room_scene())
+    backend.spin(0.2)
+    scan = backend.latest_scan()
+    rng = np.random.default_rng(3)
+    actions = np.zeros((6, 4))
+    actions[:, :2] = rng.uniform(-2.5, 2.5, (6, 2))
+    actions[:, 3] = rng.uniform(-3.0, 3.0, 6)
+    out = {}
+    for raster_backend in ("numpy", "numba"):
+        oracle = OraclePredictor(backend, raster_backend=raster_backend)
+        oracle.observe(rasterize(scan, scan.origin), None)
+        out[raster_backend] = oracle.predict(actions)
+    assert out["numpy"][:, FREE].sum() > 1000
+    np.testing.assert_array_equal(out["numba"], out["numpy"])

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wolf_planner.compiled import compiled_module
 from wolf_planner.types import Scan, wrap_angle
 
 UNKNOWN, FREE, OCCUPIED = 0, 1, 2
@@ -88,7 +89,12 @@ def world_to_cell(points_xy, position, config: BevConfig = BevConfig()) -> np.nd
     return np.floor(rel).astype(np.int64)
 
 
-def rasterize(scan: Scan, position, config: BevConfig = BevConfig()) -> np.ndarray:
+def rasterize(
+    scan: Scan,
+    position,
+    config: BevConfig = BevConfig(),  # noqa: B008 (frozen)
+    backend: str = "numpy",
+) -> np.ndarray:
     """O_t = R(o_t, x_t): (size, size) uint8 raster of UNKNOWN / FREE / OCCUPIED.
 
     scan: one sweep (origin, rotation, directions, ranges, hit; world ENU).
@@ -97,6 +103,10 @@ def rasterize(scan: Scan, position, config: BevConfig = BevConfig()) -> np.ndarr
     onto the xy plane; cells it crosses are FREE. A return inside the slab marks its cell
     OCCUPIED; OCCUPIED wins over FREE. Returns outside the slab are ignored (their ray is
     still free while inside the slab). Misses clear up to max_range if `free_on_miss`.
+    backend: "numpy" (this reference), "numba" or "auto" (`compiled.compiled_module`): the
+    free-space pass runs in `wolf_planner.kernels.raster.free_pass`, giving the same raster
+    (tests/test_observation.py) several times cheaper; the simulator's oracle renders 16
+    scans per planning step with it.
     """
     n = config.size
     grid = np.zeros((n, n), dtype=np.uint8)
@@ -105,6 +115,19 @@ def rasterize(scan: Scan, position, config: BevConfig = BevConfig()) -> np.ndarr
     ranges = np.asarray(scan.ranges, dtype=np.float64)
     hit = np.asarray(scan.hit, dtype=bool)
     if dirs.shape[0] == 0:
+        return grid
+    kernel = compiled_module(backend, "wolf_planner.kernels.raster", "rasterize backend")
+    if kernel is not None:
+        pos = np.asarray(position, dtype=np.float64)
+        o_rel = (origin[:2] - pos[:2] + 0.5 * config.extent) / config.cell
+        reach = np.sqrt(2.0) * 0.5 * config.extent + float(np.linalg.norm(origin[:2] - pos[:2]))
+        end_in_slab = kernel.free_pass(
+            grid, np.ascontiguousarray(dirs), ranges, hit, float(scan.max_range),
+            float(config.slab_below), float(config.slab_above), o_rel, reach, config.cell,
+            float(config.sample_step), int(config.azimuth_bins), bool(config.free_on_miss), FREE,
+        )  # fmt: skip
+        ends = origin[None, :] + dirs[end_in_slab] * ranges[end_in_slab, None]
+        _paint(grid, ends[:, :2], position, config, OCCUPIED)
         return grid
     if not config.free_on_miss:
         dirs, ranges, hit = dirs[hit], ranges[hit], hit[hit]

@@ -33,6 +33,7 @@ from wolf_planner.int_sets import unique_ints
 from wolf_planner.observation import BevConfig, action, rasterize
 from wolf_planner.planners import PlannerStrategy, planner_strategy
 from wolf_planner.predictive import (
+    FrontierIdentities,
     PredictiveFrontierConfig,
     PredictiveFrontierGenerator,
     history_unknown_mask,
@@ -46,7 +47,7 @@ from wolf_planner.sensor import MID360, SensorModel
 from wolf_planner.timing import ModuleTimer
 from wolf_planner.tour import build_cost_matrix, make_tour_solver
 from wolf_planner.trajectory import CorridorConfig, MinJerkQP, SafeCorridor, TrajectoryConfig
-from wolf_planner.types import Scan, Setpoint, VehicleState
+from wolf_planner.types import Scan, Setpoint, VehicleState, wrap_angle
 from wolf_planner.viewpoints import Viewpoint, ViewpointGenerator
 from wolf_planner.voxel_map import UNKNOWN, MapConfig, VoxelMap
 
@@ -171,13 +172,14 @@ class ExplorationPlanner:
         self._known = 0
         # world model state: the raster and pose of the last posterior update
         self.predictive = (
-            PredictiveFrontierGenerator(cfg.predictive, cfg.bev)
+            PredictiveFrontierGenerator(cfg.predictive, cfg.bev, strategy.readings)
             if strategy.needs_predictor
             else None
         )
         self.predictive_viewpoints = ViewpointGenerator(
             dataclasses.replace(vp_config, rays_through_unknown=True), cfg.sensor
         )
+        self._pf_ids = FrontierIdentities(cfg.bev.cell) if strategy.readings.stable_ids else None
         self._wm_raster: np.ndarray | None = None
         self._wm_pose: np.ndarray | None = None  # x, y, z, yaw of the last observe
         self._wm_time = -np.inf
@@ -294,11 +296,17 @@ class ExplorationPlanner:
             taken = [vp.position for vp in measured] + list(self._visited)
             taken_arr = np.asarray(taken).reshape(-1, 3)
             out: list[Viewpoint] = []
-            for k, pf in enumerate(step.frontiers):
-                cluster = to_frontier_cluster(pf, -(k + 1))
+            if self._pf_ids is not None:
+                ids = self._pf_ids.assign(step.frontiers)
+            else:
+                ids = [-(k + 1) for k in range(len(step.frontiers))]
+            for pf, pf_id in zip(step.frontiers, ids):
+                cluster = to_frontier_cluster(pf, pf_id)
                 vps = self.predictive_viewpoints.for_cluster(
                     self.map, cluster, self.box_min, self.box_max
                 )
+                if self.strategy.readings.branch_viewpoints:
+                    vps = vps + self._branch_viewpoints(pf, pf_id, step.actions, pose)
                 for vp in vps:
                     if (
                         taken_arr.size
@@ -310,6 +318,23 @@ class ExplorationPlanner:
                     taken_arr = np.vstack([taken_arr, vp.position[None]])
                     break
         return out
+
+    def _branch_viewpoints(self, pf, pf_id: int, actions: np.ndarray, pose) -> list[Viewpoint]:
+        """The endpoints and headings of a predictive frontier's contributing branches (the
+        paper's "associated sensing directions") that are safe on G_t, most supporting first:
+        the poses whose predicted scan showed the region free (`readings.branch_viewpoints`)."""
+        if pf.branches.size == 0:
+            return []
+        order = np.argsort(-pf.branch_support, kind="stable")
+        a = np.asarray(actions, dtype=np.float64)[pf.branches[order]]
+        pts = np.asarray(pose[:3], dtype=np.float64)[None, :] + a[:, :3]
+        inside = np.all((pts >= self.box_min) & (pts <= self.box_max), axis=1)
+        safe = inside & self.map.is_safe(pts, self.predictive_viewpoints.config.clearance)
+        return [
+            Viewpoint(pts[i].copy(), float(wrap_angle(pose[3] + a[i, 3])),
+                      int(pf.branch_support[order[i]]), int(pf_id))
+            for i in np.flatnonzero(safe)
+        ]  # fmt: skip
 
     # ------------------------------------------------------------------ planning
     def _plan(self, now: float, state: VehicleState, start: Setpoint) -> None:

@@ -5,6 +5,8 @@
 `nearest` flies to the cheapest viewpoint (classic nearest frontier); `wolf` is `epic` plus
 predictive frontiers from the world model; `wolf-oracle` is `wolf` fed the true next scans
 by the simulator, to separate the planner's use of predictions from the model's quality.
+`wolf-literal` and `wolf-oracle-literal` read Algorithm 1 word for word (`PAPER_READINGS`);
+`wolf` and `wolf-oracle` use `WOLF_READINGS` (the readings docs/RESULTS.md measured better).
 
 A strategy is resolved once, when the planner is built (`planner_strategy`); adding a planner
 means adding one `PlannerStrategy` to `_STRATEGIES`.
@@ -16,6 +18,7 @@ import enum
 from dataclasses import dataclass
 
 from wolf_planner.errors import WolfError
+from wolf_planner.predictive import PAPER_READINGS, AlgorithmReadings
 from wolf_planner.tour import EPIC_TOUR_COST, FUEL_TOUR_COST, TourCostConfig
 from wolf_planner.viewpoints import EPIC_VIEWPOINTS, FUEL_VIEWPOINTS, ViewpointConfig
 
@@ -35,7 +38,8 @@ class PlannerStrategy:
     viewpoints: viewpoint layout and scoring; tour_cost: the cost matrix (its vmax is the
     mission's); tour: order the viewpoints with the open ATSP (False: fly to the cheapest);
     max_clusters: clusters considered, nearest first (EPIC: 20), None = all; skip_dormant: plan
-    only for active (>= 2 m) clusters while any exist (EPIC); foresight: predictive frontiers.
+    only for active (>= 2 m) clusters while any exist (EPIC); foresight: predictive frontiers;
+    readings: how Algorithm 1 and its planner interface are read (with foresight only).
     """
 
     name: str
@@ -46,12 +50,17 @@ class PlannerStrategy:
     max_clusters: int | None = None
     skip_dormant: bool = False
     foresight: Foresight = Foresight.NONE
+    readings: AlgorithmReadings = PAPER_READINGS
 
     @property
     def needs_predictor(self) -> bool:
         """The planner queries a predictor (a world model or the simulator's oracle)."""
         return self.foresight is not Foresight.NONE
 
+
+# The readings the wolf planners use: only those docs/RESULTS.md ("Predictive frontier
+# readings") measured better than the literal rule on the oracle; see there for each.
+WOLF_READINGS = PAPER_READINGS
 
 _STRATEGIES = (
     PlannerStrategy(
@@ -66,11 +75,20 @@ _STRATEGIES = (
     PlannerStrategy(
         "wolf", "EPIC plus predictive frontiers from the world model (the paper)",
         max_clusters=20, skip_dormant=True, foresight=Foresight.WORLD_MODEL,
+        readings=WOLF_READINGS,
     ),
     PlannerStrategy(
         "wolf-oracle",
         "wolf with perfect next-scan predictions (simulation only: an upper bound on what "
         "better world models can give)",
+        max_clusters=20, skip_dormant=True, foresight=Foresight.ORACLE, readings=WOLF_READINGS,
+    ),
+    PlannerStrategy(
+        "wolf-literal", "wolf with Algorithm 1 read word for word (the paper's rules only)",
+        max_clusters=20, skip_dormant=True, foresight=Foresight.WORLD_MODEL,
+    ),
+    PlannerStrategy(
+        "wolf-oracle-literal", "wolf-oracle with Algorithm 1 read word for word",
         max_clusters=20, skip_dormant=True, foresight=Foresight.ORACLE,
     ),
 )  # fmt: skip

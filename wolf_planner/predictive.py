@@ -153,6 +153,38 @@ class PredictiveFrontierConfig:
         return ndimage.generate_binary_structure(2, 1 if self.connectivity == 4 else 2)
 
 
+@dataclass(frozen=True)
+class AlgorithmReadings:
+    """How Algorithm 1 and its planner interface are read where the literal rule misbehaves
+    (issue 16); all False is the paper's text, `PAPER_READINGS`. Each is measured in
+    docs/RESULTS.md ("Predictive frontier readings").
+
+    informed_order: rank the fusion queue by H_t before R_t-only before the rest, then
+    confidence, then distance from the cell to the nearest branch endpoint that proposed its
+    class (the literal sort breaks the ties of one-hot predictions by flat index, filling the
+    budget from the lowest world-x rows and drawing straight artificial frontiers at the cut).
+    unknown_in_map: eq. 17's unknown neighbour must also be unknown in the accumulated map G_t
+    (H_t), not only in the single-scan raster (where most neighbours are space G_t knows).
+    merge_touching: a component with any cell within `duplicate_radius` of a measured frontier
+    cell is absorbed by that measured frontier (whose viewpoint serves it) instead of being a
+    second target beside it (the literal rule drops only components >= 50 % near one).
+    branch_viewpoints: (planner) a predictive frontier without a cylinder viewpoint takes the
+    endpoint and heading of its best-supported contributing branch that is safe on G_t.
+    stable_ids: (planner) predictive frontiers keep their id across cycles when their world
+    cells overlap the previous cycle's (`match_identities`), so goal hysteresis compares the
+    same region instead of whichever new frontier got the same per-cycle number.
+    """
+
+    informed_order: bool = False
+    unknown_in_map: bool = False
+    merge_touching: bool = False
+    branch_viewpoints: bool = False
+    stable_ids: bool = False
+
+
+PAPER_READINGS = AlgorithmReadings()
+
+
 # ---------------------------------------------------------------------------- candidates
 def candidate_actions(
     position,
@@ -295,6 +327,8 @@ def fuse_predictions(
     history_unknown,
     poor,
     config: PredictiveFrontierConfig = PredictiveFrontierConfig(),  # noqa: B008 (frozen)
+    readings: AlgorithmReadings = PAPER_READINGS,
+    branch_cells=None,
 ) -> FusionResult:
     """Confidence gated, budgeted fusion of aligned branches into L_t (Algorithm 1, eqs. 14-17).
 
@@ -307,7 +341,10 @@ def fuse_predictions(
     stays unknown. Otherwise c* = argmax s_c over supported classes is eligible when
     s_c* >= tau_c* or (u in R_t and n_c* >= k and s_c* >= tau_poor_c*). Eligible cells are
     ranked by priority (u in H_t or R_t) then s_c* descending, ties by flat index; the first
-    min(B_t, |Q|) are written.
+    min(B_t, |Q|) are written. With `readings.informed_order` the rank is H_t, then R_t only,
+    then the rest, then s_c* descending, then the distance (cells) from u to the nearest
+    endpoint `branch_cells` (N, 2) float raster (i, j) of a valid branch proposing c* (default:
+    the window centre), then flat index.
     """
     L = np.asarray(local)
     if L.ndim != 2 or L.shape[0] != L.shape[1]:
@@ -349,7 +386,13 @@ def fuse_predictions(
     flat = np.flatnonzero(accepted)  # ascending flat index
     prio = (H | R).ravel()[flat]
     score = s_star.ravel()[flat]
-    order = np.lexsort((flat, -score, ~prio))  # last key is primary
+    if readings.informed_order:
+        ui, uj = np.unravel_index(flat, L.shape)
+        dist = _branch_distance(ui, uj, prop_free, prop_occ, pick_free, branch_cells, n)
+        rank = np.where(H.ravel()[flat], 0, np.where(R.ravel()[flat], 1, 2))
+        order = np.lexsort((flat, dist, -score, rank))  # last key is primary
+    else:
+        order = np.lexsort((flat, -score, ~prio))
     flat = flat[order]
     cls = np.where(pick_free.ravel()[flat], FREE, OCCUPIED).astype(np.uint8)
 
@@ -375,6 +418,24 @@ def fuse_predictions(
         budget=budget,
         known=known,
     )
+
+
+def _branch_distance(ui, uj, prop_free, prop_occ, pick_free, branch_cells, n: int) -> np.ndarray:
+    """(Q,) distance in cells from each queued cell (ui, uj) to the nearest endpoint of a branch
+    proposing its selected class; the window centre when branch_cells is None."""
+    if branch_cells is None:
+        return np.hypot(ui + 0.5 - 0.5 * n, uj + 0.5 - 0.5 * n)
+    bc = np.asarray(branch_cells, dtype=np.float64).reshape(-1, 2)
+    d = np.hypot(ui[None, :] + 0.5 - bc[:, 0:1], uj[None, :] + 0.5 - bc[:, 1:2])  # (N, Q)
+    prop = np.where(pick_free[ui, uj][None, :], prop_free[:, ui, uj], prop_occ[:, ui, uj])
+    return np.where(prop, d, np.inf).min(axis=0)
+
+
+def branch_endpoint_cells(actions, bev_config: BevConfig = BevConfig()) -> np.ndarray:  # noqa: B008
+    """(N, 2) float raster (i, j) of each candidate's endpoint p_t + dp_i in the current window
+    (the UAV sits on the corner shared by cells S/2 - 1 and S/2)."""
+    a = np.asarray(actions, dtype=np.float64).reshape(-1, 4)
+    return 0.5 * bev_config.size + a[:, :2] / bev_config.cell
 
 
 # ---------------------------------------------------------------------------- extraction
@@ -451,6 +512,7 @@ def extract_predictive_frontiers(
     config: PredictiveFrontierConfig = PredictiveFrontierConfig(),  # noqa: B008 (frozen)
     bev_config: BevConfig = BevConfig(),  # noqa: B008 (frozen)
     height: float | None = None,
+    readings: AlgorithmReadings = PAPER_READINGS,
 ) -> list[PredictiveFrontier]:
     """Predictive frontiers F_pred (eq. 17 and Algorithm 1 lines 14-16).
 
@@ -464,6 +526,9 @@ def extract_predictive_frontiers(
     (S, S) bool. aligned (N, 3, S, S), valid (N, S, S): the fused branches. position: (3,)
     UAV position p_t (window centre), m world ENU; height: z of the returned world cells
     (default p_t z). Returns frontiers ordered by their first cell's flat index.
+    `readings.unknown_in_map`: the unknown neighbour v must also be in H_t (unknown in G_t);
+    `readings.merge_touching`: any cell within `duplicate_radius` of a measured frontier makes
+    the component a duplicate (absorbed by the measured frontier).
     """
     aug = np.asarray(fusion.augmented)
     n = aug.shape[0]
@@ -479,7 +544,8 @@ def extract_predictive_frontiers(
     cfg = config
 
     offs = _offsets(cfg.connectivity)
-    unk_nb = _neighbour_stack(aug == UNKNOWN, offs)  # (8, S, S)
+    unknown = (aug == UNKNOWN) & H if readings.unknown_in_map else aug == UNKNOWN
+    unk_nb = _neighbour_stack(unknown, offs)  # (8, S, S)
     mask = fusion.written & (H | R) & (aug == FREE) & unk_nb.any(axis=0)
     if not mask.any():
         return []
@@ -496,7 +562,11 @@ def extract_predictive_frontiers(
         ndimage.binary_dilation(F, structure=np.ones((2 * r + 1, 2 * r + 1), bool)) if r > 0 else F
     )
     dup_cells = np.bincount(lab, weights=near_meas.ravel()[cells_flat], minlength=count + 1)
-    keep = (sizes >= cfg.min_component_cells) & (dup_cells < cfg.duplicate_fraction * sizes - 1e-12)
+    if readings.merge_touching:
+        duplicate = dup_cells > 0
+    else:
+        duplicate = dup_cells >= cfg.duplicate_fraction * sizes - 1e-12
+    keep = (sizes >= cfg.min_component_cells) & ~duplicate
     keep[0] = False
 
     # Branch evidence: valid branches whose argmax is FREE, per cell.
@@ -679,15 +749,17 @@ class PredictionStep:
 
 
 class PredictiveFrontierGenerator:
-    """Algorithm 1 end to end on one BEV window (stateless between calls)."""
+    """Algorithm 1 end to end on one BEV window (stateless between calls), under `readings`."""
 
     def __init__(
         self,
         config: PredictiveFrontierConfig = PredictiveFrontierConfig(),  # noqa: B008 (frozen)
         bev_config: BevConfig = BevConfig(),  # noqa: B008 (frozen)
+        readings: AlgorithmReadings = PAPER_READINGS,
     ) -> None:
         self.config = config
         self.bev_config = bev_config
+        self.readings = readings
 
     def candidates(self, position, yaw: float, viewpoint_positions, viewpoint_yaws) -> np.ndarray:
         """(N, 4) float32 bounded candidate actions (`candidate_actions` with this config)."""
@@ -716,13 +788,18 @@ class PredictiveFrontierGenerator:
         """
         aligned, valid = align_predictions(probs, actions, self.bev_config)
         return self._fuse_extract(
-            local, aligned, valid, history_unknown, poor, measured_frontiers, position, height
-        )
+            local, actions, aligned, valid, history_unknown, poor, measured_frontiers, position,
+            height,
+        )  # fmt: skip
 
     def _fuse_extract(
-        self, local, aligned, valid, history_unknown, poor, measured_frontiers, position, height
-    ) -> tuple[list[PredictiveFrontier], FusionResult]:
-        fusion = fuse_predictions(local, aligned, valid, history_unknown, poor, self.config)
+        self, local, actions, aligned, valid, history_unknown, poor, measured_frontiers, position,
+        height,
+    ) -> tuple[list[PredictiveFrontier], FusionResult]:  # fmt: skip
+        fusion = fuse_predictions(
+            local, aligned, valid, history_unknown, poor, self.config, self.readings,
+            branch_endpoint_cells(actions, self.bev_config),
+        )  # fmt: skip
         frontiers = extract_predictive_frontiers(
             fusion,
             history_unknown,
@@ -734,6 +811,7 @@ class PredictiveFrontierGenerator:
             self.config,
             self.bev_config,
             height,
+            self.readings,
         )
         return frontiers, fusion
 
@@ -763,6 +841,50 @@ class PredictiveFrontierGenerator:
             probs = np.asarray(predictor.predict(actions), dtype=np.float32)
         aligned, valid = align_predictions(probs, actions, self.bev_config)
         frontiers, fusion = self._fuse_extract(
-            local, aligned, valid, history_unknown, poor, measured_frontiers, position, height
-        )
+            local, actions, aligned, valid, history_unknown, poor, measured_frontiers, position,
+            height,
+        )  # fmt: skip
         return PredictionStep(actions, aligned, valid, frontiers, fusion)
+
+
+class FrontierIdentities:
+    """Stable ids of predictive frontiers across planning cycles (`AlgorithmReadings.stable_ids`).
+
+    A frontier takes the id of the previous cycle's frontier whose world cells (xy floored to a
+    fixed world grid of `cell` m: the window moves with the UAV, the grid does not) it overlaps
+    most, if they share at least `min_overlap` of the smaller one's cells; matches are one to one,
+    largest overlap first. Unmatched frontiers get fresh ids -1, -2, ... (negative, so they never
+    meet a measured cluster id). Without it, ids are the per-cycle rank -(k + 1).
+    """
+
+    def __init__(self, cell: float, min_overlap: float = 0.3) -> None:
+        self.cell = float(cell)
+        self.min_overlap = float(min_overlap)
+        self._prev: dict[int, set[tuple[int, int]]] = {}
+        self._next = -1
+
+    def _keys(self, pf: PredictiveFrontier) -> set[tuple[int, int]]:
+        ij = np.floor(np.asarray(pf.world)[:, :2] / self.cell).astype(np.int64)
+        return {(int(a), int(b)) for a, b in ij}
+
+    def assign(self, frontiers: Sequence[PredictiveFrontier]) -> list[int]:
+        """Ids for this cycle's frontiers (in their order); remembers them for the next."""
+        keys = [self._keys(pf) for pf in frontiers]
+        pairs = []
+        for k, ks in enumerate(keys):
+            for pid, ps in self._prev.items():
+                shared = len(ks & ps)
+                if shared and shared >= self.min_overlap * min(len(ks), len(ps)):
+                    pairs.append((-shared, k, pid))
+        ids: list[int | None] = [None] * len(frontiers)
+        taken: set[int] = set()
+        for _, k, pid in sorted(pairs):
+            if ids[k] is None and pid not in taken:
+                ids[k] = pid
+                taken.add(pid)
+        for k in range(len(ids)):
+            if ids[k] is None:
+                ids[k] = self._next
+                self._next -= 1
+        self._prev = dict(zip(ids, keys))
+        return [int(i) for i in ids]

@@ -25,8 +25,18 @@ class OraclePredictor:
 
     steep_deg = 15.0  # rays above this elevation are thinned 4:1 (see predict)
 
-    def __init__(self, backend: SimBackend, bev: BevConfig | None = None, seed: int = 0):
+    def __init__(
+        self,
+        backend: SimBackend,
+        bev: BevConfig | None = None,
+        seed: int = 0,
+        raster_backend: str = "auto",
+    ):
+        """raster_backend: `rasterize`'s backend; "auto" paints with the numba kernel (the
+        same rasters as the numpy reference; rasterizing, not casting, was 80 % of a
+        16-candidate render: 136 of 175 ms on kth, against 32 ms of box casting)."""
         self.backend = backend
+        self.raster_backend = raster_backend
         self.bev = bev or BevConfig()
         self._rng = np.random.default_rng(seed)
         self._pose: np.ndarray | None = None
@@ -68,7 +78,6 @@ class OraclePredictor:
                 hit=hit.copy(),
                 max_range=lidar.config.max_range,
             )
-            grid = rasterize(scan, origin, self.bev)
-            for c in range(3):
-                out[i, c] = grid == c
+            grid = rasterize(scan, origin, self.bev, self.raster_backend)
+            out[i, 0], out[i, 1], out[i, 2] = grid == 0, grid == 1, grid == 2
         return out

@@ -1,0 +1,190 @@
+"""The readings of Algorithm 1 beside the literal rule (issue 16): informed queue order, the
+unknown-neighbour test on G_t, absorbing components that touch measured frontiers, stable
+predictive-frontier ids, branch viewpoints; and the literal planners that keep the paper's."""
+
+import numpy as np
+
+from wolf_planner.observation import FREE, UNKNOWN, BevConfig
+from wolf_planner.planners import PLANNERS, WOLF_READINGS, planner_strategy
+from wolf_planner.predictive import (
+    PAPER_READINGS,
+    AlgorithmReadings,
+    FrontierIdentities,
+    PredictiveFrontier,
+    PredictiveFrontierConfig,
+    branch_endpoint_cells,
+    extract_predictive_frontiers,
+    fuse_predictions,
+)
+
+BEV = BevConfig()
+S = BEV.size
+INFORMED = AlgorithmReadings(informed_order=True)
+
+
+def _one_hot_free(n: int, region: np.ndarray) -> np.ndarray:
+    """(n, 3, S, S) one-hot branches: FREE (prob 1) on region, UNKNOWN elsewhere."""
+    p = np.zeros((n, 3, S, S), dtype=np.float32)
+    p[:, UNKNOWN] = 1.0
+    p[:, UNKNOWN, region] = 0.0
+    p[:, FREE, region] = 1.0
+    return p
+
+
+def _tied_case():
+    """A measured disc around the UAV, a ring of one-hot free predictions around it from one
+    branch at the window centre, everything in H_t; the budget binds."""
+    ii, jj = np.meshgrid(np.arange(S), np.arange(S), indexing="ij")
+    r = np.hypot(ii + 0.5 - S / 2, jj + 0.5 - S / 2)
+    L = np.where(r < 8, FREE, UNKNOWN).astype(np.uint8)
+    region = (r >= 8) & (r < 30)
+    p = _one_hot_free(1, region)
+    valid = np.ones((1, S, S), bool)
+    H = L == UNKNOWN
+    R = np.zeros((S, S), bool)
+    return L, p, valid, H, R, r
+
+
+def test_literal_order_fills_the_budget_from_low_rows_informed_order_around_the_branch():
+    L, p, valid, H, R, r = _tied_case()
+    cfg = PredictiveFrontierConfig()
+    literal = fuse_predictions(L, p, valid, H, R, cfg)
+    centre = np.array([[S / 2, S / 2]])
+    informed = fuse_predictions(L, p, valid, H, R, cfg, INFORMED, centre)
+    assert literal.budget < int(literal.accepted.sum())  # the budget binds
+    assert literal.n_written == informed.n_written == literal.budget
+    # literal: array order, the written cells are the lowest world-x rows of the ring
+    wi = np.nonzero(literal.written)[0]
+    ai = np.nonzero(literal.accepted & ~literal.written)[0]
+    assert wi.max() <= ai.min() + 1
+    # informed: a disc around the branch endpoint, no written cell farther than an unwritten one
+    rw = r[informed.written]
+    ru = r[informed.accepted & ~informed.written]
+    assert rw.max() <= ru.min() + 1e-9
+    assert abs(np.nonzero(informed.written)[0].mean() + 0.5 - S / 2) < 1.0  # centred in x
+
+
+def test_informed_order_follows_the_proposing_branch_endpoint():
+    L, p, valid, H, R, r = _tied_case()
+    east = np.array([[S / 2 + 10, S / 2]])  # the branch looks 10 cells east
+    f = fuse_predictions(L, p, valid, H, R, PredictiveFrontierConfig(), INFORMED, east)
+    assert np.nonzero(f.written)[0].mean() > S / 2 + 3
+
+
+def test_informed_order_ranks_history_unknown_before_poorly_observed():
+    L = np.zeros((S, S), np.uint8)
+    L[:40] = FREE  # K = 3840, budget 1920
+    region = np.zeros((S, S), bool)
+    region[40:] = True  # 5376 eligible cells, all tied
+    p = _one_hot_free(1, region)
+    valid = np.ones((1, S, S), bool)
+    H = np.zeros((S, S), bool)
+    H[80:] = True  # history unknown: rows 80.. (high rows: array order reaches them last)
+    R = np.zeros((S, S), bool)
+    R[40:80] = True  # poorly observed only
+    cfg = PredictiveFrontierConfig()
+    literal = fuse_predictions(L, p, valid, H, R, cfg)
+    informed = fuse_predictions(L, p, valid, H, R, cfg, INFORMED, np.array([[48.0, 48.0]]))
+    assert informed.n_written == literal.n_written == 1920  # the budget
+    assert not literal.written[80:].any()  # one priority class: array order takes R_t first
+    assert informed.written[80:].all()  # H_t first (16 rows = 1536 cells), then R_t
+    assert int(informed.written[40:80].sum()) == 1920 - 16 * S
+
+
+def _strip_case():
+    """Measured free block i < 30, a written free strip i = 30..32, j = 40..49 in H_t."""
+    L = np.zeros((S, S), np.uint8)
+    L[:30] = FREE
+    region = np.zeros((S, S), bool)
+    region[30:33, 40:50] = True
+    p = _one_hot_free(1, region)
+    valid = np.ones((1, S, S), bool)
+    H = np.zeros((S, S), bool)
+    H[30:60, 30:60] = True
+    R = np.zeros((S, S), bool)
+    return L, p, valid, H, R
+
+
+def test_unknown_neighbour_against_the_accumulated_map():
+    L, p, valid, H, R = _strip_case()
+    cfg = PredictiveFrontierConfig()
+    fusion = fuse_predictions(L, p, valid, H, R, cfg)
+    meas = np.zeros((S, S), bool)
+    pos = np.zeros(3)
+
+    def run(H_map, readings):
+        return extract_predictive_frontiers(
+            fusion, H_map, R, meas, p, valid, pos, cfg, BEV, readings=readings
+        )
+
+    in_map = AlgorithmReadings(unknown_in_map=True)
+    assert len(run(H, PAPER_READINGS)) == 1 and len(run(H, in_map)) == 1  # unknown in both
+    # G_t knows everything beyond the strip (a previous scan saw it), the strip is still in H_t
+    H_strip = np.zeros((S, S), bool)
+    H_strip[30:33, 40:50] = True
+    assert len(run(H_strip, PAPER_READINGS)) == 1  # the single-scan raster says unknown
+    assert run(H_strip, in_map) == []  # nothing unknown in G_t next to it
+    # only the east side unknown in G_t: the frontier is the strip's east column
+    H_east = H_strip.copy()
+    H_east[33:60, 40:50] = True
+    (fr,) = run(H_east, in_map)
+    assert set(fr.cells[:, 0]) == {32} and fr.normal[0] > 0.9
+
+
+def test_components_touching_a_measured_frontier_are_absorbed():
+    L, p, valid, H, R = _strip_case()
+    cfg = PredictiveFrontierConfig()
+    fusion = fuse_predictions(L, p, valid, H, R, cfg)
+    pos = np.zeros(3)
+    meas = np.zeros((S, S), bool)
+    meas[33, 40] = True  # one measured frontier cell at the strip's corner: < 50 % near it
+
+    def run(readings):
+        return extract_predictive_frontiers(
+            fusion, H, R, meas, p, valid, pos, cfg, BEV, readings=readings
+        )
+
+    assert len(run(PAPER_READINGS)) == 1
+    assert run(AlgorithmReadings(merge_touching=True)) == []
+    meas[:] = False
+    meas[35, 40:50] = True  # farther than duplicate_radius: a separate frontier either way
+    assert len(run(AlgorithmReadings(merge_touching=True))) == 1
+
+
+def _pf(x0: float, y0: float, n: int = 6) -> PredictiveFrontier:
+    world = np.array([[x0 + 0.5 * k, y0, 1.0] for k in range(n)])
+    return PredictiveFrontier(
+        cells=np.zeros((n, 2), np.int64), world=world, branches=np.zeros(1, np.int64),
+        branch_support=np.ones(1, np.int64), centroid=world.mean(axis=0),
+        normal=np.array([1.0, 0.0, 0.0]), extent=0.5 * (n - 1), confidence=1.0,
+    )  # fmt: skip
+
+
+def test_identities_follow_overlap_not_order():
+    ids = FrontierIdentities(BEV.cell)
+    a, b = ids.assign([_pf(0.0, 0.0), _pf(10.0, 5.0)])
+    assert a < 0 and b < 0 and a != b
+    # next cycle: the same regions, shifted by a fraction of a cell, listed in the other order,
+    # plus a new region
+    b2, c, a2 = ids.assign([_pf(10.2, 5.1), _pf(-8.0, -8.0), _pf(0.3, 0.1)])
+    assert (a2, b2) == (a, b)
+    assert c not in (a, b) and c < 0
+    # a region gone for a cycle loses its id; a fresh one never reuses an old id
+    (d,) = ids.assign([_pf(20.0, 20.0)])
+    assert d not in (a, b, c)
+
+
+def test_branch_endpoint_cells_put_the_uav_at_the_window_centre():
+    a = np.array([[0.0, 0.0, 0.0, 0.0], [3.0, -1.5, 0.0, 1.0]], np.float32)
+    cells = branch_endpoint_cells(a, BEV)
+    np.testing.assert_allclose(cells[0], [S / 2, S / 2])
+    np.testing.assert_allclose(cells[1], [S / 2 + 3.0 / BEV.cell, S / 2 - 1.5 / BEV.cell], 1e-5)
+
+
+def test_literal_planners_keep_the_paper_and_geometric_planners_have_no_readings():
+    assert planner_strategy("wolf-literal").readings == PAPER_READINGS
+    assert planner_strategy("wolf-oracle-literal").readings == PAPER_READINGS
+    assert planner_strategy("wolf").readings == WOLF_READINGS
+    assert planner_strategy("wolf-oracle").readings == WOLF_READINGS
+    for name in ("epic", "fuel", "nearest"):
+        assert not PLANNERS[name].needs_predictor
