@@ -188,3 +188,43 @@ def test_literal_planners_keep_the_paper_and_geometric_planners_have_no_readings
     assert planner_strategy("wolf-oracle").readings == WOLF_READINGS
     for name in ("epic", "fuel", "nearest"):
         assert not PLANNERS[name].needs_predictor
+
+
+def test_branch_viewpoints_are_the_safe_branch_endpoints_best_supported_first():
+    import dataclasses
+
+    from wolf_planner.planner import ExplorationPlanner, ExplorerConfig
+    from wolf_planner.types import Scan
+
+    strategy = dataclasses.replace(
+        PLANNERS["wolf-oracle"], readings=AlgorithmReadings(branch_viewpoints=True)
+    )
+    box = (np.zeros(3), np.array([20.0, 20.0, 3.0]))
+    planner = ExplorationPlanner(*box, strategy, ExplorerConfig(), predictor=object())
+    # a measured free disc of radius 6 m around (10, 10, 1.5): horizontal rays hitting at 6 m
+    az = np.linspace(-np.pi, np.pi, 720, endpoint=False)
+    el = np.linspace(-0.2, 0.2, 9)
+    a, e = np.meshgrid(az, el)
+    dirs = np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], -1).reshape(-1, 3)
+    origin = np.array([10.0, 10.0, 1.5])
+    n = len(dirs)
+    scan = Scan(0.0, origin, np.eye(3), dirs, np.full(n, 6.0), np.ones(n, bool), 40.0)
+    planner.map.integrate(scan)
+    pose = np.array([10.0, 10.0, 1.5, 0.5])
+    actions = np.array(
+        [
+            [2.0, 0.0, 0.0, 0.3],  # inside the free disc
+            [0.0, 9.0, 0.0, 0.0],  # beyond the measured wall: unknown, unsafe
+            [-3.0, 0.0, 0.0, -0.2],  # inside, more support
+            [0.0, 0.0, 0.0, 0.0],  # not a contributing branch
+        ]
+    )
+    pf = dataclasses.replace(
+        _pf(12.0, 10.0), branches=np.array([0, 1, 2]), branch_support=np.array([4, 9, 7])
+    )
+    vps = planner._branch_viewpoints(pf, -5, actions, pose)
+    assert [tuple(np.round(v.position, 6)) for v in vps] == [(7.0, 10.0, 1.5), (12.0, 10.0, 1.5)]
+    assert [v.gain for v in vps] == [7, 4] and all(v.cluster_id == -5 for v in vps)
+    np.testing.assert_allclose([v.yaw for v in vps], [0.3, 0.8])
+    literal = ExplorationPlanner(*box, "wolf-oracle-literal", ExplorerConfig(), predictor=object())
+    assert literal._pf_ids is None and planner._pf_ids is None  # stable_ids off in both

@@ -7,6 +7,7 @@
 | `astar.py` | grid A* and the box connectivity test (`graph.GridAStar`) | graph.py |
 | `frontiers.py` | frontier clustering and its update bookkeeping | frontiers.py |
 | `quality.py` | range-image smoothness and the observation-quality store merge | quality.py |
+| `raster.py` | the free-space pass of `rasterize` (the oracle's 16 scans per planning step) | observation.py |
 
 One loading rule: a kernel module is imported only through `wolf_planner.compiled.
 compiled_module(backend, "wolf_planner.kernels.NAME", setting)` (the simulator's kernels,
