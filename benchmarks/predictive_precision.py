@@ -5,7 +5,7 @@ renders, for the same candidate motions, the scans the drone would really take t
 predictive frontier the planner receives, each cell is checked against the oracle's raster of
 the branches that proposed it (aligned the same way as the predictions):
 
-    python benchmarks/predictive_precision.py --scenes kth garage --max-time 90
+    python benchmarks/predictive_precision.py --scenes kth garage --max-time 90 [--planner wolf-literal]
 
 Prints per scene: planning steps, predictive frontiers and cells, and the fraction of cells the
 real next scans see free (precision), see occupied (the model put free space inside a wall), or
@@ -69,8 +69,11 @@ def _score(step, truth_probs, bev, tau_free: float, counts: dict) -> None:
     counts["raw_unseen"] += int((pred_free & (unknown_truth | ~tvalid)).sum())
 
 
-def audit(scene: str, max_time: float, checkpoint: str | None, seed: int) -> dict:
-    """Fly wolf on `scene` for max_time sim s and score its predictive frontiers."""
+def audit(
+    scene: str, max_time: float, checkpoint: str | None, seed: int, planner: str = "wolf"
+) -> dict:
+    """Fly `planner` (wolf or wolf-literal: the world-model planners) on `scene` for max_time
+    sim s and score its predictive frontiers."""
     import wolf_sim.mission as mission
     import wolf_sim.predictor as predictor_module
     from wolf_sim.oracle import OraclePredictor
@@ -107,7 +110,7 @@ def audit(scene: str, max_time: float, checkpoint: str | None, seed: int) -> dic
     try:
         mission.run_mission(
             mission.MissionConfig(  # in-process planner: the patches above must reach it
-                scene=scene, planner="wolf", max_time=max_time, seed=seed, planner_process=False
+                scene=scene, planner=planner, max_time=max_time, seed=seed, planner_process=False
             ),
             progress=False,
         )
@@ -126,13 +129,17 @@ def main(argv: list[str] | None = None) -> int:
         "--checkpoint", default=None, help="default: the bundled model; 'oracle' checks the script"
     )
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--planner", default="wolf", choices=["wolf", "wolf-literal"],
+        help="wolf-literal: Algorithm 1 read word for word (PAPER_READINGS)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     print(
         "scene    steps frontiers  cells  free%  occupied%  unseen%  | raw cells  free%  "
         "occupied%  unseen%"
     )
     for scene in args.scenes:
-        c = audit(scene, args.max_time, args.checkpoint, args.seed)
+        c = audit(scene, args.max_time, args.checkpoint, args.seed, args.planner)
         cells, raw = max(1, c["cells"]), max(1, c["raw_cells"])
         print(
             f"{scene:<8} {c['steps']:5d} {c['frontiers']:9d} {c['cells']:6d} "

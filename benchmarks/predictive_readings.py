@@ -11,7 +11,7 @@ real-time factor of the run:
     python benchmarks/predictive_readings.py --scene kth --max-time 60 \\
         --readings literal informed_order unknown_in_map merge_touching branch_viewpoints all
 
-`literal` is `PAPER_READINGS`; a reading's name turns that one on; `all` turns all of them on.
+`literal` is `PAPER_READINGS`; reading names joined by '+' turn those on; `all` turns all on.
 """
 
 from __future__ import annotations
@@ -30,14 +30,16 @@ READING_NAMES = tuple(f.name for f in dataclasses.fields(predictive.AlgorithmRea
 
 
 def readings_for(name: str) -> predictive.AlgorithmReadings:
-    """`literal`, `all`, or one reading's field name (that one on)."""
+    """`literal`, `all`, or reading field names joined by '+' (those on)."""
     if name == "literal":
         return predictive.PAPER_READINGS
     if name == "all":
         return predictive.AlgorithmReadings(**dict.fromkeys(READING_NAMES, True))
-    if name not in READING_NAMES:
-        raise SystemExit(f"unknown reading {name!r} (literal, all, {', '.join(READING_NAMES)})")
-    return predictive.AlgorithmReadings(**{name: True})
+    parts = name.split("+")
+    for part in parts:
+        if part not in READING_NAMES:
+            raise SystemExit(f"unknown reading {part!r} (literal, all, {', '.join(READING_NAMES)})")
+    return predictive.AlgorithmReadings(**dict.fromkeys(parts, True))
 
 
 def fly(scene: str, readings_name: str, max_time: float, seed: int, duplicate_m: float) -> dict:
@@ -115,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duplicate-m", type=float, default=3.0)
     args = parser.parse_args(argv)
     print(
+        f"scene {args.scene}, {args.max_time:.0f} s, seed {args.seed}\n"
         "readings            steps  pf/step  pf_dist_m  vp_dist_m  no_vp%  dup_vp%  "
         "G_unk_nb%  cov%   path_m  goals_pred  rtf"
     )

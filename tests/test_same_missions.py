@@ -11,11 +11,13 @@ import pytest
 
 from wolf_sim.mission import MissionConfig, run_mission
 
-# scene, planner, max_time s -> covered 0.1 m voxels, path length m, planning cycles (6384208)
+# scene, planner, max_time s -> covered 0.1 m voxels, path length m, planning cycles (6384208).
+# `wolf` of 6384208 is `wolf-literal` now (Algorithm 1 word for word, PAPER_READINGS); `wolf`
+# took the informed queue order (issue 16, docs/RESULTS.md "Predictive frontier readings").
 RECORDED = {
     ("tunnel", "epic", 15.0): (58912, 19.924, 74),
     ("tunnel", "fuel", 10.0): (58099, 12.655, 49),
-    ("tunnel", "wolf", 10.0): (48160, 13.28, 49),
+    ("tunnel", "wolf-literal", 10.0): (48160, 13.28, 49),
 }
 
 

@@ -59,8 +59,12 @@ class PlannerStrategy:
 
 
 # The readings the wolf planners use: only those docs/RESULTS.md ("Predictive frontier
-# readings") measured better than the literal rule on the oracle; see there for each.
-WOLF_READINGS = PAPER_READINGS
+# readings") measured better than the literal rule on the oracle. informed_order: wolf-oracle
+# on kth (seed 0, 45 s) covered 46.0 % against 32.2 % with the literal array order (epic:
+# 31.6 %), on garage 27.2 % against 27.3 %, with fewer frontiers left without a viewpoint
+# (31 % / 24 % against 35 % / 30 %). The other readings stay options until a multi-seed run
+# shows them better (their single runs were mixed).
+WOLF_READINGS = AlgorithmReadings(informed_order=True)
 
 _STRATEGIES = (
     PlannerStrategy(
