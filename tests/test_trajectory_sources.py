@@ -5,7 +5,6 @@ import pytest
 
 from wolf_planner.observation import BevConfig, rasterize
 from wolf_sim.lidar import Lidar, LidarConfig
-from wolf_sim.raster_kernels import rasterize_scan
 from wolf_sim.scenes import load_scene
 from wolf_sim.trajectory_sources import ExplorationPathConfig, PathEpisodeRunner
 
@@ -34,11 +33,13 @@ def test_compiled_raster_equals_rasterize_cell_for_cell(office, pattern, pitch):
             world.reset(pose)
             scan = lidar.scan(world.data, 0.1 * k, rng)
             ref = rasterize(scan, pose[:3], bev)
-            got = rasterize_scan(scan, pose[:3], bev)
+            got = rasterize(scan, pose[:3], bev, backend="numba")
             assert np.array_equal(ref, got), (bev, k)
             # a window off the sensor position (e.g. a recentred raster) as well
             off = pose[:3] + np.array([3.3, -1.7, 0.0])
-            assert np.array_equal(rasterize(scan, off, bev), rasterize_scan(scan, off, bev))
+            assert np.array_equal(
+                rasterize(scan, off, bev), rasterize(scan, off, bev, backend="numba")
+            )
 
 
 def test_exploration_poses_cover_the_increments_and_stay_clear(office):

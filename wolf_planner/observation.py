@@ -104,9 +104,9 @@ def rasterize(
     OCCUPIED; OCCUPIED wins over FREE. Returns outside the slab are ignored (their ray is
     still free while inside the slab). Misses clear up to max_range if `free_on_miss`.
     backend: "numpy" (this reference), "numba" or "auto" (`compiled.compiled_module`): the
-    free-space pass runs in `wolf_planner.kernels.raster.free_pass`, giving the same raster
-    (tests/test_observation.py) several times cheaper; the simulator's oracle renders 16
-    scans per planning step with it.
+    raster is painted in `wolf_planner.kernels.raster.paint`, the same raster
+    (tests/test_observation.py) several times cheaper; the simulator's oracle (16 scans per
+    planning step) and the path data source render with it.
     """
     n = config.size
     grid = np.zeros((n, n), dtype=np.uint8)
@@ -116,21 +116,14 @@ def rasterize(
     hit = np.asarray(scan.hit, dtype=bool)
     if dirs.shape[0] == 0:
         return grid
-    kernel = compiled_module(backend, "wolf_planner.kernels.raster", "rasterize backend")
-    if kernel is not None:
-        pos = np.asarray(position, dtype=np.float64)
-        o_rel = (origin[:2] - pos[:2] + 0.5 * config.extent) / config.cell
-        reach = np.sqrt(2.0) * 0.5 * config.extent + float(np.linalg.norm(origin[:2] - pos[:2]))
-        end_in_slab = kernel.free_pass(
-            grid, np.ascontiguousarray(dirs), ranges, hit, float(scan.max_range),
-            float(config.slab_below), float(config.slab_above), o_rel, reach, config.cell,
-            float(config.sample_step), int(config.azimuth_bins), bool(config.free_on_miss), FREE,
-        )  # fmt: skip
-        ends = origin[None, :] + dirs[end_in_slab] * ranges[end_in_slab, None]
-        _paint(grid, ends[:, :2], position, config, OCCUPIED)
-        return grid
     if not config.free_on_miss:
         dirs, ranges, hit = dirs[hit], ranges[hit], hit[hit]
+        if dirs.shape[0] == 0:
+            return grid
+    kernel = compiled_module(backend, "wolf_planner.kernels.raster", "rasterize backend")
+    if kernel is not None:
+        _rasterize_compiled(kernel, grid, scan, origin, dirs, ranges, hit, position, config)
+        return grid
     length = np.where(hit, ranges, float(scan.max_range))
     length = np.where(np.isfinite(length), length, float(scan.max_range))
 
@@ -182,6 +175,32 @@ def rasterize(
     ends = origin[None, :] + dirs[end_in_slab] * ranges[end_in_slab, None]
     _paint(grid, ends[:, :2], position, config, OCCUPIED)
     return grid
+
+
+def _rasterize_compiled(kernel, grid, scan, origin, dirs, ranges, hit, position, config) -> None:
+    """`rasterize`'s compiled path: the per-ray unit vectors and azimuth bins exactly as the
+    reference computes them, the rest in `wolf_planner.kernels.raster.paint`."""
+    pos = np.asarray(position, dtype=np.float64)
+    o_rel = (origin[:2] - pos[:2] + 0.5 * config.extent) / config.cell
+    reach = np.sqrt(2.0) * 0.5 * config.extent + float(np.linalg.norm(origin[:2] - pos[:2]))
+    horiz = np.linalg.norm(dirs[:, :2], axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        uxy = np.where(horiz[:, None] > 1e-12, dirs[:, :2] / horiz[:, None], 0.0)
+    n_bins = config.azimuth_bins if 0 < config.azimuth_bins < dirs.shape[0] else 0
+    if n_bins:
+        az = np.arctan2(uxy[:, 1], uxy[:, 0])
+        bins = np.floor((az + np.pi) * (n_bins / (2 * np.pi))).astype(np.int64)
+        # az = pi exactly falls into bin n_bins; the reference gives it a group of its own
+        n_bins = max(n_bins, int(bins.max()) + 1)
+    else:
+        bins = np.zeros(dirs.shape[0], dtype=np.int64)
+    kernel.paint(
+        grid, origin, np.ascontiguousarray(dirs), ranges, hit,
+        np.ascontiguousarray(uxy, dtype=np.float32), bins, n_bins, float(scan.max_range),
+        float(o_rel[0]), float(o_rel[1]), float(reach), float(config.cell),
+        float(config.extent), float(pos[0]), float(pos[1]), float(config.slab_below),
+        float(config.slab_above), float(config.sample_step), FREE, OCCUPIED,
+    )  # fmt: skip
 
 
 def _paint(grid: np.ndarray, pts_xy: np.ndarray, position, config: BevConfig, value: int):

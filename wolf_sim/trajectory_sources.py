@@ -17,7 +17,7 @@ poses directly and casts one scan per pose with the drone placed kinematically:
   candidates may). Every pose is checked clear of geometry.
 - `PathEpisodeRunner.run`: one dataset episode of this source (wolf_sim.dataset calls it for
   ``source="paths"``): poses, one LiDAR scan each (the same `Lidar` as missions, the same
-  mount), rasters by `raster_kernels.rasterize_scan` (identical to `rasterize`).
+  mount), rasters by the compiled `rasterize` (identical to the numpy reference).
 
 The mission-driven source (wolf_sim.dataset.run_episode, the planner flying the kinematic or
 rigid-body backend) stays the reference for what missions see; this one is ~30x cheaper per
@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wolf_planner.errors import WolfError
-from wolf_planner.observation import BevConfig, actions_from_poses
+from wolf_planner.observation import BevConfig, actions_from_poses, rasterize
 from wolf_planner.types import wrap_angle
 from wolf_sim.lidar import Lidar, LidarConfig
 from wolf_sim.scenes.scene import Scene
@@ -282,8 +282,6 @@ class PathEpisodeRunner:
 
     def observe(self, scene: Scene, poses: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """(T, 96, 96) uint8 rasters, one scan per pose (the drone placed kinematically)."""
-        from wolf_sim.raster_kernels import rasterize_scan
-
         world, lidar, _ = self._scene(scene)
         lidar.scan_index = int(rng.integers(0, 1 << 20))  # a random phase of the pattern
         obs = np.zeros((len(poses), self.bev.size, self.bev.size), dtype=np.uint8)
@@ -291,7 +289,7 @@ class PathEpisodeRunner:
         for t, pose in enumerate(poses):
             world.reset(pose)
             scan = lidar.scan(world.data, t * period, rng)
-            obs[t] = rasterize_scan(scan, pose[:3], self.bev)
+            obs[t] = rasterize(scan, pose[:3], self.bev, backend="auto")
         return obs
 
     def run(self, scene: Scene, start, seed: int, n_poses: int):

@@ -1,6 +1,13 @@
-"""numba kernel of `observation.rasterize`: the per-ray free-space pass (slab clipping, the
-longest ray per azimuth bin, samples along the projected segments), which the numpy reference
-runs as whole-array steps over ~0.7 M samples for a 20 k-ray scan."""
+"""numba kernel of `observation.rasterize`: the whole raster in one loop.
+
+The numpy reference spends most of its time on bookkeeping for ~1 M free-space samples per
+20 k-ray scan (sort by azimuth bin, repeat, cumsum). `rasterize` computes the per-ray quantities
+that involve transcendental functions (horizontal unit vectors, azimuth bins, with numpy's own
+arctan2) as the reference does and hands the rest to `paint`, which repeats the reference's
+arithmetic operation for operation (float64 ray geometry, float32 samples, the same tie rule for
+the longest ray of a bin), so the rasters are identical (tests/test_observation.py,
+tests/test_trajectory_sources.py). The oracle and the path data source use it.
+"""
 
 from __future__ import annotations
 
@@ -9,38 +16,17 @@ import numpy as np
 
 
 @numba.njit(cache=True, nogil=True)
-def free_pass(
-    grid,
-    dirs,
-    ranges,
-    hit,
-    max_range,
-    slab_below,
-    slab_above,
-    o_rel,
-    reach,
-    cell,
-    step,
-    bins,
-    free_on_miss,
-    value,
-):  # pragma: no cover (compiled)
-    """Paint `value` into grid (n, n) uint8 in place along every ray's projected in-slab
-    segment, exactly as `observation.rasterize` does (float32 samples, the same tie rules).
-    Returns end_in_slab (M,) bool: the ray's return lies inside the slab."""
-    m = dirs.shape[0]
+def paint(
+    grid, origin, dirs, ranges, hit, uxy, bins, n_bins, max_range, o_rel0, o_rel1, reach,
+    cell, extent, px, py, slab_below, slab_above, step, free, occupied,
+):  # pragma: no cover (compiled)  # fmt: skip
+    """Fill `grid` (n, n) uint8 in place: `free` along every ray's projected in-slab segment
+    (the longest ray per azimuth bin), `occupied` at returns inside the slab (see `rasterize`)."""
     n = grid.shape[0]
-    end_in_slab = np.zeros(m, dtype=np.bool_)
+    m = dirs.shape[0]
     proj = np.empty(m)
-    ux = np.empty(m)
-    uy = np.empty(m)
-    used = np.zeros(m, dtype=np.bool_)
-    n_used = 0
+    end_in = np.zeros(m, dtype=np.bool_)
     for r in range(m):
-        if not free_on_miss and not hit[r]:
-            continue
-        used[r] = True
-        n_used += 1
         length = ranges[r] if hit[r] else max_range
         if not np.isfinite(length):
             length = max_range
@@ -48,51 +34,51 @@ def free_pass(
         if dz > 0:
             t_exit = slab_above / dz
         elif dz < 0:
-            t_exit = slab_below / -dz
+            t_exit = slab_below / (-dz)
         else:
             t_exit = np.inf
         free_len = min(length, t_exit)
-        ein = hit[r] and length <= t_exit
-        end_in_slab[r] = ein
+        end_in[r] = hit[r] and length <= t_exit
         horiz = np.sqrt(dirs[r, 0] * dirs[r, 0] + dirs[r, 1] * dirs[r, 1])
         p = min(free_len * horiz, reach) / cell
-        if ein:
+        if end_in[r]:
             p = max(p - 1e-3, 0.0)
         proj[r] = p
-        if horiz > 1e-12:
-            ux[r] = dirs[r, 0] / horiz
-            uy[r] = dirs[r, 1] / horiz
-        else:
-            ux[r] = 0.0
-            uy[r] = 0.0
-    if bins > 0 and n_used > bins:  # keep the longest ray per azimuth bin (ties: the last)
-        best = np.full(bins + 1, -1, dtype=np.int64)
-        scale = bins / (2 * np.pi)
+    # The longest ray per azimuth bin (ties: the highest index, as a stable lexsort's last).
+    if n_bins > 0:
+        best = np.full(n_bins, -1, dtype=np.int64)
         for r in range(m):
-            if not used[r]:
-                continue
-            b = np.int64(np.floor((np.arctan2(uy[r], ux[r]) + np.pi) * scale))
-            k = best[b]
-            if k < 0 or proj[r] >= proj[k]:
+            b = bins[r]
+            if best[b] < 0 or proj[r] >= proj[best[b]]:
                 best[b] = r
-        used[:] = False
-        for b in range(bins + 1):
-            if best[b] >= 0:
-                used[best[b]] = True
-    ox = np.float32(o_rel[0])
-    oy = np.float32(o_rel[1])
-    st = np.float32(step)
-    for r in range(m):
-        if not used[r]:
+    else:
+        best = np.arange(m)
+    step32 = np.float32(step)
+    o0 = np.float32(o_rel0)
+    o1 = np.float32(o_rel1)
+    for q in range(best.shape[0]):
+        r = best[q]
+        if r < 0:
             continue
-        count = np.int64(np.floor(proj[r] / step)) + 2  # origin, steps, exact end
-        end = np.float32(proj[r])
-        fx = np.float32(ux[r])
-        fy = np.float32(uy[r])
+        p32 = np.float32(proj[r])
+        count = np.int64(np.floor(proj[r] / step)) + 2
+        ux = uxy[r, 0]
+        uy = uxy[r, 1]
         for k in range(count):
-            s = min(np.float32(k) * st, end)
-            ci = np.int64(np.floor(ox + fx * s))
-            cj = np.int64(np.floor(oy + fy * s))
-            if 0 <= ci < n and 0 <= cj < n:
-                grid[ci, cj] = value
-    return end_in_slab
+            s = np.float32(k) * step32
+            if p32 < s:
+                s = p32
+            ci = np.int64(np.floor(o0 + ux * s))
+            cj = np.int64(np.floor(o1 + uy * s))
+            if ci >= 0 and ci < n and cj >= 0 and cj < n:
+                grid[ci, cj] = free
+    half = 0.5 * extent
+    for r in range(m):
+        if not end_in[r]:
+            continue
+        ex = origin[0] + dirs[r, 0] * ranges[r]
+        ey = origin[1] + dirs[r, 1] * ranges[r]
+        i = np.int64(np.floor((ex - px + half) / cell))
+        j = np.int64(np.floor((ey - py + half) / cell))
+        if i >= 0 and i < n and j >= 0 and j < n:
+            grid[i, j] = occupied
