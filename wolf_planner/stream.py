@@ -181,6 +181,17 @@ class SetpointGenerator:
             list(scale * cfg.jmax * share),
         )
 
+    def _ruckig_to_rest(self, goal, velocity_interface: bool = False) -> bool:
+        """One ruckig step toward rest (at `goal`, or zero velocity), retried once at 97 % of
+        the command limits when the full limits give no valid step."""
+        for scale in (1.0, 0.97):
+            lim = tuple([scale * x for x in part] for part in self._cmd_limits)
+            if self._ruckig(
+                goal, np.zeros(3), np.zeros(3), lim, velocity_interface=velocity_interface
+            ):
+                return True
+        return False
+
     def _ruckig(
         self, target_p, target_v, target_a, limits, velocity_interface=False, min_duration=None
     ) -> bool:
@@ -233,17 +244,13 @@ class SetpointGenerator:
             self.errors += 1
             self._start_brake()
         if self.mode == MODE_GOTO:
-            for scale in (1.0, 0.97):
-                lim = tuple([scale * x for x in part] for part in self._cmd_limits)
-                if self._ruckig(self._goal, np.zeros(3), np.zeros(3), lim):
-                    return
+            if self._ruckig_to_rest(self._goal):
+                return
             self.errors += 1
             self._start_brake()
         if self.mode == MODE_BRAKE:
-            for scale in (1.0, 0.97):
-                lim = tuple([scale * x for x in part] for part in self._cmd_limits)
-                if self._ruckig(None, np.zeros(3), np.zeros(3), lim, velocity_interface=True):
-                    return
+            if self._ruckig_to_rest(None, velocity_interface=True):
+                return
             self.errors += 1
             self._v[:] = 0.0
             self._a[:] = 0.0
