@@ -532,7 +532,10 @@ class _Flight:
                 if cfg.dry_run and termination is not None:
                     break
                 if termination is None:
-                    if self.loop.done:
+                    # while the safety layer holds, the planner's goals are not flown, so its
+                    # braking on them (goals marked unreachable, "finished" soon after) says
+                    # nothing about the map: the fault decides the outcome; a planner error does not wait
+                    if self.loop.done and (action != HOLD or self.loop.termination == "error"):
                         termination, reason = self.loop.termination, self.loop.reason
                         if termination == "error":
                             self.log.error("planner exception:\n%s", self.loop.error_traceback)

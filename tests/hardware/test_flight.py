@@ -34,6 +34,7 @@ class ScriptedVehicle:
         self.sent: list[tuple[float, Setpoint]] = []
         self.commands: list[tuple[float, str]] = []
         self.hook = None  # called with the vehicle before every status() snapshot
+        self.link_alive = True
         self.scan_count = 0
 
     def time(self) -> float:
@@ -78,8 +79,8 @@ class ScriptedVehicle:
             self.hook(self)
         return VehicleStatus(
             time=self.time(),
-            link_alive=True,
-            heartbeat_age=0.0,
+            link_alive=self.link_alive,
+            heartbeat_age=0.0 if self.link_alive else 10.0,
             armed=self.armed,
             flight_mode=self.mode,
             landed=self.on_ground,
@@ -165,6 +166,19 @@ class RunAway:
     def tick(self, now, state, scan):
         p = np.asarray(state.position) + np.array([0.3, 0.0, 0.0])
         return Setpoint(position=p, velocity=np.array([1.0, 0.0, 0.0]), time=now)
+
+
+class FinishesOnceHeld(RunAway):
+    """A loop that declares exploration finished once the vehicle stops following it (what the
+    real planner does when a hold keeps it from its goals: brakes, unreachable, finished)."""
+
+    def __init__(self, vehicle: ScriptedVehicle) -> None:
+        self.vehicle = vehicle
+
+    def tick(self, now, state, scan):
+        if not self.vehicle.link_alive and not self.done:
+            self.done, self.termination, self.reason = True, "finished", "no viewpoints left"
+        return super().tick(now, state, scan)
 
 
 def make_flight(vehicle: ScriptedVehicle) -> _Flight:
@@ -279,6 +293,22 @@ def test_second_ctrl_c_leaves_the_vehicle_to_px4():
     assert flight.explore(None) == ("interrupted", "Ctrl-C")
     assert any("second Ctrl-C" in r["reason"] for r in flight.dlog.events("end"))
     assert v.names() == ["land"] and not v.on_ground  # it stopped there: PX4 lands it
+
+
+def test_a_planner_finishing_during_a_link_loss_hold_does_not_hide_the_fault():
+    v = flying()
+    flight = make_flight(v)
+    flight.loop = FinishesOnceHeld(v)
+
+    def link_loss(veh):
+        if veh.time() > 1.0:
+            veh.link_alive = False  # heartbeats stop; telemetry and commands still pass here
+
+    v.hook = link_loss
+    termination, reason = flight.explore(None)
+    assert flight.loop.done and flight.loop.termination == "finished"  # it did finish, held
+    assert termination == "aborted" and "link" in reason
+    assert v.names() == ["land"] and v.on_ground and not v.armed
 
 
 def test_pilot_taking_over_while_landing_after_an_error_is_not_fought():
