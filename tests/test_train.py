@@ -216,6 +216,17 @@ def test_train_checkpoints_log_and_resume(tmp_path):
     assert (tmp_path / "run" / "metrics.json").exists()
 
 
+def test_resume_applies_the_new_learning_rate(tmp_path):
+    """The optimizer state of a checkpoint carries its rates; --lr on --resume overrides them."""
+    write_synthetic_dataset(tmp_path / "data" / "d.h5", episodes=2, length=8)
+    train(_cfg(tmp_path, lr=1e-3))
+    train(_cfg(tmp_path, steps=5, resume=True, lr=2.5e-4))
+    rows = list(csv.DictReader(open(tmp_path / "run" / "train_log.csv")))
+    assert [float(x["lr"]) for x in rows] == pytest.approx([1e-3] * 3 + [2.5e-4] * 2)
+    ck = load_checkpoint(list_checkpoints(tmp_path / "run")[-1])
+    assert ck["optimizer"]["param_groups"][0]["lr"] == pytest.approx(2.5e-4)
+
+
 def test_train_user_errors(tmp_path):
     from wolf_cli.main import main
 

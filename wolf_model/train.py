@@ -210,10 +210,15 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
     objective = WorldModelObjective(
         rssm, weights, LossConfig(pred_scale=cfg.pred_scale, recon_every=cfg.recon_every)
     ).to(device)
-    opt = LaProp(_param_groups(rssm, cfg), lr=cfg.lr, warmup=cfg.warmup)
+    groups = _param_groups(rssm, cfg)
+    opt = LaProp(groups, lr=cfg.lr, warmup=cfg.warmup)
     if ck is not None:
         rssm.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
+        # the optimizer state carries the old run's rates: this run's --lr / --head-lr-mult /
+        # --warmup apply (a lower --lr on --resume is how a plateaued run is annealed)
+        for group, fresh in zip(opt.param_groups, groups, strict=True):
+            group["lr"], group["warmup"] = fresh.get("lr", cfg.lr), cfg.warmup
     torch.manual_seed(cfg.seed + 7919 * rank + start_step)  # latent sampling per rank
     step_fn = objective
     if world > 1:
