@@ -11,13 +11,21 @@ real-time factor of the run:
     python benchmarks/predictive_readings.py --scene kth --max-time 60 \\
         --readings literal informed_order unknown_in_map merge_touching branch_viewpoints all
 
-`literal` is `PAPER_READINGS`; reading names joined by '+' turn those on; `all` turns all on.
+`literal` is `PAPER_READINGS`; reading names joined by '+' turn those on; `all` turns all on;
+`:key=value,...` after a readings set overrides `ExplorerConfig` fields for that row
+(`informed_order+goal_on_way:predictive_goal_ratio=0`); a planner name (`epic`) flies that
+planner unchanged, the baseline of the same table. `--checkpoints 45 90` adds the coverage at
+those mission times; `--reach 90` the time at which coverage first reached 90 %. `--process`
+plans in a planner process (the oracle casts its own copy of the scene there): faster, but the
+per-step frontier columns stay empty (they are gathered in this process).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import tempfile
+from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
@@ -42,8 +50,42 @@ def readings_for(name: str) -> predictive.AlgorithmReadings:
     return predictive.AlgorithmReadings(**dict.fromkeys(parts, True))
 
 
-def fly(scene: str, readings_name: str, max_time: float, seed: int, duplicate_m: float) -> dict:
-    """One wolf-oracle mission under a readings set; per-step predictive frontier statistics."""
+def _explorer_overrides(text: str) -> dict:
+    """`key=value,key=value` -> ExplorerConfig field overrides (values as float)."""
+    fields = {f.name for f in dataclasses.fields(planner_module.ExplorerConfig)}
+    out = {}
+    for item in filter(None, text.split(",")):
+        key, _, value = item.partition("=")
+        if key not in fields:
+            raise SystemExit(f"unknown ExplorerConfig field {key!r}")
+        out[key] = float(value)
+    return out
+
+
+def _coverage_series(out_dir: Path) -> np.ndarray:
+    """(T, 2) time s, coverage % of a run folder's coverage.csv."""
+    return np.loadtxt(out_dir / "coverage.csv", delimiter=",", skiprows=1, ndmin=2)[:, :2]
+
+
+def coverage_at(series: np.ndarray, t: float) -> float:
+    """Coverage % at mission time t (the last sample at or before t; samples fall 0.01 s after
+    each whole second; the mission's final coverage when it ended earlier)."""
+    k = np.searchsorted(series[:, 0], t + 0.05, side="right") - 1
+    return float(series[max(k, 0), 1])
+
+
+def time_to(series: np.ndarray, percent: float) -> float:
+    """First mission time at which coverage reached `percent` (nan if never)."""
+    hit = np.flatnonzero(series[:, 1] >= percent)
+    return float(series[hit[0], 0]) if hit.size else float("nan")
+
+
+def fly(
+    scene: str, readings_name: str, max_time: float, seed: int, duplicate_m: float,
+    process: bool = False,
+) -> dict:  # fmt: skip
+    """One wolf-oracle mission under a readings set (or the named planner); per-step
+    predictive frontier statistics and the coverage series."""
     import wolf_sim.mission as mission
 
     stats: dict[str, list] = {
@@ -81,23 +123,34 @@ def fly(scene: str, readings_name: str, max_time: float, seed: int, duplicate_m:
             )
         return out
 
-    strategy = dataclasses.replace(
-        PLANNERS["wolf-oracle"], name=f"wolf-oracle[{readings_name}]",
-        readings=readings_for(readings_name),
-    )  # fmt: skip
+    readings_part, _, overrides = readings_name.partition(":")
+    if readings_part in PLANNERS:
+        strategy = PLANNERS[readings_part]
+    else:
+        strategy = dataclasses.replace(
+            PLANNERS["wolf-oracle"], name=f"wolf-oracle[{readings_name}]",
+            readings=readings_for(readings_part),
+        )  # fmt: skip
+    explorer = dataclasses.replace(
+        planner_module.ExplorerConfig(), **_explorer_overrides(overrides)
+    )
     predictive.PredictiveFrontierGenerator.step = step
     planner_module.ExplorationPlanner._predictive_candidates = candidates
     try:
-        metrics = mission.run_mission(
-            mission.MissionConfig(
-                scene=scene, planner=strategy, max_time=max_time, seed=seed, planner_process=False
-            ),
-            progress=False,
-        )
+        with tempfile.TemporaryDirectory() as tmp:
+            metrics = mission.run_mission(
+                mission.MissionConfig(
+                    scene=scene, planner=strategy, max_time=max_time, seed=seed,
+                    planner_process=process, explorer=explorer,
+                ),
+                out_dir=Path(tmp),
+                progress=False,
+            )  # fmt: skip
+            series = _coverage_series(Path(tmp))
     finally:
         predictive.PredictiveFrontierGenerator.step = original_step
         planner_module.ExplorationPlanner._predictive_candidates = original_candidates
-    return {"metrics": metrics, **stats}
+    return {"metrics": metrics, "series": series, **stats}
 
 
 def _med(v) -> float:
@@ -115,20 +168,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--readings", nargs="+", default=["literal", "all"])
     parser.add_argument("--duplicate-m", type=float, default=3.0)
+    parser.add_argument(
+        "--process", action="store_true",
+        help="plan in a planner process (faster on two cores; no per-step frontier statistics)",
+    )  # fmt: skip
+    parser.add_argument("--checkpoints", type=float, nargs="*", default=[], help="mission s")
+    parser.add_argument("--reach", type=float, nargs="*", default=[], help="coverage %%")
     args = parser.parse_args(argv)
+    extra = "".join(f"  cov@{t:g}" for t in args.checkpoints)
+    extra += "".join(f"  t@{p:g}%" for p in args.reach)
     print(
         f"scene {args.scene}, {args.max_time:.0f} s, seed {args.seed}\n"
         "readings            steps  pf/step  pf_dist_m  vp_dist_m  no_vp%  dup_vp%  "
-        "G_unk_nb%  cov%   path_m  goals_pred  rtf"
+        f"G_unk_nb%  cov%   path_m  goals_pred  rtf  end_s  termination{extra}"
     )
     for name in args.readings:
-        r = fly(args.scene, name, args.max_time, args.seed, args.duplicate_m)
+        r = fly(args.scene, name, args.max_time, args.seed, args.duplicate_m, args.process)
         m = r["metrics"]
+        cols = "".join(f"  {coverage_at(r['series'], t):7.2f}" for t in args.checkpoints)
+        cols += "".join(f"  {time_to(r['series'], p):6.1f}" for p in args.reach)
         print(
             f"{name:<18} {len(r['n_pf']):6d} {_mean(r['n_pf']):8.2f} {_med(r['pf_dist']):10.1f} "
             f"{_med(r['vp_dist']):10.1f} {100 * _mean(r['no_vp']):7.1f} {100 * _mean(r['dup']):8.1f} "
             f"{100 * _mean(r['borders_map_unknown']):10.1f} {m['coverage_percent']:5.1f} "
-            f"{m['path_length_m']:8.1f} {m['predicted_goals']:11d} {m['real_time_factor']:5.2f}",
+            f"{m['path_length_m']:8.1f} {m['predicted_goals']:11d} {m['real_time_factor']:5.2f} "
+            f"{m['terminal_time_s']:6.1f}  {m['termination']}{cols}",
             flush=True,
         )
     return 0

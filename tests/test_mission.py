@@ -116,12 +116,15 @@ def test_a_bad_tour_solver_is_a_one_line_error_before_the_planner_process_runs(t
         run_mission(cfg, out_dir=tmp_path, progress=False)
 
 
-def test_the_planner_process_flies_the_same_mission_as_in_process(tmp_path):
+@pytest.mark.parametrize("planner", ["epic", "wolf-oracle"])
+def test_the_planner_process_flies_the_same_mission_as_in_process(tmp_path, planner):
+    """wolf-oracle too: in a planner process its oracle casts a copy of the scene from the
+    observed scans' poses, as the in-process oracle casts the simulator's."""
     runs = {}
     for process in (False, True):
         out = tmp_path / str(process)
         cfg = MissionConfig(
-            scene=two_rooms(), planner="epic", max_time=12.0, vmax=2.0, planner_process=process
+            scene=two_rooms(), planner=planner, max_time=12.0, vmax=2.0, planner_process=process
         )
         runs[process] = run_mission(cfg, out_dir=out, progress=False)
         with h5py.File(out / "mission.h5") as f:
@@ -131,6 +134,8 @@ def test_the_planner_process_flies_the_same_mission_as_in_process(tmp_path):
     for key in ("coverage_percent", "terminal_time_s", "path_length_m", "planning_cycles"):
         assert inline[key] == child[key], key
     assert inline["planning_cycles"] > 30
+    assert inline["predicted_frontiers"] == child["predicted_frontiers"]
+    assert (inline["predicted_frontiers"] > 0) == (planner == "wolf-oracle")
     np.testing.assert_array_equal(inline["pose"], child["pose"])
     np.testing.assert_array_equal(inline["events"], child["events"])
     assert set(inline["timing_ms"]) == set(child["timing_ms"])

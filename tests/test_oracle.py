@@ -55,3 +55,26 @@ def test_oracle_renders_the_same_rasters_with_the_compiled_rasterizer():
         out[raster_backend] = oracle.predict(actions)
     assert out["numpy"][:, FREE].sum() > 1000
     np.testing.assert_array_equal(out["numba"], out["numpy"])
+
+
+def test_oracle_renders_each_candidate_once_per_observation():
+    """A candidate asked again before the next observation is answered from the first render
+    (the same prediction a fresh oracle gives); a new observation renders anew."""
+    backend = SimBackend(box_room_scene())
+    backend.spin(0.2)
+    obs = rasterize(backend.latest_scan(), backend.latest_scan().origin)
+    a = np.array([[1.0, 0.5, 0.0, 0.3], [-2.0, 0.0, 0.0, 0.0]])
+    b = np.array([[-2.0, 0.0, 0.0, 0.0], [0.0, 2.0, 0.0, -1.0]])
+    oracle = OraclePredictor(backend)
+    oracle.observe(obs, None)
+    first = oracle.predict(a)
+    again = oracle.predict(b)
+    assert (oracle.renders, oracle.reused) == (3, 1)
+    np.testing.assert_array_equal(again[0], first[1])
+    fresh = OraclePredictor(backend)
+    fresh.observe(obs, None)
+    np.testing.assert_array_equal(fresh.predict(b), again)
+    backend.spin(0.3)  # the drone moved on: a new observation, new renders
+    oracle.observe(rasterize(backend.latest_scan(), backend.latest_scan().origin), None)
+    oracle.predict(a[:1])
+    assert (oracle.renders, oracle.reused) == (4, 1)

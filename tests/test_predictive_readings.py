@@ -1,6 +1,10 @@
 """The readings of Algorithm 1 beside the literal rule (issue 16): informed queue order, the
 unknown-neighbour test on G_t, absorbing components that touch measured frontiers, stable
-predictive-frontier ids, branch viewpoints; and the literal planners that keep the paper's."""
+predictive-frontier ids, branch viewpoints; how predictive viewpoints enter the tour (distinct
+from measured ones, goal only on the way, confidence-scaled cost); and the literal planners
+that keep the paper's."""
+
+import dataclasses
 
 import numpy as np
 
@@ -228,3 +232,80 @@ def test_branch_viewpoints_are_the_safe_branch_endpoints_best_supported_first():
     np.testing.assert_allclose([v.yaw for v in vps], [0.3, 0.8])
     literal = ExplorationPlanner(*box, "wolf-oracle-literal", ExplorerConfig(), predictor=object())
     assert literal._pf_ids is None and planner._pf_ids is None  # stable_ids off in both
+
+
+def _tour_planner(config=None, **readings):
+    from wolf_planner.planner import ExplorationPlanner, ExplorerConfig
+
+    strategy = dataclasses.replace(PLANNERS["wolf-oracle"], readings=AlgorithmReadings(**readings))
+    box = (np.zeros(3), np.array([20.0, 20.0, 3.0]))
+    return ExplorationPlanner(*box, strategy, config or ExplorerConfig(), predictor=object())
+
+
+def test_goal_on_way_takes_a_predictive_first_node_only_when_no_dearer_than_the_best_measured():
+    # candidates 0, 1 measured, 2, 3 predictive; cost row 0 from the UAV
+    cost = np.zeros((5, 5))
+    cost[0, 1:] = [6.0, 4.0, 5.0, 3.0]
+    literal = _tour_planner()
+    on_way = _tour_planner(goal_on_way=True)
+    # the tour starts at a predictive node dearer than measured node 1 (4 s): the first
+    # measured node of the tour is flown to instead
+    assert literal._first_goal([2, 0, 1, 3], cost, 2) == 2
+    assert on_way._first_goal([2, 0, 1, 3], cost, 2) == 0
+    # a predictive first node cheaper than every measured one lies on the way: taken
+    assert on_way._first_goal([3, 1, 0, 2], cost, 2) == 3
+    # measured first nodes and a tour without measured candidates are untouched
+    assert on_way._first_goal([1, 2, 3, 0], cost, 2) == 1
+    assert on_way._first_goal([1, 0], cost[:3, :3], 0) == 1
+    from wolf_planner.planner import ExplorerConfig
+
+    never = _tour_planner(ExplorerConfig(predictive_goal_ratio=0.0), goal_on_way=True)
+    assert never._first_goal([3, 1, 0, 2], cost, 2) == 1
+
+
+def test_confidence_cost_scales_arcs_into_predictive_viewpoints_only():
+    from wolf_planner.viewpoints import Viewpoint
+
+    plain = _tour_planner()
+    scaled = _tour_planner(confidence_cost=True)
+    cands = [
+        Viewpoint(np.array([5.0, 5.0, 1.5]), 0.0, 10, 3),
+        Viewpoint(np.array([8.0, 5.0, 1.5]), 0.0, 10, -1),
+    ]
+    for p in (plain, scaled):
+        p.graph.costs_from = lambda m, a, b, grid_search=True: np.linalg.norm(
+            np.atleast_2d(b) - a, axis=1
+        )
+        p._pf_confidence = {-1: 0.8}
+    args = (0.0, np.array([1.0, 5.0, 1.5]), np.zeros(3), 0.0, cands)
+    c0, c1 = plain._cost_matrix(*args), scaled._cost_matrix(*args)
+    np.testing.assert_allclose(c1[:, 1], c0[:, 1])  # into the measured viewpoint: unchanged
+    np.testing.assert_allclose(c1[:, 2], c0[:, 2] / 0.8)
+    assert c1[0, 2] > c0[0, 2] > 0.0
+
+
+def test_distinct_viewpoints_drop_predictive_viewpoints_beside_a_measured_one():
+    """A predictive frontier's best viewpoint 2 m from a measured viewpoint is dropped for its
+    next one 6 m away (literal: only viewpoints within visited_radius, 1 m, are skipped)."""
+    from types import SimpleNamespace
+
+    from wolf_planner.viewpoints import Viewpoint
+
+    measured = [Viewpoint(np.array([5.0, 5.0, 1.5]), 0.0, 10, 0)]
+    near = Viewpoint(np.array([7.0, 5.0, 1.5]), 0.0, 30, -1)
+    far = Viewpoint(np.array([11.0, 5.0, 1.5]), 0.0, 20, -1)
+    frontier = dataclasses.replace(_pf(12.0, 5.0), confidence=0.9)
+
+    def picked(**readings):
+        planner = _tour_planner(**readings)
+        planner._wm_raster = np.zeros((S, S), np.uint8)
+        planner._wm_pose = np.array([5.0, 5.0, 1.5, 0.0])
+        step = SimpleNamespace(frontiers=[frontier], actions=np.zeros((1, 4)))
+        planner.predictive.step = lambda *a, **k: step
+        planner.predictive_viewpoints.for_cluster = lambda *a, **k: [near, far]
+        out = planner._predictive_candidates(measured)
+        assert planner._pf_confidence == {-1: 0.9}
+        return [tuple(v.position) for v in out]
+
+    assert picked() == [tuple(near.position)]
+    assert picked(distinct_viewpoints=True) == [tuple(far.position)]

@@ -97,6 +97,12 @@ class ExplorerConfig:
     # the paper). An experiment knob: with perfect predictions (wolf-oracle) nearby predictive
     # targets made the tour slower, so foresight may pay only when measured targets are far.
     predictive_gate_distance: float = 0.0
+    # m, `AlgorithmReadings.distinct_viewpoints`: predictive viewpoints this close to a measured
+    # one are dropped
+    predictive_distinct_radius: float = 3.0
+    # `AlgorithmReadings.goal_on_way`: a predictive viewpoint may be the next goal only when
+    # its start cost is at most this times the cheapest measured viewpoint's (0: never)
+    predictive_goal_ratio: float = 1.0
     predictive: PredictiveFrontierConfig = field(default_factory=PredictiveFrontierConfig)
     bev: BevConfig = field(default_factory=BevConfig)
     map: MapConfig = field(default_factory=MapConfig)
@@ -185,6 +191,7 @@ class ExplorationPlanner:
         self._wm_time = -np.inf
         self.predicted_frontiers = 0  # total predictive frontiers proposed (for diagnostics)
         self.predicted_goals = 0  # goals chosen from predictive viewpoints
+        self._pf_confidence: dict[int, float] = {}  # this cycle's predictive frontier id -> conf
         self._vp_cache: dict[int, tuple[list[Viewpoint], float]] = {}
         self._now = 0.0
         self._t_start = 0.0  # when this cycle's command takes effect (the next cycle's tick)
@@ -256,6 +263,9 @@ class ExplorationPlanner:
             pose = np.array([*np.asarray(scan.origin, dtype=float), scan.yaw])
             raster = rasterize(scan, pose[:3], self.config.bev)
             prev = None if self._wm_pose is None else action(self._wm_pose, pose)
+            observe_scan = getattr(self.predictor, "observe_scan", None)
+            if observe_scan is not None:  # a predictor that renders from the scan's own pose
+                observe_scan(scan)
             self.predictor.observe(raster, prev)
         self._wm_raster, self._wm_pose, self._wm_time = raster, pose, scan.time
 
@@ -295,11 +305,16 @@ class ExplorationPlanner:
             self.predicted_frontiers += len(step.frontiers)
             taken = [vp.position for vp in measured] + list(self._visited)
             taken_arr = np.asarray(taken).reshape(-1, 3)
+            measured_arr = np.asarray([vp.position for vp in measured]).reshape(-1, 3)
+            distinct = self.strategy.readings.distinct_viewpoints
             out: list[Viewpoint] = []
             if self._pf_ids is not None:
                 ids = self._pf_ids.assign(step.frontiers)
             else:
                 ids = [-(k + 1) for k in range(len(step.frontiers))]
+            self._pf_confidence = {
+                int(i): float(pf.confidence) for pf, i in zip(step.frontiers, ids)
+            }
             for pf, pf_id in zip(step.frontiers, ids):
                 cluster = to_frontier_cluster(pf, pf_id)
                 vps = self.predictive_viewpoints.for_cluster(
@@ -314,6 +329,13 @@ class ExplorationPlanner:
                         < cfg.visited_radius
                     ):
                         continue  # overlaps an existing viewpoint or a visited target
+                    if (
+                        distinct
+                        and measured_arr.size
+                        and np.min(np.linalg.norm(measured_arr - vp.position, axis=1))
+                        < cfg.predictive_distinct_radius
+                    ):
+                        continue  # a measured viewpoint serves this region already
                     out.append(vp)
                     taken_arr = np.vstack([taken_arr, vp.position[None]])
                     break
@@ -375,10 +397,10 @@ class ExplorationPlanner:
             cost = self._cost_matrix(now, position, np.asarray(ref.velocity), ref.yaw, candidates)
         with self.timer.section("tsp"):
             if self.strategy.tour and len(candidates) > 1:
-                order = self.tour_solver.solve(cost)
-                first = int(order[1]) - 1
+                order = [int(k) - 1 for k in self.tour_solver.solve(cost)[1:]]
             else:
-                first = int(np.argmin(cost[0, 1:]))
+                order = [int(np.argmin(cost[0, 1:]))]
+            first = self._first_goal(order, cost, n_measured)
         choice = candidates[first]
         choice_cost = float(cost[0, first + 1])
 
@@ -391,6 +413,23 @@ class ExplorationPlanner:
             self.predicted_goals += int(first >= n_measured)
         status = self._fly_to_goal(now, ref, status)
         self._log_event(now, status, len(candidates))
+
+    def _first_goal(self, order: list[int], cost: np.ndarray, n_measured: int) -> int:
+        """The candidate to fly to: the first of the tour `order` (candidate indices; measured
+        viewpoints are 0..n_measured-1, predictive ones after them). Under
+        `readings.goal_on_way` a predictive first node must cost at most
+        `predictive_goal_ratio` x the cheapest measured viewpoint from the UAV, else the
+        tour's first measured viewpoint is the goal."""
+        first = order[0]
+        if not self.strategy.readings.goal_on_way or first < n_measured or n_measured == 0:
+            return first
+        best_measured = float(np.min(cost[0, 1 : n_measured + 1]))
+        if float(cost[0, first + 1]) <= self.config.predictive_goal_ratio * best_measured:
+            return first
+        in_tour = [k for k in order if k < n_measured]
+        if in_tour:
+            return in_tour[0]
+        return int(np.argmin(cost[0, 1 : n_measured + 1]))
 
     def _candidate_viewpoints(self, now: float, position: np.ndarray) -> list[Viewpoint]:
         """Best viewpoint per cluster for the nearest clusters that have one (EPIC: 20), minus
@@ -491,7 +530,13 @@ class ExplorationPlanner:
         if self.strategy.tour and len(candidates) > 1:
             lengths[1:, 1:] = self._pair_lengths(now, candidates, pts)
         yaws = np.array([vp.yaw for vp in candidates])
-        return build_cost_matrix(p0, v0, yaw0, pts, yaws, lengths, self.tour_cost)
+        cost = build_cost_matrix(p0, v0, yaw0, pts, yaws, lengths, self.tour_cost)
+        if self.strategy.readings.confidence_cost:
+            for j, vp in enumerate(candidates):
+                conf = self._pf_confidence.get(vp.cluster_id) if vp.cluster_id < 0 else None
+                if conf is not None:
+                    cost[:, j + 1] /= max(conf, 0.05)  # into a predictive viewpoint
+        return cost
 
     def _keep_current_goal(self, candidates: list[Viewpoint], cost: np.ndarray) -> bool:
         """EPIC's hysteresis: keep the goal while it is still a candidate and its cost has not

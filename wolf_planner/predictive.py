@@ -71,6 +71,8 @@ class Predictor(Protocol):
     """Action-conditioned observation predictor (the world model, numpy in and out).
 
     The predictor is stateful: it holds the posterior (h_t, z_t) of the current mission.
+    A predictor may also define `observe_scan(scan)`: the planner then passes it the scan of
+    each observation before `observe` (the simulator's oracle renders from its pose).
     """
 
     def reset(self) -> None:
@@ -173,6 +175,20 @@ class AlgorithmReadings:
     stable_ids: (planner) predictive frontiers keep their id across cycles when their world
     cells overlap the previous cycle's (`match_identities`), so goal hysteresis compares the
     same region instead of whichever new frontier got the same per-cycle number.
+
+    How a predictive viewpoint enters the tour (the paper: both kinds pass the same pipeline
+    and join one ATSP; the rest is ours):
+    distinct_viewpoints: (planner) a predictive viewpoint within
+    `ExplorerConfig.predictive_distinct_radius` of a measured viewpoint is dropped: the measured
+    one already serves that region, and the near-duplicate only lengthens the tour (literal:
+    dropped within `visited_radius`, 1 m).
+    goal_on_way: (planner) predictive viewpoints shape the tour, but one may be the next goal
+    only when its cost from the UAV is at most `ExplorerConfig.predictive_goal_ratio` times the
+    cheapest measured viewpoint's (it lies on the way); otherwise the first measured viewpoint
+    of the tour is flown to (literal: the first tour node, whatever its kind).
+    confidence_cost: (planner) arcs into a predictive viewpoint cost 1 / confidence times more
+    (the mean s_free of its frontier's cells; 1 for the oracle's one-hot predictions), so a
+    doubtful prediction must be that much nearer to be visited first.
     """
 
     informed_order: bool = False
@@ -180,6 +196,9 @@ class AlgorithmReadings:
     merge_touching: bool = False
     branch_viewpoints: bool = False
     stable_ids: bool = False
+    distinct_viewpoints: bool = False
+    goal_on_way: bool = False
+    confidence_cost: bool = False
 
 
 PAPER_READINGS = AlgorithmReadings()

@@ -8,6 +8,7 @@ the planner (wolf_planner: `SetpointStream` and its `ExplorationPlanner`, driven
 from __future__ import annotations
 
 import dataclasses
+import enum
 import functools
 import json
 import logging
@@ -46,8 +47,8 @@ class MissionConfig:
     start: tuple[float, ...] | None = None  # user start x,y,z[,yaw] for user scenes
     record_period: float = 0.1  # s between recorded poses
     # run the planner in its own process, computing while the simulation flies on (a second
-    # core; the same mission as in-process). The oracle planners stay in-process: their
-    # predictor casts rays in this process's simulator.
+    # core; the same mission as in-process). The oracle planners' predictor casts its own copy
+    # of the scene there.
     planner_process: bool = True
     sim: SimConfig = field(default_factory=SimConfig)
     explorer: ExplorerConfig = field(default_factory=ExplorerConfig)
@@ -66,6 +67,8 @@ def _to_jsonable(obj):
         return obj.tolist()
     if isinstance(obj, (np.floating, np.integer)):
         return obj.item()
+    if isinstance(obj, enum.Enum):  # a PlannerStrategy's Foresight
+        return obj.value
     return obj
 
 
@@ -136,7 +139,12 @@ def run_mission(
     if foresight is Foresight.ORACLE:
         from wolf_sim.oracle import OraclePredictor
 
-        predictor = OraclePredictor(backend, config.explorer.bev, seed=config.seed)
+        if config.planner_process:  # the oracle casts a copy of the scene there
+            predictor_factory = functools.partial(
+                OraclePredictor.for_scene, scene, config.sim, config.explorer.bev, config.seed
+            )
+        else:
+            predictor = OraclePredictor(backend, config.explorer.bev, seed=config.seed)
     elif foresight is Foresight.WORLD_MODEL:
         from wolf_sim.predictor import load_predictor
 
