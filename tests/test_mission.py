@@ -227,3 +227,18 @@ def test_wolf_planner_without_checkpoint_is_a_clear_error(tmp_path):
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert "checkpoint not found" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_a_strategy_object_as_planner_writes_a_run_folder(tmp_path):
+    """Benchmarks fly variants as `PlannerStrategy` objects: the run folder names them."""
+    import dataclasses
+
+    from wolf_planner.planners import PLANNERS
+
+    strategy = dataclasses.replace(PLANNERS["nearest"], name="nearest[variant]")
+    cfg = MissionConfig(scene=two_rooms(), planner=strategy, max_time=2.0, planner_process=False)
+    metrics = run_mission(cfg, out_dir=tmp_path, progress=False)
+    assert metrics["planner"] == "nearest[variant]"
+    assert json.loads((tmp_path / "config.json").read_text())["planner"]["foresight"] == "none"
+    with h5py.File(tmp_path / "mission.h5") as f:
+        assert f.attrs["planner"] == "nearest[variant]"

@@ -249,7 +249,7 @@ def _metrics(config, scene, backend, explorer, record, termination, reason) -> d
     wall = float(getattr(backend, "wall_time", float("nan")))
     return {
         "scene": scene.name,
-        "planner": config.planner,
+        "planner": planner_strategy(config.planner).name,
         "seed": config.seed,
         "coverage_percent": round(100.0 * backend.coverage.fraction, 3),
         "coverage_percent_0.2m": round(100.0 * backend.coverage_coarse.fraction, 3),
@@ -287,13 +287,13 @@ def _write_run_folder(out_dir, scene, config, explorer, record, metrics) -> None
         header="time_s,coverage_percent,coverage_percent_0.2m",
         comments="",
     )
-    title = f"{config.planner} on {scene.name} (seed {config.seed})"
+    title = f"{planner_strategy(config.planner).name} on {scene.name} (seed {config.seed})"
     plot_coverage(cov[:, 0], cov[:, 1], out_dir / "coverage.png", title)
     times, poses, _ = record.path.arrays()
     plot_trajectory(scene, times, poses[:, :3], out_dir / "trajectory.png", title)
     with h5py.File(out_dir / "mission.h5", "w") as f:
         f.attrs["scene"] = scene.name
-        f.attrs["planner"] = config.planner
+        f.attrs["planner"] = planner_strategy(config.planner).name
         f.attrs["seed"] = config.seed
         write_mission_datasets(f, record.path, explorer)
         f.create_dataset("coverage", data=cov)
