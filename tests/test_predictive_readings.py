@@ -309,3 +309,17 @@ def test_distinct_viewpoints_drop_predictive_viewpoints_beside_a_measured_one():
 
     assert picked() == [tuple(near.position)]
     assert picked(distinct_viewpoints=True) == [tuple(far.position)]
+
+
+def test_measured_tour_keeps_epics_first_node_unless_a_predictive_viewpoint_lies_on_the_way():
+    # nodes: 0 = UAV, 1, 2 = measured m0, m1, 3, 4 = predictive p, q
+    cost = np.zeros((5, 5))
+    cost[0, 1:] = [10.0, 6.0, 3.0, 2.0]
+    cost[1, 2] = cost[2, 1] = 4.0  # the measured tour is 0 -> m1 -> m0
+    cost[3, 2], cost[4, 2] = 3.5, 6.0  # via p: 6.5 <= 1.25 x 6; via q: 8 > 7.5
+    cost[3:, 1] = cost[1, 3:] = 20.0
+    cost[3, 4] = cost[4, 3] = 1.0
+    planner = _tour_planner(measured_tour=True)
+    assert planner._goal_on_measured_tour(cost, 2) == 2  # p, not the nearer q
+    cost[3, 2] = 6.0  # p no longer on the way: EPIC's own first node
+    assert planner._goal_on_measured_tour(cost, 2) == 1

@@ -103,6 +103,9 @@ class ExplorerConfig:
     # `AlgorithmReadings.goal_on_way`: a predictive viewpoint may be the next goal only when
     # its start cost is at most this times the cheapest measured viewpoint's (0: never)
     predictive_goal_ratio: float = 1.0
+    # `AlgorithmReadings.measured_tour`: the detour a predictive viewpoint on the way to the
+    # measured tour's first node may add, as a fraction of the direct cost
+    predictive_detour: float = 0.25
     predictive: PredictiveFrontierConfig = field(default_factory=PredictiveFrontierConfig)
     bev: BevConfig = field(default_factory=BevConfig)
     map: MapConfig = field(default_factory=MapConfig)
@@ -396,11 +399,13 @@ class ExplorationPlanner:
         with self.timer.section("cost_matrix"):
             cost = self._cost_matrix(now, position, np.asarray(ref.velocity), ref.yaw, candidates)
         with self.timer.section("tsp"):
-            if self.strategy.tour and len(candidates) > 1:
+            if self.strategy.readings.measured_tour and 0 < n_measured < len(candidates):
+                first = self._goal_on_measured_tour(cost, n_measured)
+            elif self.strategy.tour and len(candidates) > 1:
                 order = [int(k) - 1 for k in self.tour_solver.solve(cost)[1:]]
+                first = self._first_goal(order, cost, n_measured)
             else:
-                order = [int(np.argmin(cost[0, 1:]))]
-            first = self._first_goal(order, cost, n_measured)
+                first = self._first_goal([int(np.argmin(cost[0, 1:]))], cost, n_measured)
         choice = candidates[first]
         choice_cost = float(cost[0, first + 1])
 
@@ -430,6 +435,26 @@ class ExplorationPlanner:
         if in_tour:
             return in_tour[0]
         return int(np.argmin(cost[0, 1 : n_measured + 1]))
+
+    def _goal_on_measured_tour(self, cost: np.ndarray, n_measured: int) -> int:
+        """`readings.measured_tour`: the first node m of the measured viewpoints' own tour
+        (or the cheapest, without a tour), unless a predictive viewpoint p lies on the way:
+        c(0, p) < c(0, m) and c(0, p) + c(p, m) <= (1 + predictive_detour) c(0, m); then the
+        cheapest such p."""
+        sub = cost[: n_measured + 1, : n_measured + 1]
+        if self.strategy.tour and n_measured > 1:
+            m = int(self.tour_solver.solve(sub)[1]) - 1
+        else:
+            m = int(np.argmin(sub[0, 1:]))
+        direct = float(cost[0, m + 1])
+        via = cost[0, n_measured + 1 :] + cost[n_measured + 1 :, m + 1]
+        ok = (cost[0, n_measured + 1 :] < direct) & (
+            via <= (1.0 + self.config.predictive_detour) * direct
+        )
+        if not ok.any():
+            return m
+        k = np.flatnonzero(ok)
+        return n_measured + int(k[np.argmin(cost[0, n_measured + 1 :][k])])
 
     def _candidate_viewpoints(self, now: float, position: np.ndarray) -> list[Viewpoint]:
         """Best viewpoint per cluster for the nearest clusters that have one (EPIC: 20), minus

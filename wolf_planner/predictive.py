@@ -186,6 +186,10 @@ class AlgorithmReadings:
     only when its cost from the UAV is at most `ExplorerConfig.predictive_goal_ratio` times the
     cheapest measured viewpoint's (it lies on the way); otherwise the first measured viewpoint
     of the tour is flown to (literal: the first tour node, whatever its kind).
+    measured_tour: (planner) the ATSP orders the measured viewpoints alone (EPIC's tour, its
+    first node m); a predictive viewpoint p is flown to first only when it lies on the way to
+    m: cheaper to reach than m, with c(0, p) + c(p, m) <= (1 + `ExplorerConfig.
+    predictive_detour`) c(0, m); the cheapest such p (literal: one ATSP over both kinds).
     confidence_cost: (planner) arcs into a predictive viewpoint cost 1 / confidence times more
     (the mean s_free of its frontier's cells; 1 for the oracle's one-hot predictions), so a
     doubtful prediction must be that much nearer to be visited first.
@@ -198,6 +202,7 @@ class AlgorithmReadings:
     stable_ids: bool = False
     distinct_viewpoints: bool = False
     goal_on_way: bool = False
+    measured_tour: bool = False
     confidence_cost: bool = False
 
 
