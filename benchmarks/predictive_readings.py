@@ -50,16 +50,25 @@ def readings_for(name: str) -> predictive.AlgorithmReadings:
     return predictive.AlgorithmReadings(**dict.fromkeys(parts, True))
 
 
-def _explorer_overrides(text: str) -> dict:
-    """`key=value,key=value` -> ExplorerConfig field overrides (values as float)."""
-    fields = {f.name for f in dataclasses.fields(planner_module.ExplorerConfig)}
-    out = {}
+def _explorer(text: str) -> planner_module.ExplorerConfig:
+    """`key=value,key=value` -> an ExplorerConfig with those fields replaced (values as the
+    field's type; `predictive.min_component_cells=10` replaces a field of a nested config)."""
+    config = planner_module.ExplorerConfig()
     for item in filter(None, text.split(",")):
         key, _, value = item.partition("=")
-        if key not in fields:
+        outer, _, inner = key.partition(".")
+        target = getattr(config, outer, None) if inner else config
+        name = inner or outer
+        if target is None or name not in {f.name for f in dataclasses.fields(target)}:
             raise SystemExit(f"unknown ExplorerConfig field {key!r}")
-        out[key] = float(value)
-    return out
+        typed = type(getattr(target, name))(float(value))
+        if inner:
+            config = dataclasses.replace(
+                config, **{outer: dataclasses.replace(target, **{inner: typed})}
+            )
+        else:
+            config = dataclasses.replace(config, **{outer: typed})
+    return config
 
 
 def _coverage_series(out_dir: Path) -> np.ndarray:
@@ -131,9 +140,7 @@ def fly(
             PLANNERS["wolf-oracle"], name=f"wolf-oracle[{readings_name}]",
             readings=readings_for(readings_part),
         )  # fmt: skip
-    explorer = dataclasses.replace(
-        planner_module.ExplorerConfig(), **_explorer_overrides(overrides)
-    )
+    explorer = _explorer(overrides)
     predictive.PredictiveFrontierGenerator.step = step
     planner_module.ExplorationPlanner._predictive_candidates = candidates
     try:
