@@ -2,11 +2,12 @@
 
     python benchmarks/oracle_rtf.py --scene kth --max-time 60 [--planner wolf-oracle]
 
-Flies one mission in this process (the oracle planners plan in-process) and prints the
-real-time factor, wall time, coverage, path, cycles, the planner's `world_model` mean (ms per
-section call: posterior updates and prediction steps) and, where the oracle counts them, the
-candidate scans it rendered and the predictions it answered from renders of the same
-observation. Run it from two checkouts (PYTHONPATH) back to back to compare commits.
+Flies one mission (planner process by default; `--inline`: in this process, as the oracle
+planners did before they could plan in a process) and prints the real-time factor, wall time,
+coverage, path, cycles, the planner's `world_model` mean (ms per section call: posterior
+updates and prediction steps) and, for an in-process oracle that counts them, the candidate
+scans it rendered and the predictions it answered from renders of the same observation. Run it
+from two checkouts (PYTHONPATH) back to back to compare commits.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--planner", default="wolf-oracle")
     parser.add_argument("--max-time", type=float, default=60.0, help="sim s")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--inline", action="store_true", help="plan in this process")
     args = parser.parse_args(argv)
 
     import wolf_sim.oracle as oracle_module
@@ -36,11 +38,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         m = run_mission(
             MissionConfig(scene=args.scene, planner=args.planner, max_time=args.max_time,
-                          seed=args.seed),
+                          seed=args.seed, planner_process=not args.inline),
             progress=False,
         )  # fmt: skip
     finally:
         oracle_module.OraclePredictor.__init__ = original_init
+    # the oracle of a planner process lives there: its counts are not seen here
     renders = getattr(made[0], "renders", None) if made else None
     reused = getattr(made[0], "reused", None) if made else None
     print(
