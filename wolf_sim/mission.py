@@ -8,6 +8,7 @@ the planner (wolf_planner: `SetpointStream` and its `ExplorationPlanner`, driven
 from __future__ import annotations
 
 import dataclasses
+import enum
 import functools
 import json
 import logging
@@ -46,8 +47,8 @@ class MissionConfig:
     start: tuple[float, ...] | None = None  # user start x,y,z[,yaw] for user scenes
     record_period: float = 0.1  # s between recorded poses
     # run the planner in its own process, computing while the simulation flies on (a second
-    # core; the same mission as in-process). The oracle planners stay in-process: their
-    # predictor casts rays in this process's simulator.
+    # core; the same mission as in-process). The oracle planners' predictor casts its own copy
+    # of the scene there.
     planner_process: bool = True
     sim: SimConfig = field(default_factory=SimConfig)
     explorer: ExplorerConfig = field(default_factory=ExplorerConfig)
@@ -66,6 +67,8 @@ def _to_jsonable(obj):
         return obj.tolist()
     if isinstance(obj, (np.floating, np.integer)):
         return obj.item()
+    if isinstance(obj, enum.Enum):  # a PlannerStrategy's Foresight
+        return obj.value
     return obj
 
 
@@ -136,7 +139,12 @@ def run_mission(
     if foresight is Foresight.ORACLE:
         from wolf_sim.oracle import OraclePredictor
 
-        predictor = OraclePredictor(backend, config.explorer.bev, seed=config.seed)
+        if config.planner_process:  # the oracle casts a copy of the scene there
+            predictor_factory = functools.partial(
+                OraclePredictor.for_scene, scene, config.sim, config.explorer.bev, config.seed
+            )
+        else:
+            predictor = OraclePredictor(backend, config.explorer.bev, seed=config.seed)
     elif foresight is Foresight.WORLD_MODEL:
         from wolf_sim.predictor import load_predictor
 
@@ -241,7 +249,7 @@ def _metrics(config, scene, backend, explorer, record, termination, reason) -> d
     wall = float(getattr(backend, "wall_time", float("nan")))
     return {
         "scene": scene.name,
-        "planner": config.planner,
+        "planner": planner_strategy(config.planner).name,
         "seed": config.seed,
         "coverage_percent": round(100.0 * backend.coverage.fraction, 3),
         "coverage_percent_0.2m": round(100.0 * backend.coverage_coarse.fraction, 3),
@@ -279,13 +287,13 @@ def _write_run_folder(out_dir, scene, config, explorer, record, metrics) -> None
         header="time_s,coverage_percent,coverage_percent_0.2m",
         comments="",
     )
-    title = f"{config.planner} on {scene.name} (seed {config.seed})"
+    title = f"{planner_strategy(config.planner).name} on {scene.name} (seed {config.seed})"
     plot_coverage(cov[:, 0], cov[:, 1], out_dir / "coverage.png", title)
     times, poses, _ = record.path.arrays()
     plot_trajectory(scene, times, poses[:, :3], out_dir / "trajectory.png", title)
     with h5py.File(out_dir / "mission.h5", "w") as f:
         f.attrs["scene"] = scene.name
-        f.attrs["planner"] = config.planner
+        f.attrs["planner"] = planner_strategy(config.planner).name
         f.attrs["seed"] = config.seed
         write_mission_datasets(f, record.path, explorer)
         f.create_dataset("coverage", data=cov)
