@@ -73,7 +73,18 @@ def test_list_build_show_import(tmp_path):
         (("build", "no_such_map", "--out", "x.xml"), {}, "unknown scene"),
         (("show", "missing.xml", "--out", "x.png"), {}, "no such file"),
         (("import", "missing.pcd", "--out", "x.xml"), {}, "no such file"),
-        (("import", "map.las", "--out", "x.xml"), {"map.las": "x"}, "unknown map format"),
+        (("import", "map.xyz", "--out", "x.xml"), {"map.xyz": "x"}, "unknown map format"),
+        (("import", "map.las", "--out", "x.xml"), {"map.las": "x"}, "not a readable LAS"),
+        (("import", "text.obj", "--out", "x.xml"), {"text.obj": "v 1 2 x\nf 1 2 3\n"}, "OBJ"),
+        (
+            ("import", "far.ply", "--out", "x.xml"),
+            {
+                "far.ply": "ply\nformat ascii 1.0\n"
+                "element vertex 2\nproperty float x\nproperty float y\nproperty float z\n"
+                "end_header\n0 0 0\n1e30 0 0\n"
+            },
+            "coordinates span",
+        ),  # fmt: skip
         (
             ("import", "empty.pcd", "--out", "x.xml"),
             {

@@ -1,9 +1,9 @@
 """Scene system: every registered scene builds, compiles cleanly, has a free start inside its
-box, is deterministic and connected; family facts; import and user-MJCF round trips."""
+box, is deterministic and connected; family facts; user-MJCF round trips (map import:
+test_import.py)."""
 
 from __future__ import annotations
 
-import struct
 from pathlib import Path
 
 import mujoco
@@ -19,7 +19,6 @@ from wolf_sim.scenes.free_space import (
     reachable_slice,
     sphere_directions,
 )
-from wolf_sim.scenes.importer import _lzf_decompress, import_map
 from wolf_sim.scenes.registry import generate_layout
 from wolf_sim.world import SimWorld
 
@@ -165,25 +164,7 @@ def test_greedy_boxes_exact_cover():
     assert len(greedy_boxes(np.zeros((4, 5, 6), bool))) == 0
 
 
-# --------------------------------------------------------------------------- import
-ROOM = np.array([10.0, 8.0, 3.0])  # m, room interior from the origin
-PILLAR = (np.array([6.0, 2.0, 0.0]), np.array([7.0, 3.0, 3.0]))  # m, min/max corner
-
-
-def _room_points(spacing: float = 0.08) -> np.ndarray:
-    """Surface points of the room's walls, floor, ceiling and a pillar."""
-    pts = []
-    for lo, hi in ((np.zeros(3), ROOM), PILLAR):
-        for axis in range(3):
-            for val in (lo[axis], hi[axis]):
-                a, b = [k for k in range(3) if k != axis]
-                u = np.arange(lo[a], hi[a] + 1e-9, spacing)
-                v = np.arange(lo[b], hi[b] + 1e-9, spacing)
-                uu, vv = np.meshgrid(u, v, indexing="ij")
-                p = np.zeros((uu.size, 3))
-                p[:, a], p[:, b], p[:, axis] = uu.ravel(), vv.ravel(), val
-                pts.append(p)
-    return np.concatenate(pts)
+# --------------------------------------------------------------------------- mesh helpers
 
 
 def _box_triangles(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -195,158 +176,11 @@ def _box_triangles(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.array([[c[q[0]], c[q[k]], c[q[k + 1]]] for q in quads for k in (1, 2)])
 
 
-def _room_triangles() -> np.ndarray:
-    return np.concatenate([_box_triangles(np.zeros(3), ROOM), _box_triangles(*PILLAR)])
-
-
-def _write_ply(path: Path, pts: np.ndarray, binary: bool) -> None:
-    head = (
-        f"ply\nformat {'binary_little_endian' if binary else 'ascii'} 1.0\n"
-        f"element vertex {len(pts)}\nproperty float x\nproperty float y\nproperty float z\n"
-        "property uchar intensity\nend_header\n"
-    )
-    if binary:
-        dt = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("i", "u1")])
-        arr = np.zeros(len(pts), dt)
-        arr["x"], arr["y"], arr["z"], arr["i"] = pts[:, 0], pts[:, 1], pts[:, 2], 7
-        path.write_bytes(head.encode() + arr.tobytes())
-    else:
-        lines = "\n".join(f"{x:.4f} {y:.4f} {z:.4f} 7" for x, y, z in pts)
-        path.write_text(head + lines + "\n")
-
-
-def _write_pcd(path: Path, pts: np.ndarray, kind: str) -> None:
-    head = (
-        "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
-        f"WIDTH {len(pts)}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(pts)}\nDATA {kind}\n"
-    )
-    full = np.column_stack([pts, np.zeros(len(pts))]).astype("<f4")
-    if kind == "ascii":
-        path.write_text(head + "\n".join(" ".join(f"{v:.4f}" for v in r) for r in full) + "\n")
-    elif kind == "binary":
-        path.write_bytes(head.encode() + full.tobytes())
-    else:  # binary_compressed: column-major, LZF with literal runs only (a valid stream)
-        raw = np.ascontiguousarray(full.T).tobytes()
-        comp = b"".join(
-            bytes([len(raw[i : i + 32]) - 1]) + raw[i : i + 32] for i in range(0, len(raw), 32)
-        )
-        path.write_bytes(head.encode() + struct.pack("<II", len(comp), len(raw)) + comp)
-
-
-def _write_stl(path: Path, tris: np.ndarray, binary: bool) -> None:
-    if binary:
-        dt = np.dtype([("n", "<f4", (3,)), ("v", "<f4", (3, 3)), ("a", "<u2")])
-        arr = np.zeros(len(tris), dt)
-        arr["v"] = tris
-        path.write_bytes(b"\0" * 80 + struct.pack("<I", len(tris)) + arr.tobytes())
-    else:
-        body = "".join(
-            "facet normal 0 0 0\nouter loop\n"
-            + "".join(f"vertex {x} {y} {z}\n" for x, y, z in t)
-            + "endloop\nendfacet\n"
-            for t in tris
-        )
-        path.write_text(f"solid room\n{body}endsolid room\n")
-
-
 def _write_obj(path: Path, tris: np.ndarray) -> None:
     verts = tris.reshape(-1, 3)
     lines = [f"v {x} {y} {z}" for x, y, z in verts]
     lines += [f"f {3 * i + 1}/1 {3 * i + 2}/1 {3 * i + 3}/1" for i in range(len(tris))]
     path.write_text("# room\n" + "\n".join(lines) + "\n")
-
-
-def _check_room_scene(scene, voxel: float) -> None:
-    """The imported room matches the analytic one: bounds, free start, ray distances."""
-    np.testing.assert_allclose(scene.box_min, 0.0, atol=voxel + 1e-6)
-    np.testing.assert_allclose(scene.box_max, ROOM, atol=voxel + 1e-6)
-    model, data = _compile(scene.mjcf)
-    p = np.array([3.0, 4.0, 1.5])
-    dirs = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
-    gid, dist = np.zeros(6, np.int32), np.zeros(6)
-    mujoco.mj_multiRay(model, data, p, dirs.ravel(), GROUP0, 1, -1, gid, dist, None, 6, 50.0)
-    # +x: the far wall (the pillar spans y 2..3, off this ray), -x, +-y walls, ceiling, floor
-    expected = np.array([ROOM[0] - 3.0, 3.0, 4.0, 4.0, 1.5, 1.5])
-    assert np.all(gid >= 0)
-    assert np.all(np.abs(dist - expected) <= voxel + 1e-6), dist
-    # a ray towards the pillar stops at it
-    d = np.array([3.0, -2.0 + 0.5, 0.0])
-    d /= np.linalg.norm(d)
-    dd = np.zeros(1)
-    mujoco.mj_multiRay(model, data, p, d, GROUP0, 1, -1, gid[:1], dd, None, 1, 50.0)
-    t_pillar = (PILLAR[0][0] - p[0]) / d[0]
-    assert abs(dd[0] - t_pillar) <= 2 * voxel
-    assert _ray_min(model, data, scene.start[:3]) >= 0.5  # a given start clears the drone
-
-
-@pytest.mark.parametrize(
-    "fmt", ["ply_ascii", "ply_binary", "pcd_ascii", "pcd_binary", "pcd_binary_compressed"]
-)
-def test_import_point_cloud_round_trip(tmp_path, fmt):
-    pts = _room_points()
-    kind, enc = fmt.split("_", 1)
-    path = tmp_path / f"room.{kind}"
-    if kind == "ply":
-        _write_ply(path, pts, enc == "binary")
-    else:
-        _write_pcd(path, pts, enc)
-    scene = import_map(path, voxel=0.25)
-    assert scene.family == "user" and scene.name == "room"
-    _check_room_scene(scene, 0.25)
-    model, data = _compile(scene.mjcf)
-    assert _ray_min(model, data, scene.start[:3]) >= 0.99  # the searched start: 1 m clear
-    out = tmp_path / "room.xml"
-    out.write_text(scene.mjcf)
-    back = load_scene(str(out))
-    np.testing.assert_allclose(back.box_min, scene.box_min)
-    np.testing.assert_allclose(back.start, scene.start, atol=1e-3)
-
-
-@pytest.mark.parametrize("fmt", ["stl_binary", "stl_ascii", "obj", "ply_mesh"])
-def test_import_mesh_round_trip(tmp_path, fmt):
-    tris = _room_triangles()
-    if fmt.startswith("stl"):
-        path = tmp_path / "room.stl"
-        _write_stl(path, tris, fmt == "stl_binary")
-    elif fmt == "obj":
-        path = tmp_path / "room.obj"
-        _write_obj(path, tris)
-    else:
-        path = tmp_path / "room.ply"
-        verts = tris.reshape(-1, 3)
-        head = (
-            f"ply\nformat binary_little_endian 1.0\nelement vertex {len(verts)}\n"
-            "property float x\nproperty float y\nproperty float z\n"
-            f"element face {len(tris)}\nproperty list uchar int vertex_indices\nend_header\n"
-        )
-        faces = np.zeros(len(tris), np.dtype([("n", "u1"), ("i", "<i4", (3,))]))
-        faces["n"], faces["i"] = 3, np.arange(len(verts)).reshape(-1, 3)
-        path.write_bytes(head.encode() + verts.astype("<f4").tobytes() + faces.tobytes())
-    scene = import_map(path, voxel=0.25, start=(2.0, 6.0, 1.2))
-    np.testing.assert_allclose(scene.start, [2.0, 6.0, 1.2, 0.0])
-    _check_room_scene(scene, 0.25)
-
-
-def test_import_bad_inputs(tmp_path):
-    with pytest.raises(WolfError, match="no such file"):
-        import_map(tmp_path / "none.ply")
-    (tmp_path / "m.xyz").write_text("1 2 3\n")
-    with pytest.raises(WolfError, match="unknown map format"):
-        import_map(tmp_path / "m.xyz")
-    _write_ply(tmp_path / "empty.ply", np.zeros((0, 3)), binary=False)
-    with pytest.raises(WolfError, match="no points"):
-        import_map(tmp_path / "empty.ply")
-    _write_ply(tmp_path / "r.ply", _room_points(), binary=True)
-    with pytest.raises(WolfError, match="within"):
-        import_map(tmp_path / "r.ply", voxel=0.25, start=(6.5, 2.5, 1.0))  # inside the pillar
-    with pytest.raises(WolfError, match="voxel"):
-        import_map(tmp_path / "r.ply", voxel=-1.0)
-
-
-def test_lzf_back_reference():
-    # "abcabcabc": literal "abc" (ctrl 2), then a back reference of length 6 at distance 3
-    stream = bytes([2]) + b"abc" + bytes([(4 << 5) | 0, 2])
-    assert _lzf_decompress(stream, 9) == b"abcabcabc"
 
 
 # --------------------------------------------------------------------------- user MJCF

@@ -3,7 +3,7 @@
 wolf scene list [--set eval|train]
 wolf scene build NAME|FILE.xml --out FILE.xml [--start x,y,z[,yaw]]
 wolf scene show NAME|FILE.xml --out top.png [--start x,y,z[,yaw]] [--z HEIGHT]
-wolf scene import MAP.{pcd,ply,obj,stl} --out FILE.xml [--voxel 0.2] [--start x,y,z[,yaw]]
+wolf scene import MAP.{obj,stl,ply,glb,gltf,dae,pcd,las,laz,e57} --out FILE.xml [--voxel 0.2] [--start x,y,z[,yaw]]
 """
 
 from __future__ import annotations
@@ -97,8 +97,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--z", type=float, default=None, help="cut height, m (default: start height)")
     p.set_defaults(func=_show)
 
-    p = sub.add_parser("import", help="point cloud (PCD/PLY) or mesh (OBJ/STL) -> MJCF scene")
-    p.add_argument("file", help="map file: .pcd, .ply, .obj or .stl")
+    p = sub.add_parser(
+        "import", help="mesh (OBJ/STL/PLY/GLB/glTF/DAE) or scan (PLY/PCD/LAS/LAZ/E57) -> MJCF scene"
+    )
+    p.add_argument("file", help="map file: .obj .stl .ply .glb .gltf .dae .pcd .las .laz .e57")
     p.add_argument("--out", required=True, help="output .xml")
     p.add_argument("--voxel", type=float, default=0.2, help="voxel edge, m (default 0.2)")
     p.add_argument("--start", default=None, help=start_help)
