@@ -32,3 +32,28 @@ def add_lidar_pitch(parser: argparse.ArgumentParser, note: str = "") -> None:
         help="LiDAR mount pitch, deg nose-down; None: the pattern's usual mount (the Mid-360 at "
         "EPIC's 40, so it sees the floor ahead); 0: level" + (f"; {note}" if note else ""),
     )
+
+
+def add_rerun(parser: argparse.ArgumentParser, what: str = "the mission") -> None:
+    """`--rerun` (save a Rerun recording, recording.rrd, into the run folder) and
+    `--rerun-viewer` (also stream it live to a Rerun viewer started for it); the `rerun` extra."""
+    parser.add_argument(
+        "--rerun",
+        action="store_true",
+        help=f"record {what} for Rerun (map, scan, frontiers, viewpoints, tour, trajectory, pose) "
+        "into recording.rrd in the run folder (`rerun FILE` opens it; the 'rerun' extra)",
+    )
+    parser.add_argument(
+        "--rerun-viewer",
+        action="store_true",
+        help="with --rerun: also stream live to a Rerun viewer started for it",
+    )
+
+
+def rerun_view(args: argparse.Namespace, path=None):
+    """The `wolf_view.rerun_log.ViewConfig` the flags of `add_rerun` ask for, or None."""
+    if not (args.rerun or args.rerun_viewer):
+        return None
+    from wolf_view.rerun_log import ViewConfig
+
+    return ViewConfig(path=None if path is None else str(path), spawn=args.rerun_viewer)

@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from wolf_planner.scan_fusion import MapUpdate
 from wolf_planner.types import Scan, Setpoint, VehicleState
 
@@ -31,6 +33,26 @@ class PlanCommand:
 
 
 @dataclass(frozen=True)
+class PlanView:
+    """What one planning cycle worked with, for a viewer (`wolf_view`): sent only when the
+    request asks (`CycleRequest.want_view`). World ENU, m.
+
+    frontier_cells (N, 3) and frontier_ids (N,): the measured frontier clusters' cells;
+    predictive_cells (M, 3): predictive frontier cells (the `wolf` planners); viewpoints (K, 4)
+    x, y, z, yaw of the cycle's candidates, predictive (K,) bool marking predictive ones; tour
+    (T, 3): the vehicle's reference, then the candidates in the solved visiting order; goal
+    (3,) the viewpoint flown to, or None."""
+
+    frontier_cells: np.ndarray
+    frontier_ids: np.ndarray
+    predictive_cells: np.ndarray
+    viewpoints: np.ndarray
+    predictive: np.ndarray
+    tour: np.ndarray
+    goal: np.ndarray | None
+
+
+@dataclass(frozen=True)
 class CycleRequest:
     """One planning cycle's input: the scans since the last cycle, the state at `now` and the
     setpoint stream's reference one replan period ahead (`start`, where the plan begins).
@@ -46,6 +68,7 @@ class CycleRequest:
     tracking: bool
     reset: bool = False
     map_updates: tuple[MapUpdate, ...] | None = None  # per scan, cast by the caller (or None)
+    want_view: bool = False  # reply with a `PlanView` (a viewer is recording)
 
 
 @dataclass(frozen=True)
@@ -60,3 +83,4 @@ class CycleReply:
     cycles: int
     predicted_frontiers: int
     predicted_goals: int
+    view: PlanView | None = None  # when the request asked for it

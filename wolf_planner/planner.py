@@ -25,6 +25,7 @@ from wolf_planner.cycle import (
     CycleReply,
     CycleRequest,
     PlanCommand,
+    PlanView,
 )
 from wolf_planner.errors import WolfError
 from wolf_planner.frontiers import FrontierCluster, FrontierConfig, FrontierManager
@@ -104,6 +105,19 @@ class ExplorerConfig:
     frontier: FrontierConfig = field(default_factory=FrontierConfig)
     graph: GraphConfig = field(default_factory=GraphConfig)
     corridor: CorridorConfig = field(default_factory=CorridorConfig)
+
+
+@dataclass(frozen=True)
+class _Shown:
+    """What the last cycle planned with, kept for `ExplorationPlanner.plan_view`: the reference
+    position, the predictive frontiers, the candidates (measured first), how many were measured,
+    and the tour's order over the candidates."""
+
+    start: np.ndarray
+    predictive: tuple[FrontierCluster, ...]
+    candidates: tuple[Viewpoint, ...]
+    n_measured: int
+    order: tuple[int, ...]
 
 
 @dataclass
@@ -196,6 +210,7 @@ class ExplorationPlanner:
         self._traj_t0 = 0.0
         self._traj_planned_at = -np.inf
         self.clusters: list[FrontierCluster] = []
+        self._shown = _Shown(np.zeros(3), (), (), 0, ())  # for plan_view
 
     # ------------------------------------------------------------------ public loop
     @property
@@ -221,7 +236,26 @@ class ExplorationPlanner:
         return CycleReply(
             self._command, self._known, self.finished, self.finish_reason,
             self.finish_diagnostics, self.cycles, self.predicted_frontiers, self.predicted_goals,
+            self.plan_view() if request.want_view else None,
         )  # fmt: skip
+
+    def plan_view(self) -> PlanView:
+        """The last cycle's frontiers, candidates, tour and goal (for a viewer)."""
+        clusters, shown = self.clusters, self._shown
+        cells = [c.cells for c in clusters]
+        pcells = [c.cells for c in shown.predictive]
+        vps = np.array([[*vp.position, vp.yaw] for vp in shown.candidates]).reshape(-1, 4)
+        tour = np.array([shown.start, *(vps[i, :3] for i in shown.order)]).reshape(-1, 3)
+        goal = None if self._goal is None else self._goal.viewpoint.position.copy()
+        return PlanView(
+            np.concatenate(cells).astype(np.float32) if cells else np.zeros((0, 3), np.float32),
+            np.repeat([c.id for c in clusters], [len(c) for c in cells]).astype(np.int32),
+            np.concatenate(pcells).astype(np.float32) if pcells else np.zeros((0, 3), np.float32),
+            vps,
+            np.arange(len(vps)) >= shown.n_measured,
+            tour,
+            goal,
+        )
 
     def summary(self) -> dict:
         """End-of-mission figures: per-module timing means and the planning events."""
@@ -300,8 +334,10 @@ class ExplorationPlanner:
                 ids = self._pf_ids.assign(step.frontiers)
             else:
                 ids = [-(k + 1) for k in range(len(step.frontiers))]
+            shown = []
             for pf, pf_id in zip(step.frontiers, ids):
                 cluster = to_frontier_cluster(pf, pf_id)
+                shown.append(cluster)
                 vps = self.predictive_viewpoints.for_cluster(
                     self.map, cluster, self.box_min, self.box_max
                 )
@@ -317,6 +353,7 @@ class ExplorationPlanner:
                     out.append(vp)
                     taken_arr = np.vstack([taken_arr, vp.position[None]])
                     break
+        self._shown = dataclasses.replace(self._shown, predictive=tuple(shown))
         return out
 
     def _branch_viewpoints(self, pf, pf_id: int, actions: np.ndarray, pose) -> list[Viewpoint]:
@@ -364,8 +401,12 @@ class ExplorationPlanner:
 
         candidates = self._candidate_viewpoints(now, position)
         n_measured = len(candidates)
+        self._shown = _Shown(position.copy(), (), (), 0, ())
         if self._predictive_wanted(candidates, position):
             candidates = candidates + self._predictive_candidates(candidates)
+        self._shown = dataclasses.replace(
+            self._shown, candidates=tuple(candidates), n_measured=n_measured
+        )
         if not candidates:
             self._on_no_target(now, state)
             return
@@ -377,8 +418,12 @@ class ExplorationPlanner:
             if self.strategy.tour and len(candidates) > 1:
                 order = self.tour_solver.solve(cost)
                 first = int(order[1]) - 1
+                self._shown = dataclasses.replace(
+                    self._shown, order=tuple(int(i) - 1 for i in order[1:])
+                )
             else:
                 first = int(np.argmin(cost[0, 1:]))
+                self._shown = dataclasses.replace(self._shown, order=(first,))
         choice = candidates[first]
         choice_cost = float(cost[0, first + 1])
 

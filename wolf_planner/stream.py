@@ -369,6 +369,9 @@ class SetpointStream:
         self._reset = False  # tell the next cycle that the stream was restarted
         self._reply: CycleReply | None = None
         self._summary: dict | None = None
+        # s between cycles that reply with a `PlanView` (None: never); a viewer sets it
+        self.view_period: float | None = None
+        self._next_view = -np.inf
 
     # ---- the planner's counters, as of the last applied cycle --------------------------------
     @property
@@ -399,6 +402,11 @@ class SetpointStream:
     @property
     def predicted_goals(self) -> int:
         return self._reply.predicted_goals if self._reply is not None else 0
+
+    @property
+    def last_reply(self) -> CycleReply | None:
+        """The last applied cycle's reply (its command, counters and, when asked, its view)."""
+        return self._reply
 
     @property
     def map(self) -> VoxelMap:
@@ -451,9 +459,12 @@ class SetpointStream:
         mirrored = self._mirror is not None
         # a planner process reads the scans (1.6 MB each) only to feed its world model
         scans = () if mirrored and not self.strategy.needs_predictor else tuple(self._scans)
+        want_view = self.view_period is not None and now >= self._next_view
+        if want_view:
+            self._next_view = now + self.view_period
         request = CycleRequest(
             now, state, scans, twin.reference, twin.mode == MODE_TRACK, self._reset,
-            tuple(self._updates) if mirrored else None,
+            tuple(self._updates) if mirrored else None, want_view,
         )  # fmt: skip
         self._scans, self._updates, self._reset = [], [], False
         self._runner.submit(request)

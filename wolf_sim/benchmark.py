@@ -44,6 +44,7 @@ class BenchmarkConfig:
     workers: int = 1
     checkpoint: str | None = None
     lidar_pitch: float | None = None  # deg, LiDAR mount (None: the Mid-360's usual, EPIC's 40)
+    rerun: bool = False  # save each run's Rerun recording (recording.rrd in its folder)
 
 
 def run_dir(out: Path, scene: str, planner: str, k: int) -> Path:
@@ -52,7 +53,7 @@ def run_dir(out: Path, scene: str, planner: str, k: int) -> Path:
 
 def _one(args: tuple) -> str:
     """Worker: fly one mission into its folder (skipped if already finished)."""
-    scene, planner, k, max_time, vmax, checkpoint, lidar_pitch, folder = args
+    scene, planner, k, max_time, vmax, checkpoint, lidar_pitch, rerun, folder = args
     folder = Path(folder)
     if (folder / "metrics.json").is_file():
         return str(folder)
@@ -64,7 +65,12 @@ def _one(args: tuple) -> str:
     cfg = MissionConfig(scene=scene, planner=planner, seed=k, max_time=max_time, vmax=vmax,
                         checkpoint=checkpoint, sim=sim)  # fmt: skip
     tmp = folder.with_name(folder.name + ".partial")
-    run_mission(cfg, out_dir=tmp, progress=False)
+    view = None
+    if rerun:
+        from wolf_view.rerun_log import ViewConfig
+
+        view = ViewConfig()
+    run_mission(cfg, out_dir=tmp, progress=False, view=view)
     if folder.exists():  # a stale unfinished folder from a killed run
         import shutil
 
@@ -89,6 +95,10 @@ def run_benchmark(config: BenchmarkConfig, out: Path, progress: bool = True) -> 
     from wolf_sim.scenes import load_scene
 
     LidarConfig(mount_pitch_deg=config.lidar_pitch)  # fail fast on a bad mount pitch
+    if config.rerun:
+        from wolf_view.rerun_log import require_rerun
+
+        require_rerun()  # fail fast without the extra
     for s in config.scenes:
         load_scene(s)  # fail fast with a one-line error on an unknown scene
     out = Path(out)
@@ -101,6 +111,7 @@ def run_benchmark(config: BenchmarkConfig, out: Path, progress: bool = True) -> 
             config.vmax,
             config.checkpoint,
             config.lidar_pitch,
+            config.rerun,
             str(run_dir(out, s, p, k)),
         )  # fmt: skip
         for s in config.scenes

@@ -26,6 +26,7 @@ from wolf_planner.stream import SetpointStream
 from wolf_sim.backend import SimBackend, SimConfig
 from wolf_sim.scenes.scene import Scene
 from wolf_sim.sensor import sensor_model
+from wolf_view.rerun_log import ViewConfig
 
 TERMINATIONS = ("finished", "time_limit", "collision", "stuck", "error")
 
@@ -96,9 +97,16 @@ def validate(config: MissionConfig) -> None:
 
 
 def run_mission(
-    config: MissionConfig, out_dir: Path | None = None, progress: bool = True, viewer: bool = False
+    config: MissionConfig,
+    out_dir: Path | None = None,
+    progress: bool = True,
+    viewer: bool = False,
+    view: ViewConfig | None = None,
 ) -> dict:
-    """Fly one mission to termination; write the run folder when out_dir is given; return metrics."""
+    """Fly one mission to termination; write the run folder when out_dir is given; return metrics.
+
+    view: stream the mission into Rerun (`wolf_view`); its path defaults to
+    `out_dir/recording.rrd`."""
     from wolf_sim.scenes import load_scene
 
     validate(config)
@@ -153,8 +161,15 @@ def run_mission(
     )
     log.info("planner %s", "in its own process" if explorer.planner is None else "in-process")
     record = MissionRecord(LoopRecord(config.record_period))
-    with explorer:
-        termination, reason = _fly(config, backend, explorer, record, log, progress, viewer)
+    live = _open_view(view, out_dir, scene, explorer)
+    try:
+        with explorer:
+            termination, reason = _fly(
+                config, backend, explorer, record, log, progress, viewer, live
+            )
+    finally:
+        if live is not None:
+            live.close()
     metrics = _metrics(config, scene, backend, explorer, record, termination, reason)
     log.info(
         "termination %s%s; coverage %.2f %% at %.1f s",
@@ -168,7 +183,20 @@ def run_mission(
     return metrics
 
 
-def _fly(config, backend, explorer, record, log, progress, viewer):
+def _open_view(view: ViewConfig | None, out_dir: Path | None, scene: Scene, explorer):
+    """The mission's Rerun logger (None without `view`), recording into the run folder."""
+    if view is None:
+        return None
+    from wolf_view.rerun_log import MissionView
+
+    if view.path is None and out_dir is not None:
+        view = dataclasses.replace(view, path=str(Path(out_dir) / "recording.rrd"))
+    live = MissionView(view, scene.name, scene.box_min, scene.box_max)
+    live.attach(explorer)
+    return live
+
+
+def _fly(config, backend, explorer, record, log, progress, viewer, live=None):
     from tqdm import tqdm
 
     wall0 = time.perf_counter()
@@ -193,7 +221,10 @@ def _fly(config, backend, explorer, record, log, progress, viewer):
                 termination = "time_limit"
                 break
             state = backend.state()
-            setpoint = loop.tick(now, state, loop.new_scan(backend))
+            scan = loop.new_scan(backend)
+            setpoint = loop.tick(now, state, scan)
+            if live is not None:
+                live.update(now, state, scan, explorer)
             if setpoint is None:  # finished, or a planner exception: keep the folder
                 termination, reason = loop.termination, loop.reason
                 if termination == "error":
@@ -204,6 +235,8 @@ def _fly(config, backend, explorer, record, log, progress, viewer):
             if now >= next_cov:
                 next_cov += 1.0
                 record.add_coverage(now, backend)
+                if live is not None:
+                    live.scalar(now, "coverage_percent", record.coverage[-1])
                 bar.n = min(now, config.max_time)
                 bar.set_postfix_str(f"coverage {record.coverage[-1]:5.1f}%", refresh=True)
             if loop.done:  # stuck

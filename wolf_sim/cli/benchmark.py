@@ -32,6 +32,11 @@ def register(subparsers) -> None:
     p.add_argument("--checkpoint", default=None, help="world-model checkpoint for wolf")
     add_lidar_pitch(p)
     p.add_argument("--out", type=Path, required=True, help="benchmark folder")
+    p.add_argument(
+        "--rerun",
+        action="store_true",
+        help="save each run's Rerun recording (recording.rrd in its run folder; the 'rerun' extra)",
+    )
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=run)
 
@@ -42,7 +47,7 @@ def run(args) -> int:
     cfg = BenchmarkConfig(
         scenes=tuple(args.scenes), planners=tuple(args.planners), runs=args.runs,
         max_time=args.max_time, vmax=args.vmax, workers=args.workers, checkpoint=args.checkpoint,
-        lidar_pitch=args.lidar_pitch,
+        lidar_pitch=args.lidar_pitch, rerun=args.rerun,
     )  # fmt: skip
     run_benchmark(cfg, args.out, progress=not args.quiet)
     print((args.out / "table1.md").read_text())

@@ -6,7 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
-from wolf_cli.args import add_lidar_pitch, comma_floats
+from wolf_cli.args import add_lidar_pitch, add_rerun, comma_floats, rerun_view
 
 
 def register(subparsers) -> None:
@@ -57,6 +57,7 @@ def register(subparsers) -> None:
         help="plan in this process instead of a planner process of its own (one core, slower; "
         "the same mission)",
     )
+    add_rerun(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -82,7 +83,9 @@ def run(args) -> int:
     if out is None:
         stem = Path(args.scene).stem
         out = Path("runs") / f"{stem}_{args.planner}_s{args.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
-    metrics = run_mission(config, out_dir=out, progress=not args.quiet, viewer=args.viewer)
+    metrics = run_mission(
+        config, out_dir=out, progress=not args.quiet, viewer=args.viewer, view=rerun_view(args)
+    )
     print(
         f"{metrics['termination']}: coverage {metrics['coverage_percent']:.2f} % in "
         f"{metrics['terminal_time_s']:.1f} s, path {metrics['path_length_m']:.1f} m, "
