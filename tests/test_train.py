@@ -216,6 +216,38 @@ def test_train_checkpoints_log_and_resume(tmp_path):
     assert (tmp_path / "run" / "metrics.json").exists()
 
 
+def test_train_writes_tensorboard_events_beside_the_csv(tmp_path):
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from wolf_model.tensorboard_log import CLASS_COLORS
+
+    write_synthetic_dataset(tmp_path / "data" / "d.h5", episodes=2, length=8)
+    train(_cfg(tmp_path, steps=2, calibrate=False, image_every=5))
+    events = EventAccumulator(str(tmp_path / "run" / "tensorboard"), size_guidance={"images": 0})
+    events.Reload()
+    tags = events.Tags()
+    rows = list(csv.DictReader(open(tmp_path / "run" / "train_log.csv")))
+    for tag, column in (("loss/loss", "loss"), ("loss/occ", "occ"), ("train/lr", "lr"),
+                        ("train/grad_norm", "grad_norm")):  # fmt: skip
+        got = events.Scalars(tag)
+        assert [e.step for e in got] == [1, 2]
+        np.testing.assert_allclose([e.value for e in got], [float(r[column]) for r in rows],
+                                   rtol=1e-5)  # fmt: skip
+    images = events.Images("predictions/target_vs_prior")
+    assert [e.step for e in images] == [2]  # image_every 5 > steps: the last step only
+    # two samples (batch 2), each a target and a prediction of 96 x 96 with 2-pixel gutters
+    assert (images[0].height, images[0].width) == (2 * 98, 2 * 96 + 2)
+    assert "predictions/target_vs_prior" in tags["images"]
+    import io
+
+    from PIL import Image
+
+    panel = np.asarray(Image.open(io.BytesIO(images[0].encoded_image_string)).convert("RGB"))
+    target = panel[:96, :96].reshape(-1, 3)
+    assert {tuple(c) for c in np.unique(target, axis=0)} <= {tuple(c) for c in CLASS_COLORS}
+
+
 def test_train_user_errors(tmp_path):
     from wolf_cli.main import main
 

@@ -14,6 +14,7 @@ import json
 import math
 import os
 import re
+import sys
 import time
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass, replace
@@ -53,6 +54,9 @@ class TrainConfig:
         at lr 4e-4 the table would need thousands of steps to learn where shift-last is wrong).
     calibrate: fit the probability calibration (wolf_model.calibration) when the run ends.
     threads: torch CPU threads (0: torch's default).
+    tensorboard: also write TensorBoard event files into out/tensorboard (when the tensorboard
+        package is installed: the 'tensorboard' extra); image_every: steps between predicted
+        rasters beside their targets there (and at the last step).
     """
 
     data: str
@@ -79,6 +83,8 @@ class TrainConfig:
     head_lr_mult: float = 10.0
     calibrate: bool = True
     threads: int = 0
+    tensorboard: bool = True
+    image_every: int = 500
 
 
 def select_device(name: str) -> torch.device:
@@ -248,6 +254,7 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
         writer = csv.DictWriter(log_file, fieldnames=LOG_FIELDS)
         if new:
             writer.writeheader()
+    board = _open_board(out, cfg) if is_main else None
     bar = None
     if is_main and cfg.progress:
         from tqdm import tqdm
@@ -291,8 +298,13 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
                 if is_main:
                     writer.writerow({k: last[k] for k in LOG_FIELDS})
                     log_file.flush()
+                    if board is not None:
+                        board.scalars(step, {k: last[k] for k in LOG_FIELDS})
                     if bar is not None:
                         bar.set_postfix(loss=f"{last['loss']:.1f}", occ=f"{last['occ']:.1f}")
+            if board is not None and (step % cfg.image_every == 0 or step == cfg.steps):
+                with autocast:
+                    board.predictions(step, objective, batch)
             if bar is not None:
                 bar.update(1)
             if step % cfg.ckpt_every == 0 or step == cfg.steps:
@@ -305,6 +317,8 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
             bar.close()
         if log_file is not None:
             log_file.close()
+        if board is not None:
+            board.close()
     if cfg.calibrate and step >= cfg.steps and step > start_step:
         # fitted on rank 0 (its own window draw), then the same buffers on every rank
         if is_main:
@@ -322,6 +336,23 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
     if is_main:
         (out / "metrics.json").write_text(json.dumps(result, indent=2, default=str))
     return result
+
+
+def _open_board(out: Path, cfg: TrainConfig):
+    """The run's TensorBoard writer, or None (turned off, or the package is not installed:
+    then one line says how to get it and train_log.csv is the only log)."""
+    if not cfg.tensorboard:
+        return None
+    from wolf_model.tensorboard_log import TrainBoard, tensorboard_available
+
+    if not tensorboard_available():
+        print(
+            'note: no TensorBoard event files (pip install -e ".[tensorboard]"); '
+            "train_log.csv has the curves",
+            file=sys.stderr,
+        )
+        return None
+    return TrainBoard(out)
 
 
 def _calibration_loader(dataset, cfg: TrainConfig):

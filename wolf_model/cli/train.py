@@ -67,6 +67,14 @@ def register(subparsers) -> None:
         help="skip the temperature + class-bias calibration fit at the end of the run",
     )
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
+    p.add_argument(
+        "--no-tensorboard",
+        action="store_true",
+        help="no TensorBoard event files in OUT/tensorboard (`tensorboard --logdir OUT`)",
+    )
+    p.add_argument(
+        "--image-every", type=int, default=500, help="steps between TensorBoard prediction images"
+    )
     p.set_defaults(func=run)
 
 
@@ -76,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     from wolf_model.train import TrainConfig, train
 
     get_config(args.config)  # unknown preset -> ModelError before touching data
-    for name in ("steps", "batch", "seq", "ckpt_every", "log_every", "recon_every"):
+    for name in ("steps", "batch", "seq", "ckpt_every", "log_every", "recon_every", "image_every"):
         if getattr(args, name) < 1:
             raise ModelError(f"--{name.replace('_', '-')} must be >= 1")
     if args.lr <= 0:
@@ -107,6 +115,8 @@ def run(args: argparse.Namespace) -> int:
             head_lr_mult=args.head_lr_mult,
             calibrate=not args.no_calibrate,
             threads=args.threads,
+            tensorboard=not args.no_tensorboard,
+            image_every=args.image_every,
         )
     )
     m = result.get("metrics") or {}
