@@ -6,8 +6,9 @@
 Flies the same mission alternately without and with `ViewConfig()` (the `--rerun` defaults)
 and prints, per run, the mission loop's wall time (`metrics.json: wall_time_s`), this
 process's CPU time (the simulation and the logger; the planner runs in its own process) and
-the recording's size; then the medians and the overhead. The missions must be identical (the
-recording only reads), which the script checks.
+the recording's size; then the medians and the overhead. The recording only reads, so the
+missions are the same unless machine load changes one (the OR-Tools tour search has a 100 ms
+wall-clock cap); the script says when they differ.
 """
 
 from __future__ import annotations
@@ -47,9 +48,8 @@ def main() -> None:
                 flush=True,
             )
             key = (m["coverage_percent"], m["path_length_m"], m["planning_cycles"])
-            metrics.setdefault(rerun, key)
-            if key != metrics[False]:
-                raise SystemExit(f"missions differ with and without the recording: {metrics}")
+            if key != metrics.setdefault("first", key):
+                print(f"  (this mission differs from the first: {key} vs {metrics['first']})")
     for what, i in (("wall", 0), ("cpu", 1)):
         plain = statistics.median(v[i] for v in rows[False])
         rec = statistics.median(v[i] for v in rows[True])

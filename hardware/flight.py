@@ -193,8 +193,9 @@ class PlannerThread:
     """Runs `ExplorationLoop.tick` at `dt` real time on a daemon thread, publishing the newest
     setpoint and the backend time the planner last returned (the watchdog's input)."""
 
-    def __init__(self, loop: ExplorationLoop, backend, dt: float, log) -> None:
+    def __init__(self, loop: ExplorationLoop, backend, dt: float, log, live=None) -> None:
         self.loop = loop
+        self.live = live  # a wolf_view MissionView, fed after each tick (or None)
         self.backend = backend
         self.dt = float(dt)
         self.log = log
@@ -241,6 +242,8 @@ class PlannerThread:
                         loop.explorer.resync(state, now)
                         self.resyncs += 1
                     setpoint = loop.tick(now, state, scan)
+                    if self.live is not None:
+                        self.live.update(now, state, scan, loop.explorer)
                     with self._lock:
                         if setpoint is not None:
                             self._setpoint = setpoint
@@ -287,6 +290,7 @@ class _Flight:
         self.loop: ExplorationLoop | None = None
         self.explorer: SetpointStream | None = None
         self.make_explorer = None
+        self.live = None  # the Rerun recording (wolf_view.rerun_log.MissionView) or None
         self.predictor = None
         self.warmup_s = 0.0
         self._last_resync = -math.inf
@@ -307,12 +311,17 @@ class _Flight:
 
     # ------------------------------------------------------------------ helpers
     def close_files(self) -> None:
-        """Close the scan recording and the decision log (each even if the other fails)."""
+        """Close the scan recording, the decision log and the Rerun recording (each even if
+        another fails)."""
         try:
             if self.recorder is not None:
                 self.recorder.close()
         finally:
-            self.dlog.close()
+            try:
+                self.dlog.close()
+            finally:
+                if self.live is not None:
+                    self.live.close()
 
     def note(self, event: str, action: str | None = None, reason: str = "", **extra) -> None:
         """Decision log + mission.log in one call."""
@@ -458,7 +467,7 @@ class _Flight:
         """The exploration with the safety loop; returns (termination, reason). Lands at the end
         (not in dry run) and returns once disarmed, yielded, or the landing timed out."""
         cfg, backend, sup = self.config, self.backend, self.supervisor
-        self.planner = PlannerThread(self.loop, backend, cfg.control_dt, self.log)
+        self.planner = PlannerThread(self.loop, backend, cfg.control_dt, self.log, self.live)
         self.t_explore_start = backend.time()
         self.planner.start()
         termination, reason = None, ""
@@ -707,12 +716,14 @@ def run_flight(
     out_dir: str | Path | None,
     progress: bool = True,
     predictor=None,
+    view=None,
 ) -> dict:
     """Fly (or dry-run) one exploration with a connected backend and LiDAR; write the run folder.
 
     backend: a `hardware.backends` backend (Backend + VehicleControl) built with `lidar`;
     lidar: its `LidarSource` (started here, stopped by the caller); predictor: a world-model
-    predictor for the wolf planner (None: load `config.checkpoint` or the bundled one).
+    predictor for the wolf planner (None: load `config.checkpoint` or the bundled one);
+    view: a `wolf_view.rerun_log.ViewConfig` to record the flight for Rerun (None: none).
     Returns the metrics dict that metrics.json holds.
     """
     from hardware import run_folder
@@ -762,6 +773,13 @@ def run_flight(
         flight.loop = ExplorationLoop(
             flight.explorer, config.stuck_timeout, config.stuck_min_growth, catch_up=1.0
         )
+        if view is not None:
+            from wolf_view.rerun_log import open_mission_view
+
+            kind = "dryrun" if config.dry_run else "fly"
+            flight.live = open_mission_view(
+                view, out, kind, config.box_min, config.box_max, flight.explorer
+            )
     except BaseException:
         try:
             if flight is not None:
@@ -930,8 +948,9 @@ def _write_run_folder(flight: _Flight, out: Path, metrics: dict) -> None:
         )
 
 
-def fly(config: FlightConfig, out_dir: str | Path | None, progress: bool = True) -> dict:
-    """Open the LiDAR and the backend named in `config`, run the flight, close both."""
+def fly(config: FlightConfig, out_dir: str | Path | None, progress: bool = True, view=None) -> dict:
+    """Open the LiDAR and the backend named in `config`, run the flight, close both (view: a
+    `wolf_view.rerun_log.ViewConfig` to record it for Rerun, or None)."""
     from hardware.backends import open_backend
     from hardware.lidar import open_lidar
 
@@ -951,7 +970,9 @@ def fly(config: FlightConfig, out_dir: str | Path | None, progress: bool = True)
         tlog = out / "vehicle.tlog" if out is not None else None
         backend = open_backend(config.backend, config.connect, lidar, config.link, tlog=tlog)
         try:
-            return run_flight(config, backend, lidar, out, progress=progress, predictor=predictor)
+            return run_flight(
+                config, backend, lidar, out, progress=progress, predictor=predictor, view=view
+            )
         finally:
             backend.close()
     finally:

@@ -26,7 +26,7 @@ from wolf_planner.stream import SetpointStream
 from wolf_sim.backend import SimBackend, SimConfig
 from wolf_sim.scenes.scene import Scene
 from wolf_sim.sensor import sensor_model
-from wolf_view.rerun_log import ViewConfig
+from wolf_view.rerun_log import ViewConfig, open_mission_view
 
 TERMINATIONS = ("finished", "time_limit", "collision", "stuck", "error")
 
@@ -161,7 +161,7 @@ def run_mission(
     )
     log.info("planner %s", "in its own process" if explorer.planner is None else "in-process")
     record = MissionRecord(LoopRecord(config.record_period))
-    live = _open_view(view, out_dir, scene, explorer)
+    live = open_mission_view(view, out_dir, scene.name, scene.box_min, scene.box_max, explorer)
     try:
         with explorer:
             termination, reason = _fly(
@@ -181,19 +181,6 @@ def run_mission(
     if out_dir is not None:
         _write_run_folder(out_dir, scene, config, explorer, record, metrics)
     return metrics
-
-
-def _open_view(view: ViewConfig | None, out_dir: Path | None, scene: Scene, explorer):
-    """The mission's Rerun logger (None without `view`), recording into the run folder."""
-    if view is None:
-        return None
-    from wolf_view.rerun_log import MissionView
-
-    if view.path is None and out_dir is not None:
-        view = dataclasses.replace(view, path=str(Path(out_dir) / "recording.rrd"))
-    live = MissionView(view, scene.name, scene.box_min, scene.box_max)
-    live.attach(explorer)
-    return live
 
 
 def _fly(config, backend, explorer, record, log, progress, viewer, live=None):

@@ -19,6 +19,7 @@ mission's time overhead stays within a few percent (measured in docs/RESULTS.md)
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -138,6 +139,8 @@ class MissionView:
     def update(self, now: float, state: VehicleState, scan: Scan | None, stream) -> None:
         """Log what is due at backend time `now` (s): pose, scan, map, the newest plan."""
         cfg, rr, rec = self.config, self.rr, self.rec
+        if stream.view_period is None:  # a stream made after attach (a flight's restart)
+            self.attach(stream)
         rec.set_time("time", duration=now)
         if self._due("pose", now, cfg.pose_period):
             q = np.asarray(state.quaternion, dtype=float)  # wxyz
@@ -233,6 +236,20 @@ class MissionView:
         """Flush and close the recording (the .rrd is complete after this)."""
         self.rec.flush()
         self.rec.disconnect()
+
+
+def open_mission_view(
+    view: ViewConfig | None, out_dir, name: str, box_min, box_max, stream
+) -> MissionView | None:
+    """The run's `MissionView` (None without `view`), attached to `stream`; the recording goes
+    to `out_dir/recording.rrd` unless `view.path` says otherwise."""
+    if view is None:
+        return None
+    if view.path is None and out_dir is not None:
+        view = dataclasses.replace(view, path=str(Path(out_dir) / "recording.rrd"))
+    live = MissionView(view, name, box_min, box_max)
+    live.attach(stream)
+    return live
 
 
 class VehicleView:

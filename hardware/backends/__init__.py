@@ -14,6 +14,7 @@ from hardware.backends.base import (
     BACKEND_NAMES,
     BackendConfig,
     MavlinkVehicleBase,
+    check_serial_port,
     parse_connection_url,
     setpoint_to_ned,
 )
@@ -28,8 +29,11 @@ def open_backend(
     tlog: str | Path | None = None,
 ) -> MavlinkVehicleBase:
     """Connect the named backend ('mavsdk' or 'pymavlink'); WolfError for a bad name or URL or
-    when no autopilot answers within `config.connect_timeout`."""
-    parse_connection_url(connect_url)
+    when no autopilot answers within `config.connect_timeout` (or a serial device will not
+    open)."""
+    scheme, where, value = parse_connection_url(connect_url)
+    if scheme == "serial" and name in BACKEND_NAMES:
+        check_serial_port(where, value)
     if name == "mavsdk":
         from hardware.backends.mavsdk_backend import MavsdkBackend
 

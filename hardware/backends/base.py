@@ -88,7 +88,23 @@ def parse_connection_url(url: str) -> tuple[str, str, int]:
     value = int(num)
     if scheme != "serial" and not 0 < value < 65536:
         raise WolfError(f"bad connection URL '{url}' (port {value} out of range)")
+    if scheme == "serial" and value <= 0:
+        raise WolfError(f"bad connection URL '{url}' (baud {value} must be > 0)")
     return scheme, where, value
+
+
+def check_serial_port(device: str, baud: int) -> None:
+    """Open and close a serial device once through pyserial, so that a missing device, a
+    permission problem or a port another program holds is one line before MAVSDK or pymavlink
+    try it (pymavlink reads serial links through pyserial; MAVSDK opens its own)."""
+    import serial
+
+    try:
+        port = serial.Serial(device, baud, timeout=0, exclusive=True)
+    except (serial.SerialException, ValueError, OSError) as exc:
+        hint = " (add the user to the 'dialout' group)" if "ermission" in str(exc) else ""
+        raise WolfError(f"cannot open serial port {device} at {baud} baud: {exc}{hint}") from None
+    port.close()
 
 
 def setpoint_to_ned(setpoint: Setpoint) -> dict:

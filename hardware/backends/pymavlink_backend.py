@@ -127,7 +127,7 @@ class PymavlinkBackend(MavlinkVehicleBase):
             )
         except (OSError, ValueError) as exc:
             raise WolfError(f"cannot open MAVLink connection '{connect_url}': {exc}") from exc
-        except ModuleNotFoundError as exc:
+        except ModuleNotFoundError as exc:  # pyserial is a dependency; a broken install
             raise WolfError(
                 f"'{connect_url}' needs the '{exc.name}' package (pip install pyserial)"
             ) from exc

@@ -7,6 +7,8 @@ import argparse
 import time
 from pathlib import Path
 
+from wolf_cli.args import add_rerun, rerun_view
+
 EPILOG = """\
 examples:
   wolf sitl --scene garage &     # the MuJoCo test vehicle (PX4 SITL ports)
@@ -89,6 +91,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--out", type=Path, default=None, help="run folder (default runs/fly_<planner>_<time>)"
     )
+    add_rerun(p, "the flight")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run)
 
@@ -119,7 +122,12 @@ def run(args) -> int:
     if out is None:
         kind = "dryrun" if args.dry_run else "fly"
         out = Path("runs") / f"{kind}_{args.planner}_{time.strftime('%Y%m%d-%H%M%S')}"
-    metrics = fly(config, out, progress=not args.quiet)
+    view = rerun_view(args)
+    if view is not None:
+        from wolf_view.rerun_log import require_rerun
+
+        require_rerun()  # before connecting
+    metrics = fly(config, out, progress=not args.quiet, view=view)
     v = metrics["vehicle"]
     print(
         f"{metrics['termination']}"

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from wolf_cli.args import comma_floats
+from wolf_cli.args import add_rerun, comma_floats, rerun_view
 
 BOX_ROOM = "box_room"  # built-in test scene: wolf_sim.world.box_room_scene((10, 10, 4))
 BOX_ROOM_SIZE = (10.0, 10.0, 4.0)  # m
@@ -126,6 +126,13 @@ def register(subparsers) -> None:
     )
     p.add_argument("--duration", type=float, default=None, help="exit after T s (for tests)")
     p.add_argument("--log", type=Path, default=None, help="write the event log to this file")
+    add_rerun(p, "the vehicle (scene, true pose, LiDAR rotations)")
+    p.add_argument(
+        "--rerun-file",
+        type=Path,
+        default=Path("sitl_recording.rrd"),
+        help="where --rerun saves the recording (wolf sitl has no run folder)",
+    )
     p.add_argument("--quiet", action="store_true", help="print only the ready and end lines")
     p.set_defaults(func=run)
 
@@ -187,8 +194,9 @@ def run(args) -> int:
             print(line, flush=True)
 
     try:
+        view = rerun_view(args, args.rerun_file)
         try:
-            vehicle = SitlVehicle(scene, config, on_event=on_event)
+            vehicle = SitlVehicle(scene, config, on_event=on_event, view=view)
         except OSError as exc:
             raise WolfError(str(exc)) from exc
         previous = {}

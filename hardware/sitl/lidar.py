@@ -44,6 +44,7 @@ class LidarScanner:
         self.encoder = Vlp16PacketEncoder(rpm=config.lidar_rpm)
         self.stream = LidarStreamer(config.lidar_target, rng)
         self.rotations = 0
+        self.last_points: np.ndarray | None = None  # (F, 16, 3) world returns, NaN = none
         self._epoch = time.time()
         self._next_rotation = 0.0
 
@@ -76,13 +77,16 @@ class LidarScanner:
         rot = data.site_xmat[site].reshape(3, 3)
         pos = data.site_xpos[site]
         ranges = np.full(dirs.shape[:2], np.nan)
+        world_dirs = dirs @ rot.T  # (F, 16, 3)
+        starts = pos + origins @ rot.T  # (16, 3)
         cfg = self.config
         for i in range(dirs.shape[1]):
-            dist, geom = backend.lidar.cast(data, dirs[:, i, :] @ rot.T, pos + rot @ origins[i])
+            dist, geom = backend.lidar.cast(data, world_dirs[:, i, :], starts[i])
             hit = geom >= 0
             ranges[hit, i] = dist[hit]
         if cfg.lidar_noise_std > 0.0:
             ranges += self.rng.normal(0.0, cfg.lidar_noise_std, ranges.shape)
         with np.errstate(invalid="ignore"):
             ranges[ranges < cfg.lidar_min_range] = np.nan
+        self.last_points = starts[None] + ranges[..., None] * world_dirs  # for a viewer
         return ranges

@@ -60,7 +60,10 @@ class SitlVehicle:
         scene: Scene,
         config: SitlConfig | None = None,
         on_event: Callable[[str], None] | None = None,
+        view=None,
     ) -> None:
+        """view: a `wolf_view.rerun_log.ViewConfig` to record the vehicle for Rerun (the
+        scene, the true pose, the LiDAR's rotations), or None."""
         self.config = cfg = config or SitlConfig()
         self.rng = np.random.default_rng(cfg.seed)  # range noise, ack drops, LiDAR garbage
         self.body = Airframe(scene, cfg.seed)
@@ -75,6 +78,8 @@ class SitlVehicle:
         self.lidar = (
             LidarScanner(cfg, self.board, self.body, self.rng) if cfg.lidar_target else None
         )
+        self.view = None if view is None else _vehicle_view(view, scene, self.body)
+        self._viewed_rotations = 0
 
         self._stop = threading.Event()
         self._lock = threading.Lock()
@@ -189,6 +194,8 @@ class SitlVehicle:
                         self.telemetry.send_due()
                         if self.lidar is not None:
                             self.lidar.update(self.commander.t_offboard)
+                        if self.view is not None:
+                            self._log_view()
                     if duration is not None and board.t >= duration and self.end_reason is None:
                         self.end_reason = "duration"
                 if self.end_reason is not None:
@@ -203,6 +210,8 @@ class SitlVehicle:
             self.link.close()
             if self.lidar is not None:
                 self.lidar.close()
+            if self.view is not None:
+                self.view.close()
 
     def start(self) -> SitlVehicle:
         """Run in a daemon thread; returns self."""
@@ -236,6 +245,15 @@ class SitlVehicle:
     def __exit__(self, *exc) -> None:
         self.stop()
         self.join()
+
+    def _log_view(self) -> None:
+        """The true pose and any new LiDAR rotation into the Rerun recording."""
+        state = self.body.state()
+        points = None
+        if self.lidar is not None and self.lidar.rotations != self._viewed_rotations:
+            self._viewed_rotations = self.lidar.rotations
+            points = self.lidar.last_points.reshape(-1, 3)
+        self.view.update(self.board.t, state.position, state.quaternion, points)
 
     # ------------------------------------------------------------------ the control tick
     def _tick(self) -> None:
@@ -286,3 +304,22 @@ class SitlVehicle:
             f"{self.receiver.commands_received}, acks dropped {self.receiver.acks_dropped}, "
             f"lidar rotations {rotations}"
         )
+
+
+def _vehicle_view(view, scene: Scene, body: Airframe):
+    """A `wolf_view.rerun_log.VehicleView` of the scene's boxes (geom group 0) and the box."""
+    import mujoco
+
+    from wolf_view.rerun_log import VehicleView
+
+    model, data = body.backend.world.model, body.data
+    mujoco.mj_forward(model, data)
+    rows = []
+    for g in np.flatnonzero(
+        (model.geom_group == 0) & (model.geom_type == mujoco.mjtGeom.mjGEOM_BOX)
+    ):
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, data.geom_xmat[g])
+        rows.append([*data.geom_xpos[g], *model.geom_size[g], *quat])
+    return VehicleView(view, f"sitl_{scene.name}", np.array(rows).reshape(-1, 10),
+                       scene.box_min, scene.box_max)  # fmt: skip
