@@ -213,7 +213,10 @@ def test_cli_export_torchscript_and_onnx_parity(checkpoint, tmp_path):
     assert np.abs(h - pred._state.h.numpy()).max() <= 1e-4
     acts = np.random.default_rng(1).uniform(-3, 3, (11, 4)).astype(np.float32)
     pred_sess = ort.InferenceSession(str(tmp_path / "m.predict.onnx"))
-    (probs,) = pred_sess.run(None, {"h": h, "z": z, "actions": acts})
+    # the last observation feeds the shift-last skip (a graph without the skip has no obs input)
+    feed = {"h": h, "z": z, "obs": ep["obs"][:1].astype(np.int64), "actions": acts}
+    names = {i.name for i in pred_sess.get_inputs()}
+    (probs,) = pred_sess.run(None, {k: v for k, v in feed.items() if k in names})
     assert probs.shape == (11, 3, 96, 96)
     assert np.abs(probs - pred.predict(acts)).max() <= 1e-4
 

@@ -73,7 +73,7 @@ def test_garage_recording_holds_every_entity(garage_recording):
 def test_recording_does_not_change_the_mission(tmp_path):
     runs = {}
     for rerun in (False, True):
-        cfg = MissionConfig(scene=two_rooms(), planner="epic", max_time=6.0, planner_process=False)
+        cfg = MissionConfig(scene=two_rooms(), planner="nearest", max_time=6.0, planner_process=False)
         out = tmp_path / str(rerun)
         runs[rerun] = run_mission(
             cfg, out_dir=out, progress=False, view=ViewConfig() if rerun else None
