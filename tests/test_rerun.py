@@ -59,7 +59,7 @@ def test_garage_recording_holds_every_entity(garage_recording):
     # every occupied cell once: the parts add up to the map's occupied cells, all in the box
     cells = sum(sum(_points(rrd, p, "Points3D:positions")) for p in parts)
     assert cells > 1000
-    assert rows["/world/drone"] >= 250  # 10 Hz poses over 30 s of flight
+    assert rows["/world/drone"] >= 140  # 5 Hz poses over 30 s of flight
     # the planner's views: measured frontiers always, predictive ones when the model proposed
     # some (the mission's own counter says whether it did)
     assert max(_points(rrd, "/world/frontiers/measured", "Points3D:positions")) > 0
@@ -73,7 +73,9 @@ def test_garage_recording_holds_every_entity(garage_recording):
 def test_recording_does_not_change_the_mission(tmp_path):
     runs = {}
     for rerun in (False, True):
-        cfg = MissionConfig(scene=two_rooms(), planner="nearest", max_time=6.0, planner_process=False)
+        cfg = MissionConfig(
+            scene=two_rooms(), planner="nearest", max_time=6.0, planner_process=False
+        )
         out = tmp_path / str(rerun)
         runs[rerun] = run_mission(
             cfg, out_dir=out, progress=False, view=ViewConfig() if rerun else None

@@ -37,14 +37,13 @@ class PlanView:
     """What one planning cycle worked with, for a viewer (`wolf_view`): sent only when the
     request asks (`CycleRequest.want_view`). World ENU, m.
 
-    frontier_cells (N, 3) and frontier_ids (N,): the measured frontier clusters' cells;
+    frontier_cells (N, 3): the measured frontier clusters' cells;
     predictive_cells (M, 3): predictive frontier cells (the `wolf` planners); viewpoints (K, 4)
     x, y, z, yaw of the cycle's candidates, predictive (K,) bool marking predictive ones; tour
     (T, 3): the vehicle's reference, then the candidates in the solved visiting order; goal
     (3,) the viewpoint flown to, or None."""
 
     frontier_cells: np.ndarray
-    frontier_ids: np.ndarray
     predictive_cells: np.ndarray
     viewpoints: np.ndarray
     predictive: np.ndarray

@@ -241,15 +241,14 @@ class ExplorationPlanner:
 
     def plan_view(self) -> PlanView:
         """The last cycle's frontiers, candidates, tour and goal (for a viewer)."""
-        clusters, shown = self.clusters, self._shown
-        cells = [c.cells for c in clusters]
+        shown = self._shown
+        cells = [c.cells for c in self.clusters]
         pcells = [c.cells for c in shown.predictive]
         vps = np.array([[*vp.position, vp.yaw] for vp in shown.candidates]).reshape(-1, 4)
         tour = np.array([shown.start, *(vps[i, :3] for i in shown.order)]).reshape(-1, 3)
         goal = None if self._goal is None else self._goal.viewpoint.position.copy()
         return PlanView(
             np.concatenate(cells).astype(np.float32) if cells else np.zeros((0, 3), np.float32),
-            np.repeat([c.id for c in clusters], [len(c) for c in cells]).astype(np.int32),
             np.concatenate(pcells).astype(np.float32) if pcells else np.zeros((0, 3), np.float32),
             vps,
             np.arange(len(vps)) >= shown.n_measured,

@@ -52,8 +52,8 @@ class ViewConfig:
     map_period: float = 1.0  # newly occupied voxels, the flown path, scalars
     scan_period: float = 0.5
     scan_max_points: int = 3000
-    pose_period: float = 0.1
-    plan_period: float = 0.5  # planner views (frontiers, viewpoints, tour) asked for this often
+    pose_period: float = 0.2
+    plan_period: float = 1.0  # planner views (frontiers, viewpoints, tour) asked for this often
     frontier_max_points: int = 3000
     trajectory_samples: int = 60
 
@@ -137,26 +137,33 @@ class MissionView:
         return True
 
     def update(self, now: float, state: VehicleState, scan: Scan | None, stream) -> None:
-        """Log what is due at backend time `now` (s): pose, scan, map, the newest plan."""
+        """Log what is due at backend time `now` (s): pose, scan, map, the newest plan. Most
+        ticks log nothing and cost a few comparisons."""
         cfg, rr, rec = self.config, self.rr, self.rec
         if stream.view_period is None:  # a stream made after attach (a flight's restart)
             self.attach(stream)
+        pose = self._due("pose", now, cfg.pose_period)
+        scan_due = scan is not None and self._due("scan", now, cfg.scan_period)
+        reply = stream.last_reply
+        new_reply = reply is not None and reply is not self._reply
+        map_due = self._due("map", now, cfg.map_period)
+        if not (pose or scan_due or new_reply or map_due):
+            return
         rec.set_time("time", duration=now)
-        if self._due("pose", now, cfg.pose_period):
+        if pose:
             q = np.asarray(state.quaternion, dtype=float)  # wxyz
             rec.log(
                 "world/drone",
                 rr.Transform3D(translation=state.position, quaternion=[q[1], q[2], q[3], q[0]]),
             )
             self._path.append(np.asarray(state.position, dtype=np.float32).copy())
-        if scan is not None and self._due("scan", now, cfg.scan_period):
+        if scan_due:
             pts = _thin(scan.points_world, cfg.scan_max_points)
             rec.log("world/scan", rr.Points3D(pts, colors=[SCAN], radii=[0.03]))
-        reply = stream.last_reply
-        if reply is not None and reply is not self._reply:
+        if new_reply:
             self._reply = reply
             self._log_reply(reply)
-        if self._due("map", now, cfg.map_period):
+        if map_due:
             self._log_map(stream.map)
             if len(self._path) > 1:
                 rec.log("world/path", rr.LineStrips3D([np.array(self._path)], colors=[PATH]))
@@ -195,7 +202,7 @@ class MissionView:
         rr, rec = self.rr, self.rec
         command = reply.command
         if command.action == ACTION_FOLLOW and command.trajectory is not None:
-            traj = command.trajectory
+            traj = command.trajectory  # a new trajectory (a kept one comes as ACTION_KEEP)
             t = np.linspace(0.0, traj.duration, self.config.trajectory_samples)
             rec.log(
                 "world/trajectory",

@@ -13,6 +13,7 @@ refused before anything that size is allocated.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import struct
 import warnings
@@ -59,6 +60,35 @@ def _one_line(exc: BaseException) -> str:
     return text if len(text) <= 160 else text[:157] + "..."
 
 
+@contextlib.contextmanager
+def _library_errors(path: Path, what: str) -> Iterator[None]:
+    """A reader library's exceptions (many types, multi-line messages, warnings on the way)
+    while reading `path` as one WolfError line; our own WolfErrors pass through."""
+    try:
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore")
+            yield
+    except WolfError:
+        raise
+    except Exception as exc:  # the library boundary: every failure is the file's
+        raise WolfError(f"{path}: not a readable {what} file ({_one_line(exc)})") from None
+
+
+def _cloud(points) -> Geometry:
+    """A Geometry of loose points only."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    return Geometry(pts, np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
+
+
+def _check_count(path: Path, what: str, n: int) -> None:
+    """Refuse a header declaring more points than MAX_DECODED_BYTES of x, y, z (float64)."""
+    if 24 * n > MAX_DECODED_BYTES:
+        raise WolfError(
+            f"{path}: {what} header declares {n} points, more than the"
+            f" {MAX_DECODED_BYTES // 24} the importer reads"
+        )
+
+
 def _need_extra(path: Path) -> None:
     """A WolfError naming the extra to install when the reader of this format is missing."""
     module, extra = _EXTRAS.get(path.suffix.lower(), (None, None))
@@ -76,15 +106,8 @@ def read_mesh(path: Path) -> Geometry:
     import trimesh
 
     file_type = MESH_FORMATS[path.suffix.lower()]
-    try:
-        with warnings.catch_warnings(), np.errstate(all="ignore"):
-            warnings.simplefilter("ignore")
-            scene = trimesh.load_scene(str(path), file_type=file_type, process=False)
-            geometries = scene.dump()
-    except Exception as exc:  # the library's many error types: one line for the user
-        raise WolfError(
-            f"{path}: not a readable {file_type.upper()} file ({_one_line(exc)})"
-        ) from None
+    with _library_errors(path, file_type.upper()):
+        geometries = trimesh.load_scene(str(path), file_type=file_type, process=False).dump()
     points, verts, faces, n_verts = [], [], [], 0
     for g in geometries:
         if isinstance(g, trimesh.Trimesh) and len(g.faces):
@@ -146,38 +169,18 @@ def read_pcd(path: Path) -> Geometry:
     """PCD (ascii, binary, binary_compressed) through pypcd4: x, y, z of every point."""
     from pypcd4 import PointCloud
 
-    try:
+    with _library_errors(path, "PCD"):
         _check_pcd_header(path)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            pts = PointCloud.from_path(path).numpy(("x", "y", "z"))
-    except WolfError:
-        raise
-    except Exception as exc:
-        raise WolfError(f"{path}: not a readable PCD file ({_one_line(exc)})") from None
-    return Geometry(np.asarray(pts, dtype=float).reshape(-1, 3), np.zeros((0, 3)),
-                    np.zeros((0, 3), dtype=np.int64))  # fmt: skip
+        return _cloud(PointCloud.from_path(path).numpy(("x", "y", "z")))
 
 
 def read_las(path: Path) -> Geometry:
     """LAS or LAZ (the 'las' extra: laspy with the lazrs codec): scaled x, y, z."""
     import laspy
 
-    try:
-        with laspy.open(str(path)) as reader:
-            n = int(reader.header.point_count)
-            if 24 * n > MAX_DECODED_BYTES:
-                raise WolfError(
-                    f"{path}: LAS header declares {n} points, more than the"
-                    f" {MAX_DECODED_BYTES // 24} the importer reads"
-                )
-            pts = reader.read().xyz
-    except WolfError:
-        raise
-    except Exception as exc:
-        raise WolfError(f"{path}: not a readable LAS/LAZ file ({_one_line(exc)})") from None
-    return Geometry(np.asarray(pts, dtype=float).reshape(-1, 3), np.zeros((0, 3)),
-                    np.zeros((0, 3), dtype=np.int64))  # fmt: skip
+    with _library_errors(path, "LAS/LAZ"), laspy.open(str(path)) as reader:
+        _check_count(path, "LAS", int(reader.header.point_count))
+        return _cloud(reader.read().xyz)
 
 
 def read_e57(path: Path) -> Geometry:
@@ -185,27 +188,19 @@ def read_e57(path: Path) -> Geometry:
     applied."""
     import pye57
 
-    try:
+    with _library_errors(path, "E57"):
         e57 = pye57.E57(str(path))
         try:
-            n = sum(int(e57.get_header(i).point_count) for i in range(e57.scan_count))
-            if 24 * n > MAX_DECODED_BYTES:
-                raise WolfError(
-                    f"{path}: E57 declares {n} points, more than the"
-                    f" {MAX_DECODED_BYTES // 24} the importer reads"
-                )
-            scans = []
+            _check_count(
+                path, "E57", sum(e57.get_header(i).point_count for i in range(e57.scan_count))
+            )
+            scans = [np.zeros((0, 3))]
             for i in range(e57.scan_count):
                 d = e57.read_scan(i, ignore_missing_fields=True, transform=True)
                 scans.append(np.column_stack([d["cartesianX"], d["cartesianY"], d["cartesianZ"]]))
         finally:
             e57.close()
-    except WolfError:
-        raise
-    except Exception as exc:
-        raise WolfError(f"{path}: not a readable E57 file ({_one_line(exc)})") from None
-    pts = np.concatenate(scans).astype(float) if scans else np.zeros((0, 3))
-    return Geometry(pts, np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
+        return _cloud(np.concatenate(scans))
 
 
 def read_geometry(path: Path) -> Geometry:
