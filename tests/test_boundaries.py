@@ -13,7 +13,9 @@ def _modules_after_import(module: str) -> set[str]:
 
 def test_wolf_planner_imports_no_mujoco_torch_or_sim():
     loaded = _modules_after_import("wolf_planner")
-    assert not {"mujoco", "torch", "wolf_sim", "wolf_model", "hardware"} & loaded
+    assert (
+        not {"mujoco", "torch", "wolf_sim", "wolf_model", "hardware", "wolf_view", "rerun"} & loaded
+    )
 
 
 def test_wolf_model_imports_no_other_project_package():

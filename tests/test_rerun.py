@@ -44,7 +44,8 @@ def _points(path, entity: str, column: str) -> list[int]:
 def garage_recording(tmp_path_factory):
     out = tmp_path_factory.mktemp("garage_rerun")
     cfg = MissionConfig(scene="garage", planner="wolf", max_time=30.0)
-    metrics = run_mission(cfg, out_dir=out, progress=False, view=ViewConfig())
+    # a planner view every cycle (0.2 s), so the predictive frontiers logged are all there were
+    metrics = run_mission(cfg, out_dir=out, progress=False, view=ViewConfig(plan_period=0.2))
     return out, metrics
 
 
@@ -64,6 +65,7 @@ def test_garage_recording_holds_every_entity(garage_recording):
     # some (the mission's own counter says whether it did)
     assert max(_points(rrd, "/world/frontiers/measured", "Points3D:positions")) > 0
     predictive = _points(rrd, "/world/frontiers/predictive", "Points3D:positions")
+    assert len(predictive) >= 100  # every cycle's view
     assert (max(predictive) > 0) == (metrics["predicted_frontiers"] > 0)
     assert max(_points(rrd, "/world/viewpoints/measured", "Arrows3D:vectors")) > 0
     assert max(_points(rrd, "/world/tour", "LineStrips3D:strips")) == 1

@@ -20,6 +20,7 @@ mission's time overhead stays within a few percent (measured in docs/RESULTS.md)
 from __future__ import annotations
 
 import dataclasses
+import datetime
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -56,6 +57,7 @@ class ViewConfig:
     plan_period: float = 1.0  # planner views (frontiers, viewpoints, tour) asked for this often
     frontier_max_points: int = 3000
     trajectory_samples: int = 60
+    flush_period: float = 1.0  # s of wall time Rerun batches messages before writing them
 
 
 def require_rerun():
@@ -72,7 +74,14 @@ def open_recording(name: str, config: ViewConfig):
     rr = require_rerun()
     if config.path is None and not config.spawn:
         raise WolfError("a Rerun recording needs a file or a viewer")
-    rec = rr.RecordingStream(f"wolf_{name}")
+    # batch a second of messages into each chunk: half the logging CPU of the default (0.2 s,
+    # measured in docs/RESULTS.md, "Rerun recording overhead"), and a second is live enough here
+    batcher = rr.ChunkBatcherConfig(
+        flush_tick=datetime.timedelta(seconds=config.flush_period),
+        flush_num_bytes=32 * 2**20,
+        flush_num_rows=2**20,
+    )
+    rec = rr.RecordingStream(f"wolf_{name}", batcher_config=batcher)
     sinks = []
     if config.spawn:
         rec.spawn(connect=False)
