@@ -9,6 +9,7 @@ stopped in a finally block.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import re
 import socket
@@ -519,6 +520,7 @@ def test_pymavlink_backend_flies_the_sitl(scenes):
 
 
 def test_dry_run_plans_on_live_data_and_sends_nothing(scenes, tmp_path, monkeypatch, capsys):
+    rerun = importlib.util.find_spec("rerun") is not None  # with the extra: `--rerun` too
     """`wolf fly --dry-run` (the CLI's argument path, as a user runs it): plans on the vehicle's
     telemetry and scans and logs what it would send; the vehicle is never armed, never changes
     mode. The run ends once it has filtered `filtered` setpoints and planned `cycles` cycles
@@ -543,12 +545,12 @@ def test_dry_run_plans_on_live_data_and_sends_nothing(scenes, tmp_path, monkeypa
 
     real_fly = flight.fly
 
-    def patient_fly(config, out_dir, progress=True):
+    def patient_fly(config, out_dir, progress=True, view=None):
         """The CLI's config with the patience a loaded machine needs (a dry run flies nothing,
         so a stale plan needs no brake either)."""
         slow = replace(config.safety, planner_timeout=SLOW_CYCLE, hold_before_land=SLOW_CYCLE)
         count["flights"] = count.get("flights", 0) + 1
-        return real_fly(replace(config, safety=slow), out_dir, progress)
+        return real_fly(replace(config, safety=slow), out_dir, progress, view=view)
 
     monkeypatch.setattr(SetpointFilter, "apply", counting_apply)
     monkeypatch.setattr(SetpointStream, "finished", property(enough))
@@ -560,7 +562,7 @@ def test_dry_run_plans_on_live_data_and_sends_nothing(scenes, tmp_path, monkeypa
         code = main([
             "fly", "--dry-run", "--quiet", "--connect", sitl.connect, "--lidar", sitl.lidar,
             "--box=-6,-4,0,6,4,3", "--planner", "nearest", "--max-time", "240",
-            "--out", str(out),
+            "--out", str(out), *(["--rerun"] if rerun else []),
         ])  # fmt: skip
     finally:
         sitl.stop()
@@ -577,6 +579,13 @@ def test_dry_run_plans_on_live_data_and_sends_nothing(scenes, tmp_path, monkeypa
         assert f["setpoint"].shape[0] >= 20 and not f["setpoint_sent"][:].any()
     # the vehicle itself: no arming, no mode change, still on the ground where it started
     assert not sitl.first(r"armed|mode |liftoff|takeoff")
+    if rerun:  # the flight's Rerun recording: the measured map, the plan and the pose
+        from wolf_view.rerun_log import entity_paths
+
+        rows = entity_paths(out / "recording.rrd")
+        assert {"/world/drone", "/world/scan", "/world/frontiers/measured", "/world/tour",
+                "/stats/known_cells"} <= set(rows), rows  # fmt: skip
+        assert any(p.startswith("/world/map/occupied/") for p in rows)
 
 
 @pytest.mark.parametrize(
