@@ -184,7 +184,7 @@ def _malformed(tmp_path: Path) -> dict[str, tuple[bytes, str]]:
         "far.pcd": ((pcd_head.format(n=2, kind="ascii") + "0 0 0\n1e30 0 0\n").encode(), "span"),
         "far.ply": ((ply_head.format(fmt="ascii", n=2) + "0 0 0\n0 -1e30 0\n").encode(), "span"),
         # a huge mesh surface within the grid limit: refused, not sampled
-        "wide.obj": (b"v 0 0 0\nv 2500 0 0\nv 0 2500 0\n" + b"f 1 2 3\n" * 20, "samples"),
+        "wide.obj": (b"v 0 0 0\nv 2400 0 0\nv 0 2400 0\n" + b"f 1 2 3\n" * 20, "samples"),
         # truncated files
         "cut.stl": (good["stl"][:150], "no points or triangles"),
         "cut.ply": (good["ply"][: len(good["ply"]) // 2], "PLY"),

@@ -28,7 +28,7 @@ from wolf_sim.scenes.builder import Layout, greedy_boxes
 from wolf_sim.scenes.scene import Scene
 
 DEFAULT_VOXEL = 0.2  # m
-MAX_GRID_CELLS = 2e8  # voxels in the bounding grid (200 MB of bools); beyond: a coarser voxel
+MAX_GRID_CELLS = 1e8  # voxels in the bounding grid (100 MB of bools, ~4x while merging)
 MAX_BOXES = 200_000  # merged boxes; beyond this ray casting becomes impractically slow
 MAX_DECODED_BYTES = 1 << 30  # point data a scan file's header may declare
 MAX_SURFACE_SAMPLES = 2e9  # mesh surface samples at voxel / 2 spacing (~1 min of sampling)
