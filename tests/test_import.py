@@ -183,6 +183,11 @@ def _malformed(tmp_path: Path) -> dict[str, tuple[bytes, str]]:
         "far.obj": (b"v 1e30 2 3\nv 1 2 3\nv 3 4 5\nf 1 2 3\n", "span"),
         "far.pcd": ((pcd_head.format(n=2, kind="ascii") + "0 0 0\n1e30 0 0\n").encode(), "span"),
         "far.ply": ((ply_head.format(fmt="ascii", n=2) + "0 0 0\n0 -1e30 0\n").encode(), "span"),
+        # a flat 600 m map: no room for a drone, found without searching the whole box
+        "flat.ply": (
+            (ply_head.format(fmt="ascii", n=2) + "0 0 0\n600 600 0\n").encode(),
+            "no collision-free start",
+        ),  # fmt: skip
         # a huge mesh surface within the grid limit: refused, not sampled
         "wide.obj": (b"v 0 0 0\nv 2400 0 0\nv 0 2400 0\n" + b"f 1 2 3\n" * 20, "samples"),
         # truncated files

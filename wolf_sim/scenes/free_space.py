@@ -142,6 +142,9 @@ def find_free_start(
     mujoco.mj_kinematics(model, data)
     box_min, box_max = np.asarray(box_min, float), np.asarray(box_max, float)
     near = np.asarray(near, dtype=float).reshape(-1)[:3]
+    where = "inside the exploration box"
+    if max_radius is not None:
+        where += f" within {max_radius:g} m of {np.round(near[:2], 1).tolist()} (give a start)"
     if max_radius is None:
         max_radius = float(np.linalg.norm(box_max[:2] - box_min[:2]))
     r = np.arange(0.0, max_radius + SEARCH_STEP, SEARCH_STEP)
@@ -168,9 +171,7 @@ def find_free_start(
         for i in np.flatnonzero(prim):
             if ray_clearance(model, data, cand[i], cutoff=clearance + 1.0) >= clearance:
                 return cand[i]
-    raise WolfError(
-        f"no collision-free start with {clearance:g} m clearance found inside the exploration box"
-    )
+    raise WolfError(f"no collision-free start with {clearance:g} m clearance found {where}")
 
 
 def height_slice(

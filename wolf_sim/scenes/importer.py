@@ -33,6 +33,9 @@ MAX_BOXES = 200_000  # merged boxes; beyond this ray casting becomes impractical
 MAX_DECODED_BYTES = 1 << 30  # point data a scan file's header may declare
 MAX_SURFACE_SAMPLES = 2e9  # mesh surface samples at voxel / 2 spacing (~1 min of sampling)
 SAMPLE_CHUNK = 4_000_000  # surface samples generated at once (~100 MB)
+# m around the box centre searched for a default start: the search grid grows with its square
+# (a 2 km map's whole box would be ~10 GB of candidates); farther starts take --start
+START_SEARCH_RADIUS = 100.0
 
 MESH_FORMATS = {".obj": "obj", ".stl": "stl", ".ply": "ply", ".glb": "glb", ".gltf": "gltf",
                 ".dae": "dae"}  # fmt: skip
@@ -363,7 +366,13 @@ def import_map(
         layout.add_aabb(tuple(a), tuple(b))
     stem = name or p.stem
     override = parse_start(start)
-    scene = scene_from_layout(layout, stem, "user", 0, start=_start_or_none(layout, override))
+    try:
+        scene = scene_from_layout(
+            layout, stem, "user", 0, start=_start_or_none(layout, override),
+            search_radius=START_SEARCH_RADIUS,
+        )  # fmt: skip
+    except WolfError as exc:  # no free start: say which map
+        raise WolfError(f"{p}: {exc}") from None
     return scene
 
 

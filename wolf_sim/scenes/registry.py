@@ -74,15 +74,20 @@ def scene_from_layout(
     family: str,
     seed: int,
     start: np.ndarray | None = None,
+    search_radius: float | None = None,
 ) -> Scene:
     """Compile the layout, find a free start near its hint (unless given), and make the Scene.
 
     start: (3,) or (4,) x, y, z[, yaw]; default yaw faces the exploration box centre.
+    search_radius: m around the hint the start search covers (None: the whole box; its
+    candidate grid grows with the square of it).
     """
     probe = build_mjcf(layout, name, family, seed, np.zeros(4))
     model = mujoco.MjModel.from_xml_string(probe)
     if start is None:
-        pos = find_free_start(model, layout.start_hint, layout.box_min, layout.box_max)
+        pos = find_free_start(
+            model, layout.start_hint, layout.box_min, layout.box_max, max_radius=search_radius
+        )
         to_centre = 0.5 * (layout.box_min + layout.box_max) - pos
         yaw = float(np.arctan2(to_centre[1], to_centre[0]))
         start4 = np.array([*pos, yaw])
