@@ -51,9 +51,11 @@ def add_rerun(parser: argparse.ArgumentParser, what: str = "the mission") -> Non
 
 
 def rerun_view(args: argparse.Namespace, path=None):
-    """The `wolf_view.rerun_log.ViewConfig` the flags of `add_rerun` ask for, or None."""
+    """The `wolf_view.rerun_log.ViewConfig` the flags of `add_rerun` ask for, or None; without
+    the extra, a one-line WolfError before anything runs."""
     if not (args.rerun or args.rerun_viewer):
         return None
-    from wolf_view.rerun_log import ViewConfig
+    from wolf_view.rerun_log import ViewConfig, require_rerun
 
+    require_rerun()
     return ViewConfig(path=None if path is None else str(path), spawn=args.rerun_viewer)

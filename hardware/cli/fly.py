@@ -122,12 +122,7 @@ def run(args) -> int:
     if out is None:
         kind = "dryrun" if args.dry_run else "fly"
         out = Path("runs") / f"{kind}_{args.planner}_{time.strftime('%Y%m%d-%H%M%S')}"
-    view = rerun_view(args)
-    if view is not None:
-        from wolf_view.rerun_log import require_rerun
-
-        require_rerun()  # before connecting
-    metrics = fly(config, out, progress=not args.quiet, view=view)
+    metrics = fly(config, out, progress=not args.quiet, view=rerun_view(args))
     v = metrics["vehicle"]
     print(
         f"{metrics['termination']}"
