@@ -77,11 +77,12 @@ class LidarScanner:
         rot = data.site_xmat[site].reshape(3, 3)
         pos = data.site_xpos[site]
         ranges = np.full(dirs.shape[:2], np.nan)
-        world_dirs = dirs @ rot.T  # (F, 16, 3)
-        starts = pos + origins @ rot.T  # (16, 3)
+        world_dirs = np.empty(dirs.shape)  # (F, 16, 3), kept for a viewer's points
+        starts = np.empty((dirs.shape[1], 3))
         cfg = self.config
         for i in range(dirs.shape[1]):
-            dist, geom = backend.lidar.cast(data, world_dirs[:, i, :], starts[i])
+            world_dirs[:, i], starts[i] = dirs[:, i, :] @ rot.T, pos + rot @ origins[i]
+            dist, geom = backend.lidar.cast(data, world_dirs[:, i], starts[i])
             hit = geom >= 0
             ranges[hit, i] = dist[hit]
         if cfg.lidar_noise_std > 0.0:
