@@ -25,6 +25,7 @@ from wolf_planner.cycle import (
     CycleReply,
     CycleRequest,
     PlanCommand,
+    PlanView,
 )
 from wolf_planner.errors import WolfError
 from wolf_planner.frontiers import FrontierCluster, FrontierConfig, FrontierManager
@@ -113,6 +114,19 @@ class ExplorerConfig:
     frontier: FrontierConfig = field(default_factory=FrontierConfig)
     graph: GraphConfig = field(default_factory=GraphConfig)
     corridor: CorridorConfig = field(default_factory=CorridorConfig)
+
+
+@dataclass(frozen=True)
+class _Shown:
+    """What the last cycle planned with, kept for `ExplorationPlanner.plan_view`: the reference
+    position, the predictive frontiers, the candidates (measured first), how many were measured,
+    and the tour's order over the candidates."""
+
+    start: np.ndarray
+    predictive: tuple[FrontierCluster, ...]
+    candidates: tuple[Viewpoint, ...]
+    n_measured: int
+    order: tuple[int, ...]
 
 
 @dataclass
@@ -206,6 +220,7 @@ class ExplorationPlanner:
         self._traj_t0 = 0.0
         self._traj_planned_at = -np.inf
         self.clusters: list[FrontierCluster] = []
+        self._shown = _Shown(np.zeros(3), (), (), 0, ())  # for plan_view
 
     # ------------------------------------------------------------------ public loop
     @property
@@ -231,7 +246,25 @@ class ExplorationPlanner:
         return CycleReply(
             self._command, self._known, self.finished, self.finish_reason,
             self.finish_diagnostics, self.cycles, self.predicted_frontiers, self.predicted_goals,
+            self.plan_view() if request.want_view else None,
         )  # fmt: skip
+
+    def plan_view(self) -> PlanView:
+        """The last cycle's frontiers, candidates, tour and goal (for a viewer)."""
+        shown = self._shown
+        cells = [c.cells for c in self.clusters]
+        pcells = [c.cells for c in shown.predictive]
+        vps = np.array([[*vp.position, vp.yaw] for vp in shown.candidates]).reshape(-1, 4)
+        tour = np.array([shown.start, *(vps[i, :3] for i in shown.order)]).reshape(-1, 3)
+        goal = None if self._goal is None else self._goal.viewpoint.position.copy()
+        return PlanView(
+            np.concatenate(cells).astype(np.float32) if cells else np.zeros((0, 3), np.float32),
+            np.concatenate(pcells).astype(np.float32) if pcells else np.zeros((0, 3), np.float32),
+            vps,
+            np.arange(len(vps)) >= shown.n_measured,
+            tour,
+            goal,
+        )
 
     def summary(self) -> dict:
         """End-of-mission figures: per-module timing means and the planning events."""
@@ -315,11 +348,13 @@ class ExplorationPlanner:
                 ids = self._pf_ids.assign(step.frontiers)
             else:
                 ids = [-(k + 1) for k in range(len(step.frontiers))]
+            shown = []
             self._pf_confidence = {
                 int(i): float(pf.confidence) for pf, i in zip(step.frontiers, ids)
             }
             for pf, pf_id in zip(step.frontiers, ids):
                 cluster = to_frontier_cluster(pf, pf_id)
+                shown.append(cluster)
                 vps = self.predictive_viewpoints.for_cluster(
                     self.map, cluster, self.box_min, self.box_max
                 )
@@ -342,6 +377,7 @@ class ExplorationPlanner:
                     out.append(vp)
                     taken_arr = np.vstack([taken_arr, vp.position[None]])
                     break
+        self._shown = dataclasses.replace(self._shown, predictive=tuple(shown))
         return out
 
     def _branch_viewpoints(self, pf, pf_id: int, actions: np.ndarray, pose) -> list[Viewpoint]:
@@ -389,8 +425,12 @@ class ExplorationPlanner:
 
         candidates = self._candidate_viewpoints(now, position)
         n_measured = len(candidates)
+        self._shown = _Shown(position.copy(), (), (), 0, ())
         if self._predictive_wanted(candidates, position):
             candidates = candidates + self._predictive_candidates(candidates)
+        self._shown = dataclasses.replace(
+            self._shown, candidates=tuple(candidates), n_measured=n_measured
+        )
         if not candidates:
             self._on_no_target(now, state)
             return
@@ -399,6 +439,7 @@ class ExplorationPlanner:
         with self.timer.section("cost_matrix"):
             cost = self._cost_matrix(now, position, np.asarray(ref.velocity), ref.yaw, candidates)
         with self.timer.section("tsp"):
+            order: list[int] | None = None  # the whole tour, when one was solved
             if self.strategy.readings.measured_tour and 0 < n_measured < len(candidates):
                 first = self._goal_on_measured_tour(cost, n_measured)
             elif self.strategy.tour and len(candidates) > 1:
@@ -406,6 +447,7 @@ class ExplorationPlanner:
                 first = self._first_goal(order, cost, n_measured)
             else:
                 first = self._first_goal([int(np.argmin(cost[0, 1:]))], cost, n_measured)
+            self._shown = dataclasses.replace(self._shown, order=tuple(order or (first,)))
         choice = candidates[first]
         choice_cost = float(cost[0, first + 1])
 
