@@ -802,6 +802,10 @@ def run_flight(
         flight.note("end", termination, reason)
         if not config.dry_run:
             flight._emergency_land()
+    except BaseException as exc:  # e.g. the LiDAR port is taken: metrics.json says why
+        reason = " ".join(f"{type(exc).__name__}: {exc}".split())
+        flight.note("end", termination, reason)
+        raise
     finally:
         try:
             if bar is not None:

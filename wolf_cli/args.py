@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from collections.abc import Callable
 
 
@@ -17,6 +18,8 @@ def comma_floats(counts: tuple[int, ...], what: str) -> Callable[[str], tuple[fl
             raise argparse.ArgumentTypeError(f"expected {what}, got '{text}'") from exc
         if len(values) not in counts:
             raise argparse.ArgumentTypeError(f"expected {what}, got '{text}'")
+        if not all(math.isfinite(v) for v in values):
+            raise argparse.ArgumentTypeError(f"expected finite numbers {what}, got '{text}'")
         return values
 
     return parse
@@ -25,9 +28,11 @@ def comma_floats(counts: tuple[int, ...], what: str) -> Callable[[str], tuple[fl
 def add_lidar_pitch(parser: argparse.ArgumentParser, note: str = "") -> None:
     """`--lidar-pitch DEG` (float or None), the LiDAR mount (`LidarConfig.mount_pitch_deg`);
     `note` is appended to its help."""
+    from wolf_cli.validation import finite_float
+
     parser.add_argument(
         "--lidar-pitch",
-        type=float,
+        type=finite_float(-90.0, 90.0, lo_open=True, hi_open=True),
         default=None,
         help="LiDAR mount pitch, deg nose-down; None: the pattern's usual mount (the Mid-360 at "
         "EPIC's 40, so it sees the floor ahead); 0: level" + (f"; {note}" if note else ""),

@@ -26,8 +26,16 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
 )
 
 
+class WolfArgumentParser(argparse.ArgumentParser):
+    """argparse with its usage errors on one line (subcommand parsers inherit the class)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        text = " ".join(message.split())
+        self.exit(2, f"{self.prog}: error: {text} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = WolfArgumentParser(
         prog="wolf",
         description="WOLF: world-model guided LiDAR exploration for quadrotors.",
     )
@@ -44,7 +52,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _user_error_types() -> tuple[type[BaseException], ...]:
-    types: list[type[BaseException]] = [FileNotFoundError, IsADirectoryError, PermissionError]
+    types: list[type[BaseException]] = [
+        FileNotFoundError,
+        IsADirectoryError,
+        NotADirectoryError,
+        FileExistsError,
+        PermissionError,
+    ]
     from wolf_planner.errors import WolfError
 
     types.append(WolfError)
@@ -59,7 +73,10 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # a usage error (2, one line printed) or --help (0)
+        return exc.code if isinstance(exc.code, int) else 2
     if getattr(args, "func", None) is None:
         parser.print_help()
         return 0 if args.command is None else 2
@@ -69,7 +86,8 @@ def main(argv: list[str] | None = None) -> int:
         print("wolf: interrupted", file=sys.stderr)
         return 130
     except _user_error_types() as exc:
-        print(f"wolf {args.command}: error: {exc}", file=sys.stderr)
+        text = " ".join(str(exc).split()) or type(exc).__name__
+        print(f"wolf {args.command}: error: {text}", file=sys.stderr)
         return 2
     return int(result or 0)
 

@@ -135,42 +135,69 @@ def validate_dataset_file(path: str | os.PathLike) -> dict:
     except OSError as exc:
         raise ModelError(f"{p}: not a readable HDF5 file ({exc})") from None
     with f:
-        fmt = f.attrs.get("format")
-        if fmt is None:
-            raise ModelError(f"{p}: not a WOLF dataset (no 'format' attribute)")
-        if fmt != FORMAT_VERSION:
-            raise ModelError(f"{p}: format {fmt!r}, expected {FORMAT_VERSION!r}")
-        if f.attrs.get("frame") != FRAME:
-            raise ModelError(f"{p}: frame {f.attrs.get('frame')!r}, expected {FRAME!r}")
-        if "episodes" not in f:
-            raise ModelError(f"{p}: no 'episodes' group")
-        lengths = {}
-        generated = "generator_config" in f.attrs
-        for name, g in f["episodes"].items():
-            if generated and not bool(g.attrs.get("complete", False)):
-                continue  # unfinished by the generator: skipped, and resumed by rerunning it
-            try:
-                o, a, q, s = g["obs"], g["action"], g["pose"], g["is_first"]
-            except KeyError as exc:
-                raise ModelError(f"{p}: episode {name} lacks a dataset ({exc})") from None
-            t = o.shape[0]
-            if (
-                o.shape != (t, OBS_SIZE, OBS_SIZE)
-                or o.dtype != np.uint8
-                or a.shape != (t, 4)
-                or q.shape != (t, 4)
-                or s.shape != (t,)
-            ):
-                raise ModelError(f"{p}: episode {name} has inconsistent shapes")
-            lengths[name] = t
-        return {
-            "path": str(p),
-            "scene": str(f.attrs["scene"]),
-            "episodes": len(lengths),
-            "transitions": int(sum(lengths.values())),
-            "class_counts": np.asarray(f.attrs["class_counts"]).tolist(),
-            "cell_size": float(f.attrs["cell_size"]),
-        }
+        try:
+            return _validate_open_file(f, p)
+        except ModelError:
+            raise
+        except (KeyError, TypeError, ValueError, AttributeError, OSError) as exc:
+            # a field of the wrong kind (an attribute that is no number, a dataset where a
+            # group belongs, an unreadable chunk): the file is damaged or foreign
+            raise ModelError(f"{p}: malformed WOLF dataset ({type(exc).__name__}: {exc})") from None
+
+
+REQUIRED_ATTRS = ("format", "frame", "scene", "cell_size", "class_counts")  # file attributes
+
+
+def _validate_open_file(f: h5py.File, p: Path) -> dict:
+    fmt = f.attrs.get("format")
+    if fmt is None:
+        raise ModelError(f"{p}: not a WOLF dataset (no 'format' attribute)")
+    if fmt != FORMAT_VERSION:
+        raise ModelError(f"{p}: format {fmt!r}, expected {FORMAT_VERSION!r}")
+    if f.attrs.get("frame") != FRAME:
+        raise ModelError(f"{p}: frame {f.attrs.get('frame')!r}, expected {FRAME!r}")
+    missing = [k for k in REQUIRED_ATTRS if k not in f.attrs]
+    if missing:
+        raise ModelError(f"{p}: the dataset lacks the attribute(s) {', '.join(missing)}")
+    cell_size = float(f.attrs["cell_size"])
+    counts = np.asarray(f.attrs["class_counts"])
+    if not (np.isfinite(cell_size) and cell_size > 0) or counts.shape != (3,):
+        raise ModelError(f"{p}: attributes cell_size (> 0) or class_counts (3 counts) are bad")
+    if "episodes" not in f or not isinstance(f["episodes"], h5py.Group):
+        raise ModelError(f"{p}: no 'episodes' group")
+    lengths = {}
+    generated = "generator_config" in f.attrs
+    for name, g in f["episodes"].items():
+        if not isinstance(g, h5py.Group):
+            raise ModelError(f"{p}: episodes/{name} is not an episode group")
+        if generated and not bool(g.attrs.get("complete", False)):
+            continue  # unfinished by the generator: skipped, and resumed by rerunning it
+        try:
+            o, a, q, s = g["obs"], g["action"], g["pose"], g["is_first"]
+        except KeyError as exc:
+            raise ModelError(f"{p}: episode {name} lacks a dataset ({exc})") from None
+        t = o.shape[0] if o.shape else 0
+        if (
+            o.shape != (t, OBS_SIZE, OBS_SIZE)
+            or o.dtype != np.uint8
+            or a.shape != (t, 4)
+            or q.shape != (t, 4)
+            or s.shape != (t,)
+        ):
+            raise ModelError(
+                f"{p}: episode {name} has inconsistent shapes (obs {o.shape} {o.dtype}, action "
+                f"{a.shape}, pose {q.shape}, is_first {s.shape}; expected (T, {OBS_SIZE}, "
+                f"{OBS_SIZE}) uint8, (T, 4), (T, 4), (T,))"
+            )
+        lengths[name] = t
+    return {
+        "path": str(p),
+        "scene": str(f.attrs["scene"]),
+        "episodes": len(lengths),
+        "transitions": int(sum(lengths.values())),
+        "class_counts": counts.tolist(),
+        "cell_size": cell_size,
+    }
 
 
 def find_dataset_files(data: str | os.PathLike | Sequence) -> list[Path]:
@@ -221,11 +248,10 @@ class SequenceDataset(torch.utils.data.Dataset):
         if seq_len < 1:
             raise ModelError(f"seq_len must be >= 1, got {seq_len}")
         self.paths = [str(p) for p in paths]
-        self.seq_len = seq_len
-        stride = stride or max(1, seq_len // 2)
         keep = set(scenes) if scenes is not None else None
         drop = set(exclude_scenes or ())
         self.windows: list[tuple[int, str, int, int]] = []  # (file, episode, start, length)
+        episodes: list[tuple[int, str, int]] = []  # (file, episode, length)
         counts = np.zeros(3, dtype=np.int64)
         self.scenes: set[str] = set()
         self.transitions = 0
@@ -245,12 +271,19 @@ class SequenceDataset(torch.utils.data.Dataset):
                     self.episodes += 1
                     self.transitions += t
                     counts += np.asarray(g.attrs.get("class_counts", np.zeros(3)), np.int64)
-                    starts = list(range(0, max(1, t - seq_len + 1), stride))
-                    if t > seq_len and starts[-1] != t - seq_len:
-                        starts.append(t - seq_len)
-                    self.windows += [(fi, name, s, t) for s in starts]
-        if not self.windows:
+                    episodes.append((fi, name, t))
+        if not episodes:
             raise ModelError(f"no episodes selected from {len(self.paths)} dataset file(s)")
+        # capped by the data: a window longer than every episode would only be padding (and a
+        # --seq of 100000 padded every item to 100000 frames: gigabytes per batch)
+        self.requested_seq_len = seq_len
+        seq_len = self.seq_len = min(seq_len, max(t for _, _, t in episodes))
+        stride = stride or max(1, seq_len // 2)
+        for fi, name, t in episodes:
+            starts = list(range(0, max(1, t - seq_len + 1), stride))
+            if t > seq_len and starts[-1] != t - seq_len:
+                starts.append(t - seq_len)
+            self.windows += [(fi, name, s, t) for s in starts]
         self.class_counts = counts
         self._handles: dict[int, h5py.File] = {}
         self._pid = os.getpid()

@@ -144,7 +144,18 @@ class TorchScriptPredictor:
             raise ModelError(f"{path} is not a TorchScript file: {exc}") from exc
         if not extra[EXPORT_META]:
             raise ModelError(f"{path} is TorchScript but not a `wolf export` of the world model")
-        return cls(module.eval(), json.loads(extra[EXPORT_META]), device)
+        bad = [
+            k
+            for k, v in module.state_dict().items()
+            if v.is_floating_point() and not bool(v.isfinite().all())
+        ]
+        if bad:
+            raise ModelError(f"{path}: {len(bad)} weight tensor(s) hold NaN or inf (e.g. {bad[0]})")
+        try:
+            spaces = json.loads(extra[EXPORT_META])
+        except ValueError:
+            raise ModelError(f"{path}: its export metadata is not JSON") from None
+        return cls(module.eval(), spaces, device)
 
     def reset(self) -> None:
         """Forget the history (next observe starts a new sequence)."""

@@ -81,6 +81,37 @@ class TrainConfig:
     threads: int = 0
 
 
+def check_config(cfg: TrainConfig) -> None:
+    """ModelError (one line) for a setting no training can run with: non-finite or
+    non-positive learning rates and scales, negative counts."""
+    for name, value in (("lr", cfg.lr), ("head_lr_mult", cfg.head_lr_mult)):
+        if not (math.isfinite(value) and value > 0):
+            raise ModelError(f"--{name.replace('_', '-')} must be a finite number > 0, got {value}")
+    for name, value in (
+        ("class_weight_power", cfg.class_weight_power),
+        ("pred_scale", cfg.pred_scale),
+    ):
+        if not (math.isfinite(value) and value >= 0):
+            raise ModelError(
+                f"--{name.replace('_', '-')} must be a finite number >= 0, got {value}"
+            )
+    for name in ("steps", "batch", "seq", "ckpt_every", "log_every", "recon_every"):
+        if getattr(cfg, name) < 1:
+            raise ModelError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
+    for name in ("warmup", "seed", "workers", "threads"):
+        if getattr(cfg, name) < 0:
+            raise ModelError(f"--{name} must be >= 0, got {getattr(cfg, name)}")
+
+
+def non_finite_tensors(state: dict) -> list[str]:
+    """Names of the floating-point tensors of a state dict holding NaN or inf."""
+    return [
+        k
+        for k, v in state.items()
+        if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(v.isfinite().all())
+    ]
+
+
 def select_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -115,6 +146,15 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
         )
     if fmt != CHECKPOINT_FORMAT:
         raise ModelError(f"{p}: not a WOLF world-model checkpoint")
+    state = ck.get("model")
+    if not isinstance(state, dict) or not isinstance(ck.get("model_config"), dict):
+        raise ModelError(f"{p}: a damaged checkpoint (no model weights or model config)")
+    bad = non_finite_tensors(state)
+    if bad:
+        raise ModelError(
+            f"{p}: {len(bad)} weight tensor(s) hold NaN or inf (e.g. {bad[0]}): the training "
+            "diverged; retrain with a lower --lr"
+        )
     return ck
 
 
@@ -159,6 +199,7 @@ def _dist_info() -> tuple[int, int, int]:
 def train(cfg: TrainConfig) -> dict:
     """Run training; returns a summary dict (final step, last metrics, checkpoint path,
     parameter count). Under torchrun every rank calls this."""
+    check_config(cfg)
     world, rank, local_rank = _dist_info()
     device = select_device(cfg.device)
     if device.type == "cuda" and world > 1:
@@ -266,6 +307,11 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
                 loss, metrics = step_fn(
                     batch["obs"], batch["action"], batch["is_first"], batch["mask"]
                 )
+            if not bool(torch.isfinite(loss.detach())):
+                raise ModelError(
+                    f"non-finite loss at step {step + 1}: the training diverged; lower --lr "
+                    "(no checkpoint of this state is written)"
+                )
             opt.zero_grad(set_to_none=True)
             loss.backward()
             gnorm = global_grad_norm(rssm.parameters())
@@ -351,6 +397,12 @@ def _calibrate_checkpoint(cfg, ck, dataset, weights, device, path) -> dict:
 
 
 def _save(out, rssm, opt, step, cfg, model_cfg, summary, weights) -> Path:
+    bad = non_finite_tensors(rssm.state_dict())
+    if bad:
+        raise ModelError(
+            f"the weights hold NaN or inf after step {step} (e.g. {bad[0]}): the training "
+            "diverged; lower --lr (no checkpoint written)"
+        )
     ck = {
         "format": CHECKPOINT_FORMAT,
         "model": rssm.state_dict(),

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from wolf_planner.errors import WolfError
+from wolf_planner.staging import staged_run_folder
 
 TABLE1_METRICS = (  # key, label, higher is better
     ("coverage_percent", "Coverage (%)", True),
@@ -63,18 +64,62 @@ def _one(args: tuple) -> str:
     sim = SimConfig(lidar=LidarConfig(mount_pitch_deg=lidar_pitch))
     cfg = MissionConfig(scene=scene, planner=planner, seed=k, max_time=max_time, vmax=vmax,
                         checkpoint=checkpoint, sim=sim)  # fmt: skip
-    tmp = folder.with_name(folder.name + ".partial")
-    run_mission(cfg, out_dir=tmp, progress=False)
-    if folder.exists():  # a stale unfinished folder from a killed run
-        import shutil
-
-        shutil.rmtree(folder)
-    tmp.rename(folder)
+    # written into a hidden sibling and moved into place when the mission ends; a crash leaves
+    # run_<k>.failed/ with its reason, a stale unfinished folder is replaced
+    with staged_run_folder(folder, overwrite=True) as tmp:
+        run_mission(cfg, out_dir=tmp, progress=False)
     return str(folder)
 
 
-def run_benchmark(config: BenchmarkConfig, out: Path, progress: bool = True) -> dict:
-    """Fly every missing run, then write the report; returns {scene: {planner: [metrics]}}."""
+MANIFEST = "benchmark.json"  # the options a benchmark folder was made with (all but --runs)
+
+
+def _identity(config: BenchmarkConfig) -> dict:
+    return {
+        "scenes": list(config.scenes),
+        "planners": list(config.planners),
+        "max_time": config.max_time,
+        "vmax": config.vmax,
+        "checkpoint": config.checkpoint,
+        "lidar_pitch": config.lidar_pitch,
+    }
+
+
+def prepare_out(out: Path, config: BenchmarkConfig, overwrite: bool = False) -> None:
+    """Make `out` ready: a new or empty folder, or one this benchmark (same options but --runs)
+    made, whose finished runs are kept; anything else is refused unless `overwrite` (then
+    emptied). Stale staging folders of killed runs are removed."""
+    import shutil
+
+    identity = _identity(config)
+    manifest = out / MANIFEST
+    if out.is_dir() and any(out.iterdir()):
+        stored = None
+        if manifest.is_file():
+            try:
+                stored = json.loads(manifest.read_text())
+            except (OSError, ValueError):
+                stored = None
+        if stored != identity:
+            if not overwrite:
+                what = "a benchmark of other options" if stored else "files of something else"
+                raise WolfError(
+                    f"--out {out} holds {what}; use the same options to resume, another "
+                    "folder, or --overwrite"
+                )
+            shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest.write_text(json.dumps(identity, indent=1))
+    for stale in (out / "runs").glob("*/*/.run_*.partial-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+
+
+def run_benchmark(
+    config: BenchmarkConfig, out: Path, progress: bool = True, overwrite: bool = False
+) -> dict:
+    """Fly every missing run, then write the report; returns {scene: {planner: [metrics]}}.
+
+    `out` must be new, empty or a folder of this benchmark (`prepare_out`)."""
     from tqdm import tqdm
 
     from wolf_planner.planners import planner_strategy
@@ -92,6 +137,7 @@ def run_benchmark(config: BenchmarkConfig, out: Path, progress: bool = True) -> 
     for s in config.scenes:
         load_scene(s)  # fail fast with a one-line error on an unknown scene
     out = Path(out)
+    prepare_out(out, config, overwrite)
     jobs = [
         (
             s,

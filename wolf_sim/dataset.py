@@ -28,7 +28,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
+import re
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -107,14 +109,16 @@ class DatasetConfig:
             raise WolfError(f"--episodes must be >= 1, got {self.episodes}")
         if self.mode not in MODES:
             raise WolfError(f"--mode must be one of {', '.join(MODES)}, got '{self.mode}'")
-        if not self.max_time > 0:
-            raise WolfError(f"--max-time must be > 0 s, got {self.max_time}")
+        if not (math.isfinite(self.max_time) and self.max_time > 0):
+            raise WolfError(f"--max-time must be a finite number > 0 s, got {self.max_time}")
+        if self.seed < 0:
+            raise WolfError(f"--seed must be >= 0, got {self.seed}")
         if self.transitions_per_episode is not None and self.transitions_per_episode < 1:
             raise WolfError(
                 f"--transitions-per-episode must be >= 1, got {self.transitions_per_episode}"
             )
-        if not self.period > 0:
-            raise WolfError(f"--period must be > 0 s, got {self.period}")
+        if not (math.isfinite(self.period) and self.period > 0):
+            raise WolfError(f"--period must be a finite number > 0 s, got {self.period}")
         if not self.planners:
             raise WolfError("--planners selects no planner")
         for name in self.planners:
@@ -123,7 +127,7 @@ class DatasetConfig:
             if PLANNERS[name].needs_predictor:
                 raise WolfError(f"planner '{name}' needs a world model; not for datasets")
         lo, hi = self.vmax_range
-        if not 0 < lo <= hi:
+        if not (math.isfinite(hi) and 0 < lo <= hi):
             raise WolfError(f"--vmax-range must be 0 < lo <= hi m/s, got {lo},{hi}")
         if self.compression not in ("gzip", "lzf"):
             raise WolfError(f"compression must be gzip or lzf, got '{self.compression}'")
@@ -599,9 +603,26 @@ def _worker(config, out_dir, part, parts, queue, parent_pid) -> None:
         raise SystemExit(1) from None
 
 
-def check_out_dir(out_dir: Path, parts: int) -> None:
-    """Refuse a directory holding shards of a different partition count (no duplicates)."""
-    for p in Path(out_dir).glob("shard-*-of-*.h5"):
+# files `generate` writes into its folder (shards, their progress, unreadable shards moved aside)
+OWN_FILES = re.compile(r"shard-\d+-of-\d+(\.h5|\.json|\.json\.tmp|\.corrupt-\d+)")
+
+
+def check_out_dir(out_dir: Path, parts: int, overwrite: bool = False) -> None:
+    """Refuse a directory holding anything but this generator's files (unless `overwrite`: then
+    it is emptied), or shards of a different partition count (no duplicates)."""
+    import shutil
+
+    out = Path(out_dir)
+    foreign = sorted(p.name for p in out.iterdir() if not OWN_FILES.fullmatch(p.name))
+    if overwrite and any(out.iterdir()):
+        shutil.rmtree(out)
+        out.mkdir(parents=True)
+    elif foreign:
+        raise WolfError(
+            f"--out {out} holds files that are not dataset shards ({foreign[0]}"
+            f"{', ...' if len(foreign) > 1 else ''}); choose another folder or pass --overwrite"
+        )
+    for p in out.glob("shard-*-of-*.h5"):
         try:
             n = int(p.stem.rsplit("-of-", 1)[1])
         except (IndexError, ValueError):
@@ -619,6 +640,7 @@ def generate(
     shard: tuple[int, int] = (0, 1),
     workers: int = 1,
     progress: bool = True,
+    overwrite: bool = False,
 ) -> dict:
     """Generate this machine's shard(s) of the dataset (resuming what exists); return a summary.
 
@@ -637,7 +659,7 @@ def generate(
         raise WolfError(f"--out {out} is a file, expected a directory")
     out.mkdir(parents=True, exist_ok=True)
     parts = n * workers
-    check_out_dir(out, parts)
+    check_out_dir(out, parts, overwrite)
     my_parts = [i + n * w for w in range(workers)]
     total = sum(len(partition_episodes(config.episodes, p, parts)) for p in my_parts)
     bar = tqdm(total=total, unit="ep", disable=not progress, dynamic_ncols=True, desc="episodes")

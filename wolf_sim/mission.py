@@ -88,10 +88,13 @@ class MissionRecord:
 
 def validate(config: MissionConfig) -> None:
     """Reject bad user input with a one-line WolfError before anything is built."""
-    if not config.vmax > 0:
-        raise WolfError(f"--vmax must be > 0 m/s, got {config.vmax}")
-    if not config.max_time > 0:
-        raise WolfError(f"--max-time must be > 0 s, got {config.max_time}")
+    for option, value, unit in (
+        ("--vmax", config.vmax, "m/s"),
+        ("--max-time", config.max_time, "s"),
+        ("--stuck-timeout", config.stuck_timeout, "s"),
+    ):
+        if not (math.isfinite(value) and value > 0):
+            raise WolfError(f"{option} must be a finite number > 0 {unit}, got {value}")
     planner_strategy(config.planner)
 
 

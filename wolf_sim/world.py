@@ -205,6 +205,12 @@ def box_room_scene(
     )
     if start is None:
         start = (0.0, 0.0, min(1.5, sz / 2.0), 0.0)
+    lo, hi = np.array([-sx / 2, -sy / 2, 0.0]), np.array([sx / 2, sy / 2, sz])
+    p = np.asarray(start, dtype=np.float64)[:3]
+    if not (np.all(np.isfinite(p)) and np.all(p > lo) and np.all(p < hi)):
+        raise WolfError(
+            f"start {p.round(2).tolist()} is outside the room {lo.tolist()}..{hi.tolist()} m"
+        )
     return Scene(
         name="box_room",
         family="test",

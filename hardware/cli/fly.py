@@ -7,6 +7,17 @@ import argparse
 import time
 from pathlib import Path
 
+from wolf_cli.validation import (
+    check_out_dir,
+    checkpoint_file,
+    finite_float,
+    nonempty,
+    output_dir,
+    seed_int,
+    staged_run_folder,
+    url_with_host_port,
+)
+
 EPILOG = """\
 examples:
   wolf sitl --scene garage &     # the MuJoCo test vehicle (PX4 SITL ports)
@@ -37,12 +48,14 @@ def register(subparsers) -> None:
     p.add_argument(
         "--connect",
         default="udpin://0.0.0.0:14540",
+        type=url_with_host_port(("udpin", "udpout", "tcpout"), serial=True),
         help="MAVLink connection: udpin://HOST:PORT, udpout://HOST:PORT or "
         "serial:///dev/ttyX:BAUD (default: %(default)s, where PX4 SITL and `wolf sitl` send)",
     )
     p.add_argument(
         "--lidar",
         default="velodyne://0.0.0.0:2368",
+        type=nonempty("a LiDAR URL"),
         help="LiDAR source: velodyne://HOST:PORT (live VLP-16 packets) or replay://FILE "
         "(default: %(default)s)",
     )
@@ -58,7 +71,12 @@ def register(subparsers) -> None:
         help="wolf (world model + EPIC, bundled checkpoint), epic, fuel or nearest "
         "(default: %(default)s)",
     )
-    p.add_argument("--checkpoint", default=None, help="world-model checkpoint for --planner wolf")
+    p.add_argument(
+        "--checkpoint",
+        type=checkpoint_file,
+        default=None,
+        help="world-model checkpoint for --planner wolf",
+    )
     p.add_argument(
         "--backend",
         default="mavsdk",
@@ -71,23 +89,33 @@ def register(subparsers) -> None:
         "never arm",
     )
     p.add_argument(
-        "--vmax", type=float, default=2.0, help="maximum speed, m/s (default: %(default)s)"
+        "--vmax",
+        type=finite_float(0.0, 20.0, lo_open=True),
+        default=2.0,
+        help="maximum speed, m/s (default: %(default)s)",
     )
     p.add_argument(
         "--takeoff-alt",
-        type=float,
+        type=finite_float(0.0, 100.0, lo_open=True),
         default=None,
         help="takeoff height above the start, m (default 1.5, kept inside the box)",
     )
     p.add_argument(
         "--max-time",
-        type=float,
+        type=finite_float(0.0, 1e6, lo_open=True),
         default=600.0,
         help="exploration time limit, s; then WOLF lands (default: %(default)s)",
     )
-    p.add_argument("--seed", type=int, default=0, help="planner seed (tie breaks)")
+    p.add_argument("--seed", type=seed_int, default=0, help="planner seed (tie breaks)")
     p.add_argument(
-        "--out", type=Path, default=None, help="run folder (default runs/fly_<planner>_<time>)"
+        "--out",
+        type=output_dir,
+        default=None,
+        help="run folder, moved into place when the flight ends (default "
+        "runs/fly_<planner>_<time>)",
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace an --out folder that holds files"
     )
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run)
@@ -106,7 +134,7 @@ def run(args) -> int:
         lidar=args.lidar,
         backend=args.backend,
         planner=args.planner,
-        checkpoint=args.checkpoint,
+        checkpoint=None if args.checkpoint is None else str(args.checkpoint),
         seed=args.seed,
         vmax=args.vmax,
         takeoff_altitude=args.takeoff_alt,
@@ -119,7 +147,13 @@ def run(args) -> int:
     if out is None:
         kind = "dryrun" if args.dry_run else "fly"
         out = Path("runs") / f"{kind}_{args.planner}_{time.strftime('%Y%m%d-%H%M%S')}"
-    metrics = fly(config, out, progress=not args.quiet)
+    check_out_dir(out, args.overwrite)
+    # a flight that got as far as its record (metrics.json) keeps it as <out>.failed/ when it
+    # ends in an error; a refused connection leaves nothing behind
+    with staged_run_folder(
+        out, args.overwrite, keep_failed=lambda tmp: (tmp / "metrics.json").is_file()
+    ) as tmp:
+        metrics = fly(config, tmp, progress=not args.quiet)
     v = metrics["vehicle"]
     print(
         f"{metrics['termination']}"

@@ -3,27 +3,30 @@
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import time
-from pathlib import Path
 
 from wolf_cli.args import comma_floats
+from wolf_cli.validation import (
+    DefaultsHelpFormatter,
+    finite_float,
+    host_port,
+    non_negative_float,
+    nonempty,
+    output_file,
+    positive_float,
+    probability_closed,
+    resolve_host,
+    seed_int,
+)
 
 BOX_ROOM = "box_room"  # built-in test scene: wolf_sim.world.box_room_scene((10, 10, 4))
 BOX_ROOM_SIZE = (10.0, 10.0, 4.0)  # m
 
 
-def _address(text: str) -> tuple[str, int]:
-    """'host:port' or 'port' (host 127.0.0.1) -> (host, port)."""
-    host, sep, port = text.rpartition(":")
-    try:
-        value = int(port)
-        if not 0 <= value <= 65535:
-            raise ValueError
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected host:port, got '{text}'") from exc
-    return (host if sep and host else "127.0.0.1"), value
+_address = host_port("127.0.0.1")  # 'host:port' or 'port' (host 127.0.0.1)
 
 
 def _param(text: str) -> tuple[str, float]:
@@ -31,7 +34,10 @@ def _param(text: str) -> tuple[str, float]:
     try:
         if not sep:
             raise ValueError
-        return name.strip().upper(), float(value)
+        number = float(value)
+        if not name.strip() or not math.isfinite(number):
+            raise ValueError
+        return name.strip().upper(), number
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got '{text}'") from exc
 
@@ -43,11 +49,12 @@ def register(subparsers) -> None:
         description="Fly the MuJoCo quadrotor in real time behind a PX4-like MAVLink link on "
         "UDP (PX4 SITL's defaults: a MAVSDK client on udpin://0.0.0.0:14540 finds it) and "
         "stream its LiDAR as VLP-16 packets. Prints one line when ready; SIGINT/SIGTERM stop it.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument(
         "--scene",
         default="garage",
+        type=nonempty("a scene name or an MJCF file"),
         help=f"scene name (see `wolf scene list`), an MJCF file, or '{BOX_ROOM}' (a 10x10x4 m room)",
     )
     p.add_argument(
@@ -75,7 +82,12 @@ def register(subparsers) -> None:
         help="VLP-16 packet destination (Velodyne's default port 2368)",
     )
     p.add_argument("--no-lidar", action="store_true", help="do not stream LiDAR packets")
-    p.add_argument("--lidar-rpm", type=float, default=600.0, help="VLP-16 spin rate (300-1200)")
+    p.add_argument(
+        "--lidar-rpm",
+        type=finite_float(300.0, 1200.0),
+        default=600.0,
+        help="VLP-16 spin rate (300-1200)",
+    )
     p.add_argument(
         "--geofence",
         type=comma_floats((6,), "xmin,ymin,zmin,xmax,ymax,zmax"),
@@ -96,9 +108,14 @@ def register(subparsers) -> None:
         metavar="NAME=VALUE",
         help="set a PX4 parameter (repeatable), e.g. GF_ACTION=5 COM_OF_LOSS_T=0.5",
     )
-    p.add_argument("--seed", type=int, default=0, help="range noise, ack drops, LiDAR garbage")
+    p.add_argument("--seed", type=seed_int, default=0, help="range noise, ack drops, LiDAR garbage")
     f = p.add_argument_group("fault knobs")
-    f.add_argument("--drop-acks", type=float, default=0.0, help="fraction of COMMAND_ACKs lost")
+    f.add_argument(
+        "--drop-acks",
+        type=probability_closed,
+        default=0.0,
+        help="fraction of COMMAND_ACKs lost",
+    )
     f.add_argument(
         "--deny-commands",
         default=None,
@@ -106,13 +123,19 @@ def register(subparsers) -> None:
         help="answer these MAV_CMD ids (or all) with MAV_RESULT_DENIED",
     )
     f.add_argument(
-        "--heartbeat-stop-after", type=float, default=None, help="stop HEARTBEATs after T s"
+        "--heartbeat-stop-after",
+        type=non_negative_float,
+        default=None,
+        help="stop HEARTBEATs after T s",
     )
     f.add_argument(
         "--misreport-mode", default=None, help="heartbeat claims this mode (e.g. offboard)"
     )
     f.add_argument(
-        "--lidar-stop-after", type=float, default=None, help="stop LiDAR packets after T s"
+        "--lidar-stop-after",
+        type=non_negative_float,
+        default=None,
+        help="stop LiDAR packets after T s",
     )
     f.add_argument(
         "--lidar-garble", action="store_true", help="send random bytes instead of LiDAR packets"
@@ -124,8 +147,12 @@ def register(subparsers) -> None:
         default="boot",
         help="the *-stop-after times count from the vehicle start or from the first OFFBOARD",
     )
-    p.add_argument("--duration", type=float, default=None, help="exit after T s (for tests)")
-    p.add_argument("--log", type=Path, default=None, help="write the event log to this file")
+    p.add_argument(
+        "--duration", type=positive_float, default=None, help="exit after T s (for tests)"
+    )
+    p.add_argument(
+        "--log", type=output_file(), default=None, help="write the event log to this file"
+    )
     p.add_argument("--quiet", action="store_true", help="print only the ready and end lines")
     p.set_defaults(func=run)
 
@@ -163,8 +190,15 @@ def run(args) -> int:
         unhealthy=args.unhealthy,
         fault_clock=args.fault_clock,
     )
-    if args.duration is not None and args.duration <= 0:
-        raise WolfError(f"--duration must be > 0 s, got {args.duration}")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise WolfError(f"--duration must be a finite number > 0 s, got {args.duration}")
+    for option, address in (
+        ("--mavlink-target", args.mavlink_target),
+        ("--mavlink-bind", args.mavlink_bind),
+        ("--lidar", None if args.no_lidar else args.lidar),
+    ):
+        if address is not None:
+            resolve_host(option, *address)
     config = SitlConfig(
         target=args.mavlink_target,
         bind=args.mavlink_bind,
@@ -177,6 +211,8 @@ def run(args) -> int:
         faults=faults,
     )
     scene = _scene(args)
+    if args.log is not None:
+        args.log.parent.mkdir(parents=True, exist_ok=True)
     log = None if args.log is None else open(args.log, "w", encoding="utf-8")  # noqa: SIM115
 
     def on_event(line: str) -> None:
@@ -190,7 +226,11 @@ def run(args) -> int:
         try:
             vehicle = SitlVehicle(scene, config, on_event=on_event)
         except OSError as exc:
-            raise WolfError(str(exc)) from exc
+            raise WolfError(
+                f"cannot open the vehicle's sockets (MAVLink bind {args.mavlink_bind[0]}:"
+                f"{args.mavlink_bind[1]}, target {args.mavlink_target[0]}:"
+                f"{args.mavlink_target[1]}): {exc.strerror or exc}"
+            ) from exc
         previous = {}
 
         def handler(signum, frame) -> None:

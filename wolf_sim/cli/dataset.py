@@ -10,21 +10,34 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 from wolf_cli.args import add_lidar_pitch, comma_floats
+from wolf_cli.validation import (
+    DefaultsHelpFormatter,
+    existing_path,
+    finite_float,
+    int_range,
+    nonempty,
+    output_dir,
+    positive_int,
+    seed_int,
+    shard_spec,
+)
+from wolf_sim.cli.explore import MAX_SIM_TIME, MAX_VMAX
+
+MAX_RAYS = (
+    1_000_000  # rays per scan: 50 Mid-360 scans' worth (20 k each) is the most a scan may cast
+)
 
 
 def _generate(args: argparse.Namespace) -> int:
     from wolf_planner.errors import WolfError
-    from wolf_sim.dataset import DatasetConfig, generate, parse_shard, resolve_maps
+    from wolf_sim.dataset import DatasetConfig, generate, resolve_maps
     from wolf_sim.lidar import LidarConfig
 
-    shard = parse_shard(args.shard)
-    if args.lidar_rate is not None and not args.lidar_rate > 0:
-        raise WolfError(f"--lidar-rate must be > 0 Hz, got {args.lidar_rate}")
-    if args.rays is not None and args.rays < 1:
-        raise WolfError(f"--rays must be >= 1, got {args.rays}")
+    lo, hi = args.vmax_range
+    if not (0 < lo <= hi <= MAX_VMAX):
+        raise WolfError(f"--vmax-range must be 0 < lo <= hi <= {MAX_VMAX:g} m/s, got {lo},{hi}")
     lidar = LidarConfig(
         n_rays=args.rays,
         mount_pitch_deg=args.lidar_pitch,
@@ -43,7 +56,14 @@ def _generate(args: argparse.Namespace) -> int:
         lidar=lidar,
         source=args.source,
     )
-    summary = generate(config, args.out, shard=shard, workers=args.workers, progress=not args.quiet)
+    summary = generate(
+        config,
+        args.out,
+        shard=args.shard,
+        workers=args.workers,
+        progress=not args.quiet,
+        overwrite=args.overwrite,
+    )
     print(
         f"{summary['episodes']} episodes, {summary['transitions']} transitions in "
         f"{', '.join(summary['partitions'])} under {summary['out']} "
@@ -114,12 +134,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Fly exploration episodes on training maps with varied planners, speeds, "
         "seeds and starts, and record (obs, action, pose, is_first) (wolf_model.data layout) into "
         "DIR/shard-PPP-of-NNN.h5. Rerunning the same command resumes.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
-    g.add_argument("--maps", default="train", help="scene set (train, eval) or comma list")
-    g.add_argument("--episodes", type=int, required=True, help="total episodes (all shards)")
-    g.add_argument("--workers", type=int, default=1, help="processes on this machine")
-    g.add_argument("--out", type=Path, required=True, help="output directory")
+    g.add_argument(
+        "--maps",
+        type=nonempty("a scene set or a comma list of scenes"),
+        default="train",
+        help="scene set (train, eval) or comma list",
+    )
+    g.add_argument(
+        "--episodes", type=positive_int, required=True, help="total episodes (all shards)"
+    )
+    g.add_argument("--workers", type=positive_int, default=1, help="processes on this machine")
+    g.add_argument(
+        "--out",
+        type=output_dir,
+        required=True,
+        help="output directory (a rerun with the same options resumes it)",
+    )
+    g.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="empty an --out folder that holds other files or shards of other options first",
+    )
     g.add_argument(
         "--source",
         default="paths",
@@ -130,19 +167,52 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument(
         "--mode", default="fast", help="mission source: fast (kinematic) or full (rigid-body)"
     )
-    g.add_argument("--shard", default="0/1", help="this machine's share i/n (k %% n == i)")
-    g.add_argument("--max-time", type=float, default=200.0, help="sim s per episode")
     g.add_argument(
-        "--transitions-per-episode", type=int, default=None, help="stop an episode after K"
+        "--shard",
+        type=shard_spec,
+        default=(0, 1),
+        help="this machine's share i/n (k %% n == i; default 0/1)",
     )
-    g.add_argument("--period", type=float, default=0.5, help="sim s between transitions")
-    g.add_argument("--seed", type=int, default=0, help="dataset seed")
-    g.add_argument("--planners", default="epic,fuel,nearest", help="planners drawn from")
+    g.add_argument(
+        "--max-time",
+        type=finite_float(0.0, MAX_SIM_TIME, lo_open=True),
+        default=200.0,
+        help="sim s per episode",
+    )
+    g.add_argument(
+        "--transitions-per-episode",
+        type=positive_int,
+        default=None,
+        help="stop an episode after K",
+    )
+    g.add_argument(
+        "--period",
+        type=finite_float(0.0, lo_open=True),
+        default=0.5,
+        help="sim s between transitions",
+    )
+    g.add_argument("--seed", type=seed_int, default=0, help="dataset seed")
+    g.add_argument(
+        "--planners",
+        type=nonempty("a comma list of planners"),
+        default="epic,fuel,nearest",
+        help="planners drawn from",
+    )
     g.add_argument(
         "--vmax-range", type=comma_floats((2,), "lo,hi"), default=(1.5, 4.0), help="lo,hi m/s"
     )
-    g.add_argument("--lidar-rate", type=float, default=None, help="scans per s (default 10)")
-    g.add_argument("--rays", type=int, default=None, help="rays per scan (default: pattern's)")
+    g.add_argument(
+        "--lidar-rate",
+        type=finite_float(0.0, 1000.0, lo_open=True),
+        default=None,
+        help="scans per s (default 10)",
+    )
+    g.add_argument(
+        "--rays",
+        type=int_range(1, MAX_RAYS),
+        default=None,
+        help="rays per scan (default: pattern's)",
+    )
     add_lidar_pitch(g)
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)
@@ -150,9 +220,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     i = sub.add_parser(
         "inspect",
         help="counts, class frequencies, action statistics, sample frames",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
-    i.add_argument("path", help="a dataset file or a directory of *.h5")
-    i.add_argument("--out", type=Path, default=None, help="write samples.png and actions.png")
+    i.add_argument(
+        "path",
+        type=existing_path("a dataset file or folder"),
+        help="a dataset file or a directory of *.h5",
+    )
+    i.add_argument("--out", type=output_dir, default=None, help="write samples.png and actions.png")
     i.add_argument("--json", action="store_true", help="print the statistics as JSON")
     i.set_defaults(func=_inspect)

@@ -17,6 +17,20 @@ from __future__ import annotations
 import argparse
 
 from wolf_cli.args import add_lidar_pitch
+from wolf_cli.validation import (
+    checkpoint_file,
+    existing_file,
+    finite_float,
+    int_range,
+    nonempty,
+    output_dir,
+    positive_int,
+    probability,
+    seed_int,
+    staged_run_folder,
+)
+
+MAX_STEPS = 100_000  # predictions scored: a trajectory of this many ~2 m steps is 200 km
 
 
 def register(subparsers) -> None:
@@ -29,33 +43,46 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--checkpoint",
+        type=checkpoint_file,
         default=None,
         help="world-model checkpoint (wolf train); default: the bundled assets/models/wolf_tiny.pt",
     )
     p.add_argument(
         "--noact-checkpoint",
+        type=checkpoint_file,
         default=None,
         help="no-action ablation checkpoint (trained with --config <preset>-noact); default "
         "without --checkpoint: the bundled wolf_tiny_noact.pt",
     )
-    p.add_argument("--scene", default="kth", help="scene name or MJCF file (default kth)")
-    p.add_argument("--steps", type=int, default=100, help="predictions to score (default 100)")
+    p.add_argument(
+        "--scene",
+        type=nonempty("a scene name or an MJCF file"),
+        default="kth",
+        help="scene name or MJCF file (default kth)",
+    )
+    p.add_argument(
+        "--steps",
+        type=int_range(1, MAX_STEPS),
+        default=100,
+        help="predictions to score (default 100)",
+    )
     p.add_argument(
         "--trajectory",
+        type=existing_file("a mission.h5 file"),
         default=None,
         help="mission.h5 whose recorded poses to follow (subsampled to ~2 m steps) instead "
         "of the seeded trajectory",
     )
-    p.add_argument("--seed", type=int, default=0, help="trajectory and LiDAR noise seed")
+    p.add_argument("--seed", type=seed_int, default=0, help="trajectory and LiDAR noise seed")
     p.add_argument(
         "--lidar-dropout",
-        type=float,
+        type=probability,
         default=None,
         help="LiDAR dropout probability (default: LidarConfig's, as in the datasets)",
     )
     p.add_argument(
         "--lidar-noise",
-        type=float,
+        type=finite_float(0.0, 10.0),
         default=None,
         help="LiDAR range noise std, m (default: LidarConfig's)",
     )
@@ -63,11 +90,19 @@ def register(subparsers) -> None:
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     p.add_argument(
         "--threads",
-        type=int,
+        type=positive_int,
         default=1,
         help="torch CPU threads (default 1: one 96x96 frame at a time runs fastest on one)",
     )
-    p.add_argument("--out", default=None, help="folder for table3.md/.json and prediction.png")
+    p.add_argument(
+        "--out",
+        type=output_dir,
+        default=None,
+        help="folder for table3.md/.json and prediction.png, written when the evaluation ends",
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace an --out folder that holds files"
+    )
     p.set_defaults(func=run)
 
 
@@ -96,17 +131,25 @@ def run(args: argparse.Namespace) -> int:
         lidar = dataclasses.replace(lidar, range_noise_std=args.lidar_noise)
     if args.lidar_pitch is not None:
         lidar = dataclasses.replace(lidar, mount_pitch_deg=args.lidar_pitch)
-    table = run_table3(
-        checkpoint=args.checkpoint,
-        noact_checkpoint=args.noact_checkpoint,
-        scene=args.scene,
-        steps=args.steps,
-        trajectory=args.trajectory,
-        seed=args.seed,
-        config=EvalConfig(lidar=lidar, seed=args.seed),
-        device=args.device,
-        out=args.out,
-    )
+
+    def evaluate(out):
+        return run_table3(
+            checkpoint=None if args.checkpoint is None else str(args.checkpoint),
+            noact_checkpoint=None if args.noact_checkpoint is None else str(args.noact_checkpoint),
+            scene=args.scene,
+            steps=args.steps,
+            trajectory=None if args.trajectory is None else str(args.trajectory),
+            seed=args.seed,
+            config=EvalConfig(lidar=lidar, seed=args.seed),
+            device=args.device,
+            out=out,
+        )
+
+    if args.out is None:
+        table = evaluate(None)
+    else:
+        with staged_run_folder(args.out, args.overwrite) as tmp:
+            table = evaluate(tmp)
     print(table3_markdown(table), end="")
     if args.out:
         print(f"wrote {args.out}/table3.md, table3.json, prediction.png, reliability.png")

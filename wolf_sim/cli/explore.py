@@ -2,11 +2,23 @@
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
 from wolf_cli.args import add_lidar_pitch, comma_floats
+from wolf_cli.validation import (
+    DefaultsHelpFormatter,
+    check_out_dir,
+    checkpoint_file,
+    finite_float,
+    nonempty,
+    output_dir,
+    seed_int,
+    staged_run_folder,
+)
+
+MAX_SIM_TIME = 1e6  # s: a mission's sim-time limit (the paper's runs take 2400 s)
+MAX_VMAX = 20.0  # m/s: beyond any quadrotor the planner's corridors and the simulator are made for
 
 
 def register(subparsers) -> None:
@@ -15,24 +27,41 @@ def register(subparsers) -> None:
         help="fly one simulated exploration mission",
         description="Fly one closed-loop exploration mission in a MuJoCo scene and write a run "
         "folder (config.json, metrics.json, coverage.csv/png, trajectory.png, mission.h5, log).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument(
-        "--scene", default="garage", help="scene name (see `wolf scene list`) or an MJCF file"
+        "--scene",
+        default="garage",
+        type=nonempty("a scene name or an MJCF file"),
+        help="scene name (see `wolf scene list`) or an MJCF file",
     )
     p.add_argument(
         "--planner",
         default="wolf",
         help="planner: wolf (default: world model + EPIC, bundled checkpoint), epic, fuel, nearest",
     )
-    p.add_argument("--seed", type=int, default=0, help="mission seed (sensor noise, tie breaks)")
-    p.add_argument("--max-time", type=float, default=2400.0, help="sim-time limit, s")
-    p.add_argument("--vmax", type=float, default=4.0, help="maximum speed, m/s")
+    p.add_argument(
+        "--seed", type=seed_int, default=0, help="mission seed (sensor noise, tie breaks)"
+    )
+    p.add_argument(
+        "--max-time",
+        type=finite_float(0.0, MAX_SIM_TIME, lo_open=True),
+        default=2400.0,
+        help="sim-time limit, s",
+    )
+    p.add_argument(
+        "--vmax", type=finite_float(0.0, MAX_VMAX, lo_open=True), default=4.0,
+        help="maximum speed, m/s",
+    )  # fmt: skip
     p.add_argument(
         "--out",
-        type=Path,
+        type=output_dir,
         default=None,
-        help="run folder (default runs/<scene>_<planner>_s<seed>_<time>)",
+        help="run folder, written when the mission ends (default "
+        "runs/<scene>_<planner>_s<seed>_<time>)",
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace an --out folder that holds files"
     )
     p.add_argument(
         "--start",
@@ -42,12 +71,17 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--stuck-timeout",
-        type=float,
+        type=finite_float(0.0, lo_open=True),
         default=120.0,
         help="end as 'stuck' after this many s without map growth",
     )
     add_lidar_pitch(p)
-    p.add_argument("--checkpoint", default=None, help="world-model checkpoint for the wolf planner")
+    p.add_argument(
+        "--checkpoint",
+        type=checkpoint_file,
+        default=None,
+        help="world-model checkpoint for the wolf planner",
+    )
     p.add_argument(
         "--viewer", action="store_true", help="open MuJoCo's passive viewer (needs a display)"
     )
@@ -82,7 +116,9 @@ def run(args) -> int:
     if out is None:
         stem = Path(args.scene).stem
         out = Path("runs") / f"{stem}_{args.planner}_s{args.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
-    metrics = run_mission(config, out_dir=out, progress=not args.quiet, viewer=args.viewer)
+    check_out_dir(out, args.overwrite)
+    with staged_run_folder(out, args.overwrite) as tmp:
+        metrics = run_mission(config, out_dir=tmp, progress=not args.quiet, viewer=args.viewer)
     print(
         f"{metrics['termination']}: coverage {metrics['coverage_percent']:.2f} % in "
         f"{metrics['terminal_time_s']:.1f} s, path {metrics['path_length_m']:.1f} m, "

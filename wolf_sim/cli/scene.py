@@ -11,16 +11,19 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from wolf_cli.validation import finite_float, nonempty, output_file
 
-def _out_path(text: str, suffix: str) -> Path:
-    from wolf_planner.errors import WolfError
+SCENE = nonempty("a scene name or an MJCF .xml file")
 
-    path = Path(text)
-    if path.suffix.lower() != suffix:
-        raise WolfError(f"--out must be a {suffix} file, got '{text}'")
-    if path.exists() and path.is_dir():
-        raise WolfError(f"--out {text} is a directory")
-    return path
+
+def _write_text(out: Path, text: str) -> None:
+    """Write `text` to `out` through a temporary sibling: a failed write leaves no half file."""
+    import os
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, out)
 
 
 def _list(args: argparse.Namespace) -> int:
@@ -36,10 +39,9 @@ def _list(args: argparse.Namespace) -> int:
 def _build(args: argparse.Namespace) -> int:
     from wolf_sim.scenes import load_scene
 
-    out = _out_path(args.out, ".xml")
+    out = args.out
     scene = load_scene(args.scene, start=args.start)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(scene.mjcf, encoding="utf-8")
+    _write_text(out, scene.mjcf)
     print(
         f"wrote {out} ({scene.name}, {scene.family}; box {scene.box_min.round(2).tolist()}.."
         f"{scene.box_max.round(2).tolist()} m; start {scene.start.round(2).tolist()})"
@@ -51,8 +53,9 @@ def _show(args: argparse.Namespace) -> int:
     from wolf_sim.scenes import load_scene
     from wolf_sim.scenes.render import render_top_down
 
-    out = _out_path(args.out, ".png")
+    out = args.out
     scene = load_scene(args.scene, start=args.start)
+    out.parent.mkdir(parents=True, exist_ok=True)
     render_top_down(scene, out, z=args.z)
     print(f"wrote {out}")
     return 0
@@ -61,10 +64,9 @@ def _show(args: argparse.Namespace) -> int:
 def _import(args: argparse.Namespace) -> int:
     from wolf_sim.scenes.importer import import_map
 
-    out = _out_path(args.out, ".xml")
+    out = args.out
     scene = import_map(args.file, voxel=args.voxel, start=args.start, name=args.name)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(scene.mjcf, encoding="utf-8")
+    _write_text(out, scene.mjcf)
     n_geoms = scene.mjcf.count("<geom ")
     print(
         f"wrote {out} ({n_geoms} boxes at {args.voxel} m; box {scene.box_min.round(2).tolist()}.."
@@ -85,22 +87,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_list)
 
     p = sub.add_parser("build", help="write a scene's MJCF (with box and start) to a file")
-    p.add_argument("scene", help="registered name (see `wolf scene list`) or an MJCF .xml path")
-    p.add_argument("--out", required=True, help="output .xml")
+    p.add_argument(
+        "scene", type=SCENE, help="registered name (see `wolf scene list`) or an MJCF .xml path"
+    )
+    p.add_argument("--out", type=output_file(".xml"), required=True, help="output .xml")
     p.add_argument("--start", default=None, help=start_help)
     p.set_defaults(func=_build)
 
     p = sub.add_parser("show", help="top-down PNG of a scene with box and start")
-    p.add_argument("scene", help="registered name or an MJCF .xml path")
-    p.add_argument("--out", required=True, help="output .png")
+    p.add_argument("scene", type=SCENE, help="registered name or an MJCF .xml path")
+    p.add_argument("--out", type=output_file(".png"), required=True, help="output .png")
     p.add_argument("--start", default=None, help=start_help)
-    p.add_argument("--z", type=float, default=None, help="cut height, m (default: start height)")
+    p.add_argument(
+        "--z", type=finite_float(), default=None, help="cut height, m (default: start height)"
+    )
     p.set_defaults(func=_show)
 
     p = sub.add_parser("import", help="point cloud (PCD/PLY) or mesh (OBJ/STL) -> MJCF scene")
-    p.add_argument("file", help="map file: .pcd, .ply, .obj or .stl")
-    p.add_argument("--out", required=True, help="output .xml")
-    p.add_argument("--voxel", type=float, default=0.2, help="voxel edge, m (default 0.2)")
+    p.add_argument("file", type=nonempty("a map file"), help="map file: .pcd, .ply, .obj or .stl")
+    p.add_argument("--out", type=output_file(".xml"), required=True, help="output .xml")
+    p.add_argument(
+        "--voxel",
+        type=finite_float(0.0, lo_open=True),
+        default=0.2,
+        help="voxel edge, m (default 0.2)",
+    )
     p.add_argument("--start", default=None, help=start_help)
     p.add_argument("--name", default=None, help="scene name (default: the file stem)")
     p.set_defaults(func=_import)

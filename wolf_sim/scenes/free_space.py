@@ -16,6 +16,10 @@ from wolf_planner.errors import WolfError
 START_CLEARANCE = 1.0  # m, no geometry within this of the start
 START_HEIGHTS = (1.2, 1.0, 1.5, 1.35, 1.1)  # m above the box floor, tried in this order
 SEARCH_STEP = 0.5  # m, grid step of the start search
+# xy candidates of the start search at most: a box reaching beyond ~250 m from the search's
+# centre is searched on a coarser grid (a 5 km box asked for a (28297, 28297) grid, 6 GiB per
+# array); each candidate costs a primitive test and perhaps a ray fan, so this bounds the time
+MAX_START_CANDIDATES = 1_000_000
 N_CHECK_RAYS = 256  # directions of the ray clearance check
 
 _PRIMITIVES = {
@@ -144,7 +148,13 @@ def find_free_start(
     near = np.asarray(near, dtype=float).reshape(-1)[:3]
     if max_radius is None:
         max_radius = float(np.linalg.norm(box_max[:2] - box_min[:2]))
-    r = np.arange(0.0, max_radius + SEARCH_STEP, SEARCH_STEP)
+    if not (np.all(np.isfinite(near)) and np.isfinite(max_radius)):
+        raise WolfError("the start search needs a finite box and a finite point to start from")
+    # the search square may only reach where the box is: beyond it every candidate is dropped
+    reach = float(np.max(np.abs(np.concatenate([box_max[:2] - near[:2], near[:2] - box_min[:2]]))))
+    max_radius = min(max_radius, max(reach, 0.0))
+    step = max(SEARCH_STEP, 2.0 * max_radius / (np.sqrt(MAX_START_CANDIDATES) - 1.0))
+    r = np.arange(0.0, max_radius + step, step)
     gx, gy = np.meshgrid(
         np.concatenate([-r[:0:-1], r]), np.concatenate([-r[:0:-1], r]), indexing="ij"
     )

@@ -67,8 +67,9 @@ def compile_mjcf_file(path: Path) -> mujoco.MjModel:
     try:
         return mujoco.MjModel.from_xml_path(str(path))
     except Exception as exc:  # mujoco raises ValueError with a multi-line message
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise WolfError(f"{path}: MuJoCo rejected the MJCF: {first}") from None
+        # on one line, with the reason and the line number MuJoCo gives on its next lines
+        text = " ".join(str(exc).split()) or type(exc).__name__
+        raise WolfError(f"{path}: MuJoCo rejected the MJCF: {text}") from None
 
 
 def geometry_bounds(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
@@ -90,6 +91,55 @@ def geometry_bounds(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
     return box_min, box_max
 
 
+MAX_BOX_CELLS = 2**30  # cells of the exploration box at MAX_BOX_RESOLUTION: the planner's
+MAX_BOX_RESOLUTION = 0.2  # measured map (one byte a cell, 0.2 m) stays within 1 GiB
+
+
+def check_box(box_min: np.ndarray, box_max: np.ndarray, where: str) -> None:
+    """WolfError unless the exploration box is finite, min < max on every axis, and small
+    enough for the planner's map (MAX_BOX_CELLS at 0.2 m: about 1 GiB)."""
+    lo, hi = np.asarray(box_min, float), np.asarray(box_max, float)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
+        raise WolfError(
+            f"{where}: the exploration box {lo.round(3).tolist()}..{hi.round(3).tolist()} needs "
+            "finite numbers with min < max on every axis"
+        )
+    cells = float(np.prod(np.ceil((hi - lo) / MAX_BOX_RESOLUTION)))
+    if cells > MAX_BOX_CELLS:
+        size = " x ".join(f"{v:.0f}" for v in hi - lo)
+        raise WolfError(
+            f"{where}: the exploration box is {size} m ({cells:.3g} cells at "
+            f"{MAX_BOX_RESOLUTION} m), more than the {MAX_BOX_CELLS:.3g} cells (1 GiB) a map "
+            "may have; store a smaller box in the file or split the scene"
+        )
+
+
+def check_start(
+    model: mujoco.MjModel,
+    box_min: np.ndarray,
+    box_max: np.ndarray,
+    start: np.ndarray,
+    what: str = "start",
+    hint: str = "",
+) -> None:
+    """WolfError unless `start` (x, y, z, ...) is finite, inside the box and clear of geometry."""
+    p = np.asarray(start, dtype=float)[:3]
+    if not np.all(np.isfinite(np.asarray(start, dtype=float))):
+        raise WolfError(f"{what} {p.tolist()} is not finite{hint}")
+    if np.any(p < box_min) or np.any(p > box_max):
+        raise WolfError(
+            f"{what} {p.round(2).tolist()} is outside the exploration box "
+            f"{np.round(box_min, 2).tolist()}..{np.round(box_max, 2).tolist()}{hint}"
+        )
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    if not points_clear(model, data, p[None, :], USER_START_CLEARANCE)[0]:
+        raise WolfError(
+            f"{what} {p.round(2).tolist()} is within {USER_START_CLEARANCE} m of the scene "
+            f"geometry{hint}"
+        )
+
+
 def scene_start(
     model: mujoco.MjModel,
     box_min: np.ndarray,
@@ -99,20 +149,10 @@ def scene_start(
 ) -> np.ndarray:
     """(4,) start: the given one (checked free and inside the box), else `fallback`, else searched."""
     if start is not None:
-        if np.any(start[:3] < box_min) or np.any(start[:3] > box_max):
-            raise WolfError(
-                f"start {start[:3].round(2).tolist()} is outside the exploration box "
-                f"{box_min.round(2).tolist()}..{box_max.round(2).tolist()}"
-            )
-        data = mujoco.MjData(model)
-        mujoco.mj_kinematics(model, data)
-        if not points_clear(model, data, start[None, :3], USER_START_CLEARANCE)[0]:
-            raise WolfError(
-                f"start {start[:3].round(2).tolist()} is within {USER_START_CLEARANCE} m of "
-                "the scene geometry"
-            )
+        check_start(model, box_min, box_max, start, "start")
         return start
     if fallback is not None:
+        check_start(model, box_min, box_max, fallback, "the file's stored start", " (pass --start)")
         return fallback
     pos = find_free_start(model, 0.5 * (box_min + box_max), box_min, box_max, START_CLEARANCE)
     return np.array([*pos, 0.0])
@@ -132,8 +172,10 @@ def load_user_mjcf(path: str | Path, start: Sequence[float] | None = None) -> Sc
     meta = read_meta(text)
     if meta.box_min is not None and meta.box_max is not None:
         box_min, box_max = meta.box_min, meta.box_max
+        check_box(box_min, box_max, f"{p} (its stored box)")
     else:
         box_min, box_max = geometry_bounds(model)
+        check_box(box_min, box_max, f"{p} (the bounds of its geometry)")
     start4 = scene_start(model, box_min, box_max, parse_start(start), meta.start)
     try:
         mjcf = _absolute_asset_dirs(text, p.parent.resolve())
