@@ -149,6 +149,10 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     state = ck.get("model")
     if not isinstance(state, dict) or not isinstance(ck.get("model_config"), dict):
         raise ModelError(f"{p}: a damaged checkpoint (no model weights or model config)")
+    try:
+        ModelConfig.from_dict(ck["model_config"])
+    except (ModelError, TypeError, ValueError) as exc:
+        raise ModelError(f"{p}: a damaged checkpoint (its model config: {exc})") from None
     bad = non_finite_tensors(state)
     if bad:
         raise ModelError(

@@ -108,7 +108,7 @@ def run(args) -> int:
         vmax=args.vmax,
         start=args.start,
         stuck_timeout=args.stuck_timeout,
-        checkpoint=args.checkpoint,
+        checkpoint=None if args.checkpoint is None else str(args.checkpoint),
         planner_process=not args.inline_planner,
         sim=SimConfig(lidar=LidarConfig(mount_pitch_deg=args.lidar_pitch)),
     )

@@ -20,6 +20,10 @@ SEARCH_STEP = 0.5  # m, grid step of the start search
 # centre is searched on a coarser grid (a 5 km box asked for a (28297, 28297) grid, 6 GiB per
 # array); each candidate costs a primitive test and perhaps a ray fan, so this bounds the time
 MAX_START_CANDIDATES = 1_000_000
+# candidate x primitive-geom tests the start search may make before it gives up (a few s): a
+# map voxelized into one huge occupied block has no free point, and 10^6 candidates x 1600
+# geoms took minutes; every registered scene finds its start within 4e5 tests
+MAX_START_TESTS = 30_000_000
 N_CHECK_RAYS = 256  # directions of the ray clearance check
 
 _PRIMITIVES = {
@@ -166,7 +170,17 @@ def find_free_start(
     zs = [box_min[2] + h for h in heights if box_min[2] + h + clearance <= box_max[2] + 1e-9]
     if not zs:
         zs = [0.5 * (box_min[2] + box_max[2])]
+    n_prim = max(
+        1,
+        int(np.count_nonzero(scene_geom_mask(model) & np.isin(model.geom_type, list(_PRIMITIVES)))),
+    )
     for start in range(0, len(xy), 512):
+        if start * len(zs) * n_prim > MAX_START_TESTS:
+            raise WolfError(
+                f"no collision-free start with {clearance:g} m clearance among the {start * len(zs)} "
+                "candidates nearest the box centre (the search gives up there); pass --start "
+                "x,y,z at a free point"
+            )
         chunk = xy[start : start + 512]
         cand = np.concatenate([np.column_stack([chunk, np.full(len(chunk), z)]) for z in zs])
         # order: by xy distance first, then by height preference
