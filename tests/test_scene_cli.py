@@ -95,7 +95,7 @@ def test_list_build_show_import(tmp_path):
             "no collision-free start",
         ),
         (("build", "kth", "--out", "x.xml", "--start", "1,2"), {}, "start"),
-        (("build", "kth", "--out", "x.png"), {}, "--out must be a .xml"),
+        (("build", "kth", "--out", "x.png"), {}, "--out must be a .xml file"),
     ],
 )
 def test_errors_are_one_line(tmp_path, args, files, needle):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 
 # Subcommand modules, in the order `wolf --help` lists them.
@@ -31,6 +32,9 @@ class WolfArgumentParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         text = " ".join(message.split())
+        # "argument --vmax: must be > 0, got '0'" -> "--vmax must be > 0, got '0'"
+        text = re.sub(r"^argument ([^:]+): (?=must |expected |invalid )", r"\1 ", text)
+        text = re.sub(r"^argument ([^:]+): ", r"\1: ", text)
         self.exit(2, f"{self.prog}: error: {text} (see `{self.prog} --help`)\n")
 
 

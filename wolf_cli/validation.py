@@ -44,9 +44,9 @@ def finite_float(
         try:
             value = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got '{text}'") from None
+            raise argparse.ArgumentTypeError(f"must be a number, got '{text}'") from None
         if not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"expected a finite number, got '{text}'")
+            raise argparse.ArgumentTypeError(f"must be a finite number, got '{text}'")
         if lo is not None and (value <= lo if lo_open else value < lo):
             raise argparse.ArgumentTypeError(
                 f"must be {'>' if lo_open else '>='} {_num(lo)}, got '{text}'"
@@ -67,7 +67,7 @@ def int_range(lo: int | None = None, hi: int | None = None) -> Callable[[str], i
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got '{text}'") from None
+            raise argparse.ArgumentTypeError(f"must be an integer, got '{text}'") from None
         if lo is not None and value < lo:
             raise argparse.ArgumentTypeError(f"must be >= {lo}, got '{text}'")
         if hi is not None and value > hi:
@@ -91,7 +91,7 @@ def nonempty(what: str) -> Callable[[str], str]:
 
     def parse(text: str) -> str:
         if not text.strip():
-            raise argparse.ArgumentTypeError(f"expected {what}, got an empty string")
+            raise argparse.ArgumentTypeError(f"must be {what}, got an empty string")
         return text
 
     return parse
@@ -125,7 +125,7 @@ def output_dir(text: str) -> Path:
     """An argparse type: a folder to write (missing, or an existing folder; not a file, not
     under a file, not under /proc, /sys or /dev). Non-empty folders are `check_out_dir`'s."""
     if not text.strip():
-        raise argparse.ArgumentTypeError("expected a folder, got an empty string")
+        raise argparse.ArgumentTypeError("must be a folder, got an empty string")
     path = Path(text)
     if path.exists() and not path.is_dir():
         raise argparse.ArgumentTypeError(f"'{text}' is an existing file, expected a folder")
@@ -141,11 +141,11 @@ def output_file(*suffixes: str) -> Callable[[str], Path]:
 
     def parse(text: str) -> Path:
         if not text.strip():
-            raise argparse.ArgumentTypeError("expected a file name, got an empty string")
+            raise argparse.ArgumentTypeError("must be a file name, got an empty string")
         path = Path(text)
         if suffixes and path.suffix.lower() not in suffixes:
             raise argparse.ArgumentTypeError(
-                f"expected a {' or '.join(suffixes)} file, got '{text}'"
+                f"must be a {' or '.join(suffixes)} file, got '{text}'"
             )
         if path.is_dir() or text.endswith("/"):
             raise argparse.ArgumentTypeError(f"'{text}' is a folder, expected a file")
@@ -158,39 +158,43 @@ def output_file(*suffixes: str) -> Callable[[str], Path]:
 
 
 def existing_file(what: str, suffixes: tuple[str, ...] = ()) -> Callable[[str], Path]:
-    """An argparse type: a readable existing file (a folder is named as one)."""
+    """An argparse type: a readable existing file; `what` names it ("checkpoint"), and a
+    folder is named as one."""
 
     def parse(text: str) -> Path:
         if not text.strip():
-            raise argparse.ArgumentTypeError(f"expected {what}, got an empty string")
+            raise argparse.ArgumentTypeError(f"must name a {what} file, got an empty string")
         path = Path(text)
         if path.is_dir():
-            raise argparse.ArgumentTypeError(f"'{text}' is a folder, expected {what}")
+            raise argparse.ArgumentTypeError(f"'{text}' is a folder, expected a {what} file")
         if not path.exists():
-            raise argparse.ArgumentTypeError(f"'{text}': no such file ({what})")
+            raise argparse.ArgumentTypeError(f"{what} not found: {text}")
         if not os.access(path, os.R_OK):
             raise argparse.ArgumentTypeError(f"cannot read '{text}' (permission denied)")
         if suffixes and path.suffix.lower() not in suffixes:
             raise argparse.ArgumentTypeError(
-                f"expected {what} ({' or '.join(suffixes)}), got '{text}'"
+                f"must be a {what} file ({' or '.join(suffixes)}), got '{text}'"
             )
         return path
 
     return parse
 
 
-checkpoint_file = existing_file("a checkpoint file")
+checkpoint_file = existing_file("checkpoint")
 
 
 def existing_path(what: str) -> Callable[[str], Path]:
-    """An argparse type: an existing file or folder (a dataset file or a folder of them)."""
+    """An argparse type: an existing file or folder (`what`: "dataset", a file or a folder of
+    them)."""
 
     def parse(text: str) -> Path:
         if not text.strip():
-            raise argparse.ArgumentTypeError(f"expected {what}, got an empty string")
+            raise argparse.ArgumentTypeError(
+                f"must name a {what} file or folder, got an empty string"
+            )
         path = Path(text)
         if not path.exists():
-            raise argparse.ArgumentTypeError(f"'{text}': no such file or folder ({what})")
+            raise argparse.ArgumentTypeError(f"{what} not found: {text}")
         return path
 
     return parse
@@ -202,7 +206,7 @@ def shard_spec(text: str) -> tuple[int, int]:
         i_text, n_text = text.split("/")
         i, n = int(i_text), int(n_text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected i/n (e.g. 0/4), got '{text}'") from None
+        raise argparse.ArgumentTypeError(f"must be i/n (e.g. 0/4), got '{text}'") from None
     if not 0 <= i < n:
         raise argparse.ArgumentTypeError(f"i/n needs 0 <= i < n, got '{text}'")
     return i, n
@@ -216,7 +220,7 @@ def host_port(default_host: str = "127.0.0.1") -> Callable[[str], tuple[str, int
         try:
             value = int(port)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected host:port, got '{text}'") from None
+            raise argparse.ArgumentTypeError(f"must be host:port or a port, got '{text}'") from None
         if not 0 <= value <= 65535:
             raise argparse.ArgumentTypeError(f"port must be 0..65535, got {value} in '{text}'")
         if sep and not host:
@@ -234,20 +238,26 @@ def url_with_host_port(schemes: tuple[str, ...], *, serial: bool = False) -> Cal
     def parse(text: str) -> str:
         scheme, sep, rest = text.strip().partition("://")
         if not sep or scheme not in schemes + (("serial",) if serial else ()):
-            raise argparse.ArgumentTypeError(f"expected {', '.join(forms)}, got '{text}'")
+            raise argparse.ArgumentTypeError(
+                f"bad connection URL '{text}' (expected {', '.join(forms)})"
+            )
         where, colon, num = rest.rpartition(":")
         what = "BAUD" if scheme == "serial" else "PORT"
         if not colon or not num:
-            raise argparse.ArgumentTypeError(f"the :{what} is missing in '{text}'")
+            raise argparse.ArgumentTypeError(f"bad connection URL '{text}' (missing :{what})")
         if not num.isdigit():
-            raise argparse.ArgumentTypeError(f"{what} must be a number, got '{num}' in '{text}'")
+            raise argparse.ArgumentTypeError(
+                f"bad connection URL '{text}' ({what} '{num}' is not a number)"
+            )
         if not where or where == "/":
             part = "device" if scheme == "serial" else "HOST (e.g. 0.0.0.0)"
-            raise argparse.ArgumentTypeError(f"the {part} is missing in '{text}'")
+            raise argparse.ArgumentTypeError(f"bad connection URL '{text}' (the {part} is missing)")
         if scheme != "serial" and not 0 < int(num) < 65536:
-            raise argparse.ArgumentTypeError(f"port must be 1..65535, got {num} in '{text}'")
+            raise argparse.ArgumentTypeError(
+                f"bad connection URL '{text}' (port {num} out of range 1..65535)"
+            )
         if scheme == "serial" and int(num) <= 0:
-            raise argparse.ArgumentTypeError(f"baud rate must be > 0, got {num} in '{text}'")
+            raise argparse.ArgumentTypeError(f"bad connection URL '{text}' (baud rate must be > 0)")
         return text.strip()
 
     return parse

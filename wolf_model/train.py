@@ -103,6 +103,11 @@ def check_config(cfg: TrainConfig) -> None:
             raise ModelError(f"--{name} must be >= 0, got {getattr(cfg, name)}")
 
 
+def _all_finite(model: torch.nn.Module) -> bool:
+    """Every parameter finite (one device sync)."""
+    return bool(torch.stack([torch.isfinite(p).all() for p in model.parameters()]).all())
+
+
 def non_finite_tensors(state: dict) -> list[str]:
     """Names of the floating-point tensors of a state dict holding NaN or inf."""
     return [
@@ -322,6 +327,11 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
             if not math.isfinite(gnorm):
                 raise ModelError(f"non-finite gradient at step {step + 1}; lower --lr")
             opt.step()
+            if not _all_finite(rssm):  # e.g. lr so large (or NaN) that the update overflows
+                raise ModelError(
+                    f"the update of step {step + 1} made weights NaN or inf: the training "
+                    "diverged; lower --lr (no checkpoint of this state is written)"
+                )
             step += 1
             n_since += 1
             if step % cfg.log_every == 0 or step == cfg.steps:

@@ -27,7 +27,7 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--data",
-        type=existing_path("a dataset file or folder"),
+        type=existing_path("dataset"),
         required=True,
         help="dataset folder (*.h5 below it) or file",
     )

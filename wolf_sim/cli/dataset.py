@@ -224,7 +224,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     i.add_argument(
         "path",
-        type=existing_path("a dataset file or folder"),
+        type=existing_path("dataset"),
         help="a dataset file or a directory of *.h5",
     )
     i.add_argument("--out", type=output_dir, default=None, help="write samples.png and actions.png")

@@ -68,7 +68,7 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--trajectory",
-        type=existing_file("a mission.h5 file"),
+        type=existing_file("trajectory (mission.h5)"),
         default=None,
         help="mission.h5 whose recorded poses to follow (subsampled to ~2 m steps) instead "
         "of the seeded trajectory",

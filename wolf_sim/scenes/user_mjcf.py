@@ -169,6 +169,10 @@ def load_user_mjcf(path: str | Path, start: Sequence[float] | None = None) -> Sc
         raise WolfError(f"{p}: unknown scene format '{p.suffix}' (expected an MJCF .xml file)")
     text = p.read_text(encoding="utf-8", errors="replace")
     model = compile_mjcf_file(p)
+    try:  # MuJoCo's parser forgives some malformed XML; the metadata reader does not
+        ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise WolfError(f"{p}: not well-formed XML: {exc}") from None
     meta = read_meta(text)
     if meta.box_min is not None and meta.box_max is not None:
         box_min, box_max = meta.box_min, meta.box_max
