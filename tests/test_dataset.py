@@ -239,7 +239,9 @@ def test_kill_9_then_rerun_completes_the_same_dataset(room_xml, clean, tmp_path)
     out = tmp_path / "killed"
     proc = _wolf(*_generate_args(room_xml, out))
     progress = out / "shard-000-of-001.json"
-    deadline = time.monotonic() + 60.0
+    # wait on the generator's own progress file, not on seconds: a loaded machine only takes
+    # longer to get there (the generous bound guards against a generator that never writes it)
+    deadline = time.monotonic() + 900.0
     done_at_kill: list[str] = []
     while time.monotonic() < deadline and proc.poll() is None:
         if progress.exists():

@@ -375,3 +375,16 @@ def test_dataset_generate_survives_sigkill_and_resumes(tmp_path):
     assert proc.returncode == 0, (proc.stdout, proc.stderr)
     assert s["final_run_ok"] and s["reference_episodes"] == s["resumed_episodes"] == 3
     assert s["corrupt"] == s["missing"] == s["duplicated"] == s["different"] == s["extra"] == 0
+
+
+def test_mavsdk_refused_tcp_connection_is_named_at_once():
+    import socket
+
+    from hardware.backends import BackendConfig, open_backend
+
+    with socket.socket() as s:  # a port nobody listens on once this socket is closed
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg = BackendConfig(connect_timeout=30.0)  # the heartbeat wait it no longer sits through
+    with pytest.raises(WolfError, match="refused"):
+        open_backend("mavsdk", f"tcpout://127.0.0.1:{port}", None, cfg)

@@ -38,6 +38,18 @@ MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
 
 
+def _probe_tcp(url: str, host: str, port: int, timeout: float) -> None:
+    """WolfError at once when nothing listens on a tcpout:// address (MAVSDK would wait its
+    whole connect timeout for a heartbeat, where pymavlink says "Connection refused")."""
+    import socket
+
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as exc:
+        reason = getattr(exc, "strerror", None) or type(exc).__name__
+        raise WolfError(f"cannot connect to {url}: {reason}") from None
+
+
 class _TlogEncoder:
     """Writes MavlinkDirect messages (JSON fields) as a .tlog from its own thread."""
 
@@ -112,7 +124,9 @@ class MavsdkBackend(MavlinkVehicleBase):
         from mavsdk.plugins.offboard import Offboard
         from mavsdk.plugins.telemetry import LandedState, Telemetry
 
-        parse_connection_url(connect_url)  # one-line WolfError before MAVSDK logs its own
+        scheme, host, port = parse_connection_url(connect_url)  # before MAVSDK logs its own
+        if scheme == "tcpout":
+            _probe_tcp(connect_url, host, port, min(3.0, max(0.1, self.config.connect_timeout)))
         self.url = connect_url
         self.mavsdk_log: deque = deque(maxlen=200)
         self._install_log_handler(mavsdk)
