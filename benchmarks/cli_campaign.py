@@ -161,6 +161,12 @@ def make_fixtures(d: Path) -> dict[str, str]:
     pts = np.concatenate([rng.uniform([0, 0, 0], [6, 5, 0.05], (3000, 3))])
     put("room.pcd", pcd_head.format(n=len(pts)) + "\n".join(" ".join(map(str, p)) for p in pts))
     put("bad.mission.h5", "not hdf5\n")
+    with h5py.File(d / "group.mission.h5", "w") as h:
+        h.create_group("pose")
+    f["group.mission.h5"] = str(d / "group.mission.h5")
+    with h5py.File(d / "short.mission.h5", "w") as h:
+        h["pose"] = np.zeros((1, 7))
+    f["short.mission.h5"] = str(d / "short.mission.h5")
     return f
 
 
@@ -239,6 +245,9 @@ def issue_cases(f: dict[str, str], w: Path) -> list[Case]:
             "--out", str(w / f"ex_{name}"), needle=Path(name).name,
             out=str(w / f"ex_{name}"))  # fmt: skip
     rej("eval-prediction lidar-noise nan", "eval-prediction", "--lidar-noise", "nan")
+    for name in ("bad.mission.h5", "group.mission.h5", "short.mission.h5"):
+        rej(f"eval-prediction trajectory {name}", "eval-prediction", "--scene", f["room.xml"],
+            "--steps", "2", "--trajectory", f[name], needle=name)  # fmt: skip
     for v in ("-1", "nan", "0", "inf"):
         rej(f"explore stuck-timeout {v}", "explore", "--stuck-timeout", v)
     for v in ("inf", "1e9", "nan", "0"):

@@ -14,7 +14,7 @@ def comma_floats(counts: tuple[int, ...], what: str) -> Callable[[str], tuple[fl
     def parse(text: str) -> tuple[float, ...]:
         try:
             values = tuple(float(v) for v in text.split(","))
-        except ValueError as exc:
+        except (ValueError, AttributeError) as exc:  # AttributeError: `--opt=--` hands a list
             raise argparse.ArgumentTypeError(f"expected {what}, got '{text}'") from exc
         if len(values) not in counts:
             raise argparse.ArgumentTypeError(f"expected {what}, got '{text}'")

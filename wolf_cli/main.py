@@ -77,6 +77,12 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    for token in argv:
+        # argparse turns `--opt=--` into an empty list without calling the option's type
+        if token.startswith("-") and token.endswith("=--"):
+            print(f"wolf: error: {token}: '--' is not a value (see `wolf --help`)", file=sys.stderr)
+            return 2
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # a usage error (2, one line printed) or --help (0)

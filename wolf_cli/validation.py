@@ -24,8 +24,14 @@ from wolf_planner.staging import (  # noqa: F401 (re-exported: the run folders o
     staging_path,
 )
 
+MAX_SIM_TIME = 1e6  # s: a mission's or flight's time limit (the paper's runs take 2400 s)
+MAX_VMAX = 20.0  # m/s: beyond any quadrotor the planner's corridors and the simulator are made for
 # Folders no output may go under (kernel, device and process file systems).
 SYSTEM_ROOTS: tuple[str, ...] = ("/proc", "/sys", "/dev")
+
+
+MAX_COUNT = 2**31 - 1  # steps, batches, episodes...: what a C int (torch, numpy, h5py) holds
+MAX_WORKERS = 256  # processes or threads one command may start
 
 
 def _num(x: float) -> str:
@@ -79,8 +85,9 @@ def int_range(lo: int | None = None, hi: int | None = None) -> Callable[[str], i
 
 positive_float = finite_float(0.0, lo_open=True)
 non_negative_float = finite_float(0.0)
-positive_int = int_range(1)
-non_negative_int = int_range(0)
+positive_int = int_range(1, MAX_COUNT)
+non_negative_int = int_range(0, MAX_COUNT)
+workers_int = int_range(1, MAX_WORKERS)  # processes (or threads) to start
 seed_int = int_range(0, 2**32 - 1)  # numpy's SeedSequence takes any non-negative integer;
 # 2**32 - 1 keeps the seed in the range every consumer (torch, numpy legacy) accepts
 probability = finite_float(0.0, 1.0, hi_open=True)

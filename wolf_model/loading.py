@@ -26,6 +26,8 @@ def load_predictor(checkpoint: str | Path | None = None, device: str = "cpu", th
     from wolf_model.inference import TorchScriptPredictor, WorldModelPredictor
 
     path = Path(checkpoint) if checkpoint is not None else BUNDLED_CHECKPOINT
+    if path.is_dir():
+        raise ModelError(f"{path} is a folder, expected a world-model checkpoint file")
     if not path.is_file():
         hint = (
             ""

@@ -37,6 +37,9 @@ LOG_FIELDS = (
     "steps_per_s",
 )  # fmt: skip
 N_METRICS = 7  # LOG_FIELDS[1 : 1 + N_METRICS] come from the objective
+# frames (96 x 96) of one step's batch at most: 64 times the default 16 x 64; a --batch of
+# 100000 would ask for tens of GB before the first step
+MAX_BATCH_FRAMES = 65_536
 
 
 @dataclass(frozen=True)
@@ -137,6 +140,8 @@ def list_checkpoints(out: str | os.PathLike) -> list[Path]:
 def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     """Load and check a checkpoint dict; ModelError if missing or foreign."""
     p = Path(path)
+    if p.is_dir():
+        raise ModelError(f"{p} is a folder, expected a checkpoint file")
     if not p.is_file():
         raise ModelError(f"checkpoint not found: {p}")
     try:
@@ -219,6 +224,12 @@ def train(cfg: TrainConfig) -> dict:
     model_cfg = cfg.model_config or get_config(cfg.model)
     files = find_dataset_files(cfg.data)
     dataset = SequenceDataset(files, cfg.seq, exclude_scenes=cfg.exclude_scenes)
+    if cfg.batch * dataset.seq_len > MAX_BATCH_FRAMES:
+        dataset.close()
+        raise ModelError(
+            f"--batch {cfg.batch} x --seq {dataset.seq_len} is {cfg.batch * dataset.seq_len} "
+            f"frames a step, more than {MAX_BATCH_FRAMES} (the default 16 x 64 is 1024)"
+        )
     weights = class_weights_from_frequencies(
         dataset.class_frequencies(), power=cfg.class_weight_power
     )

@@ -196,6 +196,8 @@ def mission_trajectory(
             file_scene = f.attrs.get("scene")
     except OSError as exc:
         raise WolfError(f"{p}: not a readable HDF5 file ({exc})".splitlines()[0]) from None
+    except (TypeError, ValueError, AttributeError) as exc:  # 'pose' is a group, or not numbers
+        raise WolfError(f"{p}: 'pose' is not an (N, 4+) array of numbers ({exc})") from None
     if pose.ndim != 2 or pose.shape[1] < 4 or len(pose) < 2:
         raise WolfError(f"{p}: pose must be (N >= 2, >= 4), got {pose.shape}")
     if not np.all(np.isfinite(pose[:, :4])):

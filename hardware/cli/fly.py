@@ -8,7 +8,8 @@ import time
 from pathlib import Path
 
 from wolf_cli.validation import (
-    check_out_dir,
+    MAX_SIM_TIME,
+    MAX_VMAX,
     checkpoint_file,
     finite_float,
     nonempty,
@@ -90,7 +91,7 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--vmax",
-        type=finite_float(0.0, 20.0, lo_open=True),
+        type=finite_float(0.0, MAX_VMAX, lo_open=True),
         default=2.0,
         help="maximum speed, m/s (default: %(default)s)",
     )
@@ -102,7 +103,7 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--max-time",
-        type=finite_float(0.0, 1e6, lo_open=True),
+        type=finite_float(0.0, MAX_SIM_TIME, lo_open=True),
         default=600.0,
         help="exploration time limit, s; then WOLF lands (default: %(default)s)",
     )
@@ -147,7 +148,6 @@ def run(args) -> int:
     if out is None:
         kind = "dryrun" if args.dry_run else "fly"
         out = Path("runs") / f"{kind}_{args.planner}_{time.strftime('%Y%m%d-%H%M%S')}"
-    check_out_dir(out, args.overwrite)
     # a flight that got as far as its record (metrics.json) keeps it as <out>.failed/ when it
     # ends in an error; a refused connection leaves nothing behind
     with staged_run_folder(

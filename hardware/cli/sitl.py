@@ -30,7 +30,7 @@ _address = host_port("127.0.0.1")  # 'host:port' or 'port' (host 127.0.0.1)
 
 
 def _param(text: str) -> tuple[str, float]:
-    name, sep, value = text.partition("=")
+    name, sep, value = str(text).partition("=")
     try:
         if not sep:
             raise ValueError

@@ -6,9 +6,11 @@ import argparse
 
 from wolf_cli.validation import (
     FAILED_REASON,
+    MAX_WORKERS,
     check_out_dir,
     existing_path,
     finite_float,
+    int_range,
     non_negative_float,
     non_negative_int,
     output_dir,
@@ -67,7 +69,7 @@ def register(subparsers) -> None:
     p.add_argument("--log-every", type=positive_int, default=10)
     p.add_argument("--seed", type=seed_int, default=0)
     p.add_argument(
-        "--workers", type=non_negative_int, default=0, help="DataLoader worker processes"
+        "--workers", type=int_range(0, MAX_WORKERS), default=0, help="DataLoader worker processes"
     )
     p.add_argument(
         "--exclude-scene", action="append", default=[], help="hold out a scene (repeatable)"
@@ -103,7 +105,10 @@ def register(subparsers) -> None:
         help="skip the temperature + class-bias calibration fit at the end of the run",
     )
     p.add_argument(
-        "--threads", type=non_negative_int, default=0, help="torch CPU threads (0: default)"
+        "--threads",
+        type=int_range(0, MAX_WORKERS),
+        default=0,
+        help="torch CPU threads (0: default)",
     )
     p.set_defaults(func=run)
 

@@ -4,14 +4,16 @@ from __future__ import annotations
 
 from wolf_cli.args import add_lidar_pitch
 from wolf_cli.validation import (
+    MAX_SIM_TIME,
+    MAX_VMAX,
     DefaultsHelpFormatter,
     checkpoint_file,
     finite_float,
     nonempty,
     output_dir,
     positive_int,
+    workers_int,
 )
-from wolf_sim.cli.explore import MAX_SIM_TIME, MAX_VMAX
 
 
 def register(subparsers) -> None:
@@ -42,7 +44,7 @@ def register(subparsers) -> None:
     )  # fmt: skip
     p.add_argument(
         "--workers",
-        type=positive_int,
+        type=workers_int,
         default=1,
         help="missions flown at once (each mission also runs its planner in a process of its "
         "own: about cores / 2)",

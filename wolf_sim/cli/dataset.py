@@ -13,6 +13,8 @@ import json
 
 from wolf_cli.args import add_lidar_pitch, comma_floats
 from wolf_cli.validation import (
+    MAX_SIM_TIME,
+    MAX_VMAX,
     DefaultsHelpFormatter,
     existing_path,
     finite_float,
@@ -22,8 +24,8 @@ from wolf_cli.validation import (
     positive_int,
     seed_int,
     shard_spec,
+    workers_int,
 )
-from wolf_sim.cli.explore import MAX_SIM_TIME, MAX_VMAX
 
 MAX_RAYS = (
     1_000_000  # rays per scan: 50 Mid-360 scans' worth (20 k each) is the most a scan may cast
@@ -145,7 +147,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument(
         "--episodes", type=positive_int, required=True, help="total episodes (all shards)"
     )
-    g.add_argument("--workers", type=positive_int, default=1, help="processes on this machine")
+    g.add_argument("--workers", type=workers_int, default=1, help="processes on this machine")
     g.add_argument(
         "--out",
         type=output_dir,

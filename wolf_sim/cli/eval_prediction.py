@@ -24,10 +24,10 @@ from wolf_cli.validation import (
     int_range,
     nonempty,
     output_dir,
-    positive_int,
     probability,
     seed_int,
     staged_run_folder,
+    workers_int,
 )
 
 MAX_STEPS = 100_000  # predictions scored: a trajectory of this many ~2 m steps is 200 km
@@ -90,7 +90,7 @@ def register(subparsers) -> None:
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     p.add_argument(
         "--threads",
-        type=positive_int,
+        type=workers_int,
         default=1,
         help="torch CPU threads (default 1: one 96x96 frame at a time runs fastest on one)",
     )

@@ -7,8 +7,9 @@ from pathlib import Path
 
 from wolf_cli.args import add_lidar_pitch, comma_floats
 from wolf_cli.validation import (
+    MAX_SIM_TIME,
+    MAX_VMAX,
     DefaultsHelpFormatter,
-    check_out_dir,
     checkpoint_file,
     finite_float,
     nonempty,
@@ -16,9 +17,6 @@ from wolf_cli.validation import (
     seed_int,
     staged_run_folder,
 )
-
-MAX_SIM_TIME = 1e6  # s: a mission's sim-time limit (the paper's runs take 2400 s)
-MAX_VMAX = 20.0  # m/s: beyond any quadrotor the planner's corridors and the simulator are made for
 
 
 def register(subparsers) -> None:
@@ -116,7 +114,6 @@ def run(args) -> int:
     if out is None:
         stem = Path(args.scene).stem
         out = Path("runs") / f"{stem}_{args.planner}_s{args.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
-    check_out_dir(out, args.overwrite)
     with staged_run_folder(out, args.overwrite) as tmp:
         metrics = run_mission(config, out_dir=tmp, progress=not args.quiet, viewer=args.viewer)
     print(
