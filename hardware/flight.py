@@ -803,7 +803,9 @@ def run_flight(
         if not config.dry_run:
             flight._emergency_land()
     except BaseException as exc:  # e.g. the LiDAR port is taken: metrics.json says why
-        reason = " ".join(f"{type(exc).__name__}: {exc}".split())
+        from wolf_planner.staging import failure_reason
+
+        reason = failure_reason(exc)
         flight.note("end", termination, reason)
         raise
     finally:

@@ -134,13 +134,15 @@ def test_benchmark_folder_is_its_own_or_refused(tmp_path, monkeypatch):
     other = BenchmarkConfig(scenes=("garage",), planners=("epic",), runs=1, vmax=2.0)
     with pytest.raises(WolfError, match="other options"):
         prepare_out(out, other)
+    more = BenchmarkConfig(scenes=("garage", "kth"), planners=("epic", "fuel"), runs=3)
+    prepare_out(out, more)  # more scenes, planners and runs of the same missions: kept
     foreign = tmp_path / "foreign"
-    foreign.mkdir()
-    (foreign / "notes.txt").write_text("mine")
-    with pytest.raises(WolfError, match="something else"):
+    (foreign / "runs").mkdir(parents=True)  # runs of a benchmark that wrote no manifest
+    (foreign / "scene.xml").write_text("<mujoco/>")
+    with pytest.raises(WolfError, match="unknown options"):
         prepare_out(foreign, cfg)
     prepare_out(foreign, cfg, overwrite=True)
-    assert sorted(p.name for p in foreign.iterdir()) == ["benchmark.json"]
+    assert sorted(p.name for p in foreign.iterdir()) == ["benchmark.json", "scene.xml"]
 
     import wolf_sim.mission as mission
 

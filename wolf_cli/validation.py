@@ -20,6 +20,7 @@ from wolf_planner.staging import (  # noqa: F401 (re-exported: the run folders o
     FAILED_REASON,
     check_out_dir,
     failed_path,
+    failure_reason,
     staged_run_folder,
     staging_path,
 )

@@ -15,6 +15,11 @@ from wolf_planner.errors import WolfError
 FAILED_REASON = "FAILED.txt"  # the reason file of a run folder that did not complete
 
 
+def failure_reason(exc: BaseException) -> str:
+    """'Type: message' of an exception on one line (for FAILED.txt and metrics.json)."""
+    return " ".join(f"{type(exc).__name__}: {exc}".split()).rstrip(":")
+
+
 def _is_empty_dir(path: Path) -> bool:
     return path.is_dir() and not any(path.iterdir())
 
@@ -79,7 +84,7 @@ def staged_run_folder(
 
 def _mark_failed(tmp: Path, out: Path, exc: BaseException) -> None:
     """Move `tmp` to `<out>.failed/` (replacing an older one) with the reason file."""
-    reason = " ".join(f"{type(exc).__name__}: {exc}".split()).rstrip(":")
+    reason = failure_reason(exc)
     failed = failed_path(out)
     if failed.exists():
         shutil.rmtree(failed, ignore_errors=True)

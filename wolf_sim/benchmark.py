@@ -71,13 +71,15 @@ def _one(args: tuple) -> str:
     return str(folder)
 
 
-MANIFEST = "benchmark.json"  # the options a benchmark folder was made with (all but --runs)
+MANIFEST = "benchmark.json"  # the per-run options a benchmark folder was made with
+REPORT_FILES = ("table1.md", "table2.md", "runs.csv", "coverage.png", "trajectories.png",
+                "results.json")  # fmt: skip
 
 
 def _identity(config: BenchmarkConfig) -> dict:
+    """What makes run k of (scene, planner) the same mission: not the lists of scenes, planners
+    or the run count (a rerun may add to them and keep what is there)."""
     return {
-        "scenes": list(config.scenes),
-        "planners": list(config.planners),
         "max_time": config.max_time,
         "vmax": config.vmax,
         "checkpoint": config.checkpoint,
@@ -86,28 +88,36 @@ def _identity(config: BenchmarkConfig) -> dict:
 
 
 def prepare_out(out: Path, config: BenchmarkConfig, overwrite: bool = False) -> None:
-    """Make `out` ready: a new or empty folder, or one this benchmark (same options but --runs)
-    made, whose finished runs are kept; anything else is refused unless `overwrite` (then
-    emptied). Stale staging folders of killed runs are removed."""
+    """Make `out` ready: finished runs of the same per-run options are kept; runs or reports of
+    other (or unknown) options are refused unless `overwrite` (then removed), so one folder
+    never mixes two kinds of missions. Other files (a scene file beside the runs) stay.
+    Stale staging folders of killed runs are removed."""
     import shutil
 
     identity = _identity(config)
     manifest = out / MANIFEST
-    if out.is_dir() and any(out.iterdir()):
-        stored = None
-        if manifest.is_file():
-            try:
-                stored = json.loads(manifest.read_text())
-            except (OSError, ValueError):
-                stored = None
+    ours = [out / "runs", *(out / name for name in REPORT_FILES)]
+    if manifest.exists() or any(p.exists() for p in ours):
+        try:
+            stored = json.loads(manifest.read_text())
+        except (OSError, ValueError):
+            stored = None
         if stored != identity:
             if not overwrite:
-                what = "a benchmark of other options" if stored else "files of something else"
-                raise WolfError(
-                    f"--out {out} holds {what}; use the same options to resume, another "
-                    "folder, or --overwrite"
+                what = (
+                    "runs of other options"
+                    if isinstance(stored, dict)
+                    else "runs of unknown options"
                 )
-            shutil.rmtree(out)
+                raise WolfError(
+                    f"--out {out} holds {what}; use the same --max-time, --vmax, --checkpoint "
+                    "and --lidar-pitch to resume, another folder, or --overwrite"
+                )
+            for p in (manifest, *ours):
+                if p.is_dir():
+                    shutil.rmtree(p)
+                elif p.exists():
+                    p.unlink()
     out.mkdir(parents=True, exist_ok=True)
     manifest.write_text(json.dumps(identity, indent=1))
     for stale in (out / "runs").glob("*/*/.run_*.partial-*"):

@@ -9,6 +9,7 @@ from wolf_cli.validation import (
     MAX_WORKERS,
     check_out_dir,
     existing_path,
+    failure_reason,
     finite_float,
     int_range,
     non_negative_float,
@@ -133,8 +134,7 @@ def run(args: argparse.Namespace) -> int:
         # the folder stays for --resume (its checkpoints are whole), marked with the reason;
         # a completed run has metrics.json and no FAILED.txt
         if args.out.is_dir() and main_rank:
-            reason = " ".join(f"{type(exc).__name__}: {exc}".split())
-            failed.write_text(f"the training did not complete: {reason}\n")
+            failed.write_text(f"the training did not complete: {failure_reason(exc)}\n")
         raise
     if main_rank:
         failed.unlink(missing_ok=True)

@@ -178,7 +178,7 @@ def find_free_start(
         if start * len(zs) * n_prim > MAX_START_TESTS:
             raise WolfError(
                 f"no collision-free start with {clearance:g} m clearance among the {start * len(zs)} "
-                "candidates nearest the box centre (the search gives up there); pass --start "
+                "candidates nearest its starting point (the search gives up there); pass --start "
                 "x,y,z at a free point"
             )
         chunk = xy[start : start + 512]
