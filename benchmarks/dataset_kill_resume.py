@@ -1,11 +1,12 @@
 """`wolf dataset generate` killed (SIGKILL) at random moments and resumed each time, compared
 with an unkilled run of the same command (issue 19).
 
-A tiny dataset (a 6 x 6 x 3 m box room, a few short path-source episodes) is generated once
-without interruption (the reference), then again into a second folder: each round starts the
-same command, kills it with SIGKILL after a random time drawn from the reference run's wall
-time, and the next round resumes it; after the last kill the command runs to completion. The
-two folders are then compared episode by episode:
+A tiny dataset (a 6 x 6 x 3 m box room, short path-source episodes) is generated once without
+interruption (the reference), then again into a second folder: each round starts the same
+command and kills it with SIGKILL, a quarter of the rounds at a random moment of the start-up,
+the others a random part of an episode after the next episode is complete (inside an episode
+or inside its HDF5 write), and the next round resumes it; after the last kill the command runs
+to completion. The two folders are then compared episode by episode:
   corrupt     an episode group that fails the dataset layout check, or a shard that does not open
   missing     an episode of the reference that the killed-and-resumed dataset lacks
   duplicated  an episode id stored more than once (over all shards and moved-aside files)
@@ -13,7 +14,7 @@ two folders are then compared episode by episode:
   extra       an episode the reference does not have
 All must be 0. Shards moved aside as unreadable (a kill inside an HDF5 write) are reported.
 
-    python benchmarks/dataset_kill_resume.py [--kills 20] [--episodes 6] [--seed 0] [--json F]
+    python benchmarks/dataset_kill_resume.py [--kills 20] [--episodes 60] [--seed 0] [--json F]
 """
 
 from __future__ import annotations
@@ -82,6 +83,17 @@ def read_episodes(folder: Path) -> tuple[dict[str, dict], dict[str, int]]:
     return episodes, counts
 
 
+def _complete_count(folder: Path) -> int:
+    """Complete episodes the generator's progress files list (0 before the first)."""
+    n = 0
+    for p in folder.glob("shard-*.json"):
+        try:
+            n += len(json.loads(p.read_text())["complete"])
+        except (OSError, ValueError, KeyError):
+            pass
+    return n
+
+
 def compare(reference: dict[str, dict], resumed: dict[str, dict]) -> dict[str, int]:
     """Missing, extra and different episodes of `resumed` against `reference`."""
     import numpy as np
@@ -105,29 +117,52 @@ def run(kills: int, episodes: int, transitions: int, seed: int, work: Path) -> d
     scene = work / "room.xml"
     scene.write_text(box_room_scene((6.0, 6.0, 3.0)).mjcf)
     ref_dir, kill_dir = work / "reference", work / "killed"
+    cmd_ref = generate_cmd(scene, ref_dir, episodes, transitions)
     t0 = time.perf_counter()
-    res = subprocess.run(generate_cmd(scene, ref_dir, episodes, transitions), env=_env(),
-                         capture_output=True, text=True)  # fmt: skip
+    proc = subprocess.Popen(cmd_ref, env=_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    first = None  # s until the first episode is complete: start-up, scene set-up, one episode
+    while proc.poll() is None:
+        if first is None and _complete_count(ref_dir) > 0:
+            first = time.perf_counter() - t0
+        time.sleep(0.02)
     ref_wall = time.perf_counter() - t0
-    if res.returncode != 0:
-        raise RuntimeError(f"the reference run failed: {res.stderr.strip()}")
+    err = proc.stderr.read()
+    proc.stderr.close()
+    if proc.returncode != 0:
+        raise RuntimeError(f"the reference run failed: {err.strip()}")
+    first = ref_wall if first is None else first
+    per_episode = max(0.05, (ref_wall - first) / max(1, episodes - 1))
     rng = random.Random(seed)
     killed = finished_early = 0
-    moments = []
-    for _ in range(kills):
-        delay = rng.uniform(0.0, ref_wall)
+    moments: list[float] = []
+    progress: list[int] = []  # complete episodes after each kill (the shard's progress file)
+    while killed < kills:
+        done = _complete_count(kill_dir)
+        # a quarter of the rounds die in the start-up (nothing written yet); the others once a
+        # new episode is complete, a random part of an episode later: inside the next episode
+        # or inside its HDF5 write. Waiting on the progress file, not on seconds, keeps the
+        # rounds where they belong on a loaded machine.
+        in_startup = rng.random() < 0.25
+        delay = rng.uniform(0.0, 0.5 * first if in_startup else 1.5 * per_episode)
+        t0 = time.perf_counter()
         proc = subprocess.Popen(generate_cmd(scene, kill_dir, episodes, transitions), env=_env(),
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                                 start_new_session=True)  # fmt: skip
+        while not in_startup and proc.poll() is None and _complete_count(kill_dir) <= done:
+            time.sleep(0.01)
         try:
             proc.wait(timeout=delay)
-            finished_early += 1  # it completed before its kill moment
+            finished_early += 1  # it completed before its kill moment: nothing left to kill
+            proc.stderr.close()
+            break
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)  # the command and any worker it spawned
             proc.wait()
             killed += 1
         proc.stderr.close()
-        moments.append(round(delay, 2))
+        moments.append(round(time.perf_counter() - t0, 2))
+        progress.append(_complete_count(kill_dir))
     res = subprocess.run(generate_cmd(scene, kill_dir, episodes, transitions), env=_env(),
                          capture_output=True, text=True)  # fmt: skip
     final_ok = res.returncode == 0
@@ -138,7 +173,10 @@ def run(kills: int, episodes: int, transitions: int, seed: int, work: Path) -> d
         "kills": killed,
         "finished_before_kill": finished_early,
         "kill_moments_s": moments,
+        "complete_after_each_kill": progress,
+        "rounds_that_wrote_episodes": sum(b > a for a, b in zip([0, *progress[:-1]], progress)),
         "reference_wall_s": round(ref_wall, 2),
+        "first_episode_s": round(first, 2),
         "reference_episodes": len(reference),
         "resumed_episodes": len(resumed),
         "final_run_ok": final_ok,
@@ -154,7 +192,7 @@ def run(kills: int, episodes: int, transitions: int, seed: int, work: Path) -> d
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--kills", type=int, default=20)
-    ap.add_argument("--episodes", type=int, default=6)
+    ap.add_argument("--episodes", type=int, default=60)
     ap.add_argument("--transitions", type=int, default=6, help="transitions per episode")
     ap.add_argument("--seed", type=int, default=0, help="kill moments")
     ap.add_argument("--json", type=Path, default=None, help="write the summary here")
@@ -165,8 +203,11 @@ def main() -> int:
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print(
-        f"{s['kills']} kills ({s['finished_before_kill']} runs finished before their kill "
-        f"moment), reference {s['reference_episodes']} episodes in {s['reference_wall_s']} s; "
+        f"{s['kills']} kills at {min(s['kill_moments_s'], default=0)}.."
+        f"{max(s['kill_moments_s'], default=0)} s after start ({s['rounds_that_wrote_episodes']} "
+        f"of them after writing new episodes, "
+        f"{s['finished_before_kill']} runs finished before their kill moment), reference "
+        f"{s['reference_episodes']} episodes in {s['reference_wall_s']} s; "
         f"resumed {s['resumed_episodes']} episodes (final run ok: {s['final_run_ok']}); "
         f"corrupt {s['corrupt']}, missing {s['missing']}, duplicated {s['duplicated']}, "
         f"different {s['different']}, extra {s['extra']}; shards moved aside as unreadable "

@@ -370,12 +370,13 @@ def test_dataset_generate_survives_sigkill_and_resumes(tmp_path):
     """Two SIGKILLs at random moments, each resumed: the same episodes as an unkilled run."""
     summary = tmp_path / "summary.json"
     cmd = [sys.executable, str(ROOT / "benchmarks" / "dataset_kill_resume.py"), "--kills", "2",
-           "--episodes", "3", "--transitions", "4", "--seed", "1", "--json", str(summary)]  # fmt: skip
+           "--episodes", "8", "--transitions", "4", "--seed", "1", "--json", str(summary)]  # fmt: skip
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
     s = json.loads(summary.read_text())
     assert proc.returncode == 0, (proc.stdout, proc.stderr)
-    assert s["final_run_ok"] and s["reference_episodes"] == s["resumed_episodes"] == 3
+    assert s["kills"] == 2 and s["final_run_ok"]
+    assert s["reference_episodes"] == s["resumed_episodes"] == 8
     assert s["corrupt"] == s["missing"] == s["duplicated"] == s["different"] == s["extra"] == 0
 
 
