@@ -608,20 +608,15 @@ OWN_FILES = re.compile(r"shard-\d+-of-\d+(\.h5|\.json|\.json\.tmp|\.corrupt-\d+)
 
 
 def check_out_dir(out_dir: Path, parts: int, overwrite: bool = False) -> None:
-    """Refuse a directory holding anything but this generator's files (unless `overwrite`: then
-    it is emptied), or shards of a different partition count (no duplicates)."""
+    """Refuse a directory holding shards of a different partition count (no duplicates), or
+    anything but this generator's files (unless `overwrite`: then it is emptied first)."""
     import shutil
 
     out = Path(out_dir)
-    foreign = sorted(p.name for p in out.iterdir() if not OWN_FILES.fullmatch(p.name))
     if overwrite and any(out.iterdir()):
         shutil.rmtree(out)
         out.mkdir(parents=True)
-    elif foreign:
-        raise WolfError(
-            f"--out {out} holds files that are not dataset shards ({foreign[0]}"
-            f"{', ...' if len(foreign) > 1 else ''}); choose another folder or pass --overwrite"
-        )
+        return
     for p in out.glob("shard-*-of-*.h5"):
         try:
             n = int(p.stem.rsplit("-of-", 1)[1])
@@ -632,6 +627,12 @@ def check_out_dir(out_dir: Path, parts: int, overwrite: bool = False) -> None:
                 f"{out_dir} holds shards of {n} partitions ({p.name}) but this run makes {parts} "
                 "(--shard n x --workers); rerun with the same --shard/--workers or another --out"
             )
+    foreign = sorted(p.name for p in out.iterdir() if not OWN_FILES.fullmatch(p.name))
+    if foreign:
+        raise WolfError(
+            f"--out {out} holds files that are not dataset shards ({foreign[0]}"
+            f"{', ...' if len(foreign) > 1 else ''}); choose another folder or pass --overwrite"
+        )
 
 
 def generate(
