@@ -820,6 +820,12 @@ def run_flight(
         flight.note("end", termination, reason)
         if not config.dry_run:
             flight._emergency_land()
+    except BaseException as exc:  # e.g. the LiDAR port is taken: metrics.json says why
+        from wolf_planner.staging import failure_reason
+
+        reason = failure_reason(exc)
+        flight.note("end", termination, reason)
+        raise
     finally:
         try:
             if bar is not None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 
 # Subcommand modules, in the order `wolf --help` lists them.
@@ -26,8 +27,19 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
 )
 
 
+class WolfArgumentParser(argparse.ArgumentParser):
+    """argparse with its usage errors on one line (subcommand parsers inherit the class)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        text = " ".join(message.split())
+        # "argument --vmax: must be > 0, got '0'" -> "--vmax must be > 0, got '0'"
+        text = re.sub(r"^argument ([^:]+): (?=must |expected |invalid )", r"\1 ", text)
+        text = re.sub(r"^argument ([^:]+): ", r"\1: ", text)
+        self.exit(2, f"{self.prog}: error: {text} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = WolfArgumentParser(
         prog="wolf",
         description="WOLF: world-model guided LiDAR exploration for quadrotors.",
     )
@@ -44,7 +56,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _user_error_types() -> tuple[type[BaseException], ...]:
-    types: list[type[BaseException]] = [FileNotFoundError, IsADirectoryError, PermissionError]
+    types: list[type[BaseException]] = [
+        FileNotFoundError,
+        IsADirectoryError,
+        NotADirectoryError,
+        FileExistsError,
+        PermissionError,
+    ]
     from wolf_planner.errors import WolfError
 
     types.append(WolfError)
@@ -59,7 +77,16 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    for token in argv:
+        # argparse turns `--opt=--` into an empty list without calling the option's type
+        if token.startswith("-") and token.endswith("=--"):
+            print(f"wolf: error: {token}: '--' is not a value (see `wolf --help`)", file=sys.stderr)
+            return 2
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # a usage error (2, one line printed) or --help (0)
+        return exc.code if isinstance(exc.code, int) else 2
     if getattr(args, "func", None) is None:
         parser.print_help()
         return 0 if args.command is None else 2
@@ -69,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         print("wolf: interrupted", file=sys.stderr)
         return 130
     except _user_error_types() as exc:
-        print(f"wolf {args.command}: error: {exc}", file=sys.stderr)
+        text = " ".join(str(exc).split()) or type(exc).__name__
+        print(f"wolf {args.command}: error: {text}", file=sys.stderr)
         return 2
     return int(result or 0)
 

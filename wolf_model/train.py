@@ -38,6 +38,9 @@ LOG_FIELDS = (
     "steps_per_s",
 )  # fmt: skip
 N_METRICS = 7  # LOG_FIELDS[1 : 1 + N_METRICS] come from the objective
+# frames (96 x 96) of one step's batch at most: 64 times the default 16 x 64; a --batch of
+# 100000 would ask for tens of GB before the first step
+MAX_BATCH_FRAMES = 65_536
 
 
 @dataclass(frozen=True)
@@ -87,6 +90,42 @@ class TrainConfig:
     image_every: int = 500
 
 
+def check_config(cfg: TrainConfig) -> None:
+    """ModelError (one line) for a setting no training can run with: non-finite or
+    non-positive learning rates and scales, negative counts."""
+    for name, value in (("lr", cfg.lr), ("head_lr_mult", cfg.head_lr_mult)):
+        if not (math.isfinite(value) and value > 0):
+            raise ModelError(f"--{name.replace('_', '-')} must be a finite number > 0, got {value}")
+    for name, value in (
+        ("class_weight_power", cfg.class_weight_power),
+        ("pred_scale", cfg.pred_scale),
+    ):
+        if not (math.isfinite(value) and value >= 0):
+            raise ModelError(
+                f"--{name.replace('_', '-')} must be a finite number >= 0, got {value}"
+            )
+    for name in ("steps", "batch", "seq", "ckpt_every", "log_every", "recon_every"):
+        if getattr(cfg, name) < 1:
+            raise ModelError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
+    for name in ("warmup", "seed", "workers", "threads"):
+        if getattr(cfg, name) < 0:
+            raise ModelError(f"--{name} must be >= 0, got {getattr(cfg, name)}")
+
+
+def _all_finite(model: torch.nn.Module) -> bool:
+    """Every parameter finite (one device sync)."""
+    return bool(torch.stack([torch.isfinite(p).all() for p in model.parameters()]).all())
+
+
+def non_finite_tensors(state: dict) -> list[str]:
+    """Names of the floating-point tensors of a state dict holding NaN or inf."""
+    return [
+        k
+        for k, v in state.items()
+        if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(v.isfinite().all())
+    ]
+
+
 def select_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -107,6 +146,8 @@ def list_checkpoints(out: str | os.PathLike) -> list[Path]:
 def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     """Load and check a checkpoint dict; ModelError if missing or foreign."""
     p = Path(path)
+    if p.is_dir():
+        raise ModelError(f"{p} is a folder, expected a checkpoint file")
     if not p.is_file():
         raise ModelError(f"checkpoint not found: {p}")
     try:
@@ -121,6 +162,19 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
         )
     if fmt != CHECKPOINT_FORMAT:
         raise ModelError(f"{p}: not a WOLF world-model checkpoint")
+    state = ck.get("model")
+    if not isinstance(state, dict) or not isinstance(ck.get("model_config"), dict):
+        raise ModelError(f"{p}: a damaged checkpoint (no model weights or model config)")
+    try:
+        ModelConfig.from_dict(ck["model_config"])
+    except (ModelError, TypeError, ValueError) as exc:
+        raise ModelError(f"{p}: a damaged checkpoint (its model config: {exc})") from None
+    bad = non_finite_tensors(state)
+    if bad:
+        raise ModelError(
+            f"{p}: {len(bad)} weight tensor(s) hold NaN or inf (e.g. {bad[0]}): the training "
+            "diverged; retrain with a lower --lr"
+        )
     return ck
 
 
@@ -165,6 +219,7 @@ def _dist_info() -> tuple[int, int, int]:
 def train(cfg: TrainConfig) -> dict:
     """Run training; returns a summary dict (final step, last metrics, checkpoint path,
     parameter count). Under torchrun every rank calls this."""
+    check_config(cfg)
     world, rank, local_rank = _dist_info()
     device = select_device(cfg.device)
     if device.type == "cuda" and world > 1:
@@ -175,6 +230,12 @@ def train(cfg: TrainConfig) -> dict:
     model_cfg = cfg.model_config or get_config(cfg.model)
     files = find_dataset_files(cfg.data)
     dataset = SequenceDataset(files, cfg.seq, exclude_scenes=cfg.exclude_scenes)
+    if cfg.batch * dataset.seq_len > MAX_BATCH_FRAMES:
+        dataset.close()
+        raise ModelError(
+            f"--batch {cfg.batch} x --seq {dataset.seq_len} is {cfg.batch * dataset.seq_len} "
+            f"frames a step, more than {MAX_BATCH_FRAMES} (the default 16 x 64 is 1024)"
+        )
     weights = class_weights_from_frequencies(
         dataset.class_frequencies(), power=cfg.class_weight_power
     )
@@ -278,12 +339,22 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
                 loss, metrics = step_fn(
                     batch["obs"], batch["action"], batch["is_first"], batch["mask"]
                 )
+            if not bool(torch.isfinite(loss.detach())):
+                raise ModelError(
+                    f"non-finite loss at step {step + 1}: the training diverged; lower --lr "
+                    "(no checkpoint of this state is written)"
+                )
             opt.zero_grad(set_to_none=True)
             loss.backward()
             gnorm = global_grad_norm(rssm.parameters())
             if not math.isfinite(gnorm):
                 raise ModelError(f"non-finite gradient at step {step + 1}; lower --lr")
             opt.step()
+            if not _all_finite(rssm):  # e.g. lr so large (or NaN) that the update overflows
+                raise ModelError(
+                    f"the update of step {step + 1} made weights NaN or inf: the training "
+                    "diverged; lower --lr (no checkpoint of this state is written)"
+                )
             step += 1
             n_since += 1
             if step % cfg.log_every == 0 or step == cfg.steps:
@@ -387,6 +458,12 @@ def _calibrate_checkpoint(cfg, ck, dataset, weights, device, path) -> dict:
 
 
 def _save(out, rssm, opt, step, cfg, model_cfg, summary, weights) -> Path:
+    bad = non_finite_tensors(rssm.state_dict())
+    if bad:
+        raise ModelError(
+            f"the weights hold NaN or inf after step {step} (e.g. {bad[0]}): the training "
+            "diverged; lower --lr (no checkpoint written)"
+        )
     ck = {
         "format": CHECKPOINT_FORMAT,
         "model": rssm.state_dict(),

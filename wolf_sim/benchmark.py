@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from wolf_planner.errors import WolfError
+from wolf_planner.staging import staged_run_folder
 
 TABLE1_METRICS = (  # key, label, higher is better
     ("coverage_percent", "Coverage (%)", True),
@@ -64,23 +65,77 @@ def _one(args: tuple) -> str:
     sim = SimConfig(lidar=LidarConfig(mount_pitch_deg=lidar_pitch))
     cfg = MissionConfig(scene=scene, planner=planner, seed=k, max_time=max_time, vmax=vmax,
                         checkpoint=checkpoint, sim=sim)  # fmt: skip
-    tmp = folder.with_name(folder.name + ".partial")
     view = None
     if rerun:
         from wolf_view.rerun_log import ViewConfig
 
         view = ViewConfig()
-    run_mission(cfg, out_dir=tmp, progress=False, view=view)
-    if folder.exists():  # a stale unfinished folder from a killed run
-        import shutil
-
-        shutil.rmtree(folder)
-    tmp.rename(folder)
+    # written into a hidden sibling and moved into place when the mission ends; a crash leaves
+    # run_<k>.failed/ with its reason, a stale unfinished folder is replaced
+    with staged_run_folder(folder, overwrite=True) as tmp:
+        run_mission(cfg, out_dir=tmp, progress=False, view=view)
     return str(folder)
 
 
-def run_benchmark(config: BenchmarkConfig, out: Path, progress: bool = True) -> dict:
-    """Fly every missing run, then write the report; returns {scene: {planner: [metrics]}}."""
+MANIFEST = "benchmark.json"  # the per-run options a benchmark folder was made with
+REPORT_FILES = ("table1.md", "table2.md", "runs.csv", "coverage.png", "trajectories.png",
+                "results.json")  # fmt: skip
+
+
+def _identity(config: BenchmarkConfig) -> dict:
+    """What makes run k of (scene, planner) the same mission: not the lists of scenes, planners
+    or the run count (a rerun may add to them and keep what is there)."""
+    return {
+        "max_time": config.max_time,
+        "vmax": config.vmax,
+        "checkpoint": config.checkpoint,
+        "lidar_pitch": config.lidar_pitch,
+    }
+
+
+def prepare_out(out: Path, config: BenchmarkConfig, overwrite: bool = False) -> None:
+    """Make `out` ready: finished runs of the same per-run options are kept; runs or reports of
+    other (or unknown) options are refused unless `overwrite` (then removed), so one folder
+    never mixes two kinds of missions. Other files (a scene file beside the runs) stay.
+    Stale staging folders of killed runs are removed."""
+    import shutil
+
+    identity = _identity(config)
+    manifest = out / MANIFEST
+    ours = [out / "runs", *(out / name for name in REPORT_FILES)]
+    if manifest.exists() or any(p.exists() for p in ours):
+        try:
+            stored = json.loads(manifest.read_text())
+        except (OSError, ValueError):
+            stored = None
+        if stored != identity:
+            if not overwrite:
+                what = (
+                    "runs of other options"
+                    if isinstance(stored, dict)
+                    else "runs of unknown options"
+                )
+                raise WolfError(
+                    f"--out {out} holds {what}; use the same --max-time, --vmax, --checkpoint "
+                    "and --lidar-pitch to resume, another folder, or --overwrite"
+                )
+            for p in (manifest, *ours):
+                if p.is_dir():
+                    shutil.rmtree(p)
+                elif p.exists():
+                    p.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    manifest.write_text(json.dumps(identity, indent=1))
+    for stale in (out / "runs").glob("*/*/.run_*.partial-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+
+
+def run_benchmark(
+    config: BenchmarkConfig, out: Path, progress: bool = True, overwrite: bool = False
+) -> dict:
+    """Fly every missing run, then write the report; returns {scene: {planner: [metrics]}}.
+
+    `out` must be new, empty or a folder of this benchmark (`prepare_out`)."""
     from tqdm import tqdm
 
     from wolf_planner.planners import planner_strategy
@@ -102,6 +157,7 @@ def run_benchmark(config: BenchmarkConfig, out: Path, progress: bool = True) -> 
     for s in config.scenes:
         load_scene(s)  # fail fast with a one-line error on an unknown scene
     out = Path(out)
+    prepare_out(out, config, overwrite)
     jobs = [
         (
             s,

@@ -16,6 +16,14 @@ from wolf_planner.errors import WolfError
 START_CLEARANCE = 1.0  # m, no geometry within this of the start
 START_HEIGHTS = (1.2, 1.0, 1.5, 1.35, 1.1)  # m above the box floor, tried in this order
 SEARCH_STEP = 0.5  # m, grid step of the start search
+# xy candidates of the start search at most: a box reaching beyond ~250 m from the search's
+# centre is searched on a coarser grid (a 5 km box asked for a (28297, 28297) grid, 6 GiB per
+# array); each candidate costs a primitive test and perhaps a ray fan, so this bounds the time
+MAX_START_CANDIDATES = 1_000_000
+# candidate x primitive-geom tests the start search may make before it gives up (a few s): a
+# map voxelized into one huge occupied block has no free point, and 10^6 candidates x 1600
+# geoms took minutes; every registered scene finds its start within 4e5 tests
+MAX_START_TESTS = 30_000_000
 N_CHECK_RAYS = 256  # directions of the ray clearance check
 
 _PRIMITIVES = {
@@ -147,7 +155,13 @@ def find_free_start(
         where += f" within {max_radius:g} m of {np.round(near[:2], 1).tolist()} (give a start)"
     if max_radius is None:
         max_radius = float(np.linalg.norm(box_max[:2] - box_min[:2]))
-    r = np.arange(0.0, max_radius + SEARCH_STEP, SEARCH_STEP)
+    if not (np.all(np.isfinite(near)) and np.isfinite(max_radius)):
+        raise WolfError("the start search needs a finite box and a finite point to start from")
+    # the search square may only reach where the box is: beyond it every candidate is dropped
+    reach = float(np.max(np.abs(np.concatenate([box_max[:2] - near[:2], near[:2] - box_min[:2]]))))
+    max_radius = min(max_radius, max(reach, 0.0))
+    step = max(SEARCH_STEP, 2.0 * max_radius / (np.sqrt(MAX_START_CANDIDATES) - 1.0))
+    r = np.arange(0.0, max_radius + step, step)
     gx, gy = np.meshgrid(
         np.concatenate([-r[:0:-1], r]), np.concatenate([-r[:0:-1], r]), indexing="ij"
     )
@@ -159,7 +173,17 @@ def find_free_start(
     zs = [box_min[2] + h for h in heights if box_min[2] + h + clearance <= box_max[2] + 1e-9]
     if not zs:
         zs = [0.5 * (box_min[2] + box_max[2])]
+    n_prim = max(
+        1,
+        int(np.count_nonzero(scene_geom_mask(model) & np.isin(model.geom_type, list(_PRIMITIVES)))),
+    )
     for start in range(0, len(xy), 512):
+        if start * len(zs) * n_prim > MAX_START_TESTS:
+            raise WolfError(
+                f"no collision-free start with {clearance:g} m clearance among the {start * len(zs)} "
+                "candidates nearest its starting point (the search gives up there); pass --start "
+                "x,y,z at a free point"
+            )
         chunk = xy[start : start + 512]
         cand = np.concatenate([np.column_stack([chunk, np.full(len(chunk), z)]) for z in zs])
         # order: by xy distance first, then by height preference
