@@ -28,7 +28,7 @@ from wolf_planner.cycle import (
 )
 from wolf_planner.errors import WolfError
 from wolf_planner.frontiers import FrontierCluster, FrontierConfig, FrontierManager
-from wolf_planner.graph import GraphConfig, NavigationGraph
+from wolf_planner.graph import GraphConfig, GridAStar, NavigationGraph
 from wolf_planner.int_sets import unique_ints
 from wolf_planner.observation import BevConfig, action, rasterize
 from wolf_planner.planners import PlannerStrategy, planner_strategy
@@ -64,6 +64,11 @@ class ExplorerConfig:
     # takes over (the next cycle's tick)
     replan_period: float = 0.2
     goal_keep_ratio: float = 1.5  # keep the current goal unless its cost grows by more than this
+    # m: a candidate this close to the goal stands for it in the hysteresis, as does one whose
+    # cluster shares frontier cells with the goal's: a frontier that is re-clustered after a
+    # scan gets new ids and resampled viewpoints, and matching ids only made the goal switch
+    # every 0.85 s on garage (480 goals in 408 s, 40 % of the switches shorter than 1.5 m)
+    goal_match_radius: float = 1.5
     goal_reached_radius: float = 0.6  # m: a goal this close counts as visited
     visited_radius: float = 1.0  # m: viewpoints this close to a visited goal are dropped
     unreachable_timeout: float = 10.0  # s a viewpoint that failed path planning is skipped
@@ -90,6 +95,19 @@ class ExplorerConfig:
     # goal counts as unreachable: a goal whose corridor always fails must not hold the vehicle
     # braking in place until the mission ends 'stuck'
     max_brakes_per_goal: int = 5
+    # Finish only when done: when the regular sampling leaves no viewpoint, every cluster left
+    # (dormant ones too) is searched again before the mission may end (`_search_harder`): flight
+    # levels every `search_height_step` from 0.5 m above the box floor to 0.3 m under its top
+    # (under decks, near ceilings), `search_radii`, `search_azimuths` azimuths and yaw bins,
+    # and `search_clearance` instead of the viewpoints' 0.9 m; a goal without a graph route
+    # (the graph keeps 0.6 m: no 1 m door passes) gets a grid A* at `tight_margin` (the airframe
+    # reaches 0.284 m, a wall cell's centre lies up to 0.1 m behind its surface)
+    search_height_step: float = 0.4  # m
+    search_radii: tuple[float, ...] = (0.8, 1.2, 1.5, 2.33, 3.17, 4.0)  # m
+    search_azimuths: int = 16
+    search_clearance: float = 0.5  # m
+    tight_margin: float = 0.4  # m
+    search_retry: float = 5.0  # s before a cluster whose search found nothing is searched again
     # world model (wolf planner): posterior update period and candidate budget
     wm_observe_period: float = 0.5  # s between posterior updates (the dataset transition period)
     max_prediction_candidates: int = 16  # viewpoint candidates + directional samples, N
@@ -113,6 +131,7 @@ class Goal:
     viewpoint: Viewpoint
     cost: float
     chosen_at: float
+    cells: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # cluster cells
 
 
 class ExplorationPlanner:
@@ -153,6 +172,18 @@ class ExplorationPlanner:
         # dormancy is the planner's rule (`skip_dormant` of the strategy), not the generator's
         vp_config = dataclasses.replace(strategy.viewpoints, skip_dormant=False)
         self.viewpoints = ViewpointGenerator(vp_config, cfg.sensor)
+        top = float(self.box_max[2] - self.box_min[2]) - 0.3
+        levels = np.arange(0.5, max(top, 0.5) + 1e-9, cfg.search_height_step)
+        self.thorough_viewpoints = ViewpointGenerator(
+            dataclasses.replace(
+                vp_config, layout="cylinders", height_reference="floor",
+                heights=tuple(sorted({*vp_config.heights, *np.round(levels, 3).tolist()})),
+                radii=cfg.search_radii, n_azimuths=cfg.search_azimuths,
+                n_yaw_bins=cfg.search_azimuths, clearance=cfg.search_clearance,
+            ),
+            cfg.sensor,
+        )  # fmt: skip
+        self._thorough_cache: dict[int, tuple[list[Viewpoint], float]] = {}
         self.tour_cost = dataclasses.replace(strategy.tour_cost, vmax=cfg.vmax)
         self.tour_solver = make_tour_solver(cfg.tour_solver)
         self.qp = MinJerkQP(TrajectoryConfig(vmax=cfg.vmax, amax=cfg.amax))
@@ -363,6 +394,8 @@ class ExplorationPlanner:
             self._goal = None
 
         candidates = self._candidate_viewpoints(now, position)
+        if not candidates and self.clusters:
+            candidates = self._search_harder(now, position)
         n_measured = len(candidates)
         if self._predictive_wanted(candidates, position):
             candidates = candidates + self._predictive_candidates(candidates)
@@ -386,7 +419,7 @@ class ExplorationPlanner:
         if self._keep_current_goal(candidates, cost):
             status = "keep"
         else:
-            self._goal = Goal(choice, choice_cost, now)
+            self._goal = Goal(choice, choice_cost, now, self._cluster_cells(choice.cluster_id))
             self._goal_brakes = 0
             self.predicted_goals += int(first >= n_measured)
         status = self._fly_to_goal(now, ref, status)
@@ -397,12 +430,7 @@ class ExplorationPlanner:
         visited and recently unreachable ones. Active clusters first; dormant (< 2 m) clusters
         only when no active cluster offers a viewpoint, so they still finish the job."""
         cfg = self.config
-        self._unreachable = [
-            (p, t) for p, t in self._unreachable if now - t < cfg.unreachable_timeout
-        ]
-        blocked = np.asarray(
-            [p for p in self._visited] + [p for p, _ in self._unreachable]
-        ).reshape(-1, 3)
+        blocked = self._blocked(now)
         live = {int(c.id) for c in self.clusters}
         self._vp_cache = {k: v for k, v in self._vp_cache.items() if k in live}
         if self.strategy.skip_dormant:
@@ -420,13 +448,50 @@ class ExplorationPlanner:
                     continue
                 d = np.array([np.linalg.norm(c.centroid - position) for c in group])
                 for i in np.argsort(d, kind="stable"):
-                    vp = self._first_unblocked(self._viewpoints_of(group[i]), blocked)
+                    vps = self._viewpoints_of(
+                        group[i], self.viewpoints, self._vp_cache, cfg.empty_viewpoint_retry
+                    )
+                    vp = self._first_unblocked(vps, blocked)
                     if vp is not None:
                         out.append(vp)
                         if len(out) >= limit:
                             break
                 if out:
                     break
+        return out
+
+    def _blocked(self, now: float) -> np.ndarray:
+        """(K, 3) visited goals and recently unreachable viewpoints (expired ones dropped)."""
+        self._unreachable = [
+            (p, t) for p, t in self._unreachable if now - t < self.config.unreachable_timeout
+        ]
+        return np.asarray([p for p in self._visited] + [p for p, _ in self._unreachable]).reshape(
+            -1, 3
+        )
+
+    def _search_harder(self, now: float, position: np.ndarray) -> list[Viewpoint]:
+        """Viewpoints from the thorough sampler (`thorough_viewpoints`: more levels, radii,
+        azimuths and yaws, lower clearance) for every cluster left, dormant ones too, nearest
+        first: asked only when the regular sampling left no viewpoint, so a mission does not end
+        'finished' while a frontier can still be seen from some safe pose."""
+        cfg = self.config
+        blocked = self._blocked(now)
+        live = {int(c.id) for c in self.clusters}
+        self._thorough_cache = {k: v for k, v in self._thorough_cache.items() if k in live}
+        limit = self.strategy.max_clusters or len(self.clusters)
+        out: list[Viewpoint] = []
+        with self.timer.section("viewpoints"):
+            d = [float(np.linalg.norm(c.centroid - position)) for c in self.clusters]
+            for i in np.argsort(d, kind="stable"):
+                vps = self._viewpoints_of(
+                    self.clusters[i], self.thorough_viewpoints, self._thorough_cache,
+                    cfg.search_retry,
+                )  # fmt: skip
+                vp = self._first_unblocked(vps, blocked)
+                if vp is not None:
+                    out.append(vp)
+                    if len(out) >= limit:
+                        break
         return out
 
     def _first_unblocked(self, vps: list[Viewpoint], blocked: np.ndarray) -> Viewpoint | None:
@@ -440,25 +505,32 @@ class ExplorationPlanner:
             return vp
         return None
 
-    def _viewpoints_of(self, cluster: FrontierCluster) -> list[Viewpoint]:
-        """Viewpoints of one cluster, best first. A cluster keeps its id while its cells are
-        unchanged, so its viewpoints are reused (after a cheap clearance re-check) and only new
-        or changed clusters are sampled and ray-checked (the FUEL/EPIC incremental scheme)."""
+    def _viewpoints_of(
+        self,
+        cluster: FrontierCluster,
+        generator: ViewpointGenerator,
+        cache: dict[int, tuple[list[Viewpoint], float]],
+        retry: float,
+    ) -> list[Viewpoint]:
+        """Viewpoints of one cluster from `generator`, best first. A cluster keeps its id while
+        its cells are unchanged, so its viewpoints are reused from `cache` (after a cheap
+        clearance re-check) and only new or changed clusters are sampled and ray-checked (the
+        FUEL/EPIC incremental scheme); a cluster without any is resampled after `retry` s."""
         key = int(cluster.id)
-        cached = self._vp_cache.get(key)
+        cached = cache.get(key)
         vps: list[Viewpoint] = []
         if cached is not None:
             vps, when = cached
-            if not vps and self._now - when < self.config.empty_viewpoint_retry:
+            if not vps and self._now - when < retry:
                 return []  # nothing seen from here recently: do not resample every cycle
             if vps:
                 pts = np.array([vp.position for vp in vps])
-                ok = self.map.is_safe(pts, self.viewpoints.config.clearance)
+                ok = self.map.is_safe(pts, generator.config.clearance)
                 vps = [vp for vp, good in zip(vps, ok) if good]
                 if vps:
                     return vps
-        vps = self.viewpoints.for_cluster(self.map, cluster, self.box_min, self.box_max)
-        self._vp_cache[key] = (vps, self._now)
+        vps = generator.for_cluster(self.map, cluster, self.box_min, self.box_max)
+        cache[key] = (vps, self._now)
         return vps
 
     def _pair_lengths(self, now: float, candidates: list[Viewpoint], pts: np.ndarray) -> np.ndarray:
@@ -493,20 +565,54 @@ class ExplorationPlanner:
         yaws = np.array([vp.yaw for vp in candidates])
         return build_cost_matrix(p0, v0, yaw0, pts, yaws, lengths, self.tour_cost)
 
+    def _cluster_cells(self, cluster_id: int) -> np.ndarray:
+        """Sorted flat map indices of a measured cluster's cells (empty for other ids)."""
+        for c in self.clusters:
+            if int(c.id) == int(cluster_id):
+                return np.sort(np.asarray(c.flat_indices, dtype=np.int64))
+        return np.zeros(0, dtype=np.int64)
+
+    def _goal_match(self, candidates: list[Viewpoint]) -> int | None:
+        """Index of the candidate that stands for the current goal, or None: the goal's cluster
+        id, else the cluster sharing most frontier cells with the goal's, else the nearest
+        viewpoint within goal_match_radius."""
+        goal = self._goal
+        g = goal.viewpoint.position
+        best, best_key = None, None
+        overlap_of: dict[int, int] = {}
+        if goal.cells.size:
+            for c in self.clusters:
+                n = int(np.count_nonzero(np.isin(c.flat_indices, goal.cells, assume_unique=True)))
+                if n:
+                    overlap_of[int(c.id)] = n
+        for j, vp in enumerate(candidates):
+            dist = float(np.linalg.norm(vp.position - g))
+            same = vp.cluster_id == goal.viewpoint.cluster_id
+            overlap = overlap_of.get(int(vp.cluster_id), 0)
+            if not (same or overlap or dist < self.config.goal_match_radius):
+                continue
+            key = (same, overlap, -dist)
+            if best_key is None or key > best_key:
+                best, best_key = j, key
+        return best
+
     def _keep_current_goal(self, candidates: list[Viewpoint], cost: np.ndarray) -> bool:
-        """EPIC's hysteresis: keep the goal while it is still a candidate and its cost has not
-        grown by more than goal_keep_ratio since it was chosen."""
+        """EPIC's hysteresis: keep the goal while a candidate stands for it (`_goal_match`) and
+        its cost has not grown by more than goal_keep_ratio since it was chosen. The goal then
+        follows that candidate (a resampled viewpoint of the same frontier)."""
         if self._goal is None:
             return False
-        g = self._goal.viewpoint.position
-        for j, vp in enumerate(candidates):
-            if (
-                vp.cluster_id == self._goal.viewpoint.cluster_id
-                or np.linalg.norm(vp.position - g) < 0.3
-            ):
-                now_cost = float(cost[0, j + 1])
-                return now_cost <= self.config.goal_keep_ratio * max(self._goal.cost, 1e-3)
-        return False
+        j = self._goal_match(candidates)
+        if j is None:
+            return False
+        now_cost = float(cost[0, j + 1])
+        if now_cost > self.config.goal_keep_ratio * max(self._goal.cost, 1e-3):
+            return False
+        vp = candidates[j]
+        if vp is not self._goal.viewpoint:
+            cells = self._cluster_cells(vp.cluster_id)
+            self._goal = dataclasses.replace(self._goal, viewpoint=vp, cells=cells)
+        return True
 
     def _path_from_moving_start(self, ref: Setpoint, goal: np.ndarray) -> np.ndarray | None:
         """Graph path to the goal that first runs straight to the vehicle's braking point.
@@ -524,6 +630,36 @@ class ExplorationPlanner:
                 if rest is not None and len(rest) >= 2:
                     return np.vstack([p0[None], rest])
         return self.graph.path(self.map, p0, goal)
+
+    def _tight_path(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+        """Grid A* start -> goal over the cells >= tight_margin from occupied ones, inside the
+        box the two span grown by 6 m, shortcut by line of sight at that margin: the route
+        for a goal the graph (0.6 m margin) cannot reach, e.g. through a narrow door."""
+        vm, margin = self.map, self.config.tight_margin
+        hi_idx = np.asarray(vm.shape) - 1
+        i0 = np.clip(vm.world_to_index(np.minimum(start, goal) - 6.0)[0], 0, hi_idx)
+        i1 = np.clip(vm.world_to_index(np.maximum(start, goal) + 6.0)[0], 0, hi_idx)
+        size = tuple(int(x) for x in i1 - i0 + 1)
+        cells = np.indices(size).reshape(3, -1).T + i0
+        passable = np.zeros(tuple(x + 2 for x in size), dtype=bool)
+        passable[1:-1, 1:-1, 1:-1] = vm.is_safe(vm.index_to_world(cells), margin).reshape(size)
+        ends = np.clip(vm.world_to_index(np.stack([start, goal])), i0, i1) - i0 + 1
+        flat = np.ravel_multi_index(tuple(ends.T), passable.shape)
+        found = GridAStar(passable, vm.resolution, 1.5).search(
+            int(flat[0]), int(flat[1]), self.config.graph.max_expansions
+        )
+        if found is None:
+            return None
+        idx = np.stack(np.unravel_index(found[0], passable.shape), axis=1) - 1 + i0
+        path = np.vstack([start[None], vm.index_to_world(idx)[1:-1], np.asarray(goal)[None]])
+        keep, i = [0], 0
+        while i < len(path) - 1:
+            j = len(path) - 1
+            while j > i + 1 and not vm.segment_free(path[i], path[j], margin):
+                j -= 1
+            keep.append(j)
+            i = j
+        return path[keep]
 
     def _trajectory_safe(self) -> bool:
         """The tracked trajectory from this cycle's command time on keeps
@@ -555,6 +691,8 @@ class ExplorationPlanner:
             return status
         with self.timer.section("trajectory"):
             path = self._path_from_moving_start(ref, goal.viewpoint.position)
+            if path is None or len(path) < 2:
+                path = self._tight_path(np.asarray(ref.position, float), goal.viewpoint.position)
             if path is None or len(path) < 2:
                 self._unreachable.append((goal.viewpoint.position.copy(), now))
                 self._goal = None
@@ -607,13 +745,38 @@ class ExplorationPlanner:
         self._log_event(now, "no_target", 0)
 
     def _frontier_diagnostics(self) -> dict:
-        """Why no viewpoint is left: frontier clusters and what happened to their viewpoints."""
+        """What is left when the mission ends: frontier clusters and, per cluster, why it was
+        given up (the thorough sampler's verdict): `no_safe_pose` (no free pose with the
+        search clearance around it), `not_visible` (poses exist, none sees a cell: occluded, or
+        only at grazing angles), `visited` (its viewpoints lie where goals were reached, so
+        flying there again sees nothing new) or `unreachable` (no path at the tight margin)."""
         n_cand = n_vps = 0
+        left: list[dict] = []
+        reasons = {"no_safe_pose": 0, "not_visible": 0, "visited": 0, "unreachable": 0}
+        visited = np.asarray(self._visited).reshape(-1, 3)
+        thorough = self.thorough_viewpoints
         for cl in self.clusters:
             n_cand += len(
                 self.viewpoints.candidates(self.map, cl.centroid, self.box_min, self.box_max)
             )
             n_vps += len(self.viewpoints.for_cluster(self.map, cl, self.box_min, self.box_max))
+            vps = thorough.for_cluster(self.map, cl, self.box_min, self.box_max)
+            if not vps:
+                free = thorough.candidates(self.map, cl.centroid, self.box_min, self.box_max)
+                reason = "not_visible" if len(free) else "no_safe_pose"
+            elif visited.size and all(
+                np.min(np.linalg.norm(visited - vp.position, axis=1)) < self.config.visited_radius
+                for vp in vps
+            ):
+                reason = "visited"
+            else:
+                reason = "unreachable"
+            reasons[reason] += 1
+            left.append({
+                "id": int(cl.id), "cells": int(len(cl.cells)), "dormant": bool(cl.dormant),
+                "centroid": np.round(cl.centroid, 2).tolist(), "reason": reason,
+            })  # fmt: skip
+        left.sort(key=lambda c: -c["cells"])
         return {
             "clusters": len(self.clusters),
             "dormant": int(sum(bool(c.dormant) for c in self.clusters)),
@@ -622,6 +785,8 @@ class ExplorationPlanner:
             "viewpoints_with_gain": n_vps,
             "visited": len(self._visited),
             "unreachable": len(self._unreachable),
+            "given_up": reasons,
+            "left": left[:50],  # the largest clusters
         }
 
     def _log_event(self, now: float, status: str, n_viewpoints: int) -> None:
