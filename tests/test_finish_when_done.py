@@ -53,3 +53,22 @@ def test_the_mission_enters_the_room_behind_a_narrow_door(tmp_path):
     assert set(left["given_up"]) == {"no_safe_pose", "not_visible", "visited", "unreachable"}
     assert sum(left["given_up"].values()) == left["clusters"]
     assert all("reason" in c and c["cells"] > 0 for c in left["left"])
+
+
+@pytest.mark.slow
+def test_a_door_too_narrow_for_the_airframe_is_given_up_and_written_down(tmp_path):
+    """A 0.5 m door (the airframe spans 0.57 m): the mission ends `finished`, without a collision,
+    and what is left behind the door is in the finish diagnostics with its reason."""
+    from wolf_sim.mission import MissionConfig, run_mission
+
+    scene = door_scene(tmp_path / "slot.xml", door=0.5)
+    metrics = run_mission(
+        MissionConfig(scene=str(scene), planner="epic", seed=0, max_time=240.0), progress=False
+    )
+    assert metrics["collisions"] == 0
+    assert metrics["termination"] == "finished", metrics["termination_reason"]
+    left = metrics["finish_diagnostics"]
+    assert left["clusters"] > 0 and sum(left["given_up"].values()) == left["clusters"]
+    behind = [c for c in left["left"] if c["centroid"][0] > 5.0]  # in the room
+    assert behind, left["left"]
+    assert {c["reason"] for c in behind} <= {"unreachable", "not_visible", "no_safe_pose"}

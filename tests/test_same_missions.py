@@ -16,10 +16,15 @@ from wolf_sim.mission import MissionConfig, run_mission
 # took the informed queue order (issue 16, docs/RESULTS.md "Predictive frontier readings").
 # The wolf-literal row depends on the bundled world model: re-recorded on 2295c0a, when the
 # wolf-checkpoint/2 model replaced the one 6384208 flew with (48160, 13.28, 49 there).
+# All three re-recorded on the i17-speed branch when the goal hysteresis began to follow a
+# re-clustered frontier (`ExplorerConfig.goal_match_radius`, `_goal_match`): the goal no longer
+# switches whenever its cluster gets a new id, so every planner flies farther in the same time
+# (before: epic 58912 voxels / 19.924 m / 74, fuel 58099 / 12.655 / 49, wolf-literal 48942 /
+# 16.448 / 49).
 RECORDED = {
-    ("tunnel", "epic", 15.0): (58912, 19.924, 74),
-    ("tunnel", "fuel", 10.0): (58099, 12.655, 49),
-    ("tunnel", "wolf-literal", 10.0): (48942, 16.448, 49),  # re-recorded on 2295c0a, see above
+    ("tunnel", "epic", 15.0): (67637, 24.019, 74),
+    ("tunnel", "fuel", 10.0): (88462, 23.849, 49),
+    ("tunnel", "wolf-literal", 10.0): (58852, 18.267, 49),
 }
 
 
