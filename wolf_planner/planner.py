@@ -108,6 +108,9 @@ class ExplorerConfig:
     search_clearance: float = 0.5  # m
     tight_margin: float = 0.4  # m
     search_retry: float = 5.0  # s before a cluster whose search found nothing is searched again
+    # clusters sampled afresh by the thorough search per cycle (nearest first; ~20-60 ms each):
+    # a cycle stays short, and the mission finishes only once every cluster has been searched
+    search_per_cycle: int = 4
     # world model (wolf planner): posterior update period and candidate budget
     wm_observe_period: float = 0.5  # s between posterior updates (the dataset transition period)
     max_prediction_candidates: int = 16  # viewpoint candidates + directional samples, N
@@ -184,6 +187,7 @@ class ExplorationPlanner:
             cfg.sensor,
         )  # fmt: skip
         self._thorough_cache: dict[int, tuple[list[Viewpoint], float]] = {}
+        self._search_pending = False  # the last thorough search left clusters for later cycles
         self.tour_cost = dataclasses.replace(strategy.tour_cost, vmax=cfg.vmax)
         self.tour_solver = make_tour_solver(cfg.tour_solver)
         self.qp = MinJerkQP(TrajectoryConfig(vmax=cfg.vmax, amax=cfg.amax))
@@ -394,6 +398,7 @@ class ExplorationPlanner:
             self._goal = None
 
         candidates = self._candidate_viewpoints(now, position)
+        self._search_pending = False
         if not candidates and self.clusters:
             candidates = self._search_harder(now, position)
         n_measured = len(candidates)
@@ -480,9 +485,17 @@ class ExplorationPlanner:
         self._thorough_cache = {k: v for k, v in self._thorough_cache.items() if k in live}
         limit = self.strategy.max_clusters or len(self.clusters)
         out: list[Viewpoint] = []
+        fresh = 0
+        self._search_pending = False
         with self.timer.section("viewpoints"):
             d = [float(np.linalg.norm(c.centroid - position)) for c in self.clusters]
             for i in np.argsort(d, kind="stable"):
+                cached = self._thorough_cache.get(int(self.clusters[i].id))
+                if cached is None or (not cached[0] and now - cached[1] >= cfg.search_retry):
+                    if fresh >= cfg.search_per_cycle:
+                        self._search_pending = True  # searched in a later cycle
+                        continue
+                    fresh += 1
                 vps = self._viewpoints_of(
                     self.clusters[i], self.thorough_viewpoints, self._thorough_cache,
                     cfg.search_retry,
@@ -738,6 +751,7 @@ class ExplorationPlanner:
         if (
             now - self._no_target_since >= cfg.finish_grace
             and now - (self._start_time or 0.0) >= cfg.min_finish_time
+            and not self._search_pending
         ):
             self.finished = True
             self.finish_reason = "no reachable frontier viewpoints left"
@@ -760,7 +774,12 @@ class ExplorationPlanner:
                 self.viewpoints.candidates(self.map, cl.centroid, self.box_min, self.box_max)
             )
             n_vps += len(self.viewpoints.for_cluster(self.map, cl, self.box_min, self.box_max))
-            vps = thorough.for_cluster(self.map, cl, self.box_min, self.box_max)
+            cached = self._thorough_cache.get(int(cl.id))
+            vps = (
+                cached[0]
+                if cached is not None
+                else thorough.for_cluster(self.map, cl, self.box_min, self.box_max)
+            )
             if not vps:
                 free = thorough.candidates(self.map, cl.centroid, self.box_min, self.box_max)
                 reason = "not_visible" if len(free) else "no_safe_pose"
