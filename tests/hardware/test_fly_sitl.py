@@ -39,6 +39,8 @@ READY_TIMEOUT = 120.0  # s for `wolf sitl` to load MuJoCo and bind (a loaded 2-c
 # watchdog still brakes after 0.5 s (a stale setpoint's feed-forward would carry the drone on),
 # but a hold may last this long before the companion lands
 SLOW_CYCLE = 15.0
+# s a hold may last in a flight without faults before the companion lands: beyond any slow cycle
+NO_FAULT_HOLD = 600.0
 # poses recorded in a hold after its first second: the flight loop records at 10 Hz, a loaded
 # machine slows it to a few Hz; this many show the hold stayed in place
 HOLD_SAMPLES = 5
@@ -244,8 +246,10 @@ def test_fly_explores_the_small_scene_and_lands_despite_garbage(scenes, tmp_path
 
     injector = threading.Thread(target=garbage, daemon=True)
     try:
+        # no fault here: a planner starved by a busy machine may hold the vehicle, however long,
+        # but must not make it land (a 16 s hold on a loaded CI machine once did at SLOW_CYCLE)
         cfg = flight_config(
-            sitl, ((-6, -4, 0), (6, 4, 3)), safety=SafetyConfig(hold_before_land=SLOW_CYCLE)
+            sitl, ((-6, -4, 0), (6, 4, 3)), safety=SafetyConfig(hold_before_land=NO_FAULT_HOLD)
         )
         t0 = time.monotonic()
         injector.start()
