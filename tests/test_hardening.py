@@ -73,7 +73,7 @@ def test_explore_cli_writes_its_folder_only_for_a_completed_mission(tmp_path, mo
 
     outcome = {}
 
-    def fake_run_mission(config, out_dir, progress, viewer):
+    def fake_run_mission(config, out_dir, progress, viewer, view=None):
         (out_dir / "config.json").write_text("{}")
         (out_dir / "mission.log").write_text("scene loaded\n")
         if "raise" in outcome:
@@ -100,7 +100,7 @@ def test_explore_cli_writes_its_folder_only_for_a_completed_mission(tmp_path, mo
 def test_fly_cli_connection_failure_leaves_no_folder(tmp_path, monkeypatch):
     import hardware.flight as flight
 
-    def fake_fly(config, out_dir, progress):
+    def fake_fly(config, out_dir, progress, view=None):
         (Path(out_dir) / "vehicle.tlog").write_bytes(b"")
         if config.seed == 1:  # the flight got as far as its record, then the LiDAR failed
             (Path(out_dir) / "metrics.json").write_text('{"termination_reason": "port taken"}')
@@ -146,12 +146,22 @@ def test_benchmark_folder_is_its_own_or_refused(tmp_path, monkeypatch):
 
     import wolf_sim.mission as mission
 
-    def crash(cfg, out_dir, progress):
+    def crash(cfg, out_dir, progress, view=None):
         (out_dir / "config.json").write_text("{}")
         raise RuntimeError("planner process died")
 
     monkeypatch.setattr(mission, "run_mission", crash)
-    job = ("garage", "epic", 0, 10.0, 4.0, None, None, str(run_dir(out, "garage", "epic", 0)))
+    job = (
+        "garage",
+        "epic",
+        0,
+        10.0,
+        4.0,
+        None,
+        None,
+        False,
+        str(run_dir(out, "garage", "epic", 0)),
+    )
     with pytest.raises(RuntimeError):
         benchmark._one(job)
     names = sorted(p.name for p in run_dir(out, "garage", "epic", 0).parent.iterdir())
