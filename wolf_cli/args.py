@@ -39,14 +39,20 @@ def add_lidar_pitch(parser: argparse.ArgumentParser, note: str = "") -> None:
     )
 
 
-def add_rerun(parser: argparse.ArgumentParser, what: str = "the mission") -> None:
-    """`--rerun` (save a Rerun recording, recording.rrd, into the run folder) and
-    `--rerun-viewer` (also stream it live to a Rerun viewer started for it); the `rerun` extra."""
+PLAN_ENTITIES = "map, scan, frontiers, viewpoints, tour, trajectory, pose"
+
+
+def add_rerun(
+    parser: argparse.ArgumentParser,
+    what: str = f"the mission ({PLAN_ENTITIES})",
+    where: str = "recording.rrd in the run folder",
+) -> None:
+    """`--rerun` (save a Rerun recording into `where`) and `--rerun-viewer` (also stream it live
+    to a Rerun viewer started for it); the `rerun` extra."""
     parser.add_argument(
         "--rerun",
         action="store_true",
-        help=f"record {what} for Rerun (map, scan, frontiers, viewpoints, tour, trajectory, pose) "
-        "into recording.rrd in the run folder (`rerun FILE` opens it; the 'rerun' extra)",
+        help=f"record {what} for Rerun into {where} (`rerun FILE` opens it; the 'rerun' extra)",
     )
     parser.add_argument(
         "--rerun-viewer",

@@ -7,7 +7,7 @@ import argparse
 import time
 from pathlib import Path
 
-from wolf_cli.args import add_rerun, rerun_view
+from wolf_cli.args import PLAN_ENTITIES, add_rerun, rerun_view
 from wolf_cli.validation import (
     MAX_SIM_TIME,
     MAX_VMAX,
@@ -119,7 +119,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--overwrite", action="store_true", help="replace an --out folder that holds files"
     )
-    add_rerun(p, "the flight")
+    add_rerun(p, f"the flight ({PLAN_ENTITIES})")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run)
 

@@ -153,7 +153,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--log", type=output_file(), default=None, help="write the event log to this file"
     )
-    add_rerun(p, "the vehicle (scene, true pose, LiDAR rotations)")
+    add_rerun(p, "the vehicle (scene, true pose, LiDAR rotations)", "--rerun-file")
     p.add_argument(
         "--rerun-file",
         type=output_file(".rrd"),
