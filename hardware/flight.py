@@ -893,6 +893,7 @@ def _metrics(flight: _Flight, termination: str, reason: str, wall: float) -> dic
         "max_distance_outside_box_m": round(outside, 3),
         "wall_time_s": round(wall, 2),
         "timing_ms": explorer.timing_means() if explorer is not None else {},
+        "timing_cpu_ms": explorer.timing_means(cpu=True) if explorer is not None else {},
         "planning_cycles": explorer.cycles if explorer is not None else 0,
         "predicted_frontiers": explorer.predicted_frontiers if explorer is not None else 0,
         "predicted_goals": explorer.predicted_goals if explorer is not None else 0,

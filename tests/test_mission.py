@@ -19,7 +19,7 @@ from wolf_sim.scenes.registry import scene_from_layout
 
 METRIC_KEYS = {
     "coverage_percent", "terminal_time_s", "path_length_m", "avg_velocity_mps", "collisions",
-    "termination", "wall_time_s", "real_time_factor", "timing_ms",
+    "termination", "wall_time_s", "real_time_factor", "timing_ms", "timing_cpu_ms",
 }  # fmt: skip
 
 
@@ -51,6 +51,8 @@ def test_mission_explores_both_rooms_without_collision(epic_run):
     assert {"mapping", "frontiers", "viewpoints", "cost_matrix", "tsp", "trajectory"} <= set(
         m["timing_ms"]
     )
+    assert set(m["timing_cpu_ms"]) == set(m["timing_ms"])
+    assert all(ms >= 0.0 for ms in m["timing_cpu_ms"].values())
 
 
 def test_run_folder_contents(epic_run):
@@ -139,6 +141,7 @@ def test_the_planner_process_flies_the_same_mission_as_in_process(tmp_path, plan
     np.testing.assert_array_equal(inline["pose"], child["pose"])
     np.testing.assert_array_equal(inline["events"], child["events"])
     assert set(inline["timing_ms"]) == set(child["timing_ms"])
+    assert set(inline["timing_cpu_ms"]) == set(child["timing_cpu_ms"]) == set(child["timing_ms"])
 
 
 def test_no_progress_ends_as_stuck(tmp_path, monkeypatch):

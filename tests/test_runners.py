@@ -94,4 +94,4 @@ def test_a_script_without_a_main_guard_can_start_a_planner_process():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "['events', 'timing_ms']"
+    assert out.stdout.strip() == "['events', 'timing_cpu_ms', 'timing_ms']"

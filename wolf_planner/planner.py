@@ -302,8 +302,13 @@ class ExplorationPlanner:
         )
 
     def summary(self) -> dict:
-        """End-of-mission figures: per-module timing means and the planning events."""
-        return {"timing_ms": self.timer.means(), "events": self.events_array()}
+        """End-of-mission figures: per-module timing means (wall and CPU) and the planning
+        events."""
+        return {
+            "timing_ms": self.timer.means(),
+            "timing_cpu_ms": self.timer.cpu_means(),
+            "events": self.events_array(),
+        }
 
     def events_array(self) -> np.ndarray:
         """(K, len(EVENT_COLUMNS)) planning events."""

@@ -486,12 +486,14 @@ class SetpointStream:
         """Timing means and planning events (kept after `close`)."""
         return self._summary if self._summary is not None else self._runner.summary()
 
-    def timing_means(self) -> dict[str, float]:
-        """Mean wall-clock ms per call of each planner module (mapping, frontiers, ...). With a
-        planner process, `mapping` adds this process's ray casting to the planner's replay:
-        both are per scan, so the sum is the mean mapping cost of a scan."""
-        means = dict(self.summary()["timing_ms"])
-        for name, ms in self.timer.means().items():
+    def timing_means(self, cpu: bool = False) -> dict[str, float]:
+        """Mean ms per call of each planner module (mapping, frontiers, ...), wall-clock or,
+        with `cpu`, CPU time (wolf_planner/timing.py). With a planner process, `mapping` adds
+        this process's ray casting to the planner's replay: both are per scan, so the sum is
+        the mean mapping cost of a scan."""
+        means = dict(self.summary().get("timing_cpu_ms" if cpu else "timing_ms", {}))
+        mine = self.timer.cpu_means() if cpu else self.timer.means()
+        for name, ms in mine.items():
             means[name] = round(means.get(name, 0.0) + ms, 4)
         return means
 
@@ -512,6 +514,7 @@ class SetpointStream:
         except PlannerError:  # a dead planner process has no summary to keep
             self._summary = {
                 "timing_ms": {},
+                "timing_cpu_ms": {},
                 "events": np.zeros((0, len(self.EVENT_COLUMNS))),
             }
         finally:

@@ -288,6 +288,7 @@ def _metrics(config, scene, backend, explorer, record, termination, reason) -> d
         "real_time_factor": round(backend.time() / wall, 3) if wall > 0 else math.nan,
         "lidar_ms_per_scan": round(1000.0 * backend.lidar_seconds / max(1, backend.scan_count), 3),
         "timing_ms": explorer.timing_means(),
+        "timing_cpu_ms": explorer.timing_means(cpu=True),
         "planning_cycles": explorer.cycles,
         "predicted_frontiers": explorer.predicted_frontiers,
         "predicted_goals": explorer.predicted_goals,
