@@ -744,7 +744,9 @@ class SafetySupervisor:
         if source is None:
             return
         here = np.asarray(source.position, dtype=np.float64)
-        self._hold_target = self.fence.clamp_to_box(here) if on_fence else here.copy()
+        # always inside the box: a vehicle that overshot the box's edge (into the fence margin)
+        # when a hold began is held at the edge, so no hold setpoint leaves the box either
+        self._hold_target = self.fence.clamp_to_box(here)
         self._hold_yaw = source.yaw
         self._hold_start_distance = float(np.linalg.norm(here - self._hold_target))
         self._hold_on_fence = on_fence

@@ -371,6 +371,18 @@ def test_planner_hang_holds_after_half_a_second_and_recovers():
     assert not w.commands
 
 
+def test_a_hold_that_begins_just_outside_the_box_holds_at_its_edge():
+    """A vehicle that overshot a setpoint clamped onto the box edge, into the fence margin, when
+    the planner stalls: the hold point is the edge, so every setpoint sent stays in the box."""
+    w = World(supervisor(planner_timeout=0.5))
+    w.position = np.array([5.0, BOX_MAX[1] + 0.004, 1.5])  # 4 mm past the edge, inside the fence
+    w.run(1.0)
+    w.planner_alive = False
+    hold = w.run_until("hold")
+    np.testing.assert_allclose(hold.hold.position, [5.0, BOX_MAX[1], 1.5])
+    assert all(np.all(d.hold.position <= BOX_MAX) for d in w.run(1.0))
+
+
 def test_a_hold_logs_its_causes_once_not_every_tick_its_age_grows():
     w = World(supervisor(planner_timeout=0.5, hold_before_land=30.0))
     w.run(1.0)
