@@ -3,14 +3,19 @@
 Sequence (docs/PHYSICAL_DRONE.md): preflight gate (telemetry, first LiDAR sweep,
 `PreflightGate`) -> arm -> PX4 Takeoff to a height inside the box -> OFFBOARD seeded at the
 current pose -> the same exploration loop as a simulated mission -> on finish, time limit or
-stuck: brake, land, wait for disarm. Two threads: the planner thread runs `ExplorationLoop.tick`
-(`SetpointStream.step` with the newest scan) at 100 Hz real time; the main thread is the
-safety loop at 50 Hz: it feeds the `SafetySupervisor` (link, state, planner and LiDAR
-freshness, fence), passes every planner setpoint through the `SetpointFilter`, sends it, and
+stuck: brake, land, wait for disarm. Two threads and a process: the stream thread runs
+`ExplorationLoop.tick` (`SetpointStream.step` with the newest scan) at 100 Hz real time; the
+planning cycles run in a planner process of their own (`wolf_planner.runners.PlannerProcess`,
+as simulated missions plan), and the stream never waits for one: it flies on along the last
+trajectory until the next reply is there (`SetpointStream(block=False)`), so a slow cycle holds
+neither the setpoints nor the safety loop (nor, through the GIL, the telemetry). The main
+thread is the safety loop at 50 Hz: it feeds the `SafetySupervisor` (link, state, planner and
+LiDAR freshness, fence), passes every setpoint through the `SetpointFilter`, sends it, and
 executes the supervisor's decisions through `VehicleControl` (hold = a brake setpoint in
 OFFBOARD, land / return / kill commands, yield = send nothing, the pilot owns the vehicle). A
-hung planner therefore cannot stall the safety loop: its setpoints go stale and the supervisor
-holds.
+hung stream therefore cannot stall the safety loop: its setpoints go stale and the supervisor
+holds; so does a planning cycle in flight for longer than `cycle_timeout`.
+`planner_process=False` plans in the stream thread instead (for debugging: one process).
 
 Dry run (`dry_run=True`): the same planning on live telemetry and scans, every setpoint filtered
 and recorded as "would send", the supervisor's decisions logged; nothing is sent, nothing is
@@ -20,6 +25,7 @@ commanded, the vehicle is never armed.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import threading
 import time
@@ -41,13 +47,15 @@ from hardware.safety import (
     SafetySupervisor,
     SetpointFilter,
 )
+from wolf_planner.cycle import CycleRequest
 from wolf_planner.errors import WolfError
 from wolf_planner.loop import ExplorationLoop, LoopRecord
-from wolf_planner.planner import ExplorerConfig
+from wolf_planner.planner import ExplorationPlanner, ExplorerConfig
 from wolf_planner.planners import Foresight, planner_strategy
 from wolf_planner.sensor import VLP16, SensorModel
 from wolf_planner.stream import SetpointStream
 from wolf_planner.types import Setpoint, VehicleState
+from wolf_planner.voxel_map import box_room_scan, mid360_like_directions
 
 # PX4 modes of WOLF's own take-off: Takeoff, and Hold where PX4 goes when it reaches the height.
 TAKEOFF_MODES = ("takeoff", "hold")
@@ -88,6 +96,13 @@ class FlightConfig:
     takeoff_altitude: float | None = None
     max_time: float = 600.0
     dry_run: bool = False
+    # plan in a process of its own, off the stream and safety threads (False: in the stream
+    # thread, whose setpoints then wait for every cycle: for debugging)
+    planner_process: bool = True
+    # s a planning cycle may be in flight before the planner counts as stale (the watchdog then
+    # holds, `safety.planner_timeout` later); the stream meanwhile flies its last trajectory to
+    # its end and holds there. A first cycle on a loaded 2-core machine took 6 s.
+    cycle_timeout: float = 10.0
     control_dt: float = 0.01  # s, planner tick (100 Hz, as in simulation)
     safety_dt: float = 0.02  # s, safety loop and setpoint sending (50 Hz)
     record_period: float = 0.1  # s between recorded poses
@@ -173,6 +188,8 @@ def validate(config: FlightConfig) -> None:
         raise WolfError(f"--takeoff-alt must be > 0 m, got {config.takeoff_altitude}")
     if not 0 < config.safety_dt <= 0.5 or not 0 < config.control_dt <= 0.1:
         raise WolfError("control_dt must be in (0, 0.1] s and safety_dt in (0, 0.5] s")
+    if not (math.isfinite(config.cycle_timeout) and config.cycle_timeout > 0):
+        raise WolfError(f"cycle_timeout must be > 0 s, got {config.cycle_timeout}")
 
 
 def takeoff_target(config: FlightConfig, start_z: float) -> float:
@@ -189,16 +206,49 @@ def takeoff_target(config: FlightConfig, start_z: float) -> float:
     return target
 
 
+def warmed_predictor(
+    predictor_factory, box_min, box_max, planner: str, config: ExplorerConfig, cycles: int = 3
+):
+    """A planner process's predictor factory (it runs there, before the flight's planner is
+    built): plan `cycles` cycles with a throwaway planner on a synthetic room scan, so that the
+    process has loaded the compiled kernels (and run the world model once) before the flight
+    depends on it (a cold first cycle took 4 s); returns `predictor_factory()` (reset), or None
+    for a planner without one."""
+    predictor = predictor_factory() if predictor_factory is not None else None
+    lo, hi = np.asarray(box_min, float), np.asarray(box_max, float)
+    centre = 0.5 * (lo + hi)
+    rng = np.random.default_rng(0)
+    scan = box_room_scan(centre, lo, hi, mid360_like_directions(4000, rng))
+    state = VehicleState(0.0, centre, np.zeros(3))
+    warm = ExplorationPlanner(
+        lo, hi, planner_strategy(planner), config, rng=rng, predictor=predictor
+    )
+    for i in range(cycles):
+        now = i * config.replan_period
+        start = dataclasses.replace(Setpoint.hold(state), time=now + config.replan_period)
+        warm.run_cycle(CycleRequest(now, state, (scan,) if i == 0 else (), start, False))
+    if predictor is not None:
+        predictor.reset()
+    return predictor
+
+
 class PlannerThread:
     """Runs `ExplorationLoop.tick` at `dt` real time on a daemon thread, publishing the newest
-    setpoint and the backend time the planner last returned (the watchdog's input)."""
+    setpoint and the backend time the stream last returned (the watchdog's input). A planning
+    cycle in flight for more than `cycle_timeout` s holds that time at its submission plus
+    `cycle_timeout`: a planner process that stopped answering makes the watchdog hold."""
 
-    def __init__(self, loop: ExplorationLoop, backend, dt: float, log, live=None) -> None:
+    def __init__(
+        self, loop: ExplorationLoop, backend, dt: float, log, live=None, cycle_timeout=math.inf
+    ) -> None:
         self.loop = loop
         self.live = live  # a wolf_view MissionView, fed after each tick (or None)
         self.backend = backend
         self.dt = float(dt)
         self.log = log
+        self.cycle_timeout = float(cycle_timeout)
+        self.slow_cycle_log = 0.5  # s: cycles slower than this are logged
+        self._logged_cycles = 0
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._setpoint: Setpoint | None = None
@@ -228,6 +278,13 @@ class PlannerThread:
         with self._lock:
             return self._setpoint, self._plan_time
 
+    def _log_slow_cycles(self) -> None:
+        latencies = self.loop.explorer.latencies
+        for k in range(self._logged_cycles, len(latencies)):
+            if latencies[k] > self.slow_cycle_log:
+                self.log.info("planning cycle %d took %.2f s", k + 1, latencies[k])
+        self._logged_cycles = len(latencies)
+
     def _run(self) -> None:
         backend, loop = self.backend, self.loop
         next_t = backend.time()
@@ -244,11 +301,16 @@ class PlannerThread:
                     setpoint = loop.tick(now, state, scan)
                     if self.live is not None:
                         self.live.update(now, state, scan, loop.explorer)
+                    plan_time = backend.time()
+                    pending = loop.explorer.pending_since
+                    if pending is not None:
+                        plan_time = min(plan_time, pending + self.cycle_timeout)
                     with self._lock:
                         if setpoint is not None:
                             self._setpoint = setpoint
-                        self._plan_time = backend.time()
+                        self._plan_time = plan_time
                     self.ticks += 1
+                    self._log_slow_cycles()
                 next_t += self.dt
                 wait = next_t - backend.time()
                 if wait > 0:
@@ -310,10 +372,22 @@ class _Flight:
         self._last_filter_log = -math.inf
 
     # ------------------------------------------------------------------ helpers
+    def stop_planning(self, timeout: float = 5.0) -> None:
+        """Stop the stream thread and close the stream (its planner process), which keeps the
+        planning summary that metrics.json and mission.h5 read; safe to call twice."""
+        if self.planner is not None and not self.planner.stop(timeout):
+            self.log.warning("the stream thread did not stop in %.0f s", timeout)
+        if self.explorer is not None:
+            try:
+                self.explorer.close()
+            except Exception:  # noqa: BLE001 (the flight's record matters more)
+                self.log.exception("closing the planner failed")
+
     def close_files(self) -> None:
-        """Close the scan recording, the decision log and the Rerun recording (each even if
-        another fails)."""
+        """Stop planning, close the scan recording, the decision log and the Rerun recording
+        (each even if another fails)."""
         try:
+            self.stop_planning()
             if self.recorder is not None:
                 self.recorder.close()
         finally:
@@ -400,20 +474,28 @@ class _Flight:
         return not failed
 
     def warm_up(self, cycles: int = 3) -> None:
-        """Plan a few cycles with a throwaway explorer on the first scan, on the ground: the
-        compiled kernels load and the world model runs once before the flight depends on them
-        (a first planning cycle far beyond the 0.5 s planner watchdog would make it hold)."""
+        """Warm this process's share of planning on the first scan, on the ground, so the
+        compiled kernels are loaded (and the world model has run once) before the flight depends
+        on them: a first scan's ray casting (1 s cold) or planning cycle far beyond the 0.5 s
+        planner watchdog would make it hold. Planning in this process: a few cycles of a
+        throwaway explorer; with a planner process (warmed as it started, `warmed_predictor`):
+        the stream's ray casting of the scan into a throwaway map."""
         t0 = time.perf_counter()
-        warm = self.make_explorer()
         now, state, scan = self.backend.time(), self.backend.state(), self.backend.latest_scan()
         if scan is None or not np.all(np.isfinite(state.position)):
             return
-        for i in range(cycles):
-            warm.step(now + i * warm.config.replan_period, state, scan if i == 0 else None)
-        if self.predictor is not None:
-            self.predictor.reset()
+        if self.explorer is not None and self.explorer.planner is None:
+            self.explorer.warm_mirror(scan)
+            what = "the stream's ray casting"
+        else:
+            warm = self.make_explorer(False)
+            for i in range(cycles):
+                warm.step(now + i * warm.config.replan_period, state, scan if i == 0 else None)
+            if self.predictor is not None:
+                self.predictor.reset()
+            what = f"{cycles} cycles"
         self.warmup_s = time.perf_counter() - t0
-        self.log.info("planner warm-up: %d cycles in %.2f s", cycles, self.warmup_s)
+        self.log.info("planner warm-up: %s in %.2f s", what, self.warmup_s)
 
     def take_off(self) -> tuple[str, str]:
         """Arm, climb in PX4 Takeoff, enter OFFBOARD at the current pose.
@@ -467,7 +549,9 @@ class _Flight:
         """The exploration with the safety loop; returns (termination, reason). Lands at the end
         (not in dry run) and returns once disarmed, yielded, or the landing timed out."""
         cfg, backend, sup = self.config, self.backend, self.supervisor
-        self.planner = PlannerThread(self.loop, backend, cfg.control_dt, self.log, self.live)
+        self.planner = PlannerThread(
+            self.loop, backend, cfg.control_dt, self.log, self.live, cfg.cycle_timeout
+        )
         self.t_explore_start = backend.time()
         self.planner.start()
         termination, reason = None, ""
@@ -749,7 +833,15 @@ def run_flight(
             config.vmax,
             config.max_time,
         )
-        if predictor is None and planner_strategy(config.planner).needs_predictor:
+        needs_predictor = planner_strategy(config.planner).needs_predictor
+        # a predictor object given here cannot cross to a planner process: plan in this one
+        process = config.planner_process and predictor is None
+        predictor_factory = None
+        if needs_predictor and process:
+            from wolf_model.loading import load_predictor
+
+            predictor_factory = functools.partial(load_predictor, config.checkpoint)
+        elif predictor is None and needs_predictor:
             from wolf_model.loading import load_predictor
 
             predictor = load_predictor(config.checkpoint)
@@ -760,16 +852,32 @@ def run_flight(
             control_dt=config.control_dt,
             sensor=flight_sensor_model(config.lidar, config.link.extrinsic_rotation),
         )
-        flight.make_explorer = lambda: SetpointStream(
-            config.box_min,
-            config.box_max,
-            config.planner,
-            explorer_cfg,
-            rng=np.random.default_rng(config.seed),
-            predictor=predictor,
-        )
+
+        def make_explorer(process: bool) -> SetpointStream:
+            """The flight's stream (it never waits for a cycle), planning in a process of its
+            own that warms up as it starts, or (process=False) in the stream's thread."""
+            common = dict(rng=np.random.default_rng(config.seed), block=False)
+            if not process:
+                return SetpointStream(
+                    *box, config.planner, explorer_cfg, predictor=predictor, **common
+                )
+            warmed = functools.partial(
+                warmed_predictor, predictor_factory, *box, config.planner, explorer_cfg
+            )
+            return SetpointStream(
+                *box, config.planner, explorer_cfg, process=True, predictor_factory=warmed, **common
+            )
+
+        box = (config.box_min, config.box_max)
+        flight.make_explorer = make_explorer
         flight.predictor = predictor
-        flight.explorer = flight.make_explorer()
+        t0 = time.perf_counter()
+        flight.explorer = make_explorer(process)
+        log.info(
+            "planner %s (%.1f s to start)",
+            "in its own process" if process else "in the stream thread",
+            time.perf_counter() - t0,
+        )
         flight.loop = ExplorationLoop(
             flight.explorer, config.stuck_timeout, config.stuck_min_growth, catch_up=1.0
         )
@@ -830,6 +938,7 @@ def run_flight(
         try:
             if bar is not None:
                 bar.close()
+            flight.stop_planning()
             metrics = _metrics(flight, termination, reason, time.perf_counter() - wall0)
             log.info(
                 "termination %s%s; %d known cells, path %.1f m in %.1f s",
@@ -838,6 +947,18 @@ def run_flight(
                 metrics["known_cells"],
                 metrics["path_length_m"],
                 metrics["terminal_time_s"],
+            )
+            cyc = metrics["planner_cycle_s"]
+            log.info(
+                "planning cycles (%s): %d, mean %.0f ms, p95 %.0f ms, max %.0f ms; %d late, "
+                "%d dropped",
+                "planner process" if metrics["planner_process"] else "in the stream thread",
+                cyc["count"],
+                1e3 * cyc["mean"],
+                1e3 * cyc["p95"],
+                1e3 * cyc["max"],
+                metrics["planner_late_replies"],
+                metrics["planner_dropped_replies"],
             )
             for line in metrics["link"].get("mavsdk_log", []):
                 log.info("mavsdk: %s", line)
@@ -849,6 +970,19 @@ def run_flight(
             finally:
                 run_folder.close_logger(log)
     return metrics
+
+
+def cycle_stats(latencies) -> dict:
+    """count, mean, p95 and max (s) of the planning cycles' wall times (submission to reply)."""
+    x = np.asarray(latencies, dtype=float)
+    if not len(x):
+        return {"count": 0, "mean": 0.0, "p95": 0.0, "max": 0.0}
+    return {
+        "count": len(x),
+        "mean": round(float(x.mean()), 4),
+        "p95": round(float(np.percentile(x, 95)), 4),
+        "max": round(float(x.max()), 4),
+    }
 
 
 def _metrics(flight: _Flight, termination: str, reason: str, wall: float) -> dict:
@@ -920,6 +1054,10 @@ def _metrics(flight: _Flight, termination: str, reason: str, wall: float) -> dic
             "scans_planned": flight.loop.scans if flight.loop is not None else 0,
         },
         "planner_warmup_s": round(flight.warmup_s, 2),
+        "planner_process": explorer is not None and explorer.planner is None,
+        "planner_cycle_s": cycle_stats(explorer.latencies if explorer is not None else []),
+        "planner_late_replies": explorer.late_replies if explorer is not None else 0,
+        "planner_dropped_replies": explorer.dropped_replies if explorer is not None else 0,
         "planner_resyncs": flight.planner.resyncs if flight.planner is not None else 0,
         "planner_catch_up_steps": flight.loop.catch_up_steps if flight.loop is not None else 0,
         "link": backend.link_stats(),
@@ -963,12 +1101,12 @@ def fly(config: FlightConfig, out_dir: str | Path | None, progress: bool = True,
     validate(config)
     lidar = open_lidar(config.lidar)  # a bad URL fails here; nothing is bound until start()
     predictor = None
-    if planner_strategy(
-        config.planner
-    ).needs_predictor:  # fail on a bad checkpoint before connecting
+    if planner_strategy(config.planner).needs_predictor:  # a bad checkpoint fails before connecting
         from wolf_model.loading import load_predictor
 
         predictor = load_predictor(config.checkpoint)
+        if config.planner_process:  # checked; the planner process loads its own
+            predictor = None
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

@@ -3,8 +3,8 @@
 Both runners take one planning cycle with `submit` and hand its reply over with `collect` at the
 next cycle's tick, re-raising a planner exception there as `PlannerError`. `InlinePlanner` works
 during `submit`; `PlannerProcess` returns at once and works in a child process while the
-caller keeps stepping the simulation, so one mission uses two cores (flights and dataset
-episodes plan in-process). The planner object only needs `run_cycle(request)` and `summary()`.
+caller keeps stepping the simulation (or flying: a flight polls `ready` and streams on until the
+reply is there), so one mission uses two cores (dataset episodes plan in-process). The planner object only needs `run_cycle(request)` and `summary()`.
 """
 
 from __future__ import annotations
@@ -48,6 +48,10 @@ class InlinePlanner:
             self._result = self.planner.run_cycle(request)
         except Exception as exc:  # noqa: BLE001 (re-raised by collect, as a process would)
             self._error = PlannerError(*_describe(exc))
+
+    def ready(self, timeout: float = 0.0) -> bool:
+        """True: `collect` returns without waiting (always, the cycle ran in `submit`)."""
+        return True
 
     def collect(self):
         error, self._error = self._error, None
@@ -121,6 +125,14 @@ class PlannerProcess:
 
     def submit(self, request) -> None:
         self._send(("cycle", request))
+
+    def ready(self, timeout: float = 0.0) -> bool:
+        """True once the submitted cycle's reply (or the child's death) is there to `collect`,
+        waiting up to `timeout` s for it: a real-time caller polls instead of blocking."""
+        try:
+            return self._conn.poll(timeout)
+        except (EOFError, OSError):
+            return True  # collect raises the PlannerError
 
     def collect(self):
         return self._receive()

@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -60,6 +61,10 @@ class SetpointConfig:
     yaw_acc_max: float = 2.0  # rad/s^2
     yaw_jerk_max: float = 8.0  # rad/s^3
     direction_floor: float = 0.05  # minimum per-axis share of a limit for straight moves
+    # a plan that arrives after its tick (a real-time stream that does not wait) is taken up
+    # where the stream's reference lies this close to it (m, m/s); else it is dropped
+    late_position_tolerance: float = 0.3
+    late_velocity_tolerance: float = 0.5
 
 
 MODE_HOLD, MODE_TRACK, MODE_GOTO, MODE_BRAKE = "hold", "track", "goto", "brake"
@@ -315,10 +320,16 @@ class SetpointStream:
     predictor then has to be made there, by `predictor_factory` (a picklable callable). The
     scans' ray casting then happens here, on a mirror of the measured map, as they arrive (this
     process waits on the planner most of a cycle), and the planner replays the cell changes.
+
+    block=True (a stepped simulation): `step` waits for each cycle's reply at the next cycle's
+    tick, so a mission is the same at any speed. block=False (a real-time caller, a flight):
+    `step` never waits; the stream goes on along its current plan until the reply is there and
+    takes it up then (`_late_start`), and the next cycle is submitted at that tick.
     """
 
     EVENT_COLUMNS = ExplorationPlanner.EVENT_COLUMNS
     STATUS_CODES = ExplorationPlanner.STATUS_CODES
+    CLOSE_WAIT = 15.0  # s `close` waits for a cycle in flight (block=False) before giving up
 
     def __init__(
         self,
@@ -331,6 +342,7 @@ class SetpointStream:
         *,
         process: bool = False,
         predictor_factory: Callable[[], object] | None = None,
+        block: bool = True,
     ):
         self.config = config or ExplorerConfig()
         cfg = self.config
@@ -344,12 +356,9 @@ class SetpointStream:
         self.planner: ExplorationPlanner | None = None  # in-process planner (None: a process)
         self._mirror: ScanFuser | None = None  # casts the planner process's scans
         self.timer = ModuleTimer()  # this process's share of the planner's modules
+        self._box = (np.asarray(box_min, float), np.asarray(box_max, float))
         if process:
-            self._mirror = ScanFuser(
-                VoxelMap(np.asarray(box_min, float), np.asarray(box_max, float), cfg.map),
-                cfg.self_clear_radius,
-                ObservationQuality(cfg.quality, cfg.sensor),
-            )
+            self._mirror = self._new_mirror()
             factory = functools.partial(make_planner, *args, predictor_factory=predictor_factory)
             self._runner = PlannerProcess(factory)
         else:
@@ -364,7 +373,15 @@ class SetpointStream:
         self._scans: list[Scan] = []
         self._updates: list[MapUpdate] = []
         self._next_plan = 0.0
+        self.block = bool(block)
         self._in_flight = False  # a cycle was submitted and its reply not yet applied
+        self._due = 0.0  # when the in-flight cycle's command applies (its start's time)
+        self._submitted: tuple[float, float] | None = None  # (caller time, wall) of the cycle
+        self._arrived = False  # the in-flight cycle's reply is there (block=False)
+        # wall s from each submission to its reply (block=True: to its tick, when it is taken)
+        self.latencies: list[float] = []
+        self.late_replies = 0  # replies taken up after their tick (block=False)
+        self.dropped_replies = 0  # late replies that no longer fitted the stream, dropped
         self._discard = False  # the in-flight command predates a resync: drop it
         self._reset = False  # tell the next cycle that the stream was restarted
         self._reply: CycleReply | None = None
@@ -409,10 +426,29 @@ class SetpointStream:
         return self._reply
 
     @property
+    def pending_since(self) -> float | None:
+        """Caller time at which the cycle now in flight was submitted (None: none in flight)."""
+        return self._submitted[0] if self._in_flight and self._submitted is not None else None
+
+    @property
     def map(self) -> VoxelMap:
         """The measured map: the planner's, or with a planner process its mirror here (the same
         cells, up to the scans of the cycle in flight)."""
         return self.planner.map if self.planner is not None else self._mirror.map
+
+    def _new_mirror(self) -> ScanFuser:
+        cfg = self.config
+        return ScanFuser(
+            VoxelMap(*self._box, cfg.map),
+            cfg.self_clear_radius,
+            ObservationQuality(cfg.quality, cfg.sensor),
+        )
+
+    def warm_mirror(self, scan: Scan) -> None:
+        """Cast `scan` into a throwaway map as the mirror would (a planner process only): the
+        ray-casting kernels load before a real-time caller's first scan depends on them."""
+        if self._mirror is not None:
+            self._new_mirror().fuse(scan)
 
     # ---- loop -------------------------------------------------------------------------------
     def step(self, now: float, state: VehicleState, scan: Scan | None) -> Setpoint:
@@ -426,13 +462,19 @@ class SetpointStream:
             if self._mirror is not None:
                 with self.timer.section("mapping"):
                     self._updates.append(self._mirror.fuse(scan)[0])
+        if self._in_flight and not self._arrived and not self.block and self._runner.ready():
+            self._arrived = True  # not applied before its tick: the plan starts there
+            self.latencies.append(time.perf_counter() - self._submitted[1])
         if now + 1e-9 >= self._next_plan:
-            self._next_plan = now + self.config.replan_period
-            if self._in_flight:
+            if self._in_flight and (self.block or self._arrived):
                 self._in_flight = False
+                if self.block:
+                    self.latencies.append(time.perf_counter() - self._submitted[1])
                 self._apply(self._runner.collect(), now)
-            if not self.finished:
-                self._submit(now, state)
+            if not self._in_flight:
+                self._next_plan = now + self.config.replan_period
+                if not self.finished:
+                    self._submit(now, state)
         self._gen.time = now  # follow the backend clock exactly
         sp = self._gen.step()
         return dataclasses.replace(sp, time=now)
@@ -468,7 +510,8 @@ class SetpointStream:
         )  # fmt: skip
         self._scans, self._updates, self._reset = [], [], False
         self._runner.submit(request)
-        self._in_flight = True
+        self._in_flight, self._arrived = True, False
+        self._due, self._submitted = request.start.time, (now, time.perf_counter())
 
     def _apply(self, reply: CycleReply, now: float) -> None:
         self._reply = reply
@@ -477,9 +520,34 @@ class SetpointStream:
             return
         command = reply.command
         if command.action == ACTION_FOLLOW:
-            self._gen.follow(command.trajectory, yaw=command.yaw, t0=now)
+            t0 = now if self.block else self._late_start(command.trajectory, now)
+            if t0 is None:  # the stream flew on along its plan: replan from where it is
+                self.dropped_replies += 1
+                self._reset = True
+                return
+            self._gen.follow(command.trajectory, yaw=command.yaw, t0=t0)
         elif command.action == ACTION_BRAKE:
             self._gen.brake()
+
+    def _late_start(self, trajectory: PolyTrajectory, now: float) -> float | None:
+        """The stream time at which a trajectory that came at `now` starts (block=False).
+
+        On time: now. Late, it starts at its own tick (`_due`) when the stream, flying on along
+        its previous plan, lies on it where it is now; or now when the stream is still at its
+        start (it was at rest there); None when neither holds (a straight ruckig catch-up to
+        the plan could cut a corner): the reply is dropped."""
+        if now - self._due < 0.5 * self.config.control_dt:
+            return now
+        self.late_replies += 1
+        cfg, ref = self.setpoint_config, self._gen.reference
+        for t0 in (self._due, now):
+            p, v, _, _ = trajectory.sample(min(now - t0, trajectory.duration))
+            if (
+                np.linalg.norm(np.asarray(p) - ref.position) <= cfg.late_position_tolerance
+                and np.linalg.norm(np.asarray(v) - ref.velocity) <= cfg.late_velocity_tolerance
+            ):
+                return t0
+        return None
 
     # ---- results ----------------------------------------------------------------------------
     def summary(self) -> dict:
@@ -506,6 +574,8 @@ class SetpointStream:
         try:
             if self._in_flight:  # the last cycle's reply is not needed, only its end
                 self._in_flight = False
+                if not (self.block or self._arrived or self._runner.ready(self.CLOSE_WAIT)):
+                    raise PlannerError(f"no reply from the planner in {self.CLOSE_WAIT:.0f} s")
                 with contextlib.suppress(PlannerError):
                     self._runner.collect()
             self._summary = self._runner.summary()

@@ -110,6 +110,12 @@ def register(subparsers) -> None:
     )
     p.add_argument("--seed", type=seed_int, default=0, help="planner seed (tie breaks)")
     p.add_argument(
+        "--planner-in-process",
+        action="store_true",
+        help="plan in the setpoint stream's thread, not in a planner process of its own: every "
+        "cycle then holds the setpoints up (for debugging the planner in one process)",
+    )
+    p.add_argument(
         "--out",
         type=output_dir,
         default=None,
@@ -143,6 +149,7 @@ def run(args) -> int:
         takeoff_altitude=args.takeoff_alt,
         max_time=args.max_time,
         dry_run=args.dry_run,
+        planner_process=not args.planner_in_process,
     )
     validate(config)
     parse_connection_url(config.connect)

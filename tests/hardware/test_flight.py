@@ -158,7 +158,9 @@ class RunAway:
 
     done, termination, reason, error_traceback = False, None, "", ""
     scans = catch_up_steps = 0
-    explorer = SimpleNamespace(resync=lambda state, now: None, known_cells=0)
+    explorer = SimpleNamespace(
+        resync=lambda state, now: None, known_cells=0, pending_since=None, latencies=[]
+    )
 
     def new_scan(self, backend):
         return None
