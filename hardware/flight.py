@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -103,6 +104,9 @@ class FlightConfig:
     # holds, `safety.planner_timeout` later); the stream meanwhile flies its last trajectory to
     # its end and holds there. A first cycle on a loaded 2-core machine took 6 s.
     cycle_timeout: float = 10.0
+    # niceness the planner process gives itself as it starts (None: the flight process's):
+    # `wolf fly` raises its own priority (`raise_priority`) and puts planning back below it
+    planner_nice: int | None = None
     control_dt: float = 0.01  # s, planner tick (100 Hz, as in simulation)
     safety_dt: float = 0.02  # s, safety loop and setpoint sending (50 Hz)
     record_period: float = 0.1  # s between recorded poses
@@ -206,14 +210,38 @@ def takeoff_target(config: FlightConfig, start_z: float) -> float:
     return target
 
 
+def raise_priority(nice: int) -> tuple[int, str | None]:
+    """Ask for niceness `nice` (if lower) for this thread and the threads it starts afterwards
+    (Linux keeps niceness per thread): the safety, telemetry, LiDAR and setpoint threads of a
+    flight must not starve behind other work on the companion (on a loaded 2-core machine they
+    stalled for up to 1.4 s and the planner watchdog held). Returns (the niceness before, None
+    or why it stays: lowering it needs root or CAP_SYS_NICE)."""
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    if nice < before:
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, nice)
+        except OSError as exc:
+            return before, f"nice {nice} needs CAP_SYS_NICE ({exc.strerror}): flying at {before}"
+    return before, None
+
+
 def warmed_predictor(
-    predictor_factory, box_min, box_max, planner: str, config: ExplorerConfig, cycles: int = 3
+    predictor_factory,
+    box_min,
+    box_max,
+    planner: str,
+    config: ExplorerConfig,
+    nice: int | None = None,
+    cycles: int = 3,
 ):
     """A planner process's predictor factory (it runs there, before the flight's planner is
-    built): plan `cycles` cycles with a throwaway planner on a synthetic room scan, so that the
+    built): take niceness `nice` (planning yields the CPU to the flight's real-time threads),
+    then plan `cycles` cycles with a throwaway planner on a synthetic room scan, so that the
     process has loaded the compiled kernels (and run the world model once) before the flight
     depends on it (a cold first cycle took 4 s); returns `predictor_factory()` (reset), or None
     for a planner without one."""
+    if nice is not None and nice > os.getpriority(os.PRIO_PROCESS, 0):
+        os.setpriority(os.PRIO_PROCESS, 0, nice)  # a higher niceness needs no right
     predictor = predictor_factory() if predictor_factory is not None else None
     lo, hi = np.asarray(box_min, float), np.asarray(box_max, float)
     centre = 0.5 * (lo + hi)
@@ -254,6 +282,7 @@ class PlannerThread:
         self._setpoint: Setpoint | None = None
         self._plan_time: float | None = None
         self._resync = threading.Event()
+        self._first = threading.Event()  # set once the first tick has published
         self.ticks = 0
         self.resyncs = 0
         self._thread = threading.Thread(target=self._run, name="wolf-planner", daemon=True)
@@ -268,6 +297,10 @@ class PlannerThread:
         if self._thread.is_alive():
             self._thread.join(timeout)
         return not self._thread.is_alive()
+
+    def wait_first(self, timeout: float) -> bool:
+        """Wait up to `timeout` s for the first setpoint; True if it came."""
+        return self._first.wait(timeout)
 
     def request_resync(self) -> None:
         """Ask the planner to restart its setpoints from the vehicle before its next step."""
@@ -309,6 +342,7 @@ class PlannerThread:
                         if setpoint is not None:
                             self._setpoint = setpoint
                         self._plan_time = plan_time
+                    self._first.set()
                     self.ticks += 1
                     self._log_slow_cycles()
                 next_t += self.dt
@@ -554,6 +588,8 @@ class _Flight:
         )
         self.t_explore_start = backend.time()
         self.planner.start()
+        # the seed hold setpoint stays on for the stream's first tick (a hold "no plan yet" else)
+        self.planner.wait_first(self.safety.planner_timeout)
         termination, reason = None, ""
         ending_since: float | None = None
         brake: Setpoint | None = None
@@ -862,7 +898,12 @@ def run_flight(
                     *box, config.planner, explorer_cfg, predictor=predictor, **common
                 )
             warmed = functools.partial(
-                warmed_predictor, predictor_factory, *box, config.planner, explorer_cfg
+                warmed_predictor,
+                predictor_factory,
+                *box,
+                config.planner,
+                explorer_cfg,
+                config.planner_nice,
             )
             return SetpointStream(
                 *box, config.planner, explorer_cfg, process=True, predictor_factory=warmed, **common
@@ -874,9 +915,13 @@ def run_flight(
         t0 = time.perf_counter()
         flight.explorer = make_explorer(process)
         log.info(
-            "planner %s (%.1f s to start)",
+            "planner %s (%.1f s to start); this process at nice %d%s",
             "in its own process" if process else "in the stream thread",
             time.perf_counter() - t0,
+            os.getpriority(os.PRIO_PROCESS, 0),
+            ""
+            if config.planner_nice is None or not process
+            else f", planning at {config.planner_nice}",
         )
         flight.loop = ExplorationLoop(
             flight.explorer, config.stuck_timeout, config.stuck_min_growth, catch_up=1.0

@@ -4,6 +4,8 @@ run folder."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import sys
 import time
 from pathlib import Path
 
@@ -110,6 +112,14 @@ def register(subparsers) -> None:
     )
     p.add_argument("--seed", type=seed_int, default=0, help="planner seed (tie breaks)")
     p.add_argument(
+        "--nice",
+        type=int,
+        default=-5,
+        help="niceness for this process (its safety, telemetry, LiDAR and setpoint threads; "
+        "the planner process stays at the niceness you started with); a lower one than you "
+        "have needs root or CAP_SYS_NICE, else the flight goes on at yours (default: %(default)s)",
+    )
+    p.add_argument(
         "--planner-in-process",
         action="store_true",
         help="plan in the setpoint stream's thread, not in a planner process of its own: every "
@@ -133,7 +143,7 @@ def register(subparsers) -> None:
 def run(args) -> int:
     """Build the FlightConfig from the arguments, fly, print a one-line summary."""
     from hardware.backends import parse_connection_url
-    from hardware.flight import FlightConfig, fly, parse_box, validate
+    from hardware.flight import FlightConfig, fly, parse_box, raise_priority, validate
 
     box_min, box_max = parse_box(args.box)
     config = FlightConfig(
@@ -153,6 +163,10 @@ def run(args) -> int:
     )
     validate(config)
     parse_connection_url(config.connect)
+    before, problem = raise_priority(args.nice)  # before the LiDAR and MAVLink threads start
+    if problem:
+        print(f"wolf fly: {problem}", file=sys.stderr)
+    config = dataclasses.replace(config, planner_nice=before)
     out = args.out
     if out is None:
         kind = "dryrun" if args.dry_run else "fly"
