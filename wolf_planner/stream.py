@@ -380,7 +380,7 @@ class SetpointStream:
         self._arrived = False  # the in-flight cycle's reply is there (block=False)
         # wall s from each submission to its reply (block=True: to its tick, when it is taken)
         self.latencies: list[float] = []
-        self.late_replies = 0  # replies taken up after their tick (block=False)
+        self.late_replies = 0  # replies that came after their tick (block=False)
         self.dropped_replies = 0  # late replies that no longer fitted the stream, dropped
         self._discard = False  # the in-flight command predates a resync: drop it
         self._reset = False  # tell the next cycle that the stream was restarted
@@ -515,12 +515,14 @@ class SetpointStream:
 
     def _apply(self, reply: CycleReply, now: float) -> None:
         self._reply = reply
+        late = not self.block and now - self._due >= 0.5 * self.config.control_dt
+        self.late_replies += int(late)
         if self._discard:
             self._discard = False
             return
         command = reply.command
         if command.action == ACTION_FOLLOW:
-            t0 = now if self.block else self._late_start(command.trajectory, now)
+            t0 = self._late_start(command.trajectory, now) if late else now
             if t0 is None:  # the stream flew on along its plan: replan from where it is
                 self.dropped_replies += 1
                 self._reset = True
@@ -530,15 +532,11 @@ class SetpointStream:
             self._gen.brake()
 
     def _late_start(self, trajectory: PolyTrajectory, now: float) -> float | None:
-        """The stream time at which a trajectory that came at `now` starts (block=False).
-
-        On time: now. Late, it starts at its own tick (`_due`) when the stream, flying on along
-        its previous plan, lies on it where it is now; or now when the stream is still at its
-        start (it was at rest there); None when neither holds (a straight ruckig catch-up to
-        the plan could cut a corner): the reply is dropped."""
-        if now - self._due < 0.5 * self.config.control_dt:
-            return now
-        self.late_replies += 1
+        """The stream time at which a trajectory that came late, at `now`, starts (block=False):
+        at its own tick (`_due`) when the stream, flying on along its previous plan, lies on it
+        where it is now; or now when the stream is still at its start (it was at rest there);
+        None when neither holds (a straight ruckig catch-up to the plan could cut a corner):
+        the reply is dropped."""
         cfg, ref = self.setpoint_config, self._gen.reference
         for t0 in (self._due, now):
             p, v, _, _ = trajectory.sample(min(now - t0, trajectory.duration))
