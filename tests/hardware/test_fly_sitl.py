@@ -296,6 +296,9 @@ def test_fly_explores_the_small_scene_and_lands_despite_garbage(scenes, tmp_path
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["termination"] == metrics["termination"]
     assert set(saved["timing_ms"]) >= {"mapping", "frontiers", "trajectory"}
+    # planned in the planner process, every cycle's wall time recorded
+    assert saved["planner_process"] and saved["planner_cycle_s"]["count"] >= 10
+    assert saved["planner_cycle_s"]["max"] >= saved["planner_cycle_s"]["mean"] > 0
 
 
 def test_heartbeat_loss_holds_then_lands(scenes, tmp_path):
