@@ -120,10 +120,10 @@ def register(subparsers) -> None:
         "have needs root or CAP_SYS_NICE, else the flight goes on at yours (default: %(default)s)",
     )
     p.add_argument(
-        "--planner-in-process",
+        "--inline-planner",
         action="store_true",
-        help="plan in the setpoint stream's thread, not in a planner process of its own: every "
-        "cycle then holds the setpoints up (for debugging the planner in one process)",
+        help="plan in the setpoint stream's thread instead of a planner process of its own (one "
+        "process, for debugging: every cycle then holds the setpoints up)",
     )
     p.add_argument(
         "--out",
@@ -159,7 +159,7 @@ def run(args) -> int:
         takeoff_altitude=args.takeoff_alt,
         max_time=args.max_time,
         dry_run=args.dry_run,
-        planner_process=not args.planner_in_process,
+        planner_process=not args.inline_planner,
     )
     validate(config)
     parse_connection_url(config.connect)
