@@ -509,9 +509,10 @@ class SetpointStream:
             tuple(self._updates) if mirrored else None, want_view,
         )  # fmt: skip
         self._scans, self._updates, self._reset = [], [], False
+        self._submitted = (now, time.perf_counter())  # an in-process planner works in submit
         self._runner.submit(request)
         self._in_flight, self._arrived = True, False
-        self._due, self._submitted = request.start.time, (now, time.perf_counter())
+        self._due = request.start.time
 
     def _apply(self, reply: CycleReply, now: float) -> None:
         self._reply = reply

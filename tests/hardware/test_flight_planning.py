@@ -127,6 +127,23 @@ def test_late_plans_start_where_the_stream_is_or_are_dropped():
     assert stream.known_cells > 30000  # it explored
 
 
+def test_a_stream_that_does_not_wait_flies_a_simulated_mission_alike_when_replies_are_on_time():
+    """block=False changes nothing while every reply is there by its tick (a planner faster
+    than the replan period): the same cycles, statuses and map as the waiting stream."""
+    runs = []
+    for block in (True, False):
+        backend = SimBackend(two_rooms(), SimConfig(), seed=0)
+        scene = backend.scene
+        stream = SetpointStream(scene.box_min, scene.box_max, "epic", block=block)
+        fly(stream, backend, 8.0)
+        runs.append((stream, backend))
+    (a, sa), (b, sb) = runs
+    assert b.late_replies == 0 and b.dropped_replies == 0
+    assert a.cycles == b.cycles >= 30 and a.known_cells == b.known_cells
+    np.testing.assert_array_equal(a.events_array(), b.events_array())
+    np.testing.assert_allclose(sa.state().position, sb.state().position, atol=1e-9)
+
+
 def test_a_stream_that_waits_takes_every_plan_at_its_own_tick():
     """block=True (simulated missions): the same held-back replies are waited for, never late."""
     backend = SimBackend(two_rooms(), SimConfig(), seed=0)
