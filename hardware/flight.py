@@ -888,6 +888,7 @@ def run_flight(
             control_dt=config.control_dt,
             sensor=flight_sensor_model(config.lidar, config.link.extrinsic_rotation),
         )
+        box = (config.box_min, config.box_max)
 
         def make_explorer(process: bool) -> SetpointStream:
             """The flight's stream (it never waits for a cycle), planning in a process of its
@@ -909,7 +910,6 @@ def run_flight(
                 *box, config.planner, explorer_cfg, process=True, predictor_factory=warmed, **common
             )
 
-        box = (config.box_min, config.box_max)
         flight.make_explorer = make_explorer
         flight.predictor = predictor
         t0 = time.perf_counter()

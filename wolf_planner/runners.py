@@ -4,7 +4,8 @@ Both runners take one planning cycle with `submit` and hand its reply over with 
 next cycle's tick, re-raising a planner exception there as `PlannerError`. `InlinePlanner` works
 during `submit`; `PlannerProcess` returns at once and works in a child process while the
 caller keeps stepping the simulation (or flying: a flight polls `ready` and streams on until the
-reply is there), so one mission uses two cores (dataset episodes plan in-process). The planner object only needs `run_cycle(request)` and `summary()`.
+reply is there), so one mission uses two cores (dataset episodes plan in-process). The planner
+object only needs `run_cycle(request)` and `summary()`.
 """
 
 from __future__ import annotations
