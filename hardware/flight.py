@@ -211,13 +211,13 @@ def takeoff_target(config: FlightConfig, start_z: float) -> float:
 
 
 def raise_priority(nice: int) -> tuple[int, str | None]:
-    """Ask for niceness `nice` (if lower) for this thread and the threads it starts afterwards
-    (Linux keeps niceness per thread): the safety, telemetry, LiDAR and setpoint threads of a
-    flight must not starve behind other work on the companion (on a loaded 2-core machine they
-    stalled for up to 1.4 s and the planner watchdog held). Returns (the niceness before, None
-    or why it stays: lowering it needs root or CAP_SYS_NICE)."""
+    """Take niceness `nice` for this thread and the threads it starts afterwards (Linux keeps
+    niceness per thread): the safety, telemetry, LiDAR and setpoint threads of a flight must not
+    starve behind other work on the companion (on a loaded 2-core machine they stalled for up
+    to 1.4 s and the planner watchdog held). Returns (the niceness before, None or why it
+    stays: lowering it needs root or CAP_SYS_NICE)."""
     before = os.getpriority(os.PRIO_PROCESS, 0)
-    if nice < before:
+    if nice != before:
         try:
             os.setpriority(os.PRIO_PROCESS, 0, nice)
         except OSError as exc:

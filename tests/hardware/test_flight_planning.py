@@ -240,9 +240,9 @@ def test_raise_priority_lowers_the_niceness_or_says_why_not():
         assert out["nice"] == before - 1
     else:
         assert out["nice"] == before and "CAP_SYS_NICE" in problem
-    # asking for a higher niceness than the thread has changes nothing
+    # a higher niceness needs no right
     out = _in_a_thread(lambda: raise_priority(before + 5))
-    assert out["value"] == (before, None) and out["nice"] == before
+    assert out["value"] == (before, None) and out["nice"] == before + 5
 
 
 def test_the_planner_process_factory_warms_up_at_its_own_niceness():
