@@ -224,10 +224,39 @@ def assert_landed_and_disarmed(sitl: Sitl, after: float = 0.0) -> tuple[float, n
 # ----------------------------------------------------------------------------- the must-shows
 
 
-def test_fly_explores_the_small_scene_and_lands_despite_garbage(scenes, tmp_path):
+def test_fly_explores_the_small_scene_and_lands_despite_garbage(scenes, tmp_path, monkeypatch):
     """(a) + (e): a short exploration through MAVSDK completes and lands, while garbage UDP hits
-    the LiDAR port and malformed MAVLink hits the vehicle's port."""
-    sitl = Sitl(scenes["two"])
+    the LiDAR port and malformed MAVLink hits the vehicle's port.
+
+    The exploration ends on what the flight did, not on elapsed time: once the vehicle is
+    `explore_reach` m from where its stream started (through the door) after `explore_cycles`
+    planning cycles, or when the planner finishes; max_time only bounds a flight that never gets
+    there (at load 12 the cycles took 1.2 s on average and 40 s of flight covered 2.6 m)."""
+    explore_reach, explore_cycles = 4.0, 20
+    start: dict[int, np.ndarray] = {}  # per stream (the flight's warm-up uses its own)
+    reach: dict[int, float] = {}
+    real_step, real_finished = SetpointStream.step, SetpointStream.finished
+    real_reason = SetpointStream.finish_reason
+
+    def measuring_step(self, now, state, scan):
+        p = np.asarray(state.position, dtype=float)
+        d = float(np.linalg.norm((p - start.setdefault(id(self), p))[:2]))
+        reach[id(self)] = max(reach.get(id(self), 0.0), d)
+        return real_step(self, now, state, scan)
+
+    def explored(self) -> bool:
+        return reach.get(id(self), 0.0) >= explore_reach and self.cycles >= explore_cycles
+
+    monkeypatch.setattr(SetpointStream, "step", measuring_step)
+    monkeypatch.setattr(
+        SetpointStream, "finished", property(lambda s: explored(s) or real_finished.fget(s))
+    )
+    monkeypatch.setattr(
+        SetpointStream,
+        "finish_reason",
+        property(lambda s: "explored enough" if explored(s) else real_reason.fget(s)),
+    )
+    sitl = Sitl(scenes["two"], duration=900.0)  # outlasts max_time however slow the start
     out = tmp_path / "run"
     stop = threading.Event()
     sent = {"lidar": 0, "vehicle": 0}
@@ -249,7 +278,10 @@ def test_fly_explores_the_small_scene_and_lands_despite_garbage(scenes, tmp_path
         # no fault here: a planner starved by a busy machine may hold the vehicle, however long,
         # but must not make it land (a 16 s hold on a loaded CI machine once did at SLOW_CYCLE)
         cfg = flight_config(
-            sitl, ((-6, -4, 0), (6, 4, 3)), safety=SafetyConfig(hold_before_land=NO_FAULT_HOLD)
+            sitl,
+            ((-6, -4, 0), (6, 4, 3)),
+            max_time=300.0,
+            safety=SafetyConfig(hold_before_land=NO_FAULT_HOLD),
         )
         t0 = time.monotonic()
         injector.start()
