@@ -151,15 +151,30 @@ def run(kills: int, episodes: int, transitions: int, seed: int, work: Path) -> d
                                 start_new_session=True)  # fmt: skip
         while not in_startup and proc.poll() is None and _complete_count(kill_dir) <= done:
             time.sleep(0.01)
-        try:
-            proc.wait(timeout=delay)
+        # the kill comes `delay` s later, or at once when one more episode completes first: the
+        # delay is sized by the reference run, and a machine whose load dropped since could
+        # otherwise finish every remaining episode before it (then nothing is left to kill)
+        last = done if in_startup else done + 1
+        t_kill = time.perf_counter() + delay
+        while (
+            proc.poll() is None
+            and time.perf_counter() < t_kill
+            and _complete_count(kill_dir) <= last
+        ):
+            time.sleep(0.01)
+        if proc.poll() is not None:
             finished_early += 1  # it completed before its kill moment: nothing left to kill
             proc.stderr.close()
             break
-        except subprocess.TimeoutExpired:
+        try:
             os.killpg(proc.pid, signal.SIGKILL)  # the command and any worker it spawned
+        except ProcessLookupError:  # it ended between the poll and the kill
             proc.wait()
-            killed += 1
+            finished_early += 1
+            proc.stderr.close()
+            break
+        proc.wait()
+        killed += 1
         proc.stderr.close()
         moments.append(round(time.perf_counter() - t0, 2))
         progress.append(_complete_count(kill_dir))
