@@ -1,6 +1,6 @@
 """`wolf scene`: list, build, show and import scenes.
 
-wolf scene list [--set eval|train]
+wolf scene list [--set eval|train|train_indoor|stress|paper]
 wolf scene build NAME|FILE.xml --out FILE.xml [--start x,y,z[,yaw]]
 wolf scene show NAME|FILE.xml --out top.png [--start x,y,z[,yaw]] [--z HEIGHT]
 wolf scene import MAP.{obj,stl,ply,glb,gltf,dae,pcd,las,laz,e57} --out FILE.xml [--voxel 0.2] [--start x,y,z[,yaw]]
@@ -12,6 +12,8 @@ import argparse
 from pathlib import Path
 
 from wolf_cli.validation import finite_float, nonempty, output_file
+
+SETS = ("eval", "train", "train_indoor", "stress", "paper")  # wolf_sim.scenes.registry.SETS
 
 SCENE = nonempty("a scene name or an MJCF .xml file")
 
@@ -30,9 +32,9 @@ def _list(args: argparse.Namespace) -> int:
     from wolf_sim.scenes import list_scenes
 
     specs = list_scenes(args.set)
-    print(f"{'name':<10} {'family':<10} {'set':<6} seed")
+    print(f"{'name':<10} {'family':<14} {'set':<12} seed")
     for s in specs:
-        print(f"{s.name:<10} {s.family:<10} {s.set:<6} {s.seed}")
+        print(f"{s.name:<10} {s.family:<14} {s.set:<12} {s.seed}")
     return 0
 
 
@@ -83,7 +85,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     start_help = "start pose x,y,z[,yaw] (m, rad), overrides the scene's start"
 
     p = sub.add_parser("list", help="registered scenes with family and set")
-    p.add_argument("--set", choices=("eval", "train"), default=None, help="only this set")
+    p.add_argument(
+        "--set",
+        choices=SETS,
+        default=None,
+        help="only this set (eval and paper: evaluation; train, train_indoor: training; "
+        "stress: the indoor scenes a planner must finish on, never trained on)",
+    )
     p.set_defaults(func=_list)
 
     p = sub.add_parser("build", help="write a scene's MJCF (with box and start) to a file")

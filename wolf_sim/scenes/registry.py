@@ -1,8 +1,17 @@
-"""Named scenes and sets: `eval` (garage, kth, tunnel: the paper's three maps) and `train`
-(33 maps from the non-tunnel families; the tunnel family is held out, DESIGN 5.1).
+"""Named scenes and sets.
+
+- `eval`: garage, kth, tunnel (the paper's three maps at the size of today's quick runs).
+- `train`: 33 maps from the non-tunnel families (the tunnel family is held out).
+- `train_indoor`: 8 maps of the indoor families users bring (`hall`, `building`: ceilings,
+  doors of 0.9-1.5 m, decks on columns, ramps, rotated partitions, crates).
+- `stress`: 10 maps of those indoor families, never trained on: the scenes a planner must
+  finish on (issue 17; `benchmarks/stress_set.py` flies them).
+- `paper`: the paper-scale evaluation maps, held out of training: a three-level garage joined
+  by ramps, an office building of four corridors, a tunnel network of >= 5 km of passages.
 
 Each name maps to (family, seed); building is deterministic, so the same name gives the same
-MJCF. Train seeds are >= 100 and eval seeds are 0, so no train map equals an eval map.
+MJCF. Train seeds are >= 100, train_indoor seeds 300-307, stress seeds 500-509 and eval and
+paper seeds 0, so no training map equals an evaluation map.
 """
 
 from __future__ import annotations
@@ -21,11 +30,17 @@ from wolf_sim.scenes.scene import Scene
 TRAIN_FAMILIES = ("warehouse", "pillars", "cave", "mixed", "garage", "office")  # no tunnel
 N_TRAIN = 33  # paper: 33 training maps
 TRAIN_SEED0 = 100  # train seeds start here (eval seeds are 0)
+INDOOR_FAMILIES = ("hall", "building")  # the indoor layouts of issue 17
+N_TRAIN_INDOOR = 8
+TRAIN_INDOOR_SEED0 = 300
+N_STRESS = 10
+STRESS_SEED0 = 500
+SETS = ("eval", "train", "train_indoor", "stress", "paper")
 
 
 @dataclass(frozen=True)
 class SceneSpec:
-    """A registered scene: name, family, seed, set ("eval" or "train"), exact (no jitter)."""
+    """A registered scene: name, family, seed, set (one of `SETS`), exact (no jitter)."""
 
     name: str
     family: str
@@ -43,12 +58,25 @@ def _specs() -> dict[str, SceneSpec]:
     for i in range(N_TRAIN):
         fam = TRAIN_FAMILIES[i % len(TRAIN_FAMILIES)]
         out[f"train_{i:02d}"] = SceneSpec(f"train_{i:02d}", fam, TRAIN_SEED0 + i, "train")
+    for i in range(N_TRAIN_INDOOR):
+        fam = INDOOR_FAMILIES[i % len(INDOOR_FAMILIES)]
+        name = f"indoor_{i:02d}"
+        out[name] = SceneSpec(name, fam, TRAIN_INDOOR_SEED0 + i, "train_indoor")
+    for i in range(N_STRESS):
+        fam = INDOOR_FAMILIES[i % len(INDOOR_FAMILIES)]
+        out[f"stress_{i:02d}"] = SceneSpec(f"stress_{i:02d}", fam, STRESS_SEED0 + i, "stress")
+    for name, fam in (
+        ("garage_xl", "garage_levels"),
+        ("kth_xl", "building_large"),
+        ("tunnel_xl", "tunnel_large"),
+    ):
+        out[name] = SceneSpec(name, fam, 0, "paper")
     return out
 
 
 REGISTRY: dict[str, SceneSpec] = _specs()
 SCENE_SETS: dict[str, tuple[str, ...]] = {
-    s: tuple(n for n, spec in REGISTRY.items() if spec.set == s) for s in ("eval", "train")
+    s: tuple(n for n, spec in REGISTRY.items() if spec.set == s) for s in SETS
 }
 
 

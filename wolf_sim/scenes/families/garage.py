@@ -103,3 +103,61 @@ def generate(seed: int, config: GarageConfig | None = None, jitter: bool = True)
     lay.start_hint = np.array([0.5 * bay, aisle_y, 1.2])
     lay.info.update(length=lx, width=ly, height=h)
     return lay
+
+
+@dataclass(frozen=True)
+class LevelsConfig:
+    """A multi-level garage: `levels` garage floors (nominal dimensions) joined by ramps."""
+
+    levels: int = 3
+    slab: float = 0.25  # m, floor slab between levels
+    ramp_len: float = 20.0  # m, ramp run between levels (a ~10.5 deg slope at 3.75 m rise)
+    ramp_width: float = 3.6  # m
+    hole_margin: float = 1.0  # m, the slab hole reaches this far past the ramp's sides
+
+
+def generate_levels(seed: int, config: LevelsConfig | None = None) -> Layout:
+    """Paper-scale garage: level k is the nominal garage of seed `seed + k`, stacked on slabs.
+
+    Level k's floor is at k (h + slab); the ramp from level k to k + 1 runs along y in the
+    car-free cross aisle at the east end (k even) or the west end (k odd), under a hole in the
+    slab above it, so the levels are flown one after another. Level 0 of seed 0 is the `garage`
+    scene. `info["ramps"]` lists (x0, x1, y0, y1, z_low, z_high) per ramp.
+    """
+    cfg = config or LevelsConfig()
+    gcfg = GarageConfig()
+    rng = np.random.default_rng(seed + 10_000)
+    floors = [generate(seed + k, gcfg, jitter=False) for k in range(cfg.levels)]
+    lx, ly, h = (float(v) for v in floors[0].box_max)
+    rise = h + cfg.slab
+    top = cfg.levels * h + (cfg.levels - 1) * cfg.slab
+    lay = Layout(np.zeros(3), np.array([lx, ly, top]), floors[0].start_hint.copy())
+    lay.add_enclosure()
+    bay = lx / max(4, int(round(lx / gcfg.bay)))
+    for k, floor in enumerate(floors):
+        z0 = k * rise
+        for box in floor.boxes[4:]:  # the floor's own enclosure is the first four boxes
+            lay.boxes.append((box[0], box[1], box[2] + z0, *box[3:]))
+        if k == cfg.levels - 1:
+            break
+        x0 = lx - bay + 1.0 if k % 2 == 0 else bay - 1.0 - cfg.ramp_width
+        x1 = x0 + cfg.ramp_width
+        y0 = float(rng.uniform(4.0, ly - 4.0 - cfg.ramp_len))
+        y1 = y0 + cfg.ramp_len
+        up = 1.0 if rng.random() < 0.5 else -1.0  # climbing towards +y or -y
+        lay.add_box(
+            (0.5 * (x0 + x1), 0.5 * (y0 + y1), z0 + 0.5 * rise - 0.1),
+            (0.5 * np.hypot(cfg.ramp_len, rise), 0.5 * cfg.ramp_width, 0.1),
+            yaw=up * 0.5 * np.pi,
+            pitch=-float(np.arctan2(rise, cfg.ramp_len)),
+        )
+        lay.info.setdefault("ramps", []).append((x0, x1, y0, y1, z0, z0 + rise))
+        # the slab above, around its hole over the ramp
+        zs0, zs1 = z0 + h, z0 + rise
+        hx0, hx1 = max(0.0, x0 - cfg.hole_margin), min(lx, x1 + cfg.hole_margin)
+        lay.add_aabb((0.0, 0.0, zs0), (hx0, ly, zs1))
+        lay.add_aabb((hx1, 0.0, zs0), (lx, ly, zs1))
+        lay.add_aabb((hx0, 0.0, zs0), (hx1, y0, zs1))
+        lay.add_aabb((hx0, y1, zs0), (hx1, ly, zs1))
+    lay.info.update(length=lx, width=ly, height=top, level_height=h, levels=cfg.levels)
+    return lay

@@ -33,6 +33,8 @@ class TunnelConfig:
     min_length: float = 230.0  # m, keep adding branches until the total passage is this long
     wall: float = 0.3  # m, wall thickness
     clearance: float = 3.0  # m, extra gap between passages that do not join
+    attempts: int = 600  # branch placements tried before giving up
+    region: float | None = None  # m, every passage point within this of the origin (x and y)
 
 
 @dataclass
@@ -65,6 +67,14 @@ def _seg_dist(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) ->
     if d1 * d2 < 0 and d3 * d4 < 0:
         return 0.0
     return min(pt_seg(a0, b0, b1), pt_seg(a1, b0, b1), pt_seg(b0, a0, a1), pt_seg(b1, a0, a1))
+
+
+def _box_gap(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> float:
+    """Distance between the two segments' bounding boxes (m): a lower bound of `_seg_dist`,
+    so a pair farther apart than a clearance skips the exact test."""
+    gx = max(min(b0[0], b1[0]) - max(a0[0], a1[0]), min(a0[0], a1[0]) - max(b0[0], b1[0]), 0.0)
+    gy = max(min(b0[1], b1[1]) - max(a0[1], a1[1]), min(a0[1], a1[1]) - max(b0[1], b1[1]), 0.0)
+    return float(np.hypot(gx, gy))
 
 
 def _interval_in_rect(
@@ -106,7 +116,10 @@ def _grow(
 
 
 def _fits(chain: Chain, chains: list[Chain], cfg: TunnelConfig) -> bool:
-    """True if the chain keeps clear of every passage it does not join."""
+    """True if the chain keeps clear of every passage it does not join (and of the region's
+    edge, where the config bounds the network)."""
+    if cfg.region is not None and np.any(np.abs(chain.points) > cfg.region):
+        return False
     segs = list(chain.segs)
     if chain.parent is not None:
         pw = chains[chain.parent[0]].width
@@ -122,7 +135,7 @@ def _fits(chain: Chain, chains: list[Chain], cfg: TunnelConfig) -> bool:
             for m, (c, e) in enumerate(other.segs):
                 if k == 0 and chain.parent == (j, m):
                     continue
-                if _seg_dist(a, b, c, e) < need:
+                if _box_gap(a, b, c, e) < need and _seg_dist(a, b, c, e) < need:
                     return False
         for m in range(k - 1):  # own chain, non-adjacent segments
             need = chain.width + 2 * cfg.wall + cfg.clearance
@@ -141,11 +154,12 @@ def _network(rng: np.random.Generator, cfg: TunnelConfig) -> list[Chain]:
             break
         chains = [Chain(_grow(rng, np.zeros(2), rng.uniform(-0.3, 0.3), n_main, cfg), main_w)]
 
-    def total() -> float:
-        return float(sum(np.linalg.norm(b - a) for c in chains for a, b in c.segs))
+    def length(c: Chain) -> float:
+        return float(sum(np.linalg.norm(b - a) for a, b in c.segs))
 
-    for _ in range(600):
-        if len(chains) - 1 >= cfg.min_branches and total() >= cfg.min_length:
+    total = sum(length(c) for c in chains)
+    for _ in range(cfg.attempts):
+        if len(chains) - 1 >= cfg.min_branches and total >= cfg.min_length:
             break
         pi = 0 if rng.random() < 0.6 else int(rng.integers(len(chains)))
         parent = chains[pi]
@@ -165,7 +179,8 @@ def _network(rng: np.random.Generator, cfg: TunnelConfig) -> list[Chain]:
         child = Chain(_grow(rng, a + s * d, heading, n_seg, cfg), w, (pi, si), angle)
         if _fits(child, chains, cfg):
             chains.append(child)
-    if len(chains) - 1 < cfg.min_branches or total() < cfg.min_length:
+            total += length(child)
+    if len(chains) - 1 < cfg.min_branches or total < cfg.min_length:
         raise RuntimeError("tunnel generator could not place enough branches")
     return chains
 
@@ -202,9 +217,10 @@ def generate(seed: int, config: TunnelConfig | None = None) -> Layout:
         for a, b in c.segs:
             d = (b - a) / np.linalg.norm(b - a)
             axes = np.stack([d, np.array([-d[1], d[0]])])
-            rects.append(
-                (ci, 0.5 * (a + b), axes, np.array([0.5 * np.linalg.norm(b - a), 0.5 * c.width]))
-            )
+            half = np.array([0.5 * np.linalg.norm(b - a), 0.5 * c.width])
+            reach = np.abs(axes.T) @ half  # the rectangle's bounding box half extents
+            centre = 0.5 * (a + b)
+            rects.append((ci, centre, axes, half, centre - reach, centre + reach))
     walls: list[tuple[np.ndarray, np.ndarray]] = []
     for ci, c in enumerate(chains):
         for a, b in _walls(c, t):
@@ -212,9 +228,10 @@ def generate(seed: int, config: TunnelConfig | None = None) -> Layout:
             d = (b - a) / length
             nrm = np.array([-d[1], d[0]])
             cuts = []
-            for cj, centre, axes, half in rects:
-                if cj == ci:
-                    continue
+            w_lo, w_hi = np.minimum(a, b) - t, np.maximum(a, b) + t
+            for cj, centre, axes, half, r_lo, r_hi in rects:
+                if cj == ci or np.any(w_lo > r_hi) or np.any(r_lo > w_hi):
+                    continue  # the wall's box misses the rectangle's: no interval inside it
                 iv = [
                     _interval_in_rect(a + f * 0.5 * t * nrm, d, length, centre, axes, half)
                     for f in (-1.0, 1.0)
@@ -257,3 +274,19 @@ def generate(seed: int, config: TunnelConfig | None = None) -> Layout:
     )
     lay.info["chains"] = chains  # for tests
     return lay
+
+
+# A tunnel network at the paper's scale (WOLF flies 5,779 m in its tunnel): >= 5 km of
+# passages of 3-6 m inside a 400 m square, branches off branches, every leaf a dead end.
+LARGE = TunnelConfig(
+    main_segments=(8, 9),
+    min_branches=60,
+    min_length=5000.0,
+    attempts=6000,
+    region=200.0,
+)
+
+
+def generate_large(seed: int) -> Layout:
+    """Paper-scale tunnel network from a seed (`LARGE`); held out of training like `tunnel`."""
+    return generate(seed, LARGE)
