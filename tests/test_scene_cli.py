@@ -44,9 +44,16 @@ def _write_cloud(path: Path) -> None:
 def test_list_build_show_import(tmp_path):
     out = _wolf("list", cwd=tmp_path)
     assert out.returncode == 0, out.stderr
-    names = [line.split()[0] for line in out.stdout.splitlines()[1:]]
-    assert names[:3] == ["garage", "kth", "tunnel"] and len(names) == 36
-    assert "tunnel" not in {line.split()[1] for line in out.stdout.splitlines()[4:]}
+    rows = [line.split() for line in out.stdout.splitlines()[1:]]
+    names = [r[0] for r in rows]
+    assert names[:3] == ["garage", "kth", "tunnel"] and len(names) == 57
+    sets = {r[0]: r[2] for r in rows}
+    assert [n for n in names if sets[n] == "stress"] == [f"stress_{i:02d}" for i in range(10)]
+    assert {sets[n] for n in ("garage_xl", "kth_xl", "tunnel_xl")} == {"paper"}
+    trained = [r for r in rows if r[2] in ("train", "train_indoor")]
+    assert len(trained) == 41 and not {r[1] for r in trained} & {"tunnel", "tunnel_large"}
+    out = _wolf("list", "--set", "stress", cwd=tmp_path)
+    assert out.returncode == 0 and len(out.stdout.splitlines()) == 11, out.stderr
 
     out = _wolf("build", "kth", "--out", "kth.xml", cwd=tmp_path)
     assert out.returncode == 0, out.stderr

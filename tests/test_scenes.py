@@ -71,9 +71,12 @@ def test_registered_scene_builds_clean_free_and_deterministic(name):
     assert meta.name == name and meta.family == scene.family
     np.testing.assert_allclose(meta.box_min, scene.box_min, atol=1e-3)
     np.testing.assert_allclose(meta.start, scene.start, atol=1e-3)
-    # connected at drone size: geometry inflated 0.8 m, flood from the start
-    if scene.family != "tunnel":
-        reach, free, _ = reachable_slice(model, p, scene.box_min, scene.box_max)
+    # connected at drone size: geometry inflated 0.8 m (0.3 m, the airframe, where the family
+    # has doors narrower than 2 m), flood from the start
+    if scene.family not in ("tunnel", "tunnel_large"):
+        narrow = scene.family in ("hall", "building", "building_large")
+        res, inflate = (0.1, 0.3) if narrow else (0.2, 0.8)
+        reach, free, _ = reachable_slice(model, p, scene.box_min, scene.box_max, res, inflate)
         assert reach.sum() >= 0.995 * free.sum(), (name, reach.sum(), free.sum())
 
 
@@ -83,8 +86,10 @@ def _geometry(xml: str) -> np.ndarray:
 
 
 @pytest.mark.parametrize(
-    "family", ["garage", "office", "tunnel", "warehouse", "pillars", "cave", "mixed"]
-)
+    "family",
+    ["garage", "office", "tunnel", "warehouse", "pillars", "cave", "mixed", "hall", "building",
+     "garage_levels", "building_large"],
+)  # fmt: skip
 def test_family_same_seed_same_different_seed_differs(family):
     a = build_mjcf(generate_layout(family, 7), "x", family, 7, np.zeros(4))
     b = build_mjcf(generate_layout(family, 7), "x", family, 7, np.zeros(4))

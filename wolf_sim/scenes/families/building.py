@@ -103,17 +103,8 @@ def generate(seed: int, config: BuildingConfig | None = None) -> Layout:
         back = y0 if yc == y1 else y1
         for s0, s1 in segments:
             edges = _edges(rng, s0, s1, cfg)
-            for k, (e0, e1) in enumerate(zip(edges[:-1], edges[1:])):
-                lay.info.setdefault("rooms", []).append((e0, y0, e1, y1))
-                door = _door(rng, e0, e1, cfg)
-                if door is not None:
-                    openings.append((door[0], door[0] + door[1], DOOR_HEIGHT))
-                    add_door_info(lay, (0.0, yc), (lx, yc), door[0], door[1], DOOR_HEIGHT)
-                if rng.random() < cfg.p_desk and e1 - e0 > 2.5:
-                    x = e0 + 0.5 * t + 0.45
-                    yd = 0.5 * (y0 + y1) + (back - 0.5 * (y0 + y1)) * 0.4
-                    lay.add_box((x, yd, 0.375), (0.4, 0.75, 0.375))
-            # dividers: room/room, and room/cross corridor at the block's ends
+            # dividers first: room/room, and room/cross corridor at the block's ends
+            has_door = [False] * len(edges)
             for k, e in enumerate(edges):
                 at_cross = (k == 0 and e > 0.0) or (k == len(edges) - 1 and e < lx)
                 if not at_cross and k in (0, len(edges) - 1):
@@ -125,7 +116,19 @@ def generate(seed: int, config: BuildingConfig | None = None) -> Layout:
                     if door is not None:
                         side.append((door[0], door[0] + door[1], DOOR_HEIGHT))
                         add_door_info(lay, (e, y0), (e, y1), door[0], door[1], DOOR_HEIGHT)
+                        has_door[k] = True
                 lay.add_wall((e, y0), (e, y1), 0.0, h, t, openings=side)
+            for k, (e0, e1) in enumerate(zip(edges[:-1], edges[1:])):
+                lay.info.setdefault("rooms", []).append((e0, y0, e1, y1))
+                door = _door(rng, e0, e1, cfg)
+                if door is not None:
+                    openings.append((door[0], door[0] + door[1], DOOR_HEIGHT))
+                    add_door_info(lay, (0.0, yc), (lx, yc), door[0], door[1], DOOR_HEIGHT)
+                # a desk against a divider without a door, towards the back wall
+                if rng.random() < cfg.p_desk and e1 - e0 > 2.5 and not all(has_door[k : k + 2]):
+                    x = e0 + 0.5 * t + 0.45 if not has_door[k] else e1 - 0.5 * t - 0.45
+                    yd = 0.5 * (y0 + y1) + (back - 0.5 * (y0 + y1)) * 0.4
+                    lay.add_box((x, yd, 0.375), (0.4, 0.75, 0.375))
         lay.add_wall((0.0, yc), (lx, yc), 0.0, h, t, openings=openings)
         if 0.0 < back < ly and back == y1:  # a back-to-back wall, added once (by the lower row)
             lay.add_wall((0.0, back), (lx, back), 0.0, h, t, openings=list(cross_gaps))

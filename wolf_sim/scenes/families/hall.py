@@ -40,7 +40,8 @@ class HallConfig:
     partitions: tuple[int, int] = (2, 4)
     partition_len: tuple[float, float] = (3.0, 6.0)  # m
     crates: tuple[int, int] = (8, 16)
-    gap: float = 2.2  # m, free gap kept around partitions and crates
+    gap: float = 2.2  # m, free gap kept around partitions
+    crate_gap: float = 1.6  # m, free gap kept around crates (the navigation graph needs 1.2 m)
     wall: float = 0.15  # m, interior wall thickness
 
 
@@ -91,6 +92,8 @@ def _rooms(lay: Layout, rng: np.random.Generator, lx: float, ly: float, h: float
     edges = [0.0]
     while lx - edges[-1] > 2 * cfg.room_width[0]:
         edges.append(edges[-1] + rng.uniform(*cfg.room_width))
+    if lx - edges[-1] < cfg.room_width[0] and len(edges) > 1:
+        edges.pop()  # no sliver of a room at the east wall
     edges.append(lx)
     t = cfg.wall
     openings = []
@@ -125,6 +128,7 @@ def _deck(lay: Layout, rng: np.random.Generator, lx: float, h: float, cfg: HallC
     slope = rng.uniform(*cfg.ramp_slope)
     run = top / np.tan(slope)
     rw = rng.uniform(*cfg.ramp_width)
+    dw = min(dw, lx - run - 3.5)  # the ramp's foot stays >= 3 m from the west wall
     x0 = rng.uniform(run + 3.0, lx - dw - 0.5)
     slab = 0.2
     lay.add_aabb((x0, 0.0, top - slab), (x0 + dw, dd, top))
@@ -154,13 +158,15 @@ def generate(seed: int, config: HallConfig | None = None) -> Layout:
     _deck(lay, rng, lx, h, cfg, keep)
     start = np.array([2.0, 0.5 * yf + rng.uniform(-1.0, 1.0)])
     keep.mark(start, (2.5, 2.5))
-    # ceiling: a lowered strip across the hall (clear height >= 3.2 m under it) and two beams
+    # ceiling: a lowered strip and two beams across the hall from the deck to the rooms (clear
+    # height >= 3.2 m under the strip; the deck keeps its >= 2 m to the ceiling)
+    yd = float(lay.info["deck"][3])
     if h > 4.8:
         xb, wb = rng.uniform(0.3 * lx, 0.7 * lx), rng.uniform(2.0, 4.0)
         drop = rng.uniform(0.8, min(1.5, h - 3.2))
-        lay.add_aabb((xb, 0.0, h - drop), (xb + wb, yf, h))
+        lay.add_aabb((xb, yd, h - drop), (xb + wb, yf, h))
     for xb in rng.uniform(0.15 * lx, 0.85 * lx, size=2):
-        lay.add_aabb((xb - 0.15, 0.0, h - 0.5), (xb + 0.15, yf, h))
+        lay.add_aabb((xb - 0.15, yd, h - 0.5), (xb + 0.15, yf, h))
     # rotated partitions, then crates, each with a free gap around it
     n_part = int(rng.integers(cfg.partitions[0], cfg.partitions[1] + 1))
     placed = 0
@@ -184,7 +190,7 @@ def generate(seed: int, config: HallConfig | None = None) -> Layout:
         half = rng.uniform(0.3, 0.6, size=2)
         c = rng.uniform([1.0, 1.0], [lx - 1.0, yf - 1.0])
         yaw = float(rng.uniform(0.0, 0.5 * np.pi)) if rng.random() < 0.5 else 0.0
-        if not keep.free(c, half, yaw, cfg.gap):
+        if not keep.free(c, half, yaw, cfg.crate_gap):
             continue
         hz = rng.uniform(0.25, 0.75)
         lay.add_box((c[0], c[1], hz), (half[0], half[1], hz), yaw=yaw)
