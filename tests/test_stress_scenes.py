@@ -123,7 +123,7 @@ def test_garage_xl_three_levels_joined_by_ramps_through_slab_holes():
     assert lay.info["levels"] == 3 and len(lay.info["ramps"]) == 2
     assert scene.box_size[0] >= 75 and scene.box_size[1] >= 40 and scene.box_size[2] >= 10
     h = lay.info["level_height"]
-    for k, (x0, x1, y0, y1, z0, z1) in enumerate(lay.info["ramps"]):
+    for x0, x1, y0, y1, z0, z1 in lay.info["ramps"]:
         xm, ym = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
         # the ramp's middle: free above its surface, solid just under it
         zm = 0.5 * (z0 + z1)

@@ -70,8 +70,10 @@ def generate(seed: int, config: BuildingConfig | None = None) -> Layout:
     corridors: list[tuple[float, float]] = []
     y = 0.0
     for _ in range(n_corr):
-        d1, wc, d2 = rng.uniform(*cfg.room_depth), rng.uniform(*cfg.corridor_width), rng.uniform(
-            *cfg.room_depth
+        d1, wc, d2 = (
+            rng.uniform(*cfg.room_depth),
+            rng.uniform(*cfg.corridor_width),
+            rng.uniform(*cfg.room_depth),
         )
         rows.append((y, y + d1, y + d1))
         corridors.append((y + d1, y + d1 + wc))
