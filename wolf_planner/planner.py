@@ -15,6 +15,7 @@ can run in its own process (`wolf_planner.runners`); it never sees the simulator
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -776,15 +777,55 @@ class ExplorationPlanner:
         if found is None:
             return None
         idx = np.stack(np.unravel_index(found[0], passable.shape), axis=1) - 1 + i0
-        path = np.vstack([start[None], vm.index_to_world(idx)[1:-1], np.asarray(goal)[None]])
+        cells = vm.index_to_world(idx)[1:-1]
+        path = np.vstack([start[None], self._axis_steps(cells), np.asarray(goal)[None]])
         keep, i = [0], 0
         while i < len(path) - 1:
             j = len(path) - 1
-            while j > i + 1 and not vm.segment_free(path[i], path[j], margin):
+            while j > i + 1 and not (
+                vm.segment_free(path[i], path[j], margin) and self._seed_box_safe(path[i], path[j])
+            ):
                 j -= 1
             keep.append(j)
             i = j
         return path[keep]
+
+    def _axis_steps(self, cells: np.ndarray) -> np.ndarray:
+        """The A* cell path with each diagonal step replaced by moves along one axis at a time
+        (the first axis order whose corner points keep the smallest corridor margin): a
+        diagonal step past a door jamb has a bounding box that reaches into the jamb, and the
+        safe corridor seeds every segment with its bounding box."""
+        if len(cells) < 2:
+            return cells
+        margin = self.config.trajectory_margins[-1]
+        out = [cells[0]]
+        for a, b in zip(cells[:-1], cells[1:]):
+            axes = np.flatnonzero(np.abs(b - a) > 1e-9)
+            if len(axes) > 1:
+                for order in itertools.permutations(axes):
+                    corners, p = [], a.copy()
+                    for ax in order[:-1]:
+                        p = p.copy()
+                        p[ax] = b[ax]
+                        corners.append(p)
+                    if np.all(self.map.is_safe(np.asarray(corners), margin)):
+                        out.extend(corners)
+                        break
+            out.append(b)
+        return np.asarray(out)
+
+    def _seed_box_safe(self, a: np.ndarray, b: np.ndarray) -> bool:
+        """The bounding box of segment a-b keeps the smallest corridor margin, sampled at the
+        map resolution: the safe corridor seeds each segment with that box and fails where
+        even its halves near a door jamb are not safe (stress_00: a shortcut from 2.7 m
+        height through a 0.97 m door braked 150 s in place), so the tight path's shortcuts
+        keep it."""
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        step = self.map.resolution
+        n = np.maximum(2, np.ceil((hi - lo) / step - 1e-9).astype(int) + 1)
+        axes = [np.linspace(lo[k], hi[k], n[k]) for k in range(3)]
+        pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        return bool(np.all(self.map.is_safe(pts, self.config.trajectory_margins[-1])))
 
     def _trajectory_safe(self) -> bool:
         """The tracked trajectory from this cycle's command time on keeps

@@ -1,0 +1,53 @@
+"""The tight-margin path (the route to goals the navigation graph cannot reach, e.g. behind a
+narrow door) must be one the safe corridor can be built on: on stress_00 a shortcut from 2.7 m
+height down through a 0.97 m door, and the A* path's diagonal steps past the jambs, gave
+bounding boxes that reach into the jambs, every corridor margin failed, and the vehicle braked
+in place for 150 s until the mission ended `stuck`."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from wolf_planner.cells import FREE, OCCUPIED
+from wolf_planner.planner import ExplorationPlanner
+from wolf_planner.trajectory import SafeCorridor
+
+
+def door_planner(door: float) -> ExplorationPlanner:
+    """A known 10 x 8 x 4 m map: a 0.2 m wall at y = 0 (cells y 0..0.2) with one `door` m wide,
+    2.1 m high door at x = 0; everything else FREE."""
+    p = ExplorationPlanner((-5.0, -4.0, 0.0), (5.0, 4.0, 4.0), "epic")
+    vm = p.map
+    idx = np.indices(vm.shape).reshape(3, -1).T
+    pts = vm.index_to_world(idx)
+    wall = np.abs(pts[:, 1] - 0.1) < 0.1
+    opening = (np.abs(pts[:, 0]) < 0.5 * door) & (pts[:, 2] < 2.1)
+    box = np.all((pts >= vm.box_min - 1e-9) & (pts <= vm.box_max + 1e-9), axis=1)
+    flat = vm.index_to_flat(idx)
+    vm.set_cells(flat[box & ~(wall & ~opening)], FREE)
+    vm.set_cells(flat[box & wall & ~opening], OCCUPIED)
+    return p
+
+
+@pytest.mark.parametrize("door", [0.9, 1.0, 1.2])
+def test_the_tight_path_through_a_narrow_door_gets_a_corridor(door):
+    p = door_planner(door)
+    start, goal = np.array([0.9, 3.1, 2.7]), np.array([1.9, -2.5, 1.0])
+    assert not p.map.segment_free(start, goal, p.config.tight_margin)  # through the wall
+    path = p._tight_path(start, goal)
+    assert path is not None
+    np.testing.assert_allclose(path[0], start)
+    np.testing.assert_allclose(path[-1], goal)
+    margin = p.config.trajectory_margins[-1]
+    corridor_cfg = dataclasses.replace(p.config.corridor, margin=margin)
+    corridor = SafeCorridor(p.map.is_safe, corridor_cfg).build(path)
+    assert corridor is not None, np.round(path, 2).tolist()
+    # every segment's bounding box keeps the margin, so the corridor seeds need no split
+    for a, b in zip(path[:-1], path[1:]):
+        assert p._seed_box_safe(a, b), (a, b)
+    # the path passes the wall through the door, under its lintel
+    through = [(a, b) for a, b in zip(path[:-1], path[1:]) if (a[1] - 0.1) * (b[1] - 0.1) < 0]
+    assert len(through) == 1
+    ((a, b),) = through
+    assert max(a[2], b[2]) < 2.1 and abs(0.5 * (a[0] + b[0])) < 0.5 * door
