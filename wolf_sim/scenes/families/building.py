@@ -65,7 +65,6 @@ def generate(seed: int, config: BuildingConfig | None = None) -> Layout:
     h = rng.uniform(*cfg.height)
     t = cfg.wall
     n_corr = int(rng.integers(cfg.corridors[0], cfg.corridors[1] + 1))
-    # y bands: (y0, y1, kind, corridor side y or None)
     rows: list[tuple[float, float, float]] = []  # (y0, y1, y of the wall on the corridor side)
     corridors: list[tuple[float, float]] = []
     y = 0.0
