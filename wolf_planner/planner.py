@@ -779,15 +779,34 @@ class ExplorationPlanner:
         idx = np.stack(np.unravel_index(found[0], passable.shape), axis=1) - 1 + i0
         cells = vm.index_to_world(idx)[1:-1]
         path = np.vstack([start[None], self._axis_steps(cells), np.asarray(goal)[None]])
+
+        def clear(i: int, j: int) -> bool:
+            return vm.segment_free(path[i], path[j], margin) and self._seed_box_safe(
+                path[i], path[j]
+            )
+
+        # shortcuts: from each kept point the farthest clear one, found by doubling the step
+        # and bisecting (~2 log n segment tests per shortcut, not one per point; every kept
+        # segment is tested, so the route stays clear even where clearance is not monotone)
+        last = len(path) - 1
         keep, i = [0], 0
-        while i < len(path) - 1:
-            j = len(path) - 1
-            while j > i + 1 and not (
-                vm.segment_free(path[i], path[j], margin) and self._seed_box_safe(path[i], path[j])
-            ):
-                j -= 1
-            keep.append(j)
-            i = j
+        while i < last:
+            if clear(i, last):
+                keep.append(last)
+                break
+            good, step = i + 1, 1
+            while good + step < last and clear(i, good + step):
+                good += step
+                step *= 2
+            bad = min(good + step, last)
+            while bad - good > 1:
+                mid = (good + bad) // 2
+                if clear(i, mid):
+                    good = mid
+                else:
+                    bad = mid
+            keep.append(good)
+            i = good
         return path[keep]
 
     def _axis_steps(self, cells: np.ndarray) -> np.ndarray:
