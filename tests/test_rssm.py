@@ -247,3 +247,81 @@ def test_predict_probs_fold_the_calibration_exactly():
         ref = m.calibrated_probs(m.decode(nxt, skip))
         got = m.predict_probs(nxt, skip)
     assert torch.allclose(ref, got, atol=1e-5)
+
+
+def _branch_actions():
+    """Shifts of every parity and sign, half-cell ties, and ones that leave the window."""
+    g = torch.Generator().manual_seed(3)
+    hand = torch.tensor(
+        [[0.0, 0, 0, 0], [0.26, 0.0, 0, 0], [-0.7812, 0.7812, 0.2, 1.0], [2.9, -2.9, 0, -3.1],
+         [49.9, 0, 0, 0], [0, -60.0, 0, 0], [-0.52, 1.04, 0, 0.3]]
+    )  # fmt: skip
+    return torch.cat([hand, 6.0 * torch.rand(9, 4, generator=g) - 3.0])
+
+
+def test_skip_blocks_is_the_one_hot_of_skip_raster():
+    """The inference path's skip (one gather from the last observation, 2 x 2-block order)
+    is exactly the one-hot of skip_raster, for the action model and the no-action one."""
+    from wolf_model.networks import skip_to_blocks
+
+    obs = torch.randint(0, 3, (1, 96, 96), generator=torch.Generator().manual_seed(8))
+    act = _branch_actions()
+    for cfg in (MICRO, dataclasses.replace(MICRO, action_input=False)):
+        m = RSSM(cfg)
+        ref = skip_to_blocks(m.skip_raster(obs.expand(len(act), -1, -1), act), 3).float()
+        got = m.skip_blocks(obs, act)
+        assert got.shape == (len(act), 3, 4, 48, 48)
+        assert torch.equal(got, ref)
+    # the block order itself: [n, c, 2 dy + dx, i, j] is cell (2i + dy, 2j + dx)
+    blocks = skip_to_blocks(obs, 3)
+    assert bool(blocks[0, int(obs[0, 5, 8]), 2, 2, 4]) and bool(
+        blocks[0, int(obs[0, 6, 9]), 1, 3, 4]
+    )
+
+
+def _trained_like(cfg=MICRO, seed=0):
+    """An RSSM whose decoder maps are far from their initial values (a non-symmetric skip
+    table, large block weights) and with a calibration, so every folded term matters."""
+    torch.manual_seed(seed)
+    m = RSSM(cfg).eval()
+    with torch.no_grad():
+        m.decoder.block.mul_(3.0)
+        m.decoder.skip_logits.copy_(torch.randn(3, 3) * 2.0)
+        for conv in m.decoder.convs:
+            conv.bias.normal_()
+    m.calib_temperature.fill_(1.3)
+    m.calib_bias.copy_(torch.tensor([0.4, -0.1, -0.3]))
+    return m
+
+
+def test_inference_decoder_matches_the_reference_forward():
+    """ShiftDecoder.probs_from_blocks (folded maps, channels-last convolutions, strided pixel
+    shuffle) gives softmax(forward(...) / T + b), the training-time decoder, on random
+    states and skips; RSSM.predict_branches gives img_step + skip_raster + that reference."""
+    from wolf_model.networks import skip_to_blocks
+
+    m = _trained_like()
+    g = torch.Generator().manual_seed(11)
+    n = 5
+    h = torch.randn(n, MICRO.deter, generator=g)
+    z = torch.nn.functional.one_hot(
+        torch.randint(0, MICRO.classes, (n, MICRO.stoch), generator=g), MICRO.classes
+    ).float()
+    skip = torch.randint(0, 3, (n, 96, 96), generator=g)
+    with torch.no_grad():
+        ref = m.calibrated_probs(m.decode(State(h, z), skip))
+        got = m.decoder.probs_from_blocks(
+            h, z.reshape(n, -1), skip_to_blocks(skip, 3), 1.0 / m.calib_temperature, m.calib_bias
+        )
+        assert got.shape == (n, 3, 96, 96)
+        assert torch.allclose(got, ref, atol=2e-6), float((got - ref).abs().max())
+        assert torch.allclose(m.predict_probs(State(h, z), skip), ref, atol=2e-6)
+        # the planner's query from one posterior state and its observation
+        obs = torch.randint(0, 3, (1, 96, 96), generator=g)
+        state = State(h[:1], z[:1])
+        act = _branch_actions()
+        nxt, _ = m.img_step(State(h[:1].expand(len(act), -1), z[:1].expand(len(act), -1, -1)), act)
+        ref = m.calibrated_probs(m.decode(nxt, m.skip_raster(obs.expand(len(act), -1, -1), act)))
+        got = m.predict_branches(state, obs, act)
+    assert torch.allclose(got, ref, atol=2e-6), float((got - ref).abs().max())
+    assert not torch.allclose(got[0], got[3], atol=1e-2)  # the branches differ

@@ -100,13 +100,8 @@ class WorldModelPredictor:
         if n == 0:
             size = self.config.obs_size
             return np.zeros((0, self.config.obs_classes, size, size), np.float32)
-        s = State(self._state.h.expand(n, -1), self._state.z.expand(n, -1, -1))
         a_t = torch.from_numpy(a).to(self.device)
-        nxt, _ = self.model.img_step(s, a_t, sample=False)
-        skip = None
-        if self.model.uses_skip:
-            skip = self.model.skip_raster(self._last_obs.expand(n, -1, -1), a_t)
-        return self.model.predict_probs(nxt, skip).cpu().numpy()
+        return self.model.predict_branches(self._state, self._last_obs, a_t).cpu().numpy()
 
     @torch.no_grad()
     def reconstruct(self) -> np.ndarray:

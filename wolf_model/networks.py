@@ -204,6 +204,80 @@ class ShiftDecoder(nn.Module):
             base = F.embedding(skip, table).permute(0, 3, 1, 2)
         return corr + base
 
+    def probs_from_blocks(
+        self,
+        h: torch.Tensor,
+        z: torch.Tensor,
+        skip_blocks: torch.Tensor,
+        scale: torch.Tensor | None = None,
+        bias: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """softmax(forward(h, z, skip, scale, bias)) over the classes, (N, 3, 96, 96): the
+        inference path, the same numbers (to float rounding) in fewer passes over the window.
+
+        skip_blocks (N, 3, 4, 48, 48): the one-hot of the skip in 2 x 2-block order,
+        [n, c, 2 dy + dx, i, j] = (skip[n, 2i + dy, 2j + dx] == c) (`skip_to_blocks`, or
+        RSSM.skip_blocks straight from the last observation). In this order the 48-cell
+        pooling is a sum over one axis, and both 96-cell maps (the 2 x 2-block map of the
+        48-cell features and the per-cell skip table, with the calibration) are ONE batched
+        matrix product whose rows (class, dy, dx) the pixel shuffle puts in place: no lookup,
+        no separate 96-cell sum. The transposed convolutions run channels-last (measured
+        faster on CPU than the default layout for these shapes)."""
+        x = self.seed(h, z)
+        n, k = skip_blocks.shape[0], skip_blocks.shape[1]
+        half = skip_blocks.shape[-1]
+        onehot = skip_blocks.to(x.dtype)
+        pyramid = [onehot.sum(2) * 0.25]  # 48, 24, 12 cells: exact (multiples of 1/4^l)
+        for _ in range(len(self.convs) - 1):
+            pyramid.append(_pool2(pyramid[-1]))
+        cl = torch.channels_last
+        for i, (conv, norm) in enumerate(zip(self.convs, self.norms)):
+            if i > 0:
+                x = torch.cat([x, pyramid[len(self.convs) - i]], 1)
+            w = conv.weight.to(x.dtype).contiguous(memory_format=cl)
+            x = F.conv_transpose2d(
+                x.contiguous(memory_format=cl), w, conv.bias.to(x.dtype), stride=2, padding=1
+            )
+            x = F.silu(norm(x.contiguous()))  # the norm is ~2x slower channels-last
+        c = x.shape[1]
+        feat = x.reshape(n, c, half * half)
+        block, table = self.block.to(x.dtype), self.skip_logits.to(x.dtype)
+        if scale is not None:
+            block, table = block * scale, table * scale
+        if bias is not None:
+            table = table + bias
+        # rows (class, dy, dx); columns (skip class, dy', dx'): the pooled-skip columns of
+        # `block` (a quarter each of the 4 sub-cells) plus table[c', c] where (dy, dx) match
+        # (broadcasts rather than kron / repeat_interleave: the ONNX export has neither)
+        eye = torch.eye(4, dtype=x.dtype, device=x.device)
+        pooled = block[:, c:, None].expand(4 * k, k, 4).reshape(4 * k, 4 * k)
+        per_cell = (table.t()[:, None, :, None] * eye[None, :, None, :]).reshape(4 * k, 4 * k)
+        w_skip = 0.25 * pooled + per_cell
+        logits = torch.matmul(w_skip, onehot.reshape(n, 4 * k, half * half))
+        logits.baddbmm_(block[:, :c].expand(n, -1, -1), feat)
+        return torch.softmax(_pixel_shuffle2(logits.reshape(n, k, 2, 2, half, half)).float(), 1)
+
+
+def _pixel_shuffle2(x: torch.Tensor) -> torch.Tensor:
+    """(N, C, 2, 2, H, W) [n, c, dy, dx, i, j] -> (N, C, 2H, 2W) [n, c, 2i + dy, 2j + dx]:
+    F.pixel_shuffle(x.reshape(N, 4C, H, W), 2) as four strided copies (~2.5x faster on CPU
+    for the decoder's (16, 12, 48, 48))."""
+    n, c, _, _, h, w = x.shape
+    out = x.new_empty(n, c, h, 2, w, 2)
+    for dy in range(2):
+        for dx in range(2):
+            out[:, :, :, dy, :, dx] = x[:, :, dy, dx]
+    return out.reshape(n, c, 2 * h, 2 * w)
+
+
+def skip_to_blocks(skip: torch.Tensor, classes: int) -> torch.Tensor:
+    """(N, H, W) class ids -> (N, classes, 4, H/2, W/2) one-hot in 2 x 2-block order
+    ([n, c, 2 dy + dx, i, j] = skip[n, 2i + dy, 2j + dx] == c), ShiftDecoder.probs_from_blocks'
+    input."""
+    blocks = F.pixel_unshuffle(skip[:, None], 2)  # (N, 4, H/2, W/2)
+    ids = torch.arange(classes, device=skip.device).reshape(1, classes, 1, 1, 1)
+    return blocks[:, None] == ids
+
 
 class Decoder(nn.Module):
     """The paper's pure decoder: (h (N, D), z (N, S*K)) -> class logits (N, 3, 96, 96).

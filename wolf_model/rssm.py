@@ -19,7 +19,15 @@ import torch.nn.functional as F
 from torch import nn
 
 from wolf_model.config import ModelConfig
-from wolf_model.networks import BlockLinear, Decoder, Dense, Encoder, RMSNorm, ShiftDecoder
+from wolf_model.networks import (
+    BlockLinear,
+    Decoder,
+    Dense,
+    Encoder,
+    RMSNorm,
+    ShiftDecoder,
+    skip_to_blocks,
+)
 
 
 class State(NamedTuple):
@@ -253,6 +261,41 @@ class RSSM(nn.Module):
             out = out * valid.reshape(n, 1)
         return out.reshape(n, size, size).long()
 
+    def skip_blocks(self, last_obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The one-hot of skip_raster(last_obs, action) in 2 x 2-block order, (N, 3, 4, 48, 48)
+        float (networks.skip_to_blocks' layout), straight from the last observation: ONE
+        gather from its one-hot (plus an UNKNOWN cell that every cell shifted in from outside
+        the window reads), with the index table built from separable row and column offsets.
+        The inference path (ShiftDecoder.probs_from_blocks); tests/test_rssm.py checks it
+        against skip_raster for every shift.
+
+        last_obs (1 or N, 96, 96) class ids; action (N, 4) increments (the no-action model
+        does not shift)."""
+        cfg = self.cfg
+        n, size, k = action.shape[0], cfg.obs_size, cfg.obs_classes
+        dev = action.device
+        src = last_obs.reshape(-1, 1, size * size)
+        ids = torch.arange(k, device=dev).reshape(1, k, 1)
+        outside = (ids == 0).to(torch.float32).expand(src.shape[0], k, 1)  # UNKNOWN
+        table = torch.cat([(src == ids).to(torch.float32), outside], 2)  # (B, k, size^2 + 1)
+        if cfg.action_input:
+            shift = torch.round(-action[:, :2].double() / cfg.cell).long()  # as skip_raster
+        else:
+            shift = torch.zeros(n, 2, dtype=torch.long, device=dev)
+        ar = torch.arange(size, device=dev)[None]
+        rows, cols = ar - shift[:, :1], ar - shift[:, 1:]  # (N, size): source row / column
+        far = size * size  # the index of the UNKNOWN cell
+        rows = torch.where((rows >= 0) & (rows < size), rows * size, far)
+        cols = torch.where((cols >= 0) & (cols < size), cols, far)
+        half = size // 2
+        # contiguous: the broadcast sum below is ~10x slower on the transposed views
+        rows = rows.reshape(n, half, 2).transpose(1, 2).contiguous()  # (N, dy, i)
+        cols = cols.reshape(n, half, 2).transpose(1, 2).contiguous()  # (N, dx, j)
+        index = (rows[:, :, None, :, None] + cols[:, None, :, None, :]).clamp_(max=far)
+        index = index.reshape(n, 1, 4 * half * half).expand(n, k, -1)
+        out = torch.gather(table.expand(n, -1, -1), 2, index)
+        return out.reshape(n, k, 4, half, half)
+
     def skip_sequence(
         self, obs: torch.Tensor, prev_action: torch.Tensor, is_first: torch.Tensor
     ) -> torch.Tensor:
@@ -296,10 +339,31 @@ class RSSM(nn.Module):
         the same numbers as calibrated_probs(decode(...)))."""
         if not self.uses_skip:
             return self.calibrated_probs(self.decode(state, skip))
+        if skip is None:
+            raise ValueError("the shift decoder needs the skip raster (skip_raster)")
+        return self._probs_from_blocks(state, skip_to_blocks(skip, self.cfg.obs_classes))
+
+    def _probs_from_blocks(self, state: State, blocks: torch.Tensor) -> torch.Tensor:
         h = state.h
         z = state.z.reshape(h.shape[0], -1).to(h.dtype)
-        logits = self.decoder(h, z, skip, 1.0 / self.calib_temperature, self.calib_bias)
-        return torch.softmax(logits.float(), dim=1)
+        return self.decoder.probs_from_blocks(
+            h, z, blocks, 1.0 / self.calib_temperature, self.calib_bias
+        )
+
+    def predict_branches(
+        self, state: State, last_obs: torch.Tensor, actions: torch.Tensor
+    ) -> torch.Tensor:
+        """The planner's query: calibrated probabilities (N, 3, 96, 96) of the windows after
+        each of N candidate increments `actions` (N, 4), from one posterior state (batch 1)
+        and its observation last_obs (1, 96, 96): one batched prior step (prior mode) and one
+        batched decode. The same numbers as predict_probs(img_step(...), skip_raster(...))
+        (tests/test_rssm.py), with the skip built by `skip_blocks`."""
+        n = actions.shape[0]
+        s = State(state.h.expand(n, -1), state.z.expand(n, -1, -1))
+        nxt, _ = self.img_step(s, actions, sample=False)
+        if not self.uses_skip:
+            return self.calibrated_probs(self.decode(nxt))
+        return self._probs_from_blocks(nxt, self.skip_blocks(last_obs, actions))
 
 
 def count_parameters(module: nn.Module) -> int:
