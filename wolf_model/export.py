@@ -41,13 +41,7 @@ class InferenceGraph(nn.Module):
         return state.h, state.z
 
     def predict(self, h, z, obs, actions):
-        n = actions.shape[0]
-        s = State(h.expand(n, h.shape[1]), z.expand(n, z.shape[1], z.shape[2]))
-        nxt, _ = self.model.img_step(s, actions, sample=False)
-        skip = None
-        if self.model.uses_skip:
-            skip = self.model.skip_raster(obs.expand(n, obs.shape[1], obs.shape[2]), actions)
-        return self.model.predict_probs(nxt, skip)
+        return self.model.predict_branches(State(h, z), obs, actions)  # the planner's path
 
     def forward(self, h, z, obs, actions):
         return self.predict(h, z, obs, actions)
