@@ -1,10 +1,14 @@
 """World-model inference latency for the planner: one posterior update and one batched prior
 step + decode over N candidates (N = 8/16/32), on CPU, with the bundled (or a given) checkpoint.
 
-    python benchmarks/wm_bench.py [--checkpoint CKPT] [--repeats 50] [--threads 1 2]
+    python benchmarks/wm_bench.py [--checkpoint CKPT] [--repeats 50] [--threads 1 2] [--reference]
 
 Each figure is the median of `repeats` calls (and the minimum, which a busy shared machine
-disturbs least). Target (issue 14): N = 16 in <= 20 ms on one CPU thread.
+disturbs least). Target (issue 14): N = 16 in <= 20 ms on one CPU thread. The timed call is
+the planner's, `WorldModelPredictor.predict` (RSSM.predict_branches). --reference also times,
+interleaved call by call with it, the same prediction by the training-time path (img_step,
+skip_raster, the decoder's forward, calibrated softmax: what predict ran before issue 14's
+inference work), and the largest difference of the two outputs.
 """
 
 from __future__ import annotations
@@ -24,6 +28,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=50)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--sizes", type=int, nargs="+", default=[8, 16, 32])
+    ap.add_argument(
+        "--reference", action="store_true", help="also time the training-time decode path"
+    )
     args = ap.parse_args()
 
     import torch
@@ -45,18 +52,63 @@ def main() -> None:
         pred.observe(obs, None)
         zero = np.zeros(4, np.float32)
         observe_ms = _timed(pred.observe, args.repeats, obs, zero)
-        row = []
+        row, ref_row = [], []
         for n in args.sizes:
             actions = rng.uniform(-3, 3, (n, 4)).astype(np.float32)
             pred.predict(actions)  # warm-up
-            row.append(_timed(pred.predict, args.repeats, actions))
+            if args.reference:
+                diff = float(np.abs(_reference(pred, actions) - pred.predict(actions)).max())
+                fast, ref = _timed_pair(pred.predict, _reference, pred, args.repeats, actions)
+                row.append(fast)
+                ref_row.append((*ref, diff))
+            else:
+                row.append(_timed(pred.predict, args.repeats, actions))
         cells = " ".join(f"{med:>6.2f}/{lo:<5.2f}" for med, lo in row)
         print(f"{threads:>7} {observe_ms[0]:>6.2f}/{observe_ms[1]:<4.2f} " + cells)
+        if ref_row:
+            cells = " ".join(f"{med:>6.2f}/{lo:<5.2f}" for med, lo, _ in ref_row)
+            print(f"{'ref':>7} {'':>11} " + cells)
+            print(f"   max |predict - reference| {max(d for *_, d in ref_row):.2e}")
         if threads == 1 and 16 in args.sizes:
             med = row[args.sizes.index(16)][0]
             verdict = "met" if med <= 20.0 else "MISSED"
             print(f"N = 16 on 1 thread: median {med:.2f} ms, target <= 20 ms: {verdict}")
     print("(median/min ms; paper Table II: 20-31 ms world-model response)")
+
+
+def _reference(pred, actions: np.ndarray) -> np.ndarray:
+    """predict's numbers by the training-time path (the decoder's forward with the
+    calibration folded in, then the softmax), as WorldModelPredictor.predict computed them
+    before issue 14's inference work (dce0aaf)."""
+    import torch
+
+    from wolf_model.rssm import State
+
+    m, n = pred.model, actions.shape[0]
+    with torch.no_grad():
+        state = State(pred._state.h.expand(n, -1), pred._state.z.expand(n, -1, -1))
+        a = torch.from_numpy(actions)
+        nxt, _ = m.img_step(state, a, sample=False)
+        if not m.uses_skip:
+            return m.calibrated_probs(m.decode(nxt)).numpy()
+        skip = m.skip_raster(pred._last_obs.expand(n, -1, -1), a)
+        z = nxt.z.reshape(n, -1)
+        logits = m.decoder(nxt.h, z, skip, 1.0 / m.calib_temperature, m.calib_bias)
+        return torch.softmax(logits.float(), dim=1).numpy()
+
+
+def _timed_pair(fn, ref, pred, repeats: int, actions) -> tuple[tuple, tuple]:
+    """(median, min) wall ms of fn(actions) and of ref(pred, actions), alternated call by call
+    so that both see the same machine load."""
+    ts, rs = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn(actions)
+        t1 = time.perf_counter()
+        ref(pred, actions)
+        rs.append(1e3 * (time.perf_counter() - t1))
+        ts.append(1e3 * (t1 - t0))
+    return (float(np.median(ts)), float(np.min(ts))), (float(np.median(rs)), float(np.min(rs)))
 
 
 def _timed(fn, repeats: int, *args) -> tuple[float, float]:
