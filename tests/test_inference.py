@@ -242,3 +242,22 @@ def test_load_predictor_takes_a_torchscript_export_with_the_same_predictions(che
     torch.jit.save(torch.jit.script(torch.nn.Linear(2, 2)), str(plain))
     with pytest.raises(ModelError, match="not a `wolf export`"):
         load_predictor(plain)
+
+
+def test_wm_bench_reference_path_gives_the_same_predictions(checkpoint, capsys, monkeypatch):
+    """benchmarks/wm_bench.py --reference recomputes predict's output by the training-time
+    decode path and prints the largest difference (timings printed, not asserted)."""
+    import re
+    import runpy
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "wm_bench.py"
+    argv = [str(script), "--checkpoint", str(checkpoint), "--threads", "1", "--repeats", "2"]
+    monkeypatch.setattr(sys, "argv", [*argv, "--sizes", "3", "16", "--reference"])
+    runpy.run_path(str(script), run_name="__main__")
+    out = capsys.readouterr().out
+    diff = re.search(r"max \|predict - reference\| (\S+)", out)
+    assert diff is not None, out
+    assert float(diff.group(1)) <= 1e-5
+    assert "N = 16 on 1 thread: median" in out
