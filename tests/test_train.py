@@ -350,3 +350,29 @@ def test_cli_train_tiny_preset_one_step(tmp_path, capsys):
     ck = load_checkpoint(list_checkpoints(tmp_path / "run")[-1])
     assert ck["model_config"]["action_input"] is False
     assert main([*args[:-1], "--batch", "0"]) == 2
+
+
+def test_average_checkpoints_means_the_weights_and_refits_the_calibration(tmp_path):
+    from wolf_model.train import average_checkpoints
+
+    write_synthetic_dataset(tmp_path / "data" / "d.h5", episodes=2, length=8)
+    train(_cfg(tmp_path, steps=4, calibrate=False))
+    paths = list_checkpoints(tmp_path / "run")  # steps 2 and 4
+    a, b = (load_checkpoint(p)["model"] for p in paths)
+    name = "decoder.block"
+    assert not torch.equal(a[name], b[name])
+    dst = tmp_path / "swa" / "ckpt_00000004.pt"
+    average_checkpoints(paths, dst)
+    ck = load_checkpoint(dst)
+    assert torch.allclose(ck["model"][name], (a[name] + b[name]) / 2, atol=1e-7)
+    assert ck["step"] == 4 and ck["calibration"] is None and len(ck["averaged_from"]) == 2
+    assert float(ck["model"]["calib_temperature"]) == 1.0
+    # the calibration fit of a finished run, on the averaged checkpoint
+    r = train(_cfg(tmp_path, out=str(tmp_path / "swa"), steps=4, resume=True))
+    assert r["calibration"]["temperature"] > 0
+    assert load_checkpoint(dst)["calibration"] is not None
+    other = tmp_path / "other"
+    noact = ModelConfig(**{**MICRO.to_dict(), "action_input": False})
+    train(_cfg(tmp_path, out=str(other), steps=1, model_config=noact, calibrate=False))
+    with pytest.raises(ModelError):
+        average_checkpoints([paths[0], list_checkpoints(other)[-1]], tmp_path / "bad.pt")

@@ -497,3 +497,45 @@ def package_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
     torch.save(ck, tmp)
     os.replace(tmp, p)
     return p
+
+
+CALIBRATION_BUFFERS = ("calib_temperature", "calib_bias")
+
+
+def average_checkpoints(srcs, dst: str | os.PathLike) -> Path:
+    """Write the mean of the weights of several checkpoints of one run (stochastic weight
+    averaging over the last checkpoints: at a constant learning rate the weights wander
+    around a minimum, and their mean scores steadier than any one of them).
+
+    Floating-point weights are averaged; everything else (optimizer state, step, configs,
+    class weights) comes from the last checkpoint. The calibration is reset to the identity
+    and its record cleared: fit it again (`wolf train --resume --steps STEP` on a run folder
+    holding `dst` as its latest checkpoint). Raises ModelError when the checkpoints have
+    different model configs or formats."""
+    paths = [Path(p) for p in srcs]
+    if not paths:
+        raise ModelError("average_checkpoints: no checkpoints given")
+    cks = [load_checkpoint(p) for p in paths]
+    last = cks[-1]
+    for p, ck in zip(paths, cks, strict=True):
+        if ck["model_config"] != last["model_config"] or ck.get("format") != last.get("format"):
+            raise ModelError(f"{p} has another model config or format than {paths[-1]}")
+    model = {}
+    for name, value in last["model"].items():
+        if name in CALIBRATION_BUFFERS:
+            model[name] = (
+                torch.ones_like(value) if "temperature" in name else torch.zeros_like(value)
+            )
+        elif value.is_floating_point():
+            model[name] = (
+                torch.stack([ck["model"][name].double() for ck in cks]).mean(0).to(value.dtype)
+            )
+        else:
+            model[name] = value
+    out = dict(last, model=model, calibration=None, averaged_from=[str(p) for p in paths])
+    p = Path(dst)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_suffix(".tmp")
+    torch.save(out, tmp)
+    os.replace(tmp, p)
+    return p
