@@ -8,8 +8,8 @@ Deterministic by design: the posterior and the branch priors use the categorical
 the same predictions (the planner's fusion thresholds then act on stable probabilities).
 Candidate actions should already be bounded (wolf_planner.observation.bound_action).
 The "shift" decoder also sees the last observation translated by each candidate action
-(RSSM.skip_raster); the predictor keeps that observation. Probabilities are calibrated
-(RSSM.calibrated_probs, wolf_model.calibration).
+(RSSM.skip_raster; predict builds it as RSSM.skip_blocks); the predictor keeps that
+observation. Probabilities are calibrated (RSSM.calibrated_probs, wolf_model.calibration).
 """
 
 from __future__ import annotations

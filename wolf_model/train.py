@@ -491,12 +491,7 @@ def package_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
     ck = load_checkpoint(src)
     ck = {k: v for k, v in ck.items() if k != "optimizer"}
     ck["packaged_from"] = str(src)
-    p = Path(dst)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_suffix(".tmp")
-    torch.save(ck, tmp)
-    os.replace(tmp, p)
-    return p
+    return _save_atomic(ck, dst)
 
 
 CALIBRATION_BUFFERS = ("calib_temperature", "calib_bias")
@@ -504,8 +499,8 @@ CALIBRATION_BUFFERS = ("calib_temperature", "calib_bias")
 
 def average_checkpoints(srcs, dst: str | os.PathLike) -> Path:
     """Write the mean of the weights of several checkpoints of one run (stochastic weight
-    averaging over the last checkpoints: at a constant learning rate the weights wander
-    around a minimum, and their mean scores steadier than any one of them).
+    averaging over the last checkpoints, a standard way to smooth out the checkpoint-to-
+    checkpoint noise of a constant-lr run; MODEL_CARD.md reports what it gave here).
 
     Floating-point weights are averaged; everything else (optimizer state, step, configs,
     class weights) comes from the last checkpoint. The calibration is reset to the identity
@@ -533,9 +528,14 @@ def average_checkpoints(srcs, dst: str | os.PathLike) -> Path:
         else:
             model[name] = value
     out = dict(last, model=model, calibration=None, averaged_from=[str(p) for p in paths])
+    return _save_atomic(out, dst)
+
+
+def _save_atomic(ck: dict, dst: str | os.PathLike) -> Path:
+    """torch.save through a temporary file and a rename (a killed run leaves no half file)."""
     p = Path(dst)
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_suffix(".tmp")
-    torch.save(out, tmp)
+    torch.save(ck, tmp)
     os.replace(tmp, p)
     return p
