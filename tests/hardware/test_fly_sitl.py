@@ -493,7 +493,9 @@ def test_planner_hang_holds_and_fence_clamps(scenes, tmp_path, monkeypatch):
     # fence: setpoints were clamped onto it and the vehicle never left it
     assert metrics["safety"]["filter"]["clamped_fence"] >= clamps
     with h5py.File(out / "mission.h5") as f:
-        t, pose, sent = f["time"][:], f["pose"][:], f["setpoint"][:]
+        t, pose = f["time"][:], f["pose"][:]
+        # the rows sent (a row recorded while landing is the planner's, unfiltered and unsent)
+        sent = f["setpoint"][:][f["setpoint_sent"][:].astype(bool)]
     assert np.max(sent[:, 1]) <= box[1][1] + 1e-6  # every sent setpoint inside the box
     assert np.max(pose[:, 1]) > box[1][1] - 0.5  # the vehicle did go to the box's edge...
     assert np.max(pose[:, 1]) < fence_y  # ...and never out through the fence
