@@ -162,20 +162,18 @@ def run(kills: int, episodes: int, transitions: int, seed: int, work: Path) -> d
             and _complete_count(kill_dir) <= last
         ):
             time.sleep(0.01)
-        if proc.poll() is not None:
-            finished_early += 1  # it completed before its kill moment: nothing left to kill
-            proc.stderr.close()
-            break
         try:
-            os.killpg(proc.pid, signal.SIGKILL)  # the command and any worker it spawned
+            ended = proc.poll() is not None
+            if not ended:
+                os.killpg(proc.pid, signal.SIGKILL)  # the command and any worker it spawned
         except ProcessLookupError:  # it ended between the poll and the kill
-            proc.wait()
-            finished_early += 1
-            proc.stderr.close()
-            break
+            ended = True
         proc.wait()
-        killed += 1
         proc.stderr.close()
+        if ended:
+            finished_early += 1  # it completed before its kill moment: nothing left to kill
+            break
+        killed += 1
         moments.append(round(time.perf_counter() - t0, 2))
         progress.append(_complete_count(kill_dir))
     res = subprocess.run(generate_cmd(scene, kill_dir, episodes, transitions), env=_env(),

@@ -183,6 +183,20 @@ def flight_config(sitl: Sitl, box, **kw) -> FlightConfig:
     return FlightConfig(**base)
 
 
+def end_exploration_when(monkeypatch, when, reason: str) -> None:
+    """The exploration ends as `finished` (reason `reason`) once `when(stream)` holds, or when
+    the planner itself finishes: a scripted flight ends on what it did, never on a clock."""
+    real_finished, real_reason = SetpointStream.finished, SetpointStream.finish_reason
+    monkeypatch.setattr(
+        SetpointStream, "finished", property(lambda s: when(s) or real_finished.fget(s))
+    )
+    monkeypatch.setattr(
+        SetpointStream,
+        "finish_reason",
+        property(lambda s: reason if when(s) else real_reason.fget(s)),
+    )
+
+
 def decisions(out: Path) -> list[dict]:
     return [json.loads(line) for line in (out / "decisions.jsonl").read_text().splitlines()]
 
@@ -235,8 +249,7 @@ def test_fly_explores_the_small_scene_and_lands_despite_garbage(scenes, tmp_path
     explore_reach, explore_cycles = 4.0, 20
     start: dict[int, np.ndarray] = {}  # per stream (the flight's warm-up uses its own)
     reach: dict[int, float] = {}
-    real_step, real_finished = SetpointStream.step, SetpointStream.finished
-    real_reason = SetpointStream.finish_reason
+    real_step = SetpointStream.step
 
     def measuring_step(self, now, state, scan):
         p = np.asarray(state.position, dtype=float)
@@ -248,14 +261,7 @@ def test_fly_explores_the_small_scene_and_lands_despite_garbage(scenes, tmp_path
         return reach.get(id(self), 0.0) >= explore_reach and self.cycles >= explore_cycles
 
     monkeypatch.setattr(SetpointStream, "step", measuring_step)
-    monkeypatch.setattr(
-        SetpointStream, "finished", property(lambda s: explored(s) or real_finished.fget(s))
-    )
-    monkeypatch.setattr(
-        SetpointStream,
-        "finish_reason",
-        property(lambda s: "explored enough" if explored(s) else real_reason.fget(s)),
-    )
+    end_exploration_when(monkeypatch, explored, "explored enough")
     sitl = Sitl(scenes["two"], duration=900.0)  # outlasts max_time however slow the start
     out = tmp_path / "run"
     stop = threading.Event()
@@ -467,17 +473,11 @@ def test_planner_hang_holds_and_fence_clamps(scenes, tmp_path, monkeypatch):
             phase["name"] = "done"
         return sp
 
-    real_finished, real_reason = SetpointStream.finished, SetpointStream.finish_reason
-    done = property(lambda self: phase["name"] == "done" or real_finished.fget(self))
-    reason = property(
-        lambda self: "script done" if phase["name"] == "done" else real_reason.fget(self)
-    )
-
     monkeypatch.setattr(SetpointFilter, "apply", counting_apply)
     monkeypatch.setattr(SafetySupervisor, "update", watched_update)
     monkeypatch.setattr(SetpointStream, "step", misbehaving_step)
-    monkeypatch.setattr(SetpointStream, "finished", done)  # the script's end ends the exploration
-    monkeypatch.setattr(SetpointStream, "finish_reason", reason)
+    # the script's end ends the exploration
+    end_exploration_when(monkeypatch, lambda s: phase["name"] == "done", "script done")
     try:
         # the hang must trip the 0.5 s planner watchdog, but a slow cycle's hold must not land
         safety = SafetyConfig(fence_margin=margin, hold_before_land=SLOW_CYCLE)
