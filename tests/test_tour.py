@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from wolf_planner.errors import WolfError
+from wolf_planner.planner import ExplorationPlanner
 from wolf_planner.tour import (
     FUEL_TOUR_COST,
     TOUR_SOLVERS,
@@ -20,6 +21,7 @@ from wolf_planner.tour import (
     make_tour_solver,
     tour_cost,
 )
+from wolf_planner.viewpoints import Viewpoint
 
 HAS_ELKAI = importlib.util.find_spec("elkai") is not None
 
@@ -217,3 +219,17 @@ def test_callable_path_lengths_match_matrix():
         p0, np.ones(3), 0.3, vps, np.zeros(5), lambda a, b: 1.3 * float(np.linalg.norm(b - a))
     )
     np.testing.assert_allclose(c_mat, c_fun)
+
+
+def test_a_non_finite_start_state_is_named_in_the_cost_matrix_error():
+    """A flight once ended on "cost matrix must be finite" with no clue which input was at fault;
+    the planner's error now names the start state, the viewpoints and the path lengths."""
+    p = ExplorationPlanner((-10.0, -10.0, 0.0), (10.0, 10.0, 3.0), "epic")
+    vps = [Viewpoint(np.array([2.0, 0.0, 1.0]), 0.0, 10, 1)]
+    start = np.array([0.0, 0.0, 1.0])
+    assert np.all(np.isfinite(p._cost_matrix(0.0, start, np.zeros(3), 0.0, vps)))
+    with np.errstate(invalid="ignore"):  # the NaN and inf casts on the way are expected
+        with pytest.raises(ValueError, match=r"start position \[nan, 0.0, 1.0\]"):
+            p._cost_matrix(0.0, np.array([np.nan, 0.0, 1.0]), np.zeros(3), 0.0, vps)
+        with pytest.raises(ValueError, match=r"velocity \[inf, 0.0, 0.0\]"):
+            p._cost_matrix(0.0, start, np.array([np.inf, 0.0, 0.0]), 0.0, vps)

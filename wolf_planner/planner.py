@@ -689,6 +689,8 @@ class ExplorationPlanner:
             lengths[1:, 1:] = self._pair_lengths(now, candidates, pts)
         yaws = np.array([vp.yaw for vp in candidates])
         cost = build_cost_matrix(p0, v0, yaw0, pts, yaws, lengths, self.tour_cost)
+        if not np.all(np.isfinite(cost)):
+            raise ValueError(_non_finite_cost_inputs(p0, v0, yaw0, pts, yaws, lengths))
         if self.strategy.readings.confidence_cost:
             for j, vp in enumerate(candidates):
                 conf = self._pf_confidence.get(vp.cluster_id) if vp.cluster_id < 0 else None
@@ -998,3 +1000,15 @@ def make_planner(box_min, box_max, strategy, config, rng, predictor_factory=None
     """Build an ExplorationPlanner, creating its predictor first (picklable: runs in the child)."""
     predictor = predictor_factory() if predictor_factory is not None else None
     return ExplorationPlanner(box_min, box_max, strategy, config, rng=rng, predictor=predictor)
+
+
+def _non_finite_cost_inputs(p0, v0, yaw0, pts, yaws, lengths) -> str:
+    """Which inputs made a tour cost matrix non-finite: the error names them, so a flight that
+    ends on it says whether the start state, a viewpoint or a path length was at fault."""
+    bad_vp = np.flatnonzero(~np.all(np.isfinite(pts), axis=1) | ~np.isfinite(yaws))
+    bad_len = np.isnan(lengths) | (lengths < 0.0)
+    return (
+        f"tour cost matrix not finite: start position {np.asarray(p0).tolist()}, velocity "
+        f"{np.asarray(v0).tolist()}, yaw {float(yaw0)}; {bad_vp.size} of {len(pts)} viewpoints "
+        f"non-finite {bad_vp[:5].tolist()}; {int(bad_len.sum())} path lengths NaN or negative"
+    )
