@@ -119,6 +119,27 @@ def test_fly_cli_connection_failure_leaves_no_folder(tmp_path, monkeypatch):
     assert "no heartbeat" in (failed / FAILED_REASON).read_text()
 
 
+def test_fly_cli_gives_its_raised_priority_back(tmp_path, monkeypatch):
+    """`wolf fly` raises its thread's priority (--nice, -5 by default) for the flight's threads;
+    called as `main([...])` it must hand the caller's thread back at its own niceness: before
+    this, the suite's main thread flew every later test at nice -5 after the first fly test."""
+    import hardware.flight as flight
+
+    during = []
+
+    def fake_fly(config, out_dir, progress, view=None):
+        during.append(os.getpriority(os.PRIO_PROCESS, 0))
+        raise WolfError("no heartbeat on udpin://0.0.0.0:14540 within 10 s")
+
+    monkeypatch.setattr(flight, "fly", fake_fly)
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    code, _ = run_cli(["fly", "--box=0,0,0,5,5,3", "--out", str(tmp_path / "fly"), "--nice",
+                       str(before - 1)])  # fmt: skip
+    assert code == 2 and len(during) == 1
+    assert during[0] in (before - 1, before)  # lowered where this process has the right
+    assert os.getpriority(os.PRIO_PROCESS, 0) == before
+
+
 def test_benchmark_folder_is_its_own_or_refused(tmp_path, monkeypatch):
     from wolf_sim import benchmark
     from wolf_sim.benchmark import BenchmarkConfig, prepare_out, run_dir

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import time
 from pathlib import Path
@@ -171,12 +172,17 @@ def run(args) -> int:
     if out is None:
         kind = "dryrun" if args.dry_run else "fly"
         out = Path("runs") / f"{kind}_{args.planner}_{time.strftime('%Y%m%d-%H%M%S')}"
-    # a flight that got as far as its record (metrics.json) keeps it as <out>.failed/ when it
-    # ends in an error; a refused connection leaves nothing behind
-    with staged_run_folder(
-        out, args.overwrite, keep_failed=lambda tmp: (tmp / "metrics.json").is_file()
-    ) as tmp:
-        metrics = fly(config, tmp, progress=not args.quiet, view=rerun_view(args))
+    try:
+        # a flight that got as far as its record (metrics.json) keeps it as <out>.failed/ when
+        # it ends in an error; a refused connection leaves nothing behind
+        with staged_run_folder(
+            out, args.overwrite, keep_failed=lambda tmp: (tmp / "metrics.json").is_file()
+        ) as tmp:
+            metrics = fly(config, tmp, progress=not args.quiet, view=rerun_view(args))
+    finally:
+        # `main(["fly", ...])` called from Python (a test, a script) must not leave its thread
+        # at the flight's raised priority; going back up needs no right
+        os.setpriority(os.PRIO_PROCESS, 0, before)
     v = metrics["vehicle"]
     print(
         f"{metrics['termination']}"
