@@ -78,3 +78,37 @@ def test_oracle_renders_each_candidate_once_per_observation():
     oracle.observe(rasterize(backend.latest_scan(), backend.latest_scan().origin), None)
     oracle.predict(a[:1])
     assert (oracle.renders, oracle.reused) == (4, 1)
+
+
+def test_oracle_casts_no_ray_that_leaves_the_slab_beside_the_uav():
+    """Rays whose in-slab reach is under `min_reach_cells` are not cast (issue 16: cast only
+    what the raster needs): fewer rays, and the rasters of random candidates differ in under
+    0.1 % of their cells from casting every ray."""
+    backend = SimBackend(box_room_scene())
+    backend.spin(0.2)
+    scan = backend.latest_scan()
+    rng = np.random.default_rng(5)
+    actions = np.zeros((12, 4))
+    actions[:, :2] = rng.uniform(-2.5, 2.5, (12, 2))
+    actions[:, 3] = rng.uniform(-3.0, 3.0, 12)
+    out, rays = {}, {}
+    for reach in (0.0, OraclePredictor.min_reach_cells):
+        oracle = OraclePredictor(backend)
+        oracle.min_reach_cells = reach
+        oracle.observe_scan(scan)
+        oracle.observe(rasterize(scan, scan.origin), None)
+        out[reach], rays[reach] = oracle.predict(actions).argmax(axis=1), len(oracle._dirs)
+    full, culled = out[0.0], out[OraclePredictor.min_reach_cells]
+    assert rays[OraclePredictor.min_reach_cells] < 0.95 * rays[0.0]
+    assert (full == FREE).sum() > 1000
+    assert (full != culled).mean() < 1e-3
+
+
+def test_slab_reach_is_the_horizontal_length_inside_the_slab():
+    from wolf_planner.observation import BevConfig, slab_reach
+
+    d = np.array([[1.0, 0.0, 0.0], [np.sqrt(0.5), 0.0, np.sqrt(0.5)], [0.0, 0.6, -0.8],
+                  [0.0, 0.0, 1.0]])  # fmt: skip
+    reach = slab_reach(d, BevConfig(slab_below=2.0, slab_above=1.0))
+    assert reach[0] == np.inf
+    np.testing.assert_allclose(reach[1:], [1.0, 2.0 * 0.6 / 0.8, 0.0])

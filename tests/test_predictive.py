@@ -761,3 +761,48 @@ def test_predictive_gate_keeps_the_paper_rule_by_default_and_skips_near_measured
     gated = ExplorationPlanner(*box, "epic", ExplorerConfig(predictive_gate_distance=5.0))
     assert not gated._predictive_wanted(near, here)
     assert gated._predictive_wanted(far, here) and gated._predictive_wanted([], here)
+
+
+def _gather_reference(p, actions, bev):
+    """align_predictions as one fancy-indexing gather (the earlier implementation)."""
+    n = bev.size
+    d = np.rint(np.asarray(actions, np.float64)[:, :2] / bev.cell).astype(np.int64)
+    idx = np.arange(n)
+    src_i, src_j = idx[None, :] - d[:, 0:1], idx[None, :] - d[:, 1:2]
+    valid = ((src_i >= 0) & (src_i < n))[:, :, None] & ((src_j >= 0) & (src_j < n))[:, None, :]
+    b = np.arange(p.shape[0])[:, None, None]
+    g = p[b, :, np.clip(src_i, 0, n - 1)[:, :, None], np.clip(src_j, 0, n - 1)[:, None, :]]
+    al = np.moveaxis(g, -1, 1).astype(np.float32)
+    al[:, UNKNOWN][~valid], al[:, FREE][~valid], al[:, OCCUPIED][~valid] = 1.0, 0.0, 0.0
+    return al, valid
+
+
+def test_align_block_copies_equal_the_gather_for_any_shift():
+    """One block copy per branch gives the gather's windows, shifts past the window included."""
+    rng = np.random.default_rng(4)
+    bev = BevConfig(size=12, extent=6.0)
+    p = rng.dirichlet(np.ones(3), size=(9, 12, 12)).transpose(0, 3, 1, 2).astype(np.float32)
+    actions = np.zeros((9, 4), np.float32)
+    actions[:, :2] = rng.integers(-14, 15, size=(9, 2)) * bev.cell
+    actions[0, :2] = (12 * bev.cell, 0.0)  # exactly one window away: nothing covered
+    al, valid = align_predictions(p, actions, bev)
+    want_al, want_valid = _gather_reference(p, actions, bev)
+    np.testing.assert_array_equal(valid, want_valid)
+    np.testing.assert_array_equal(al, want_al)
+    assert not valid[0].any() and valid.any()
+
+
+def test_branch_proposals_break_ties_as_argmax():
+    """A branch proposes the argmax class, ties to the lower class id (unknown < free < occ)."""
+    from wolf_planner.predictive import _proposals
+
+    rows = [(0.4, 0.4, 0.2), (0.2, 0.4, 0.4), (0.3, 0.3, 0.4), (0.1, 0.2, 0.7), (0.5, 0.5, 0.0),
+            (1 / 3, 1 / 3, 1 / 3), (0.2, 0.7, 0.1)]  # fmt: skip
+    P = np.array(rows, np.float32).T.reshape(1, 3, 1, len(rows))
+    V = np.ones((1, 1, len(rows)), bool)
+    free, occ = _proposals(P, V)
+    arg = np.argmax(P, axis=1)
+    np.testing.assert_array_equal(free, arg == FREE)
+    np.testing.assert_array_equal(occ, arg == OCCUPIED)
+    assert free.any() and occ.any()
+    assert not _proposals(P, ~V)[0].any()

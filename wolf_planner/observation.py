@@ -106,14 +106,33 @@ def rasterize(
     backend: "numpy" (this reference), "numba" or "auto" (`compiled.compiled_module`): the
     raster is painted in `wolf_planner.kernels.raster.paint`, the same raster
     (tests/test_observation.py) several times cheaper; the simulator's oracle (16 scans per
-    planning step) and the path data source render with it.
+    planning step), the path data source and the planner's posterior updates render with it.
     """
+    return rasterize_rays(
+        scan.origin, scan.directions_world, scan.ranges, scan.hit, scan.max_range, position,
+        config, backend,
+    )  # fmt: skip
+
+
+def rasterize_rays(
+    origin,
+    directions_world,
+    ranges,
+    hit,
+    max_range: float,
+    position,
+    config: BevConfig = BevConfig(),  # noqa: B008 (frozen)
+    backend: str = "numpy",
+) -> np.ndarray:
+    """`rasterize` of the rays of a scan given directly: origin (3,), directions_world (M, 3)
+    unit, ranges (M,) m, hit (M,) bool, max_range m (a caller that casts rays itself, the
+    oracle, builds no `Scan` and rotates its directions once)."""
     n = config.size
     grid = np.zeros((n, n), dtype=np.uint8)
-    origin = np.asarray(scan.origin, dtype=np.float64)
-    dirs = np.asarray(scan.directions_world, dtype=np.float64)
-    ranges = np.asarray(scan.ranges, dtype=np.float64)
-    hit = np.asarray(scan.hit, dtype=bool)
+    origin = np.asarray(origin, dtype=np.float64)
+    dirs = np.asarray(directions_world, dtype=np.float64)
+    ranges = np.asarray(ranges, dtype=np.float64)
+    hit = np.asarray(hit, dtype=bool)
     if dirs.shape[0] == 0:
         return grid
     if not config.free_on_miss:
@@ -122,10 +141,10 @@ def rasterize(
             return grid
     kernel = compiled_module(backend, "wolf_planner.kernels.raster", "rasterize backend")
     if kernel is not None:
-        _rasterize_compiled(kernel, grid, scan, origin, dirs, ranges, hit, position, config)
+        _rasterize_compiled(kernel, grid, max_range, origin, dirs, ranges, hit, position, config)
         return grid
-    length = np.where(hit, ranges, float(scan.max_range))
-    length = np.where(np.isfinite(length), length, float(scan.max_range))
+    length = np.where(hit, ranges, float(max_range))
+    length = np.where(np.isfinite(length), length, float(max_range))
 
     # Parameter along the ray (m) where it leaves the slab.
     dz = dirs[:, 2]
@@ -177,7 +196,7 @@ def rasterize(
     return grid
 
 
-def _rasterize_compiled(kernel, grid, scan, origin, dirs, ranges, hit, position, config) -> None:
+def _rasterize_compiled(kernel, grid, max_range, origin, dirs, ranges, hit, position, config):
     """`rasterize`'s compiled path: the per-ray unit vectors and azimuth bins exactly as the
     reference computes them, the rest in `wolf_planner.kernels.raster.paint`."""
     pos = np.asarray(position, dtype=np.float64)
@@ -196,11 +215,24 @@ def _rasterize_compiled(kernel, grid, scan, origin, dirs, ranges, hit, position,
         bins = np.zeros(dirs.shape[0], dtype=np.int64)
     kernel.paint(
         grid, origin, np.ascontiguousarray(dirs), ranges, hit,
-        np.ascontiguousarray(uxy, dtype=np.float32), bins, n_bins, float(scan.max_range),
+        np.ascontiguousarray(uxy, dtype=np.float32), bins, n_bins, float(max_range),
         float(o_rel[0]), float(o_rel[1]), float(reach), float(config.cell),
         float(config.extent), float(pos[0]), float(pos[1]), float(config.slab_below),
         float(config.slab_above), float(config.sample_step), FREE, OCCUPIED,
     )  # fmt: skip
+
+
+def slab_reach(directions_world, config: BevConfig = BevConfig()) -> np.ndarray:  # noqa: B008
+    """(M,) m: how far from the sensor, in the xy plane, each unit ray direction (M, 3) can
+    paint the raster: the horizontal length of its part inside the slab, before any return
+    (inf for a level ray). `rasterize` paints a ray's FREE cells and its return within this
+    distance only, so a ray whose reach is a cell or two paints only cells around the
+    sensor, which the rays that reach farther cross as well (the oracle casts no such ray)."""
+    d = np.asarray(directions_world, dtype=np.float64).reshape(-1, 3)
+    horiz = np.hypot(d[:, 0], d[:, 1])
+    slab = np.where(d[:, 2] > 0, config.slab_above, config.slab_below)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(d[:, 2] != 0, horiz * slab / np.abs(d[:, 2]), np.inf)
 
 
 def _paint(grid: np.ndarray, pts_xy: np.ndarray, position, config: BevConfig, value: int):

@@ -338,7 +338,8 @@ class ExplorationPlanner:
         """Posterior update with O_t = R(o_t, x_t) and the realized increment a_{t-1}."""
         with self.timer.section("world_model"):
             pose = np.array([*np.asarray(scan.origin, dtype=float), scan.yaw])
-            raster = rasterize(scan, pose[:3], self.config.bev)
+            # the compiled painter when the map's kernels are (the numpy reference's raster)
+            raster = rasterize(scan, pose[:3], self.config.bev, self.config.map.backend)
             prev = None if self._wm_pose is None else action(self._wm_pose, pose)
             observe_scan = getattr(self.predictor, "observe_scan", None)
             if observe_scan is not None:  # a predictor that renders from the scan's own pose

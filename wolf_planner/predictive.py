@@ -275,19 +275,16 @@ def align_predictions(
     if a.shape != (p.shape[0], 4):
         raise ValueError(f"actions must be ({p.shape[0]}, 4), got {a.shape}")
     d = np.rint(a[:, :2] / config.cell).astype(np.int64)  # (N, 2) cells
-    idx = np.arange(n)
-    src_i = idx[None, :] - d[:, 0:1]  # (N, S)
-    src_j = idx[None, :] - d[:, 1:2]
-    ok_i = (src_i >= 0) & (src_i < n)
-    ok_j = (src_j >= 0) & (src_j < n)
-    valid = ok_i[:, :, None] & ok_j[:, None, :]  # (N, S, S)
-    b = np.arange(p.shape[0])[:, None, None]
-    gathered = p[b, :, np.clip(src_i, 0, n - 1)[:, :, None], np.clip(src_j, 0, n - 1)[:, None, :]]
-    aligned = np.moveaxis(gathered, -1, 1).astype(np.float32)  # (N, 3, S, S)
-    inv = ~valid
-    aligned[:, UNKNOWN][inv] = 1.0
-    aligned[:, FREE][inv] = 0.0
-    aligned[:, OCCUPIED][inv] = 0.0
+    aligned = np.zeros((p.shape[0], 3, n, n), dtype=np.float32)
+    aligned[:, UNKNOWN] = 1.0
+    valid = np.zeros((p.shape[0], n, n), dtype=bool)
+    for b, (di, dj) in enumerate(d.tolist()):  # one block copy per branch
+        if abs(di) >= n or abs(dj) >= n:
+            continue
+        dst_i, src_i = slice(max(0, di), n - max(0, -di)), slice(max(0, -di), n - max(0, di))
+        dst_j, src_j = slice(max(0, dj), n - max(0, -dj)), slice(max(0, -dj), n - max(0, dj))
+        aligned[b, :, dst_i, dst_j] = p[b, :, src_i, src_j]
+        valid[b, dst_i, dst_j] = True
     return aligned, valid
 
 
@@ -326,6 +323,15 @@ class FusionResult:
     def n_written(self) -> int:
         """|S_t|."""
         return int(self.written.sum())
+
+
+def _proposals(P: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, S, S) bool: valid branches whose argmax class (ties to the lower class id, as
+    `np.argmax` on probabilities without NaN) is FREE, and those whose argmax is OCCUPIED.
+    Three comparisons instead of `np.argmax(P, axis=1)`, which walks the strided class axis at
+    ~20x the cost (8 ms for 16 branches)."""
+    unk, free, occ = P[:, UNKNOWN], P[:, FREE], P[:, OCCUPIED]
+    return V & (free > unk) & (free >= occ), V & (occ > unk) & (occ > free)
 
 
 def spatial_budget(known: int, n_cells: int, rho: float) -> int:
@@ -383,11 +389,9 @@ def fuse_predictions(
     cfg = config
     tol = cfg.cmp_tol
 
-    arg = np.argmax(P, axis=1)  # (N, S, S), ties -> lower class id
-    prop_free = V & (arg == FREE)
-    prop_occ = V & (arg == OCCUPIED)
-    n_free = prop_free.sum(axis=0).astype(np.int64)
-    n_occ = prop_occ.sum(axis=0).astype(np.int64)
+    prop_free, prop_occ = _proposals(P, V)
+    n_free = np.count_nonzero(prop_free, axis=0).astype(np.int64)
+    n_occ = np.count_nonzero(prop_occ, axis=0).astype(np.int64)
     if P.shape[0] > 0:
         s_free = np.where(prop_free, P[:, FREE], 0.0).max(axis=0).astype(np.float64)
         s_occ = np.where(prop_occ, P[:, OCCUPIED], 0.0).max(axis=0).astype(np.float64)
@@ -594,7 +598,7 @@ def extract_predictive_frontiers(
     keep[0] = False
 
     # Branch evidence: valid branches whose argmax is FREE, per cell.
-    free_prop = V & (np.argmax(P, axis=1) == FREE)  # (N, S, S)
+    free_prop = _proposals(P, V)[0]  # (N, S, S)
     free_prop_flat = free_prop.reshape(P.shape[0], -1)
     dir_vec = offs.astype(np.float64) / np.linalg.norm(offs, axis=1)[:, None]  # (8, 2)
     unk_nb_flat = unk_nb.reshape(offs.shape[0], -1)

@@ -12,7 +12,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from wolf_planner.observation import BevConfig, rasterize
+from wolf_planner.observation import BevConfig, rasterize_rays, slab_reach
 from wolf_planner.types import Scan, quat_to_matrix, yaw_to_quat
 from wolf_sim.backend import SimBackend, SimConfig
 from wolf_sim.lidar import Lidar
@@ -40,6 +40,9 @@ class OraclePredictor:
     """
 
     steep_deg = 15.0  # rays above this elevation are thinned 4:1 (see observe)
+    # cells: rays whose in-slab reach is shorter are not cast (10 % of the rays; on 800
+    # candidate rasters of kth and garage missions 10 cells of 5 M differ, tests/test_oracle.py)
+    min_reach_cells = 2.0
 
     def __init__(
         self,
@@ -98,8 +101,13 @@ class OraclePredictor:
             dirs = lidar.pattern.directions(lidar.scan_index, self._rng)
         # Steep rays leave the +-1 m slab within a few cells, where the pattern is dense:
         # every 4th of them paints the same raster near the UAV, at half the casting cost.
-        steep = (dirs @ lidar.mount.T)[:, 2] > np.sin(np.deg2rad(self.steep_deg))  # body z
-        self._dirs = dirs[~steep | (np.cumsum(steep) % 4 == 0)]
+        body = dirs @ lidar.mount.T  # candidate bodies are level: body z is world z
+        steep = body[:, 2] > np.sin(np.deg2rad(self.steep_deg))
+        kept = ~steep | (np.cumsum(steep) % 4 == 0)
+        # Rays that leave the slab within `min_reach_cells` paint only cells around the UAV
+        # that the longer rays cross too: not cast at all (`observation.slab_reach`).
+        kept &= slab_reach(body, self.bev) >= self.min_reach_cells * self.bev.cell
+        self._dirs = dirs[kept]
         self._rasters = {}
 
     def predict(self, actions: np.ndarray) -> np.ndarray:
@@ -124,15 +132,10 @@ class OraclePredictor:
         dirs = self._dirs
         origin = self._pose[:3] + a[:3]
         rotation = quat_to_matrix(yaw_to_quat(self._pose[3] + a[3])) @ lidar.mount
-        dist, geomid = lidar.cast(self.backend.world.data, dirs @ rotation.T, origin)
+        world = dirs @ rotation.T
+        dist, geomid = lidar.cast(self.backend.world.data, world, origin)
         hit = geomid >= 0
-        scan = Scan(
-            time=0.0,
-            origin=origin,
-            rotation=rotation,
-            directions=dirs,
-            ranges=np.where(hit, dist, lidar.config.max_range),
-            hit=hit.copy(),
-            max_range=lidar.config.max_range,
-        )
-        return rasterize(scan, origin, self.bev, self.raster_backend)
+        return rasterize_rays(
+            origin, world[hit], dist[hit], hit[hit], lidar.config.max_range, origin, self.bev,
+            self.raster_backend,
+        )  # fmt: skip
