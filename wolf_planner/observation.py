@@ -135,7 +135,7 @@ def rasterize_rays(
     hit = np.asarray(hit, dtype=bool)
     if dirs.shape[0] == 0:
         return grid
-    if not config.free_on_miss:
+    if not config.free_on_miss and not hit.all():
         dirs, ranges, hit = dirs[hit], ranges[hit], hit[hit]
         if dirs.shape[0] == 0:
             return grid
@@ -202,7 +202,8 @@ def _rasterize_compiled(kernel, grid, max_range, origin, dirs, ranges, hit, posi
     pos = np.asarray(position, dtype=np.float64)
     o_rel = (origin[:2] - pos[:2] + 0.5 * config.extent) / config.cell
     reach = np.sqrt(2.0) * 0.5 * config.extent + float(np.linalg.norm(origin[:2] - pos[:2]))
-    horiz = np.linalg.norm(dirs[:, :2], axis=1)
+    dx, dy = dirs[:, 0], dirs[:, 1]
+    horiz = np.sqrt(dx * dx + dy * dy)  # the reference's np.linalg.norm(axis=1), bit for bit
     with np.errstate(invalid="ignore", divide="ignore"):
         uxy = np.where(horiz[:, None] > 1e-12, dirs[:, :2] / horiz[:, None], 0.0)
     n_bins = config.azimuth_bins if 0 < config.azimuth_bins < dirs.shape[0] else 0

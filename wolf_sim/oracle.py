@@ -107,7 +107,7 @@ class OraclePredictor:
         # Rays that leave the slab within `min_reach_cells` paint only cells around the UAV
         # that the longer rays cross too: not cast at all (`observation.slab_reach`).
         kept &= slab_reach(body, self.bev) >= self.min_reach_cells * self.bev.cell
-        self._dirs = dirs[kept]
+        self._dirs = np.ascontiguousarray(dirs[kept])
         self._rasters = {}
 
     def predict(self, actions: np.ndarray) -> np.ndarray:
@@ -135,7 +135,8 @@ class OraclePredictor:
         world = dirs @ rotation.T
         dist, geomid = lidar.cast(self.backend.world.data, world, origin)
         hit = geomid >= 0
+        if not hit.all():
+            world, dist, hit = world[hit], dist[hit], hit[hit]
         return rasterize_rays(
-            origin, world[hit], dist[hit], hit[hit], lidar.config.max_range, origin, self.bev,
-            self.raster_backend,
-        )  # fmt: skip
+            origin, world, dist, hit, lidar.config.max_range, origin, self.bev, self.raster_backend
+        )
