@@ -323,3 +323,32 @@ def test_measured_tour_keeps_epics_first_node_unless_a_predictive_viewpoint_lies
     assert planner._goal_on_measured_tour(cost, 2) == 2  # p, not the nearer q
     cost[3, 2] = 6.0  # p no longer on the way: EPIC's own first node
     assert planner._goal_on_measured_tour(cost, 2) == 1
+
+
+def test_via_point_returns_to_the_measured_goal_once_the_detour_ends():
+    """`via_point`: a predictive goal taken on the way to the measured tour's first node m
+    hands the goal back to m when it is reached or no candidate stands for it any more; while
+    a candidate stands for it, it stays the goal. Off (the default), nothing is remembered."""
+    from wolf_planner.planner import Goal
+    from wolf_planner.viewpoints import Viewpoint
+
+    m = Viewpoint(np.array([10.0, 5.0, 1.5]), 0.0, 10, 3)
+    p = Viewpoint(np.array([6.0, 5.0, 1.5]), 0.0, 10, -1)
+    other = Viewpoint(np.array([15.0, 15.0, 1.5]), 0.0, 10, 7)
+    cost = np.zeros((4, 4))
+    cost[0, 1:] = [8.0, 12.0, 4.0]  # candidates m, other (measured), p (predictive)
+    candidates = [m, other, p]
+    planner = _tour_planner(measured_tour=True, via_point=True)
+    planner._measured_first = 0
+    via = planner._detour_target(2, 2, candidates, cost, 1.0)
+    assert via.viewpoint is m and via.cost == 8.0 and via.chosen_at == 1.0
+    assert planner._detour_target(1, 2, candidates, cost, 1.0) is None  # a measured goal
+    assert _tour_planner(measured_tour=True)._detour_target(2, 2, candidates, cost, 1.0) is None
+    planner._goal, planner._via = Goal(p, 4.0, 1.0), via
+    planner._end_detour(candidates)  # p still a candidate: the detour goes on
+    assert planner._goal.viewpoint is p and planner._via is via
+    planner._end_detour([m, other])  # p's region is gone: back to m
+    assert planner._goal is via and planner._via is None
+    planner._goal, planner._via = None, via  # p reached
+    planner._end_detour(candidates)
+    assert planner._goal is via

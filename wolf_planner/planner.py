@@ -223,6 +223,8 @@ class ExplorationPlanner:
         self.finish_diagnostics: dict = {}
         self._changed: list[np.ndarray] = []
         self._goal: Goal | None = None
+        self._via: Goal | None = None  # readings.via_point: the measured goal after a detour
+        self._measured_first: int | None = None  # this cycle's measured-tour first node
         self._visited: list[np.ndarray] = []
         self._unreachable: list[tuple[np.ndarray, float]] = []
         self._goal_brakes = 0  # cycles in a row the current goal got no safe trajectory
@@ -485,6 +487,7 @@ class ExplorationPlanner:
             cost = self._cost_matrix(now, position, np.asarray(ref.velocity), ref.yaw, candidates)
         with self.timer.section("tsp"):
             order: list[int] | None = None  # the whole tour, when one was solved
+            self._measured_first = None
             if self.strategy.readings.measured_tour and 0 < n_measured < len(candidates):
                 first = self._goal_on_measured_tour(cost, n_measured)
             elif self.strategy.tour and len(candidates) > 1:
@@ -497,14 +500,32 @@ class ExplorationPlanner:
         choice_cost = float(cost[0, first + 1])
 
         status = "plan"
+        self._end_detour(candidates)
         if self._keep_current_goal(candidates, cost):
             status = "keep"
         else:
             self._goal = Goal(choice, choice_cost, now, self._cluster_cells(choice.cluster_id))
             self._goal_brakes = 0
             self.predicted_goals += int(first >= n_measured)
+            self._via = self._detour_target(first, n_measured, candidates, cost, now)
         status = self._fly_to_goal(now, ref, status)
         self._log_event(now, status, len(candidates))
+
+    def _detour_target(self, first, n_measured, candidates, cost, now) -> Goal | None:
+        """`readings.via_point`: the measured goal a new predictive goal (candidate `first`)
+        was taken on the way to, the measured tour's first node m of this cycle; else None."""
+        m = self._measured_first
+        if not self.strategy.readings.via_point or first < n_measured or m is None:
+            return None
+        vm = candidates[m]
+        return Goal(vm, float(cost[0, m + 1]), now, self._cluster_cells(vm.cluster_id))
+
+    def _end_detour(self, candidates: list[Viewpoint]) -> None:
+        """`readings.via_point`: once the predictive goal is reached (no goal left) or no
+        candidate stands for it, the measured goal it was a via point for is the current goal
+        again; EPIC's hysteresis (`_keep_current_goal`) then keeps it or not."""
+        if self._via is not None and (self._goal is None or self._goal_match(candidates) is None):
+            self._goal, self._via = self._via, None
 
     def _first_goal(self, order: list[int], cost: np.ndarray, n_measured: int) -> int:
         """The candidate to fly to: the first of the tour `order` (candidate indices; measured
@@ -533,6 +554,7 @@ class ExplorationPlanner:
             m = int(self.tour_solver.solve(sub)[1]) - 1
         else:
             m = int(np.argmin(sub[0, 1:]))
+        self._measured_first = m
         direct = float(cost[0, m + 1])
         via = cost[0, n_measured + 1 :] + cost[n_measured + 1 :, m + 1]
         ok = (cost[0, n_measured + 1 :] < direct) & (

@@ -193,6 +193,11 @@ class AlgorithmReadings:
     confidence_cost: (planner) arcs into a predictive viewpoint cost 1 / confidence times more
     (the mean s_free of its frontier's cells; 1 for the oracle's one-hot predictions), so a
     doubtful prediction must be that much nearer to be visited first.
+    via_point: (planner, with measured_tour) a predictive goal p is a via point of the way to
+    the measured first node m it was taken for: once p is reached or no candidate stands for
+    it any more, m becomes the current goal again, under EPIC's hysteresis (kept while a
+    candidate stands for it and its cost has not grown by `goal_keep_ratio`), instead of a tour
+    solved afresh from where the detour left the UAV.
     """
 
     informed_order: bool = False
@@ -204,6 +209,7 @@ class AlgorithmReadings:
     goal_on_way: bool = False
     measured_tour: bool = False
     confidence_cost: bool = False
+    via_point: bool = False
 
 
 PAPER_READINGS = AlgorithmReadings()
