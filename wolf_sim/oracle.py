@@ -40,8 +40,8 @@ class OraclePredictor:
     """
 
     steep_deg = 15.0  # rays above this elevation are thinned 4:1 (see observe)
-    # cells: rays whose in-slab reach is shorter are not cast (10 % of the rays; on 800
-    # candidate rasters of kth and garage missions 10 cells of 5 M differ, tests/test_oracle.py)
+    # cells: rays whose in-slab reach is shorter are not cast (10 % of the rays left; on 800
+    # candidates of kth and garage 86 of 14.7 M cells differ from casting them, docs/RESULTS.md)
     min_reach_cells = 2.0
 
     def __init__(
