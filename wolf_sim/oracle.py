@@ -40,8 +40,8 @@ class OraclePredictor:
     """
 
     steep_deg = 15.0  # rays above this elevation are thinned 4:1 (see observe)
-    # cells: rays whose in-slab reach is shorter are not cast (10 % of the rays left; on 800
-    # candidates of kth and garage 86 of 14.7 M cells differ from casting them, docs/RESULTS.md)
+    # cells: rays whose in-slab reach is shorter are not cast (10 % of the rays left; on 1600
+    # candidates of kth and garage 86 of 14.7 M cells differ from 5009e62, docs/RESULTS.md)
     min_reach_cells = 2.0
 
     def __init__(
