@@ -35,19 +35,25 @@ def test_oracle_matches_the_real_scan_and_moves_with_the_action():
     assert (moved[known] == expected[known]).mean() > 0.8
 
 
+def _room_candidates(seed: int, n: int):
+    """A box room after 0.2 s, its latest scan, and n random candidate increments (<= 2.5 m
+    in x and y, any yaw)."""
+    backend = SimBackend(box_room_scene())
+    backend.spin(0.2)
+    rng = np.random.default_rng(seed)
+    actions = np.zeros((n, 4))
+    actions[:, :2] = rng.uniform(-2.5, 2.5, (n, 2))
+    actions[:, 3] = rng.uniform(-3.0, 3.0, n)
+    return backend, backend.latest_scan(), actions
+
+
 def test_oracle_renders_the_same_rasters_with_the_compiled_rasterizer():
     """The oracle's default (numba) rasterizer gives the numpy reference's rasters for the same
     candidate scans (issue 16: the oracle must be cheap without changing what it predicts)."""
     import pytest
 
     pytest.importorskip("numba")
-    backend = SimBackend(box_room_scene())
-    backend.spin(0.2)
-    scan = backend.latest_scan()
-    rng = np.random.default_rng(3)
-    actions = np.zeros((6, 4))
-    actions[:, :2] = rng.uniform(-2.5, 2.5, (6, 2))
-    actions[:, 3] = rng.uniform(-3.0, 3.0, 6)
+    backend, scan, actions = _room_candidates(seed=3, n=6)
     out = {}
     for raster_backend in ("numpy", "numba"):
         oracle = OraclePredictor(backend, raster_backend=raster_backend)
@@ -84,13 +90,7 @@ def test_oracle_casts_no_ray_that_leaves_the_slab_beside_the_uav():
     """Rays whose in-slab reach is under `min_reach_cells` are not cast (issue 16: cast only
     what the raster needs): fewer rays, and the rasters of random candidates differ in under
     0.1 % of their cells from casting every ray."""
-    backend = SimBackend(box_room_scene())
-    backend.spin(0.2)
-    scan = backend.latest_scan()
-    rng = np.random.default_rng(5)
-    actions = np.zeros((12, 4))
-    actions[:, :2] = rng.uniform(-2.5, 2.5, (12, 2))
-    actions[:, 3] = rng.uniform(-3.0, 3.0, 12)
+    backend, scan, actions = _room_candidates(seed=5, n=12)
     out, rays = {}, {}
     for reach in (0.0, OraclePredictor.min_reach_cells):
         oracle = OraclePredictor(backend)
