@@ -334,7 +334,7 @@ class FusionResult:
 def _proposals(P: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N, S, S) bool: valid branches whose argmax class (ties to the lower class id, as
     `np.argmax` on probabilities without NaN) is FREE, and those whose argmax is OCCUPIED.
-    Three comparisons instead of `np.argmax(P, axis=1)`, which walks the strided class axis at
+    Four comparisons instead of `np.argmax(P, axis=1)`, which walks the strided class axis at
     ~20x the cost (8 ms for 16 branches)."""
     unk, free, occ = P[:, UNKNOWN], P[:, FREE], P[:, OCCUPIED]
     return V & (free > unk) & (free >= occ), V & (occ > unk) & (occ > free)
