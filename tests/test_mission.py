@@ -162,7 +162,7 @@ def test_a_goal_that_never_gets_a_safe_trajectory_is_given_up(tmp_path, monkeypa
     in a row, then the planner moves on instead of braking in place for ever."""
     from wolf_planner.trajectory import SafeCorridor
 
-    monkeypatch.setattr(SafeCorridor, "build", lambda self, path: None)
+    monkeypatch.setattr(SafeCorridor, "build", lambda self, path, start_margin=None: None)
     cfg = MissionConfig(scene=two_rooms(), planner="epic", max_time=8.0, planner_process=False)
     run_mission(cfg, out_dir=tmp_path, progress=False)
     with h5py.File(tmp_path / "mission.h5") as f:

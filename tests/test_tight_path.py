@@ -51,3 +51,34 @@ def test_the_tight_path_through_a_narrow_door_gets_a_corridor(door):
     assert len(through) == 1
     ((a, b),) = through
     assert max(a[2], b[2]) < 2.1 and abs(0.5 * (a[0] + b[0])) < 0.5 * door
+
+
+@pytest.mark.parametrize("goal_y", [-2.5, 3.0])  # into the room, back out
+@pytest.mark.parametrize("x", [0.25, -0.25])
+def test_a_vehicle_stopped_inside_the_margin_in_a_door_flies_on(x, goal_y):
+    """stress_03: the vehicle braked in a 0.945 m door when its jambs came into view and stood
+    in a cell 0.2 m from a jamb cell, under the smallest corridor margin (0.3 m): every
+    corridor failed at its first box, at every margin, for every goal, for 120 s ('stuck').
+    It now hops to the nearest cell that keeps the margin, never nearer a jamb than it is."""
+    from wolf_planner.cycle import ACTION_FOLLOW
+    from wolf_planner.planner import Goal
+    from wolf_planner.types import Setpoint
+    from wolf_planner.viewpoints import Viewpoint
+
+    p = door_planner(0.945)
+    p.graph.update(p.map, None)
+    start = np.array([x, 0.1, 1.0])  # in the wall's plane, in the door
+    margin = p.config.trajectory_margins[-1]
+    clearance = float(p.map.occupied_distance(start[None])[0])
+    assert 0.0 < clearance < margin  # the stress_03 situation
+    goal = np.array([1.9, goal_y, 1.0])
+    p._goal = Goal(Viewpoint(goal, 0.0, 10, 1), 1.0, 0.0)
+    status = p._fly_to_goal(0.0, Setpoint(start, np.zeros(3), np.zeros(3), 0.0), "plan")
+    assert status == "plan" and p._command.action == ACTION_FOLLOW
+    traj = p._command.trajectory
+    pts = traj.sample(np.linspace(0.0, traj.duration, 400))[0]
+    np.testing.assert_allclose(pts[-1], goal, atol=1e-2)
+    # never nearer an occupied cell than the start; once off the hop, the full margin
+    assert np.all(p.map.is_safe(pts, clearance))
+    off = np.linalg.norm(pts - start, axis=1) > p.config.escape_radius
+    assert off.any() and np.all(p.map.is_safe(pts[off], margin))

@@ -93,6 +93,12 @@ class ExplorerConfig:
     # local trajectory is planned at most this often (the goal/tour is still revised at 5 Hz)
     trajectory_replan_period: float = 1.0
     trajectory_check_margin: float = 0.3  # m, clearance the remaining trajectory must keep
+    # m: a reference start closer to an occupied cell than the smallest trajectory margin (a
+    # vehicle that braked in a doorway when its jambs came into view: every corridor failed at
+    # its first box and it braked in place until the mission ended 'stuck', stress_03) first
+    # hops to the nearest cell within this radius that keeps that margin, along a box that
+    # keeps the clearance the vehicle has where it stands (`_escape_hop`)
+    escape_radius: float = 0.6
     # planning cycles in a row that found a path to the goal but no safe trajectory before the
     # goal counts as unreachable: a goal whose corridor always fails must not hold the vehicle
     # braking in place until the mission ends 'stuck'
@@ -762,6 +768,50 @@ class ExplorationPlanner:
                     return np.vstack([p0[None], rest])
         return self.graph.path(self.map, p0, goal)
 
+    def _route(self, ref: Setpoint, goal: np.ndarray) -> tuple[np.ndarray | None, float | None]:
+        """The path to fly to `goal` from the reference and the clearance its first segment
+        keeps instead of the corridor margin (None: the margin). The graph route, else the
+        tight path; from a start inside the smallest trajectory margin, both run from the
+        escape hop's end (`_escape_hop`)."""
+        start = np.asarray(ref.position, dtype=float)
+        hop = self._escape_hop(start)
+        if hop is None:
+            path = self._path_from_moving_start(ref, goal)
+            if path is None or len(path) < 2:
+                path = self._tight_path(start, goal)
+            return path, None
+        point, clearance = hop
+        rest = self.graph.path(self.map, point, goal)
+        if rest is None or len(rest) < 2:
+            rest = self._tight_path(point, goal)
+        if rest is None or len(rest) < 2:
+            return None, None
+        return np.vstack([start[None], rest]), clearance
+
+    def _escape_hop(self, start: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """(nearest cell centre that keeps the smallest trajectory margin, the start's own
+        clearance) when the start lies inside that margin, else None. The cell is one whose
+        bounding box with the start keeps the start's clearance (a move that never comes
+        closer to an occupied cell than the vehicle already is), within escape_radius. None
+        too when no such cell exists or the start's cell is not FREE."""
+        vm, margin = self.map, self.config.trajectory_margins[-1]
+        if vm.is_safe(start[None], margin)[0]:
+            return None
+        clearance = float(vm.occupied_distance(start[None])[0])
+        if clearance <= 0.0 or not vm.is_safe(start[None], clearance)[0]:
+            return None
+        r = int(np.ceil(self.config.escape_radius / vm.resolution))
+        steps = np.arange(-r, r + 1)
+        offsets = np.stack(np.meshgrid(steps, steps, steps, indexing="ij"), -1).reshape(-1, 3)
+        pts = vm.index_to_world(vm.world_to_index(start[None])[0] + offsets)
+        d = np.linalg.norm(pts - start, axis=1)
+        pts, d = pts[d <= self.config.escape_radius], d[d <= self.config.escape_radius]
+        ok = vm.is_safe(pts, margin)
+        for k in np.flatnonzero(ok)[np.argsort(d[ok], kind="stable")]:
+            if self._seed_box_safe(start, pts[k], clearance):
+                return pts[k], clearance
+        return None
+
     def _tight_path(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
         """Grid A* start -> goal over the cells >= tight_margin from occupied ones, inside the
         box the two span grown by 6 m, shortcut by line of sight at that margin: the route
@@ -838,18 +888,20 @@ class ExplorationPlanner:
             out.append(b)
         return np.asarray(out)
 
-    def _seed_box_safe(self, a: np.ndarray, b: np.ndarray) -> bool:
-        """The bounding box of segment a-b keeps the smallest corridor margin, sampled at the
-        map resolution: the safe corridor seeds each segment with that box and fails where
-        even its halves near a door jamb are not safe (stress_00: a shortcut from 2.7 m
-        height through a 0.97 m door braked 150 s in place), so the tight path's shortcuts
-        keep it."""
+    def _seed_box_safe(self, a: np.ndarray, b: np.ndarray, margin: float | None = None) -> bool:
+        """The bounding box of segment a-b keeps `margin` (default the smallest corridor
+        margin), sampled at the map resolution: the safe corridor seeds each segment with that
+        box and fails where even its halves near a door jamb are not safe (stress_00: a
+        shortcut from 2.7 m height through a 0.97 m door braked 150 s in place), so the tight
+        path's shortcuts keep it."""
         lo, hi = np.minimum(a, b), np.maximum(a, b)
         step = self.map.resolution
         n = np.maximum(2, np.ceil((hi - lo) / step - 1e-9).astype(int) + 1)
         axes = [np.linspace(lo[k], hi[k], n[k]) for k in range(3)]
         pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-        return bool(np.all(self.map.is_safe(pts, self.config.trajectory_margins[-1])))
+        if margin is None:
+            margin = self.config.trajectory_margins[-1]
+        return bool(np.all(self.map.is_safe(pts, margin)))
 
     def _trajectory_safe(self) -> bool:
         """The tracked trajectory from this cycle's command time on keeps
@@ -880,9 +932,7 @@ class ExplorationPlanner:
         if status == "keep" and self._trajectory_still_good(now):
             return status
         with self.timer.section("trajectory"):
-            path = self._path_from_moving_start(ref, goal.viewpoint.position)
-            if path is None or len(path) < 2:
-                path = self._tight_path(np.asarray(ref.position, float), goal.viewpoint.position)
+            path, start_margin = self._route(ref, goal.viewpoint.position)
             if path is None or len(path) < 2:
                 self._unreachable.append((goal.viewpoint.position.copy(), now))
                 self._goal = None
@@ -890,7 +940,9 @@ class ExplorationPlanner:
                 return "no_path"
             for margin in self.config.trajectory_margins:
                 corridor_cfg = dataclasses.replace(self.config.corridor, margin=margin)
-                corridor = SafeCorridor(self._is_safe, corridor_cfg).build(path)
+                corridor = SafeCorridor(self._is_safe, corridor_cfg).build(
+                    path, None if start_margin is None else min(start_margin, margin)
+                )
                 if corridor is None:
                     continue
                 result = self.qp.plan(ref.position, ref.velocity, ref.acceleration, corridor)

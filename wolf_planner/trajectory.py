@@ -93,8 +93,8 @@ class SafeCorridor:
         self.is_safe = is_safe
         self.config = config or CorridorConfig()
 
-    def _safe(self, points: np.ndarray) -> bool:
-        return bool(np.all(self.is_safe(points, self.config.margin)))
+    def _safe(self, points: np.ndarray, margin: float | None = None) -> bool:
+        return bool(np.all(self.is_safe(points, self.config.margin if margin is None else margin)))
 
     def _refine(self, path: np.ndarray) -> np.ndarray:
         """Truncate the path at the horizon and split segments longer than max_segment."""
@@ -145,21 +145,27 @@ class SafeCorridor:
         return box[0], box[1]
 
     def _seed(
-        self, a: np.ndarray, b: np.ndarray, depth: int = 0
+        self, a: np.ndarray, b: np.ndarray, depth: int = 0, margin: float | None = None
     ) -> list[tuple[np.ndarray, ...]] | None:
-        """Safe seed boxes (bounding boxes) covering segment a-b, splitting it where needed."""
+        """Safe seed boxes (bounding boxes) covering segment a-b, splitting it where needed
+        (at `margin`, default the config's)."""
         lo, hi = np.minimum(a, b), np.maximum(a, b)
-        if self._safe(_grid(lo, hi, self.config.resolution)):
+        if self._safe(_grid(lo, hi, self.config.resolution), margin):
             return [(a, b, lo, hi)]
         if np.linalg.norm(b - a) <= self.config.resolution or depth > 6:
             return None
         mid = 0.5 * (a + b)
-        first = self._seed(a, mid, depth + 1)
-        second = self._seed(mid, b, depth + 1) if first is not None else None
+        first = self._seed(a, mid, depth + 1, margin)
+        second = self._seed(mid, b, depth + 1, margin) if first is not None else None
         return None if second is None else first + second
 
-    def build(self, path: np.ndarray) -> Corridor | None:
-        """Corridor along path (M >= 2, 3); None if some part of the path is not safe."""
+    def build(self, path: np.ndarray, start_margin: float | None = None) -> Corridor | None:
+        """Corridor along path (M >= 2, 3); None if some part of the path is not safe.
+
+        start_margin: the clearance the first segment's seed box must keep instead of the
+        margin (a vehicle that stands closer to a wall than the margin leaves along a hop
+        that keeps at least the clearance it has; `ExplorationPlanner._escape_hop`). The box
+        then grows only where it keeps the full margin."""
         path = np.asarray(path, dtype=np.float64).reshape(-1, 3)
         assert path.shape[0] >= 2, f"need at least 2 waypoints, got {path.shape}"
         ref = self._refine(path)
@@ -167,8 +173,8 @@ class SafeCorridor:
             return None
         waypoints = [ref[0]]
         boxes = []
-        for a, b in zip(ref[:-1], ref[1:]):
-            seeds = self._seed(a, b)
+        for k, (a, b) in enumerate(zip(ref[:-1], ref[1:])):
+            seeds = self._seed(a, b, margin=start_margin if k == 0 else None)
             if seeds is None:
                 return None
             for _, sb, lo, hi in seeds:
