@@ -103,6 +103,25 @@ def test_corridor_fails_through_obstacles_and_unknown_space(grid):
     assert sc.build(np.array([[10.0, 2.0, 1.5], [14.0, 1.5, 1.5]])) is None  # into unknown
 
 
+def test_a_start_inside_the_margin_is_left_along_a_box_that_keeps_its_clearance(grid):
+    """`start_margin`: the first segment's seed box keeps the start's own clearance instead of
+    the margin (a vehicle that stopped near a wall, `ExplorationPlanner._escape_hop`); it grows
+    only where the full margin holds, and every later box keeps the margin."""
+    start = np.array([5.7, 3.0, 1.5])  # 0.4 m (cell to cell) from the block: under the 0.6 m margin
+    path = np.array([start, [4.5, 3.0, 1.5], [4.5, 7.5, 1.5], [9.0, 8.0, 2.0]])
+    sc = SafeCorridor(grid.is_safe)
+    assert not grid.is_safe(start[None], 0.6)[0] and grid.is_safe(start[None], 0.4)[0]
+    assert sc.build(path) is None
+    corridor = sc.build(path, start_margin=0.4)
+    assert corridor is not None
+    for i, (lo, hi) in enumerate(corridor.boxes):
+        pts = np.stack(np.meshgrid(*[np.linspace(lo[d], hi[d], 12) for d in range(3)],
+                                   indexing="ij"), -1).reshape(-1, 3)  # fmt: skip
+        assert grid.is_safe(pts, 0.4 if i == 0 else 0.6 - 1e-9).all(), f"box {i}"
+    assert corridor.boxes[0, 1, 0] <= start[0] + 1e-9  # box 0 did not grow towards the block
+    assert sc.build(path, start_margin=0.7) is None  # keeps at least the clearance asked for
+
+
 def test_corridor_truncates_at_horizon(grid):
     cfg = CorridorConfig(horizon=6.0)
     corridor = SafeCorridor(grid.is_safe, cfg).build(PATH)
