@@ -82,3 +82,34 @@ def test_a_vehicle_stopped_inside_the_margin_in_a_door_flies_on(x, goal_y):
     assert np.all(p.map.is_safe(pts, clearance))
     off = np.linalg.norm(pts - start, axis=1) > p.config.escape_radius
     assert off.any() and np.all(p.map.is_safe(pts[off], margin))
+
+
+def test_a_goal_whose_fast_qp_fails_in_every_corridor_is_flown_at_the_passage_speed():
+    """When the QP at vmax fails in every corridor built (the 4 m/s time allocation cannot take
+    a door's one-cell boxes and right-angle turns: stress_07 braked 42 s in place), the
+    tightest corridor is flown at `passage_vmax` instead of braking."""
+    from wolf_planner.cycle import ACTION_FOLLOW
+    from wolf_planner.planner import Goal
+    from wolf_planner.trajectory import STATUS_BRAKE, TrajectoryResult, brake_trajectory
+    from wolf_planner.types import Setpoint
+    from wolf_planner.viewpoints import Viewpoint
+
+    p = door_planner(1.0)
+    p.graph.update(p.map, None)
+    start, goal = np.array([0.9, 3.1, 1.0]), np.array([1.9, -2.5, 1.0])
+    fails = []
+
+    def fast_fails(p0, v0, a0, corridor):
+        fails.append(corridor)
+        return TrajectoryResult(STATUS_BRAKE, brake_trajectory(p0, v0, a0, 3.0), 3)
+
+    p.qp.plan = fast_fails
+    p._goal = Goal(Viewpoint(goal, 0.0, 10, 1), 1.0, 0.0)
+    status = p._fly_to_goal(0.0, Setpoint(start, np.zeros(3), np.zeros(3), 0.0), "plan")
+    assert fails  # the fast QP was asked first
+    assert status == "plan" and p._command.action == ACTION_FOLLOW
+    traj = p._command.trajectory
+    assert traj.max_speed <= p.config.passage_vmax + 1e-2
+    np.testing.assert_allclose(traj.sample(traj.duration)[0], goal, atol=1e-2)
+    pts = traj.sample(np.linspace(0.0, traj.duration, 400))[0]
+    assert np.all(p.map.is_safe(pts, p.config.trajectory_margins[-1]))

@@ -122,6 +122,44 @@ def test_a_start_inside_the_margin_is_left_along_a_box_that_keeps_its_clearance(
     assert sc.build(path, start_margin=0.7) is None  # keeps at least the clearance asked for
 
 
+# The corridor of stress_07's tight path through two doors at 110 s (measured map, margin
+# 0.3 m): boxes one cell wide or flat (box 4: y = 2.9 only) with right-angle turns between.
+DOOR_WAYPOINTS = np.array(
+    [[3.97, 3.67, 1.0], [4.9, 1.5, 1.1], [5.9, 1.5, 1.1], [6.5, 2.5, 1.1], [6.5, 2.9, 1.1],
+     [7.5, 2.9, 1.1], [8.3, 3.8, 1.0]]
+)  # fmt: skip
+DOOR_BOXES = np.array(
+    [[[1.97, 0.5, 0.6], [4.9, 4.67, 2.1]], [[2.9, 1.1, 0.5], [6.5, 1.5, 1.7]],
+     [[5.9, 0.5, 0.5], [6.5, 2.5, 2.1]], [[6.3, 0.5, 0.5], [6.5, 2.9, 2.1]],
+     [[6.3, 2.9, 0.5], [8.9, 2.9, 1.7]], [[7.5, 0.9, 0.4], [8.9, 5.8, 2.1]]]
+)  # fmt: skip
+
+
+def test_a_door_corridor_the_fast_qp_cannot_fly_is_flown_slowly():
+    """At 4 m/s the QP is infeasible in the door corridor even with its times stretched
+    2.25x (the planner braked in place 42 s); at the door passage speed it is solved inside
+    the same boxes (`ExplorerConfig.passage_vmax`)."""
+    corridor = Corridor(DOOR_WAYPOINTS, DOOR_BOXES)
+    start = DOOR_WAYPOINTS[0]
+    fast = MinJerkQP(TrajectoryConfig(vmax=4.0, amax=3.0)).plan(
+        start, np.zeros(3), np.zeros(3), corridor
+    )
+    assert fast.status == STATUS_BRAKE
+    slow = MinJerkQP(TrajectoryConfig(vmax=1.0, amax=3.0)).plan(
+        start, np.zeros(3), np.zeros(3), corridor
+    )
+    assert slow.status == STATUS_OK
+    traj = slow.trajectory
+    assert traj.max_speed <= 1.0 + 1e-3
+    np.testing.assert_allclose(traj.sample(traj.duration)[0], DOOR_WAYPOINTS[-1], atol=1e-3)
+    ts, pieces = _dense(traj)
+    pts = traj.sample(ts)[0]
+    for i in range(len(traj.durations)):
+        lo, hi = traj.boxes[i]
+        sel = pts[pieces == i]
+        assert np.all(sel >= lo - 2e-3) and np.all(sel <= hi + 2e-3), f"piece {i} left its box"
+
+
 def test_corridor_truncates_at_horizon(grid):
     cfg = CorridorConfig(horizon=6.0)
     corridor = SafeCorridor(grid.is_safe, cfg).build(PATH)

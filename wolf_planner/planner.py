@@ -99,6 +99,12 @@ class ExplorerConfig:
     # hops to the nearest cell within this radius that keeps that margin, along a box that
     # keeps the clearance the vehicle has where it stands (`_escape_hop`)
     escape_radius: float = 0.6
+    # m/s: when the QP fails in every corridor, the tightest corridor that was built is flown
+    # at this speed (door passage): a tight path's boxes through a door can be one cell wide
+    # with right-angle turns, which the 4 m/s time allocation cannot take even stretched
+    # 2.25x (stress_07: 42 s braking in place before a door, QP 'primal infeasible' at 4 m/s,
+    # OK at 1 m/s on the same corridor). The boxes keep the corridor margin as ever.
+    passage_vmax: float = 1.0
     # planning cycles in a row that found a path to the goal but no safe trajectory before the
     # goal counts as unreachable: a goal whose corridor always fails must not hold the vehicle
     # braking in place until the mission ends 'stuck'
@@ -221,6 +227,9 @@ class ExplorationPlanner:
         self.tour_cost = dataclasses.replace(strategy.tour_cost, vmax=cfg.vmax)
         self.tour_solver = make_tour_solver(cfg.tour_solver)
         self.qp = MinJerkQP(TrajectoryConfig(vmax=cfg.vmax, amax=cfg.amax))
+        self.passage_qp = MinJerkQP(
+            TrajectoryConfig(vmax=min(cfg.passage_vmax, cfg.vmax), amax=cfg.amax)
+        )
         self.timer = ModuleTimer()
         self.events: list[list[float]] = []
         self.cycles = 0
@@ -938,6 +947,7 @@ class ExplorationPlanner:
                 self._goal = None
                 self._brake()
                 return "no_path"
+            tightest = None  # the last corridor built (the smallest margin: the most room)
             for margin in self.config.trajectory_margins:
                 corridor_cfg = dataclasses.replace(self.config.corridor, margin=margin)
                 corridor = SafeCorridor(self._is_safe, corridor_cfg).build(
@@ -945,15 +955,16 @@ class ExplorationPlanner:
                 )
                 if corridor is None:
                     continue
+                tightest = corridor
                 result = self.qp.plan(ref.position, ref.velocity, ref.acceleration, corridor)
                 if result.status == "OK":
-                    self._goal_brakes = 0
-                    self._command = PlanCommand(
-                        ACTION_FOLLOW, result.trajectory, goal.viewpoint.yaw
-                    )
-                    self._traj, self._traj_t0 = result.trajectory, self._t_start
-                    self._traj_planned_at = now
-                    return status
+                    return self._follow(result.trajectory, now, status)
+            if tightest is not None:  # door passage: the same boxes, slowly
+                result = self.passage_qp.plan(
+                    ref.position, ref.velocity, ref.acceleration, tightest
+                )
+                if result.status == "OK":
+                    return self._follow(result.trajectory, now, status)
             if self._traj is not None and self._trajectory_safe():
                 return "keep"  # no new plan: the old one is still safe, keep flying it
             self._brake()
@@ -962,6 +973,14 @@ class ExplorationPlanner:
                 self._unreachable.append((goal.viewpoint.position.copy(), now))
                 self._goal = None
             return "brake"
+
+    def _follow(self, trajectory, now: float, status: str) -> str:
+        """Command the goal's new trajectory (planned at `now`, flown from the next tick)."""
+        self._goal_brakes = 0
+        self._command = PlanCommand(ACTION_FOLLOW, trajectory, self._goal.viewpoint.yaw)
+        self._traj, self._traj_t0 = trajectory, self._t_start
+        self._traj_planned_at = now
+        return status
 
     def _brake(self) -> None:
         """Command a stop: the tracked trajectory is dropped."""
