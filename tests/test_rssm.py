@@ -325,3 +325,94 @@ def test_inference_decoder_matches_the_reference_forward():
         got = m.predict_branches(state, obs, act)
     assert torch.allclose(got, ref, atol=2e-6), float((got - ref).abs().max())
     assert not torch.allclose(got[0], got[3], atol=1e-2)  # the branches differ
+
+
+SUBCELL = dataclasses.replace(MICRO, skip_shift="bilinear")
+
+
+def test_subcell_skip_is_the_one_hot_at_the_exact_shift():
+    """The "-subcell" skip: the one-hot of O translated by -(dx, dy) / cell, interpolated
+    bilinearly between whole-cell shifts. Whole-cell increments give exactly the one-hot of
+    shift_window's raster; a half-cell increment gives half of each neighbour; every cell
+    sums to 1; invalid rows are all UNKNOWN; the no-action model does not shift."""
+    assert get_config("tiny-subcell").skip_shift == "bilinear"
+    assert get_config("tiny-subcell-noact").action_input is False
+    with pytest.raises(ModelError):
+        get_config("tiny-paper-subcell")  # the pure decoder has no skip
+    with pytest.raises(ModelError):
+        ModelConfig(skip_shift="nearest")
+    m = RSSM(SUBCELL)
+    g = torch.Generator().manual_seed(2)
+    obs = torch.randint(0, 3, (4, 96, 96), generator=g)
+    cell = SUBCELL.cell
+    act = torch.tensor(
+        [
+            [2 * cell, -3 * cell, 0, 0],
+            [0.5 * cell, 0, 0, 1.0],
+            [1.3, -0.2, 0.1, 0],
+            [60.0, 0, 0, 0],
+        ],
+        dtype=torch.float64,
+    ).float()
+    soft = m.skip_input(obs, act)
+    assert soft.shape == (4, 3, 96, 96) and soft.dtype == torch.float32
+    assert torch.allclose(soft.sum(1), torch.ones(4, 96, 96), atol=1e-6)
+    hard = torch.nn.functional.one_hot(RSSM(MICRO).skip_raster(obs, act), 3).permute(0, 3, 1, 2)
+    assert torch.allclose(soft[0], hard[0].float(), atol=1e-5)  # a whole-cell shift
+    # half a cell along x: cell i is half O[i] (shift 0) and half O[i + 1] (shift -1)
+    one = torch.nn.functional.one_hot(obs[1], 3).permute(2, 0, 1).float()
+    ref = 0.5 * one[:, :95] + 0.5 * one[:, 1:]
+    assert torch.allclose(soft[1][:, :95], ref, atol=1e-5)
+    assert torch.equal(soft[3].argmax(0), torch.zeros(96, 96, dtype=torch.long))  # left it
+    # the content moves by exactly -dx / cell (rounding cannot move it by 2.496 cells)
+    frac = act[2, :2] / cell
+    centre = lambda x: (x * torch.arange(96.0)[:, None]).sum() / x.sum()  # noqa: E731
+    single = torch.zeros(1, 96, 96, dtype=torch.long)
+    single[0, 40:44, 40:44] = 2
+    moved = m.skip_input(single, act[2:3])[0, 2]
+    assert abs(float(centre(moved)) - (41.5 - float(frac[0]))) < 1e-3
+    invalid = m.skip_input(obs, act, torch.tensor([True, False, True, True]))
+    assert torch.equal(invalid[1][0], torch.ones(96, 96))
+    noact = RSSM(dataclasses.replace(SUBCELL, action_input=False))
+    assert torch.equal(noact.skip_input(obs, act), obs)  # ids, unshifted
+
+
+def test_subcell_prior_prediction_never_sees_o_t_plus_1():
+    """No leakage with the sub-cell skip: the prior decoding of step t+1 depends on O_<=t
+    and a_<=t only, and its skip is skip_input(O_t, a_t)."""
+    obj = _objective(SUBCELL)
+    obs, act, first = _inputs(b=2, t=6, seed=4)
+    t = 3
+    _, _, _, prior = obj.decode_sequence(obs, act, first, sample=False)
+    later = obs.clone()
+    later[:, t + 1 :] = torch.randint(0, 3, later[:, t + 1 :].shape).to(obs.dtype)
+    _, _, _, prior2 = obj.decode_sequence(later, act, first, sample=False)
+    assert torch.equal(prior[:, : t + 2], prior2[:, : t + 2])
+    assert not torch.equal(prior[:, t + 2 :], prior2[:, t + 2 :])
+    skip = obj.rssm.skip_sequence(obs, shift_actions(act, first), first)
+    assert skip.shape == (2, 6, 3, 96, 96)
+    assert torch.equal(skip[:, t + 1], obj.rssm.skip_input(obs[:, t].long(), act[:, t]))
+    assert torch.equal(skip[:, 0, 0], torch.ones(2, 96, 96))  # nothing before the first step
+
+
+def test_subcell_inference_path_matches_the_reference_forward():
+    """skip_blocks (four weighted gathers) is the block layout of skip_input, and
+    predict_branches gives img_step + skip_input + the training-time decoder."""
+    from wolf_model.networks import skip_to_blocks
+
+    m = _trained_like(SUBCELL)
+    g = torch.Generator().manual_seed(12)
+    obs = torch.randint(0, 3, (1, 96, 96), generator=g)
+    act = _branch_actions()
+    soft = m.skip_input(obs.expand(len(act), -1, -1), act)
+    assert torch.allclose(m.skip_blocks(obs, act), skip_to_blocks(soft, 3), atol=1e-6)
+    h = torch.randn(1, SUBCELL.deter, generator=g)
+    z = torch.nn.functional.one_hot(
+        torch.randint(0, SUBCELL.classes, (1, SUBCELL.stoch), generator=g), SUBCELL.classes
+    ).float()
+    with torch.no_grad():
+        nxt, _ = m.img_step(State(h.expand(len(act), -1), z.expand(len(act), -1, -1)), act)
+        ref = m.calibrated_probs(m.decode(nxt, soft))
+        got = m.predict_branches(State(h, z), obs, act)
+        assert torch.allclose(m.predict_probs(nxt, soft), ref, atol=2e-6)
+    assert torch.allclose(got, ref, atol=2e-6), float((got - ref).abs().max())

@@ -376,3 +376,30 @@ def test_average_checkpoints_means_the_weights_and_refits_the_calibration(tmp_pa
     train(_cfg(tmp_path, out=str(other), steps=1, model_config=noact, calibrate=False))
     with pytest.raises(ModelError):
         average_checkpoints([paths[0], list_checkpoints(other)[-1]], tmp_path / "bad.pt")
+
+
+def test_init_from_starts_a_new_run_from_another_configs_weights(tmp_path):
+    """--init-from: a new run (step 0, fresh optimizer) whose weights are a checkpoint's of
+    another config with the same shapes (the round skip -> the sub-cell skip); the source's
+    calibration is reset; weights that do not fit are a one-line ModelError."""
+    import dataclasses
+
+    write_synthetic_dataset(tmp_path / "data" / "d.h5", episodes=2, length=8)
+    train(_cfg(tmp_path, steps=2))
+    src = list_checkpoints(tmp_path / "run")[-1]
+    subcell = dataclasses.replace(MICRO, skip_shift="bilinear")
+    out = tmp_path / "fine"
+    r = train(
+        _cfg(tmp_path, out=str(out), steps=1, model_config=subcell, init_from=str(src),
+             calibrate=False, lr=1e-12, warmup=0)
+    )  # fmt: skip
+    assert r["step"] == 1
+    src_w, new = load_checkpoint(src), load_checkpoint(list_checkpoints(out)[-1])
+    assert new["model_config"]["skip_shift"] == "bilinear" and new["step"] == 1
+    assert new["class_weights"] == src_w["class_weights"]
+    name = "decoder.skip_logits"  # one step at lr 1e-12 from the source's weights
+    assert torch.allclose(new["model"][name], src_w["model"][name], atol=1e-6)
+    assert float(new["model"]["calib_temperature"]) == 1.0
+    bigger = dataclasses.replace(MICRO, deter=128)
+    with pytest.raises(ModelError, match="do not fit"):
+        train(_cfg(tmp_path, out=str(tmp_path / "bad"), model_config=bigger, init_from=str(src)))

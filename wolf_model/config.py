@@ -3,8 +3,9 @@
 `ModelConfig` describes the RSSM; presets `tiny` (CPU, shipped checkpoint), `1m`, `12m`,
 `25m`, `50m`. Suffixes on any preset name: ``-noact`` gives the no-action ablation (paper
 Table III, "Ours w/o action"), ``-paper`` the paper's pure decoder D(h, z) and its k5+pool
-encoder instead of the motion-compensated decoder (see `ModelConfig.decoder`); both may be
-combined (``tiny-paper-noact``).
+encoder instead of the motion-compensated decoder (see `ModelConfig.decoder`), ``-subcell``
+the skip translated by the exact sub-cell shift (`ModelConfig.skip_shift` "bilinear");
+they may be combined (``tiny-paper-noact``, ``tiny-subcell-noact``).
 """
 
 from __future__ import annotations
@@ -44,7 +45,14 @@ class ModelConfig:
     encoder: "strided" (k4 stride-2 convolutions, 6x fewer FLOPs, for CPU training) or
         "pool" (conv k5 -> 2x2 max pool, the original design).
     decoder_channels: channels of the "shift" decoder at 12, 24 and 48 cells.
-    cell: m per raster cell (the shift of the last observation is in whole cells).
+    cell: m per raster cell.
+    skip_shift: how the last observation is translated by the action. "round": by whole
+        cells (the shift-last baseline; the window is centred at the drone's continuous
+        position, so a wall lands up to half a cell off). "bilinear": by the exact sub-cell
+        offset, the one-hot interpolated between the four nearest whole-cell shifts, so the
+        decoder sees where within a cell the last walls and free space now lie (soft skip
+        values; the shift-last baseline's occupied IoU on kth is 0.49 for steps within 0.2
+        cell of whole cells and 0.36 beyond 0.35 cell, docs/RESULTS.md).
     """
 
     name: str = "tiny"
@@ -66,10 +74,13 @@ class ModelConfig:
     encoder: str = "strided"
     decoder_channels: tuple[int, ...] = (24, 16, 8)
     cell: float = 50.0 / 96
+    skip_shift: str = "round"
 
     def __post_init__(self) -> None:
         if self.decoder not in ("shift", "pure"):
             raise ModelError(f"decoder must be shift or pure, got {self.decoder!r}")
+        if self.skip_shift not in ("round", "bilinear"):
+            raise ModelError(f"skip_shift must be round or bilinear, got {self.skip_shift!r}")
         if self.encoder not in ("strided", "pool"):
             raise ModelError(f"encoder must be strided or pool, got {self.encoder!r}")
         if self.decoder == "shift" and len(self.decoder_channels) != len(self.enc_mults) - 1:
@@ -136,21 +147,25 @@ PRESETS: dict[str, ModelConfig] = {
 
 
 def get_config(name: str) -> ModelConfig:
-    """Preset by name; suffixes ``-paper`` (the paper's pure decoder and pooling encoder) and
-    ``-noact`` (the no-action ablation) modify it."""
+    """Preset by name; suffixes ``-paper`` (the paper's pure decoder and pooling encoder),
+    ``-subcell`` (the sub-cell shift of the skip) and ``-noact`` (the no-action ablation)
+    modify it (``-paper`` and ``-subcell`` exclude each other: the pure decoder has no skip)."""
     base, *suffixes = name.split("-")
     if (
         base not in PRESETS
-        or not set(suffixes) <= {"noact", "paper"}
+        or not set(suffixes) <= {"noact", "paper", "subcell"}
         or len(set(suffixes)) < len(suffixes)
+        or {"paper", "subcell"} <= set(suffixes)
     ):
         raise ModelError(
             f"unknown model config {name!r}; choose from {sorted(PRESETS)} "
-            "(optionally '-paper' and/or '-noact')"
+            "(optionally '-paper' or '-subcell', and '-noact')"
         )
     cfg = PRESETS[base]
     if "paper" in suffixes:
         cfg = replace(cfg, decoder="pure", encoder="pool")
+    if "subcell" in suffixes:
+        cfg = replace(cfg, skip_shift="bilinear")
     if "noact" in suffixes:
         cfg = replace(cfg, action_input=False)
     return replace(cfg, name=name)

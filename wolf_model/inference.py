@@ -8,7 +8,7 @@ Deterministic by design: the posterior and the branch priors use the categorical
 the same predictions (the planner's fusion thresholds then act on stable probabilities).
 Candidate actions should already be bounded (wolf_planner.observation.bound_action).
 The "shift" decoder also sees the last observation translated by each candidate action
-(RSSM.skip_raster; predict builds it as RSSM.skip_blocks); the predictor keeps that
+(RSSM.skip_input; predict builds it as RSSM.skip_blocks); the predictor keeps that
 observation. Probabilities are calibrated (RSSM.calibrated_probs, wolf_model.calibration).
 """
 
@@ -81,7 +81,7 @@ class WorldModelPredictor:
         if self.model.uses_skip:
             prev = o if first else self._last_obs
             valid = torch.tensor([not first], device=self.device)
-            self._skip_now = self.model.skip_raster(prev, a_t, valid)
+            self._skip_now = self.model.skip_input(prev, a_t, valid)
         self._state, _, _ = self.model.obs_step(
             state, a_t, e, torch.tensor([first], device=self.device), sample=False
         )

@@ -130,7 +130,9 @@ def _pool2(x: torch.Tensor) -> torch.Tensor:
 
 
 class ShiftDecoder(nn.Module):
-    """(h, z, skip (N, 96, 96) class ids of the shift-last raster) -> logits (N, 3, 96, 96).
+    """(h, z, skip) -> logits (N, 3, 96, 96); skip: the shift-last raster as class ids
+    (N, 96, 96), or its soft one-hot (N, 3, 96, 96) float (the sub-cell "bilinear" shift,
+    RSSM.skip_input). Every map below is linear in the one-hot, so both kinds run the same code.
 
     The latent seed (6 x 6) goes through ConvTranspose k4 s2 stages to 12, 24 and 48 cells; the
     skip, average-pooled to each stage's input resolution (12, 24, 48 cells), is concatenated
@@ -178,8 +180,12 @@ class ShiftDecoder(nn.Module):
         x = self.seed(h, z)
         k = self.skip_logits.shape[0]
         n, size = skip.shape[0], skip.shape[-1]
-        classes = torch.arange(k, device=skip.device).reshape(1, k, 1, 1)
-        onehot = (skip[:, None] == classes).to(x.dtype)
+        soft = skip.is_floating_point()
+        if soft:
+            onehot = skip.to(x.dtype)
+        else:
+            classes = torch.arange(k, device=skip.device).reshape(1, k, 1, 1)
+            onehot = (skip[:, None] == classes).to(x.dtype)
         pyramid = [_pool2(onehot)]  # 48, 24, 12 cells
         for _ in range(len(self.convs) - 1):
             pyramid.append(_pool2(pyramid[-1]))
@@ -196,7 +202,7 @@ class ShiftDecoder(nn.Module):
             table = table + bias
         blocks = block @ x.reshape(n, x.shape[1], half * half)  # rows (class, dy, dx)
         corr = F.pixel_shuffle(blocks.reshape(n, 4 * k, half, half), 2)  # (N, 3, 96, 96)
-        if torch.is_grad_enabled():
+        if torch.is_grad_enabled() or soft:
             # the same numbers as the lookup (one term is table[c], the others exact zeros);
             # embedding's backward scatters into a 3 x 3 table, ~10x slower than this
             base = sum(onehot[:, c : c + 1] * table[c].reshape(1, k, 1, 1) for c in range(k))
@@ -273,7 +279,10 @@ def _pixel_shuffle2(x: torch.Tensor) -> torch.Tensor:
 def skip_to_blocks(skip: torch.Tensor, classes: int) -> torch.Tensor:
     """(N, H, W) class ids -> (N, classes, 4, H/2, W/2) one-hot in 2 x 2-block order
     ([n, c, 2 dy + dx, i, j] = skip[n, 2i + dy, 2j + dx] == c), ShiftDecoder.probs_from_blocks'
-    input."""
+    input; a soft one-hot (N, classes, H, W) float -> the same layout of its values."""
+    if skip.is_floating_point():
+        n, _, h, w = skip.shape
+        return F.pixel_unshuffle(skip, 2).reshape(n, classes, 4, h // 2, w // 2)
     blocks = F.pixel_unshuffle(skip[:, None], 2)  # (N, 4, H/2, W/2)
     ids = torch.arange(classes, device=skip.device).reshape(1, classes, 1, 1, 1)
     return blocks[:, None] == ids

@@ -233,41 +233,93 @@ class RSSM(nn.Module):
         """True when the decoder takes the motion-compensated last observation."""
         return self.cfg.decoder == "shift"
 
+    def skip_shifts(self, action: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """The whole-cell shifts (N, 2) long and their weights (N,) float that make up the
+        skip of increments `action` (N, 4): the shift is -(dx, dy) / cell. "round": one
+        shift, rounded half to even in float64 (as wolf_planner.observation.shift_window),
+        weight 1; "bilinear": the four shifts around the exact one, bilinear weights (they
+        sum to 1); the no-action model: no shift."""
+        cfg = self.cfg
+        n = action.shape[0]
+        if not cfg.action_input:
+            return [(torch.zeros(n, 2, dtype=torch.long, device=action.device), action.new_ones(n))]
+        exact = -action[:, :2].double() / cfg.cell
+        if cfg.skip_shift == "round":
+            return [(torch.round(exact).long(), action.new_ones(n))]
+        base = torch.floor(exact)
+        frac = (exact - base).to(torch.float32)  # (N, 2) in [0, 1)
+        out = []
+        for di in (0, 1):
+            for dj in (0, 1):
+                wi = frac[:, 0] if di else 1.0 - frac[:, 0]
+                wj = frac[:, 1] if dj else 1.0 - frac[:, 1]
+                shift = base.long() + torch.tensor([di, dj], device=action.device)
+                out.append((shift, wi * wj))
+        return out
+
+    def _shifted_ids(self, prev_obs: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+        """prev_obs (N, 96, 96) class ids translated by whole cells `shift` (N, 2):
+        out[i, j] = prev_obs[i - si, j - sj], UNKNOWN outside. (N, 96 * 96) long."""
+        n, size = prev_obs.shape[0], self.cfg.obs_size
+        src = prev_obs.reshape(n, size * size)
+        ar = torch.arange(size, device=prev_obs.device)
+        ii = ar[None, :, None] - shift[:, 0, None, None]  # (N, size, 1)
+        jj = ar[None, None, :] - shift[:, 1, None, None]  # (N, 1, size)
+        inside = ((ii >= 0) & (ii < size)) & ((jj >= 0) & (jj < size))
+        flat = ii.clamp(0, size - 1) * size + jj.clamp(0, size - 1)
+        return src.gather(1, flat.reshape(n, -1)) * inside.reshape(n, -1)
+
     def skip_raster(
         self, prev_obs: torch.Tensor, action: torch.Tensor, valid: torch.Tensor | None = None
     ) -> torch.Tensor:
-        """The motion-compensated last observation: (N, 96, 96) long class ids.
+        """The shift-last raster: (N, 96, 96) long class ids.
 
         prev_obs (N, 96, 96) class ids of the last observation; action (N, 4) the increment
         from its pose to the pose of the window to predict. The raster is translated by
         -(dx, dy) in whole cells (rounded half to even in float64, as
         wolf_planner.observation.shift_window), vacated cells UNKNOWN; the no-action model
-        does not shift. Rows with valid False (no last observation) are all UNKNOWN.
+        does not shift. Rows with valid False (no last observation) are all UNKNOWN. This is
+        the "round" decoder's skip; `skip_input` gives the skip of either kind.
         """
         cfg = self.cfg
         n, size = prev_obs.shape[0], cfg.obs_size
-        src = prev_obs.reshape(n, size * size)
         if cfg.action_input:
-            ar = torch.arange(size, device=prev_obs.device)
             shift = torch.round(-action[:, :2].double() / cfg.cell).long()  # (N, 2) cells
-            ii = ar[None, :, None] - shift[:, 0, None, None]  # (N, size, 1)
-            jj = ar[None, None, :] - shift[:, 1, None, None]  # (N, 1, size)
-            inside = ((ii >= 0) & (ii < size)) & ((jj >= 0) & (jj < size))
-            flat = ii.clamp(0, size - 1) * size + jj.clamp(0, size - 1)
-            out = src.gather(1, flat.reshape(n, -1)) * inside.reshape(n, -1)
+            out = self._shifted_ids(prev_obs, shift)
         else:
-            out = src
+            out = prev_obs.reshape(n, size * size)
         if valid is not None:
             out = out * valid.reshape(n, 1)
         return out.reshape(n, size, size).long()
 
+    def skip_input(
+        self, prev_obs: torch.Tensor, action: torch.Tensor, valid: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """The decoder's skip for the config's `skip_shift`: "round" -> skip_raster's class
+        ids (N, 96, 96) long; "bilinear" -> the one-hot translated by the exact sub-cell
+        shift, (N, 3, 96, 96) float (the weighted sum of the one-hots of the four whole-cell
+        shifts of `skip_shifts`; every cell's values sum to 1). Same arguments as skip_raster."""
+        if self.cfg.skip_shift == "round" or not self.cfg.action_input:
+            return self.skip_raster(prev_obs, action, valid)
+        n, size, k = prev_obs.shape[0], self.cfg.obs_size, self.cfg.obs_classes
+        ids = torch.arange(k, device=prev_obs.device).reshape(1, k, 1)
+        out = torch.zeros(n, k, size * size, device=prev_obs.device)
+        for shift, w in self.skip_shifts(action):
+            out += (self._shifted_ids(prev_obs, shift)[:, None] == ids) * w.reshape(n, 1, 1)
+        if valid is not None:
+            unknown = (ids == 0).to(out.dtype)  # (1, k, 1): an all-UNKNOWN skip
+            keep = valid.reshape(n, 1, 1).to(out.dtype)
+            out = out * keep + unknown * (1.0 - keep)
+        return out.reshape(n, k, size, size)
+
     def skip_blocks(self, last_obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """The one-hot of skip_raster(last_obs, action) in 2 x 2-block order, (N, 3, 4, 48, 48)
-        float (networks.skip_to_blocks' layout), straight from the last observation: ONE
-        gather from its one-hot (plus an UNKNOWN cell that every cell shifted in from outside
-        the window reads), with the index table built from separable row and column offsets.
-        The inference path (ShiftDecoder.probs_from_blocks); tests/test_rssm.py checks it
-        against skip_raster for every shift.
+        """skip_input(last_obs, action) in 2 x 2-block order, (N, 3, 4, 48, 48) float
+        (networks.skip_to_blocks' layout), straight from the last observation: one gather
+        per whole-cell shift (one for "round", four for "bilinear", summed with their
+        weights) from its one-hot (plus an UNKNOWN cell that every cell shifted in from
+        outside the window reads), with the index table built from separable row and column
+        offsets. The inference path (ShiftDecoder.probs_from_blocks); tests/test_rssm.py
+        checks it against skip_input for every shift.
 
         last_obs (1 or N, 96, 96) class ids; action (N, 4) increments (the no-action model
         does not shift)."""
@@ -278,35 +330,38 @@ class RSSM(nn.Module):
         ids = torch.arange(k, device=dev).reshape(1, k, 1)
         outside = (ids == 0).to(torch.float32).expand(src.shape[0], k, 1)  # UNKNOWN
         table = torch.cat([(src == ids).to(torch.float32), outside], 2)  # (B, k, size^2 + 1)
-        if cfg.action_input:
-            shift = torch.round(-action[:, :2].double() / cfg.cell).long()  # as skip_raster
-        else:
-            shift = torch.zeros(n, 2, dtype=torch.long, device=dev)
         ar = torch.arange(size, device=dev)[None]
-        rows, cols = ar - shift[:, :1], ar - shift[:, 1:]  # (N, size): source row / column
         far = size * size  # the index of the UNKNOWN cell
-        rows = torch.where((rows >= 0) & (rows < size), rows * size, far)
-        cols = torch.where((cols >= 0) & (cols < size), cols, far)
         half = size // 2
-        # contiguous: the broadcast sum below is ~10x slower on the transposed views
-        rows = rows.reshape(n, half, 2).transpose(1, 2).contiguous()  # (N, dy, i)
-        cols = cols.reshape(n, half, 2).transpose(1, 2).contiguous()  # (N, dx, j)
-        index = (rows[:, :, None, :, None] + cols[:, None, :, None, :]).clamp_(max=far)
-        index = index.reshape(n, 1, 4 * half * half).expand(n, k, -1)
-        out = torch.gather(table.expand(n, -1, -1), 2, index)
+        out = None
+        shifts = self.skip_shifts(action)
+        for shift, w in shifts:
+            rows, cols = ar - shift[:, :1], ar - shift[:, 1:]  # (N, size): source row / column
+            rows = torch.where((rows >= 0) & (rows < size), rows * size, far)
+            cols = torch.where((cols >= 0) & (cols < size), cols, far)
+            # contiguous: the broadcast sum below is ~10x slower on the transposed views
+            rows = rows.reshape(n, half, 2).transpose(1, 2).contiguous()  # (N, dy, i)
+            cols = cols.reshape(n, half, 2).transpose(1, 2).contiguous()  # (N, dx, j)
+            index = (rows[:, :, None, :, None] + cols[:, None, :, None, :]).clamp_(max=far)
+            index = index.reshape(n, 1, 4 * half * half).expand(n, k, -1)
+            part = torch.gather(table.expand(n, -1, -1), 2, index)
+            if len(shifts) > 1:
+                part = part * w.reshape(n, 1, 1)
+            out = part if out is None else out + part
         return out.reshape(n, k, 4, half, half)
 
     def skip_sequence(
         self, obs: torch.Tensor, prev_action: torch.Tensor, is_first: torch.Tensor
     ) -> torch.Tensor:
-        """Skips for a sequence: (B, T, 96, 96); step t from obs[:, t-1] and prev_action[:, t]
-        (the increment t-1 -> t), all UNKNOWN at t = 0 and wherever is_first. Never uses obs[:, t]."""
+        """Skips for a sequence (skip_input per step): (B, T, 96, 96) ids or (B, T, 3, 96, 96)
+        float; step t from obs[:, t-1] and prev_action[:, t] (the increment t-1 -> t), all
+        UNKNOWN at t = 0 and wherever is_first. Never uses obs[:, t]."""
         b, t = obs.shape[:2]
         prev_obs = torch.zeros_like(obs)
         prev_obs[:, 1:] = obs[:, :-1]
         valid = ~is_first.bool()
         valid[:, 0] = False
-        skip = self.skip_raster(
+        skip = self.skip_input(
             prev_obs.reshape(b * t, *obs.shape[2:]),
             prev_action.reshape(b * t, -1),
             valid.reshape(b * t),
@@ -316,14 +371,16 @@ class RSSM(nn.Module):
     def decode(self, state: State, skip: torch.Tensor | None = None) -> torch.Tensor:
         """Class logits (..., 3, 96, 96) from a state with any leading dims; skip (..., 96, 96)
         is the motion-compensated last observation (`skip_raster`), needed by the "shift"
-        decoder and ignored by the pure one."""
+        decoder and ignored by the pure one: class ids (..., 96, 96) or a soft one-hot
+        (..., 3, 96, 96) float (`skip_input`)."""
         lead = state.h.shape[:-1]
         h = state.h.reshape(-1, self.cfg.deter)
         z = state.z.reshape(h.shape[0], -1).to(h.dtype)
         if self.uses_skip:
             if skip is None:
-                raise ValueError("the shift decoder needs the skip raster (skip_raster)")
-            out = self.decoder(h, z, skip.reshape(h.shape[0], *skip.shape[-2:]))
+                raise ValueError("the shift decoder needs the skip raster (skip_input)")
+            dims = 3 if skip.is_floating_point() else 2  # soft one-hot or class ids
+            out = self.decoder(h, z, skip.reshape(h.shape[0], *skip.shape[-dims:]))
         else:
             out = self.decoder(h, z)
         return out.reshape(*lead, *out.shape[1:])
@@ -340,7 +397,7 @@ class RSSM(nn.Module):
         if not self.uses_skip:
             return self.calibrated_probs(self.decode(state, skip))
         if skip is None:
-            raise ValueError("the shift decoder needs the skip raster (skip_raster)")
+            raise ValueError("the shift decoder needs the skip raster (skip_input)")
         return self._probs_from_blocks(state, skip_to_blocks(skip, self.cfg.obs_classes))
 
     def _probs_from_blocks(self, state: State, blocks: torch.Tensor) -> torch.Tensor:
@@ -356,7 +413,7 @@ class RSSM(nn.Module):
         """The planner's query: calibrated probabilities (N, 3, 96, 96) of the windows after
         each of N candidate increments `actions` (N, 4), from one posterior state (batch 1)
         and its observation last_obs (1, 96, 96): one batched prior step (prior mode) and one
-        batched decode. The same numbers as predict_probs(img_step(...), skip_raster(...))
+        batched decode. The same numbers as predict_probs(img_step(...), skip_input(...))
         (tests/test_rssm.py), with the skip built by `skip_blocks`."""
         n = actions.shape[0]
         s = State(state.h.expand(n, -1), state.z.expand(n, -1, -1))

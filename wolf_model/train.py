@@ -57,6 +57,10 @@ class TrainConfig:
         at lr 4e-4 the table would need thousands of steps to learn where shift-last is wrong).
     calibrate: fit the probability calibration (wolf_model.calibration) when the run ends.
     threads: torch CPU threads (0: torch's default).
+    init_from: a checkpoint whose weights (and class weights) a NEW run starts from, e.g. to
+        fine-tune the bundled model under another config with the same weight shapes (the
+        "-subcell" skip); the optimizer starts fresh (its warmup applies). Ignored on --resume
+        of a run that has checkpoints.
     tensorboard: also write TensorBoard event files into out/tensorboard (when the tensorboard
         package is installed: the 'tensorboard' extra); image_every: steps between predicted
         rasters beside their targets there (and at the last step).
@@ -86,6 +90,7 @@ class TrainConfig:
     head_lr_mult: float = 10.0
     calibrate: bool = True
     threads: int = 0
+    init_from: str | None = None
     tensorboard: bool = True
     image_every: int = 500
 
@@ -250,6 +255,10 @@ def train(cfg: TrainConfig) -> dict:
             raise ModelError(f"{out}: its latest checkpoint is packaged (no optimizer state)")
         start_step = int(ck["step"])
         weights = np.asarray(ck["class_weights"], dtype=np.float32)
+    elif cfg.init_from is not None:
+        init = load_checkpoint(cfg.init_from)
+        weights = np.asarray(init["class_weights"], dtype=np.float32)
+        ck = {"model": init["model"], "init_from": str(cfg.init_from)}
     if start_step >= cfg.steps:
         path = list_checkpoints(out)[-1]
         result = {"step": start_step, "checkpoint": str(path), "metrics": {}}
@@ -279,7 +288,17 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
     ).to(device)
     groups = _param_groups(rssm, cfg)
     opt = LaProp(groups, lr=cfg.lr, warmup=cfg.warmup)
-    if ck is not None:
+    if ck is not None and "init_from" in ck:
+        try:
+            rssm.load_state_dict(ck["model"])
+        except RuntimeError:
+            raise ModelError(
+                f"--init-from {ck['init_from']}: its weights do not fit config {model_cfg.name}"
+            ) from None
+        # the calibration of the source model does not hold for the fine-tuned one
+        rssm.calib_temperature.fill_(1.0)
+        rssm.calib_bias.zero_()
+    elif ck is not None:
         rssm.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         # the optimizer state carries the old run's rates: this run's --lr / --head-lr-mult /

@@ -8,6 +8,7 @@ from wolf_cli.validation import (
     FAILED_REASON,
     MAX_WORKERS,
     check_out_dir,
+    checkpoint_file,
     existing_path,
     failure_reason,
     finite_float,
@@ -112,6 +113,13 @@ def register(subparsers) -> None:
         help="torch CPU threads (0: default)",
     )
     p.add_argument(
+        "--init-from",
+        type=checkpoint_file,
+        default=None,
+        help="start a new run from this checkpoint's weights (fine-tuning, e.g. the bundled "
+        "model under a '-subcell' config); the optimizer starts fresh",
+    )
+    p.add_argument(
         "--no-tensorboard",
         action="store_true",
         help="no TensorBoard event files in OUT/tensorboard (`tensorboard --logdir OUT`)",
@@ -182,6 +190,7 @@ def _train(args: argparse.Namespace) -> dict:
             head_lr_mult=args.head_lr_mult,
             calibrate=not args.no_calibrate,
             threads=args.threads,
+            init_from=None if args.init_from is None else str(args.init_from),
             tensorboard=not args.no_tensorboard,
             image_every=args.image_every,
         )
