@@ -90,6 +90,18 @@ def test_predictor_matches_rssm_observe(checkpoint):
 
 
 def test_torchscript_export_parity(checkpoint, tmp_path):
+    _check_export_parity(checkpoint, tmp_path)
+
+
+def test_torchscript_export_parity_subcell_skip(checkpoint, tmp_path):
+    """The '-subcell' skip (four weighted gathers) traces to the same predictions."""
+    ck = torch.load(checkpoint, weights_only=False)
+    ck["model_config"]["skip_shift"] = "bilinear"
+    torch.save(ck, tmp_path / "subcell.pt")
+    _check_export_parity(tmp_path / "subcell.pt", tmp_path)
+
+
+def _check_export_parity(checkpoint, tmp_path):
     pred = WorldModelPredictor.load(checkpoint)
     (path,) = export(checkpoint, tmp_path / "model.pt")
     ts = torch.jit.load(str(path))

@@ -248,13 +248,13 @@ class RSSM(nn.Module):
             return [(torch.round(exact).long(), action.new_ones(n))]
         base = torch.floor(exact)
         frac = (exact - base).to(torch.float32)  # (N, 2) in [0, 1)
+        bi, bj = base.long().unbind(1)
         out = []
         for di in (0, 1):
             for dj in (0, 1):
                 wi = frac[:, 0] if di else 1.0 - frac[:, 0]
                 wj = frac[:, 1] if dj else 1.0 - frac[:, 1]
-                shift = base.long() + torch.tensor([di, dj], device=action.device)
-                out.append((shift, wi * wj))
+                out.append((torch.stack([bi + di, bj + dj], 1), wi * wj))
         return out
 
     def _shifted_ids(self, prev_obs: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
