@@ -76,6 +76,14 @@ def test_old_checkpoint_format_is_a_one_line_error_and_packaging_drops_the_optim
     )  # fmt: skip
     ck = load_checkpoint(r["checkpoint"])
     assert ck["calibration"]["temperature"] > 0  # fitted when the run ended
+    cal = ck["calibration"]
+    assert cal["decision_score_after"] >= cal["decision_score_before"]
+    assert torch.equal(
+        ck["model"]["decision_bias"], torch.tensor(cal["decision_bias"], dtype=torch.float32)
+    )
+    # a checkpoint from before the decision offsets loads with a plain argmax
+    older = dict(ck, model={k: v for k, v in ck["model"].items() if k != "decision_bias"})
+    assert float(model_from_checkpoint(older).decision_bias.abs().sum()) == 0.0
     assert float(model_from_checkpoint(ck).calib_temperature) == pytest.approx(
         ck["calibration"]["temperature"]
     )
@@ -86,3 +94,45 @@ def test_old_checkpoint_format_is_a_one_line_error_and_packaging_drops_the_optim
     m1, m2 = model_from_checkpoint(ck), model_from_checkpoint(small)
     for (k, v1), v2 in zip(m1.state_dict().items(), m2.state_dict().values()):
         assert torch.equal(v1, v2), k
+
+
+def test_decision_offsets_mark_half_walls_occupied_for_iou():
+    """Cells with p(occupied) = 0.45 that are occupied 45 % of the time (else unknown: the
+    cell behind a wall half a cell off): argmax calls them unknown (the most likely class),
+    which loses most walls; the fitted offsets mark them
+    occupied, raising the occupied IoU and the mIoU. Offsets stay at
+    zero when the argmax is already the best map. RSSM.decide applies them."""
+    from wolf_model.calibration import _miou, fit_decision_bias
+    from wolf_model.config import ModelConfig
+    from wolf_model.rssm import RSSM
+
+    rng = np.random.default_rng(0)
+    n = 20_000
+    probs = np.tile([0.9, 0.08, 0.02], (n, 1))  # unknown, mostly right
+    y = (rng.uniform(size=n) > 0.9).astype(np.int64)  # 10 % free
+    wall = np.arange(n) < 2_000  # ambiguous half-walls: occupied 45 %, unknown 55 %
+    probs[wall] = [0.55, 0.0, 0.45]
+    y[wall] = np.where(rng.uniform(size=wall.sum()) < 0.45, 2, 0)
+    sure = (np.arange(n) >= 2_000) & (np.arange(n) < 2_500)  # certain walls
+    probs[sure], y[sure] = [0.0, 0.01, 0.99], 2
+    logp = torch.log(torch.from_numpy(probs).float().clamp_min(1e-12))
+    target = torch.from_numpy(y)
+    d, after, before = fit_decision_bias(logp, target)
+    assert d[0] == 0.0 and d[2] > np.log(0.55 / 0.45)  # the half-walls turn occupied
+    assert after > before + 0.02
+
+    def cm(pred):
+        return torch.bincount(target * 3 + pred, minlength=9).reshape(3, 3)
+
+    plain = _miou(cm(logp.argmax(1)))
+    fitted = _miou(cm((logp + torch.from_numpy(d)).argmax(1)))
+    assert fitted == pytest.approx(after) and plain == pytest.approx(before)
+    # already optimal: the map equals the target whatever small offset is tried
+    exact = torch.log(torch.nn.functional.one_hot(target, 3).float() * 0.98 + 0.01)
+    d0, a0, b0 = fit_decision_bias(exact, target)
+    assert np.all(d0 == 0.0) and a0 == b0
+    m = RSSM(ModelConfig(name="micro", deter=64, hidden=16, stoch=8, classes=4, depth=4))
+    p = torch.from_numpy(probs[: 96 * 96].T.reshape(1, 3, 96, 96)).float()
+    assert torch.equal(m.decide(p), p.argmax(1))  # zero offsets: argmax
+    m.decision_bias.copy_(torch.from_numpy(d))
+    assert int((m.decide(p) == 2).sum()) > int((p.argmax(1) == 2).sum())

@@ -8,6 +8,14 @@ temperature T, one bias per class) by minimising the negative log-likelihood of 
 predictions on held-out windows (the cells of every valid, non-first step); the RSSM keeps T and
 b as buffers (`calib_temperature`, `calib_bias`) that every consumer applies
 (`RSSM.calibrated_probs`).
+
+Calibrated probabilities are right for Algorithm 1's thresholds, but their argmax is the
+per-cell most likely class, not the class map with the best IoU: a wall that the sub-cell
+shift puts half into each of two cells has p(occupied) ~ 0.5 in both, and the argmax drops it
+in both, while marking both occupied scores a higher occupied IoU. `fit_decision_bias` fits
+offsets d (one per class, d_unknown = 0) on the same training-window cells so that the class
+map argmax(log p + d) maximises the 3-class mIoU (Table III's score); `RSSM.decide` applies
+them. The probabilities are not changed.
 """
 
 from __future__ import annotations
@@ -37,6 +45,41 @@ def fit_temperature_bias(
     return float(log_t.detach().exp()), b.numpy().astype(np.float32)
 
 
+def _miou(cm: torch.Tensor) -> float:
+    """3-class mIoU of a (3, 3) confusion matrix [target, pred]."""
+    from wolf_model.metrics import mean_iou
+
+    return mean_iou(cm.numpy())
+
+
+@torch.no_grad()
+def fit_decision_bias(
+    log_probs: torch.Tensor, target: torch.Tensor, grid: np.ndarray | None = None
+) -> tuple[np.ndarray, float, float]:
+    """Offsets d (C,), d[0] = 0, maximising the mIoU of the class map argmax(log_probs + d)
+    by a grid search over d[1:] (default -1 .. 2 in steps of 0.1).
+    log_probs (M, C) calibrated log-probabilities, target (M,) long. Returns (d, score with
+    d, score with d = 0)."""
+    grid = np.round(np.arange(-1.0, 2.0001, 0.1), 6) if grid is None else np.asarray(grid)
+    k = log_probs.shape[1]
+    lp, y = log_probs.float(), target.long()
+
+    def score(d: np.ndarray) -> float:
+        pred = (lp + torch.from_numpy(d.astype(np.float32))).argmax(1)
+        cm = torch.bincount(y * k + pred, minlength=k * k).reshape(k, k)
+        return _miou(cm)
+
+    base = score(np.zeros(k))
+    best, best_d = base, np.zeros(k)
+    for df in grid:
+        for do in grid:
+            d = np.array([0.0, df, do])
+            v = score(d)
+            if v > best + 1e-9:
+                best, best_d = v, d
+    return best_d.astype(np.float32), best, base
+
+
 @torch.no_grad()
 def collect_prior_logits(
     objective, loader, batches: int, max_cells: int, seed: int = 0, device="cpu"
@@ -63,8 +106,9 @@ def collect_prior_logits(
 
 
 def fit_calibration(objective, loader, batches: int = 16, max_cells: int = 400_000, device="cpu"):
-    """Fit T and b on prior predictions and store them in the objective's RSSM; returns
-    {"temperature", "bias", "nll_before", "nll_after", "cells"}."""
+    """Fit T and b on prior predictions, then the decision offsets on the same cells, and
+    store them in the objective's RSSM; returns {"temperature", "bias", "nll_before",
+    "nll_after", "decision_bias", "decision_score_before", "decision_score_after", "cells"}."""
     rssm = objective.rssm
     was_training = rssm.training
     rssm.eval()
@@ -74,11 +118,17 @@ def fit_calibration(objective, loader, batches: int = 16, max_cells: int = 400_0
     nll1 = float(torch.nn.functional.cross_entropy(x / t + torch.from_numpy(b), y))
     rssm.calib_temperature.fill_(t)
     rssm.calib_bias.copy_(torch.from_numpy(b))
+    logp = torch.log_softmax(x / t + torch.from_numpy(b), 1)
+    d, score1, score0 = fit_decision_bias(logp, y)
+    rssm.decision_bias.copy_(torch.from_numpy(d))
     rssm.train(was_training)
     return {
         "temperature": t,
         "bias": b.tolist(),
         "nll_before": nll0,
         "nll_after": nll1,
+        "decision_bias": d.tolist(),
+        "decision_score_before": score0,
+        "decision_score_after": score1,
         "cells": int(len(y)),
     }

@@ -104,6 +104,13 @@ class WorldModelPredictor:
         return self.model.predict_branches(self._state, self._last_obs, a_t).cpu().numpy()
 
     @torch.no_grad()
+    def decide(self, probs: np.ndarray) -> np.ndarray:
+        """Class map (..., 96, 96) uint8 of probabilities (..., 3, 96, 96) from `predict`:
+        argmax with the model's decision offsets (RSSM.decide; wolf_model.calibration)."""
+        p = torch.from_numpy(np.asarray(probs, np.float32)).to(self.device)
+        return self.model.decide(p).cpu().numpy().astype(np.uint8)
+
+    @torch.no_grad()
     def reconstruct(self) -> np.ndarray:
         """(3, 96, 96) probabilities decoded from the current posterior."""
         if self._state is None:

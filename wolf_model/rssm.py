@@ -87,6 +87,10 @@ class RSSM(nn.Module):
         # (wolf_model.calibration); identity until then.
         self.register_buffer("calib_temperature", torch.ones(()))
         self.register_buffer("calib_bias", torch.zeros(cfg.obs_classes))
+        # Class-map decision offsets: the predicted class is argmax(log p + decision_bias),
+        # fitted after the calibration for IoU (wolf_model.calibration.fit_decision_bias);
+        # the probabilities themselves (what Algorithm 1 thresholds) do not use it.
+        self.register_buffer("decision_bias", torch.zeros(cfg.obs_classes))
         # Sequence model: each input Linear-RMSNorm-SiLU, concatenated, block GRU.
         self.in_h = Dense(d, hdn)
         self.in_z = Dense(cfg.stoch_dim, hdn)
@@ -389,6 +393,12 @@ class RSSM(nn.Module):
         """Class probabilities softmax(logits / T + b) over dim -3 of (..., 3, H, W), fp32."""
         x = logits.float() / self.calib_temperature + self.calib_bias[:, None, None]
         return torch.softmax(x, dim=-3)
+
+    def decide(self, probs: torch.Tensor) -> torch.Tensor:
+        """Class ids (..., H, W) of calibrated probabilities (..., 3, H, W):
+        argmax(log p + decision_bias) (plain argmax while the offsets are zero)."""
+        logp = torch.log(probs.float().clamp_min(1e-12))
+        return (logp + self.decision_bias[:, None, None]).argmax(-3)
 
     def predict_probs(self, state: State, skip: torch.Tensor | None = None) -> torch.Tensor:
         """Calibrated class probabilities (N, 3, 96, 96) of a (N,)-batch state: the

@@ -187,10 +187,18 @@ def model_from_checkpoint(ck: dict) -> RSSM:
     """The RSSM of a checkpoint dict; ModelError when the weights do not fit its config."""
     model = RSSM(ModelConfig.from_dict(ck["model_config"]))
     try:
-        model.load_state_dict(ck["model"])
+        model.load_state_dict(_with_decision_bias(ck["model"], model))
     except RuntimeError:
         raise ModelError("checkpoint weights do not match its model config") from None
     return model
+
+
+def _with_decision_bias(state: dict, model: RSSM) -> dict:
+    """A state dict with `decision_bias` (zeros, a plain argmax, for checkpoints written
+    before the decision offsets existed)."""
+    if "decision_bias" in state:
+        return state
+    return {**state, "decision_bias": torch.zeros_like(model.decision_bias)}
 
 
 class _WindowSampler(torch.utils.data.Sampler):
@@ -290,7 +298,7 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
     opt = LaProp(groups, lr=cfg.lr, warmup=cfg.warmup)
     if ck is not None and "init_from" in ck:
         try:
-            rssm.load_state_dict(ck["model"])
+            rssm.load_state_dict(_with_decision_bias(ck["model"], rssm))
         except RuntimeError:
             raise ModelError(
                 f"--init-from {ck['init_from']}: its weights do not fit config {model_cfg.name}"
@@ -298,8 +306,9 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
         # the calibration of the source model does not hold for the fine-tuned one
         rssm.calib_temperature.fill_(1.0)
         rssm.calib_bias.zero_()
+        rssm.decision_bias.zero_()
     elif ck is not None:
-        rssm.load_state_dict(ck["model"])
+        rssm.load_state_dict(_with_decision_bias(ck["model"], rssm))
         opt.load_state_dict(ck["optimizer"])
         # the optimizer state carries the old run's rates: this run's --lr / --head-lr-mult /
         # --warmup apply (a lower --lr on --resume is how a plateaued run is annealed)
@@ -425,6 +434,7 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
         if world > 1:
             dist.broadcast(rssm.calib_temperature, 0)
             dist.broadcast(rssm.calib_bias, 0)
+            dist.broadcast(rssm.decision_bias, 0)
         if is_main:
             ckpt_path = _save(out, rssm, opt, step, cfg, model_cfg, summary, weights)
     result = {"step": step, "metrics": last, "checkpoint": str(ckpt_path), **summary}
@@ -513,7 +523,7 @@ def package_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
     return _save_atomic(ck, dst)
 
 
-CALIBRATION_BUFFERS = ("calib_temperature", "calib_bias")
+CALIBRATION_BUFFERS = ("calib_temperature", "calib_bias", "decision_bias")
 
 
 def average_checkpoints(srcs, dst: str | os.PathLike) -> Path:

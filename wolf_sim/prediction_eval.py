@@ -10,7 +10,8 @@ a_t = action(x_t, x_{t+1}); all predictions are scored against the measured O_{t
 confusion matrix per method over all frames (wolf_model.metrics.PredictionMetrics).
 
 Methods (`NextObservationMethod` protocol):
-- `full`: the world model. observe(O_t, a_{t-1}), predict(a_t), argmax over the 3 classes.
+- `full`: the world model. observe(O_t, a_{t-1}), predict(a_t), the class map argmax(log p + d)
+  with the model's decision offsets d (zero: plain argmax; wolf_model.calibration).
 - `no_action`: the same with the separately trained no-action ablation (config ``*-noact``).
 - `map_completion`: a MapEx-style stand-in (Ho et al. 2025 complete a global map, then the
   paper projects it into the next pose's window through the sensor model). See
@@ -264,7 +265,9 @@ class ShiftLast:
 
 
 class WorldModelMethod:
-    """The RSSM world model: observe(O_t, a_{t-1}) then predict(a_t) (prior mode), argmax.
+    """The RSSM world model: observe(O_t, a_{t-1}) then predict(a_t) (prior mode), the class
+    map by the predictor's `decide` (argmax with the model's fitted decision offsets) when it
+    has one, else argmax.
 
     predictor: a wolf_model.inference.WorldModelPredictor (or anything with its observe /
     predict / reconstruct / reset). With `reconstruct`, `last_reconstruction` holds the
@@ -300,6 +303,9 @@ class WorldModelMethod:
         self.observe_only(obs, prev_action)
         a = bound_action(np.asarray(action, np.float32))[None]
         self.last_probs = self.predictor.predict(a)[0]
+        decide = getattr(self.predictor, "decide", None)  # the model's decision offsets
+        if decide is not None:
+            return decide(self.last_probs)
         return self.last_probs.argmax(0).astype(np.uint8)
 
 
