@@ -184,11 +184,13 @@ def _objective(cfg=MICRO):
     return WorldModelObjective(RSSM(cfg), [1.0, 1.0, 1.0])
 
 
-def test_prior_prediction_of_o_t_plus_1_never_sees_o_t_plus_1():
+@pytest.mark.parametrize("skip_shift", ["round", "bilinear"])
+def test_prior_prediction_of_o_t_plus_1_never_sees_o_t_plus_1(skip_shift):
     """No leakage: the prior decoding for step t+1 (trained by the pred term, used for
     prediction) is built from O_<=t and a_<=t. Perturbing O_{t+1}.. leaves it unchanged,
-    while perturbing O_t changes it (the skip and the posterior do use O_t)."""
-    obj = _objective()
+    while perturbing O_t changes it (the skip and the posterior do use O_t). For the
+    whole-cell skip and the "-subcell" one."""
+    obj = _objective(dataclasses.replace(MICRO, skip_shift=skip_shift))
     obs, act, first = _inputs(b=2, t=6, seed=4)
     t = 3
     _, _, _, prior = obj.decode_sequence(obs, act, first, sample=False)
@@ -204,7 +206,12 @@ def test_prior_prediction_of_o_t_plus_1_never_sees_o_t_plus_1():
     # the skip of step t+1 is O_t shifted by a_t: built from O_t and a_t only
     prev = shift_actions(act, first)
     skip = obj.rssm.skip_sequence(obs, prev, first)
-    assert torch.equal(skip[:, t + 1], obj.rssm.skip_raster(obs[:, t].long(), act[:, t]))
+    assert torch.equal(skip[:, t + 1], obj.rssm.skip_input(obs[:, t].long(), act[:, t]))
+    if skip_shift == "round":
+        assert torch.equal(skip[:, t + 1], obj.rssm.skip_raster(obs[:, t].long(), act[:, t]))
+    else:
+        assert skip.shape == (2, 6, 3, 96, 96)
+        assert torch.equal(skip[:, 0, 0], torch.ones(2, 96, 96))  # nothing before step 0
 
 
 def test_loss_has_prior_prediction_term_and_paper_objective_without_it():
@@ -375,24 +382,6 @@ def test_subcell_skip_is_the_one_hot_at_the_exact_shift():
     assert torch.equal(invalid[1][0], torch.ones(96, 96))
     noact = RSSM(dataclasses.replace(SUBCELL, action_input=False))
     assert torch.equal(noact.skip_input(obs, act), obs)  # ids, unshifted
-
-
-def test_subcell_prior_prediction_never_sees_o_t_plus_1():
-    """No leakage with the sub-cell skip: the prior decoding of step t+1 depends on O_<=t
-    and a_<=t only, and its skip is skip_input(O_t, a_t)."""
-    obj = _objective(SUBCELL)
-    obs, act, first = _inputs(b=2, t=6, seed=4)
-    t = 3
-    _, _, _, prior = obj.decode_sequence(obs, act, first, sample=False)
-    later = obs.clone()
-    later[:, t + 1 :] = torch.randint(0, 3, later[:, t + 1 :].shape).to(obs.dtype)
-    _, _, _, prior2 = obj.decode_sequence(later, act, first, sample=False)
-    assert torch.equal(prior[:, : t + 2], prior2[:, : t + 2])
-    assert not torch.equal(prior[:, t + 2 :], prior2[:, t + 2 :])
-    skip = obj.rssm.skip_sequence(obs, shift_actions(act, first), first)
-    assert skip.shape == (2, 6, 3, 96, 96)
-    assert torch.equal(skip[:, t + 1], obj.rssm.skip_input(obs[:, t].long(), act[:, t]))
-    assert torch.equal(skip[:, 0, 0], torch.ones(2, 96, 96))  # nothing before the first step
 
 
 def test_subcell_inference_path_matches_the_reference_forward():
