@@ -21,11 +21,13 @@ from wolf_sim.mission import MissionConfig, run_mission
 # switches whenever its cluster gets a new id, so every planner flies farther in the same time
 # (before: epic 58912 voxels / 19.924 m / 74, fuel 58099 / 12.655 / 49, wolf-literal 48942 /
 # 16.448 / 49). The wolf-literal row again on the merge of that branch, with the bundled model
-# trained on to step 1400 (cf7520e; 58852 / 18.267 / 49 with the step-650 model).
+# trained on to step 1400 (cf7520e; 58852 / 18.267 / 49 with the step-650 model). The
+# wolf-literal row again on the i14-gate branch, when the bundled model became tiny-subcell
+# step 100 (53053 / 14.287 / 49 with step 1400).
 RECORDED = {
     ("tunnel", "epic", 15.0): (67637, 24.019, 74),
     ("tunnel", "fuel", 10.0): (88462, 23.849, 49),
-    ("tunnel", "wolf-literal", 10.0): (53053, 14.287, 49),
+    ("tunnel", "wolf-literal", 10.0): (47901, 10.658, 49),
 }
 
 
