@@ -280,9 +280,10 @@ def skip_to_blocks(skip: torch.Tensor, classes: int) -> torch.Tensor:
     """(N, H, W) class ids -> (N, classes, 4, H/2, W/2) one-hot in 2 x 2-block order
     ([n, c, 2 dy + dx, i, j] = skip[n, 2i + dy, 2j + dx] == c), ShiftDecoder.probs_from_blocks'
     input; a soft one-hot (N, classes, H, W) float -> the same layout of its values."""
-    if skip.is_floating_point():
+    if skip.is_floating_point():  # a permuted copy (~10x faster than pixel_unshuffle here)
         n, _, h, w = skip.shape
-        return F.pixel_unshuffle(skip, 2).reshape(n, classes, 4, h // 2, w // 2)
+        x = skip.reshape(n, classes, h // 2, 2, w // 2, 2).permute(0, 1, 3, 5, 2, 4)
+        return x.reshape(n, classes, 4, h // 2, w // 2)
     blocks = F.pixel_unshuffle(skip[:, None], 2)  # (N, 4, H/2, W/2)
     ids = torch.arange(classes, device=skip.device).reshape(1, classes, 1, 1, 1)
     return blocks[:, None] == ids

@@ -319,8 +319,8 @@ class RSSM(nn.Module):
     def skip_blocks(self, last_obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """skip_input(last_obs, action) in 2 x 2-block order, (N, 3, 4, 48, 48) float
         (networks.skip_to_blocks' layout), straight from the last observation: one gather
-        per whole-cell shift (one for "round", four for "bilinear", summed with their
-        weights) from its one-hot (plus an UNKNOWN cell that every cell shifted in from
+        from its one-hot (for "bilinear" one gather of the window the four whole-cell shifts
+        read, then their weighted sum) (plus an UNKNOWN cell that every cell shifted in from
         outside the window reads), with the index table built from separable row and column
         offsets. The inference path (ShiftDecoder.probs_from_blocks); tests/test_rssm.py
         checks it against skip_input for every shift.
@@ -337,21 +337,36 @@ class RSSM(nn.Module):
         ar = torch.arange(size, device=dev)[None]
         far = size * size  # the index of the UNKNOWN cell
         half = size // 2
-        out = None
         shifts = self.skip_shifts(action)
-        for shift, w in shifts:
-            rows, cols = ar - shift[:, :1], ar - shift[:, 1:]  # (N, size): source row / column
+        if len(shifts) == 4:
+            # bilinear: ONE gather of the (size + 1)^2 window that the four whole-cell shifts
+            # read (G[a, b] = O[a - si - 1, b - sj - 1] for the smallest shift (si, sj)),
+            # then its four weighted (size x size) slices; ~4x cheaper than four gathers
+            base = shifts[0][0] + 1
+            ar1 = torch.arange(size + 1, device=dev)[None]
+            rows, cols = ar1 - base[:, :1], ar1 - base[:, 1:]  # (N, size + 1)
             rows = torch.where((rows >= 0) & (rows < size), rows * size, far)
             cols = torch.where((cols >= 0) & (cols < size), cols, far)
-            # contiguous: the broadcast sum below is ~10x slower on the transposed views
-            rows = rows.reshape(n, half, 2).transpose(1, 2).contiguous()  # (N, dy, i)
-            cols = cols.reshape(n, half, 2).transpose(1, 2).contiguous()  # (N, dx, j)
-            index = (rows[:, :, None, :, None] + cols[:, None, :, None, :]).clamp_(max=far)
-            index = index.reshape(n, 1, 4 * half * half).expand(n, k, -1)
-            part = torch.gather(table.expand(n, -1, -1), 2, index)
-            if len(shifts) > 1:
-                part = part * w.reshape(n, 1, 1)
-            out = part if out is None else out + part
+            index = (rows[:, :, None] + cols[:, None, :]).clamp_(max=far)
+            index = index.reshape(n, 1, (size + 1) ** 2).expand(n, k, -1)
+            g = torch.gather(table.expand(n, -1, -1), 2, index).reshape(n, k, size + 1, size + 1)
+            out = None
+            for (di, dj), (_, w) in zip(((0, 0), (0, 1), (1, 0), (1, 1)), shifts, strict=True):
+                part = g[:, :, 1 - di : 1 - di + size, 1 - dj : 1 - dj + size] * w.reshape(
+                    n, 1, 1, 1
+                )
+                out = part if out is None else out + part
+            return skip_to_blocks(out, k)
+        ((shift, _),) = shifts
+        rows, cols = ar - shift[:, :1], ar - shift[:, 1:]  # (N, size): source row / column
+        rows = torch.where((rows >= 0) & (rows < size), rows * size, far)
+        cols = torch.where((cols >= 0) & (cols < size), cols, far)
+        # contiguous: the broadcast sum below is ~10x slower on the transposed views
+        rows = rows.reshape(n, half, 2).transpose(1, 2).contiguous()  # (N, dy, i)
+        cols = cols.reshape(n, half, 2).transpose(1, 2).contiguous()  # (N, dx, j)
+        index = (rows[:, :, None, :, None] + cols[:, None, :, None, :]).clamp_(max=far)
+        index = index.reshape(n, 1, 4 * half * half).expand(n, k, -1)
+        out = torch.gather(table.expand(n, -1, -1), 2, index)
         return out.reshape(n, k, 4, half, half)
 
     def skip_sequence(
