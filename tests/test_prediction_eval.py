@@ -190,7 +190,8 @@ def test_every_method_meets_the_protocol(checkpoints):
 
 
 def test_world_model_alignment_matches_a_manual_replay(checkpoints):
-    """full: observe(O_t, a_{t-1}) then predict(a_t), argmax: replayed by hand."""
+    """full: observe(O_t, a_{t-1}) then predict(a_t), the class map with the model's decision
+    offsets (argmax(log p + d)): replayed by hand."""
     scene = box_room_scene()
     poses = np.array([[0, 0, 1.5, 0], [2, 0, 1.5, 0.4], [2, 2.5, 1.5, 1.0], [0, 2, 1.5, 2.0]])
     method = pe.WorldModelMethod(WorldModelPredictor.load(checkpoints["full"]))
@@ -198,8 +199,11 @@ def test_world_model_alignment_matches_a_manual_replay(checkpoints):
     ref = WorldModelPredictor.load(checkpoints["full"])
     for t in range(len(r.actions)):
         ref.observe(r.obs[t], r.actions[t - 1] if t else None)
-        expect = ref.predict(r.actions[t][None])[0].argmax(0)
+        probs = ref.predict(r.actions[t][None])[0]
+        d = ref.model.decision_bias.numpy()[:, None, None]
+        expect = (np.log(np.maximum(probs, 1e-12)) + d).argmax(0)
         assert np.array_equal(r.predictions["full"][t], expect)
+        assert np.array_equal(ref.decide(probs), expect)
         assert np.array_equal(r.reconstructions[t], ref.reconstruct().argmax(0))
     assert r.metrics["full"]["frames"] == 3
 
