@@ -175,7 +175,8 @@ class ShiftDecoder(nn.Module):
         bias: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Logits (N, 3, 96, 96). scale / bias: the calibration logits * scale + bias, folded
-        into the two last (linear) maps (exact: every cell takes one row of `skip_logits`),
+        into the two last (linear) maps (exact: every cell takes a convex mix of the rows of
+        `skip_logits`, weights summing to 1),
         so it costs no pass over the window."""
         x = self.seed(h, z)
         k = self.skip_logits.shape[0]
