@@ -810,17 +810,18 @@ class ExplorationPlanner:
         start = np.asarray(ref.position, dtype=float)
         hop = self._escape_hop(start)
         if hop is None:
-            path = self._path_from_moving_start(ref, goal)
-            if path is None or len(path) < 2:
-                path = self._tight_path(start, goal)
-            return path, None
+            return self._or_tight_path(self._path_from_moving_start(ref, goal), start, goal), None
         point, clearance = hop
-        rest = self.graph.path(self.map, point, goal)
-        if rest is None or len(rest) < 2:
-            rest = self._tight_path(point, goal)
+        rest = self._or_tight_path(self.graph.path(self.map, point, goal), point, goal)
         if rest is None or len(rest) < 2:
             return None, None
         return np.vstack([start[None], rest]), clearance
+
+    def _or_tight_path(self, path, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+        """`path` when it has a segment, else the tight path start -> goal (`_tight_path`)."""
+        if path is None or len(path) < 2:
+            return self._tight_path(start, goal)
+        return path
 
     def _escape_hop(self, start: np.ndarray) -> tuple[np.ndarray, float] | None:
         """(nearest cell centre that keeps the smallest trajectory margin, the start's own
