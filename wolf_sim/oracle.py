@@ -135,8 +135,6 @@ class OraclePredictor:
         world = dirs @ rotation.T
         dist, geomid = lidar.cast(self.backend.world.data, world, origin)
         hit = geomid >= 0
-        if not hit.all():
-            world, dist, hit = world[hit], dist[hit], hit[hit]
         return rasterize_rays(
             origin, world, dist, hit, lidar.config.max_range, origin, self.bev, self.raster_backend
         )
