@@ -48,10 +48,16 @@ from wolf_planner.scan_fusion import MapUpdate, ScanFuser
 from wolf_planner.sensor import MID360, SensorModel
 from wolf_planner.timing import ModuleTimer
 from wolf_planner.tour import build_cost_matrix, make_tour_solver
-from wolf_planner.trajectory import CorridorConfig, MinJerkQP, SafeCorridor, TrajectoryConfig
+from wolf_planner.trajectory import (
+    CorridorConfig,
+    MinJerkQP,
+    SafeCells,
+    SafeCorridor,
+    TrajectoryConfig,
+)
 from wolf_planner.types import Scan, Setpoint, VehicleState, wrap_angle
 from wolf_planner.viewpoints import Viewpoint, ViewpointGenerator
-from wolf_planner.voxel_map import UNKNOWN, MapConfig, VoxelMap
+from wolf_planner.voxel_map import FREE, UNKNOWN, MapConfig, VoxelMap
 
 
 @dataclass(frozen=True)
@@ -856,9 +862,9 @@ class ExplorationPlanner:
         i0 = np.clip(vm.world_to_index(np.minimum(start, goal) - 6.0)[0], 0, hi_idx)
         i1 = np.clip(vm.world_to_index(np.maximum(start, goal) + 6.0)[0], 0, hi_idx)
         size = tuple(int(x) for x in i1 - i0 + 1)
-        cells = np.indices(size).reshape(3, -1).T + i0
+        region = self._safe_cells(vm.index_to_world(i0)[0], vm.index_to_world(i1)[0])
         passable = np.zeros(tuple(x + 2 for x in size), dtype=bool)
-        passable[1:-1, 1:-1, 1:-1] = vm.is_safe(vm.index_to_world(cells), margin).reshape(size)
+        passable[1:-1, 1:-1, 1:-1] = region.free & (region.clearance >= margin)
         ends = np.clip(vm.world_to_index(np.stack([start, goal])), i0, i1) - i0 + 1
         flat = np.ravel_multi_index(tuple(ends.T), passable.shape)
         found = GridAStar(passable, vm.resolution, 1.5).search(
@@ -872,7 +878,7 @@ class ExplorationPlanner:
 
         def clear(i: int, j: int) -> bool:
             return vm.segment_free(path[i], path[j], margin) and self._seed_box_safe(
-                path[i], path[j]
+                path[i], path[j], cells=region
             )
 
         # shortcuts: from each kept point the farthest clear one, found by doubling the step
@@ -923,20 +929,51 @@ class ExplorationPlanner:
             out.append(b)
         return np.asarray(out)
 
-    def _seed_box_safe(self, a: np.ndarray, b: np.ndarray, margin: float | None = None) -> bool:
+    def _seed_box_safe(
+        self, a: np.ndarray, b: np.ndarray, margin: float | None = None,
+        cells: SafeCells | None = None,
+    ) -> bool:  # fmt: skip
         """The bounding box of segment a-b keeps `margin` (default the smallest corridor
         margin), sampled at the map resolution: the safe corridor seeds each segment with that
         box and fails where even its halves near a door jamb are not safe (stress_00: a
         shortcut from 2.7 m height through a 0.97 m door braked 150 s in place), so the tight
-        path's shortcuts keep it."""
+        path's shortcuts keep it. cells: `SafeCells` of the map that answer without sampling
+        (the same answer) when they hold the box."""
         lo, hi = np.minimum(a, b), np.maximum(a, b)
         step = self.map.resolution
         n = np.maximum(2, np.ceil((hi - lo) / step - 1e-9).astype(int) + 1)
         axes = [np.linspace(lo[k], hi[k], n[k]) for k in range(3)]
-        pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         if margin is None:
             margin = self.config.trajectory_margins[-1]
+        if cells is not None:
+            safe = cells.grid_safe(axes, margin)
+            if safe is not None:
+                return safe
+        pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         return bool(np.all(self.map.is_safe(pts, margin)))
+
+    def _safe_cells(self, lo: np.ndarray, hi: np.ndarray) -> SafeCells:
+        """`SafeCells` of the map cells that hold the world box [lo, hi] (3,) m: FREE and the
+        clearance of each (cells outside the grid are not free, as `VoxelMap.is_safe` takes
+        them for UNKNOWN)."""
+        vm = self.map
+        first = vm.world_to_index(lo[None])[0]
+        last = vm.world_to_index(hi[None])[0]
+        shape = tuple(int(x) for x in last - first + 1)
+        free = np.zeros(shape, dtype=bool)
+        clearance = np.zeros(shape)
+        g0 = np.maximum(first, 0)
+        g1 = np.minimum(last, np.asarray(vm.shape) - 1)
+        if np.all(g1 >= g0):
+            src = tuple(slice(int(p), int(q) + 1) for p, q in zip(g0, g1))
+            dst = tuple(slice(int(p - f), int(q - f) + 1) for p, q, f in zip(g0, g1, first))
+            sub_free = vm.state[src] == FREE
+            idx = np.argwhere(sub_free)
+            sub_clear = np.zeros(sub_free.shape)
+            if len(idx):
+                sub_clear[tuple(idx.T)] = vm.occupied_distance(vm.index_to_world(idx + g0))
+            free[dst], clearance[dst] = sub_free, sub_clear
+        return SafeCells(vm.origin, vm.resolution, first, free, clearance)
 
     def _trajectory_safe(self) -> bool:
         """The tracked trajectory from this cycle's command time on keeps
@@ -974,9 +1011,13 @@ class ExplorationPlanner:
                 self._brake()
                 return "no_path"
             tightest = None  # the last corridor built (the smallest margin: the most room)
+            # one table of the cells around the path serves every margin's box tests
+            cells = self._safe_cells(
+                *SafeCorridor(self._is_safe, self.config.corridor).extent(path)
+            )
             for margin in self.config.trajectory_margins:
                 corridor_cfg = dataclasses.replace(self.config.corridor, margin=margin)
-                corridor = SafeCorridor(self._is_safe, corridor_cfg).build(
+                corridor = SafeCorridor(self._is_safe, corridor_cfg, cells).build(
                     path, None if start_margin is None else min(start_margin, margin)
                 )
                 if corridor is None:

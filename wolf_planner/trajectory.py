@@ -66,35 +66,125 @@ class Corridor:
         return np.all((p >= lo - tol) & (p <= hi + tol), axis=1)
 
 
-def _grid(lo: np.ndarray, hi: np.ndarray, step: float) -> np.ndarray:
-    """(K, 3) points covering the box [lo, hi] with spacing <= step, corners included.
-
-    Per axis the values of np.linspace(lo, hi, n), written straight into one array (the
-    corridor growth samples ~100 faces per plan: meshgrid + stack cost 3x as much)."""
+def _grid_axes(lo: np.ndarray, hi: np.ndarray, step: float) -> list[np.ndarray]:
+    """Per axis the sample coordinates of `_grid`: np.linspace(lo, hi, n) with spacing <= step,
+    both ends included."""
     n = [max(2, int(np.ceil((hi[i] - lo[i]) / step - 1e-9)) + 1) for i in range(3)]
-    out = np.empty((n[0], n[1], n[2], 3))
+    axes = []
     for i in range(3):
         axis = np.arange(n[i]) * ((hi[i] - lo[i]) / (n[i] - 1)) + lo[i]
         axis[-1] = hi[i]
+        axes.append(axis)
+    return axes
+
+
+def _grid(lo: np.ndarray, hi: np.ndarray, step: float) -> np.ndarray:
+    """(K, 3) points covering the box [lo, hi] with spacing <= step, corners included.
+
+    The product of `_grid_axes`, written straight into one array (the corridor growth samples
+    ~100 faces per plan: meshgrid + stack cost 3x as much)."""
+    return _product(_grid_axes(lo, hi, step))
+
+
+def _product(axes: list[np.ndarray]) -> np.ndarray:
+    """(K, 3) points of the grid with these per-axis coordinates, in C order."""
+    out = np.empty((len(axes[0]), len(axes[1]), len(axes[2]), 3))
+    for i in range(3):
         shape = [1, 1, 1]
-        shape[i] = n[i]
-        out[..., i] = axis.reshape(shape)
+        shape[i] = len(axes[i])
+        out[..., i] = axes[i].reshape(shape)
     return out.reshape(-1, 3)
+
+
+class SafeCells:
+    """The cells [first, first + shape) of a regular grid (origin (3,) m, resolution m): whether
+    each is FREE and its clearance (m, cell centre to the nearest OCCUPIED cell centre), for
+    box tests at any margin in O(1) by summed-area tables of the unsafe cells.
+
+    `grid_safe` answers what a point query (`VoxelMap.is_safe` at that margin, unknown cells
+    unsafe) of every sample of a grid would: a sample lies in the cell floor((x - origin) /
+    resolution) of each axis, so the samples of a grid hit the product of their per-axis cells,
+    which is an index box whenever no axis skips a cell. The corridor growth and the tight
+    path's seed-box tests sample ~100-700 faces and boxes per plan; this is one table per
+    margin instead (`ExplorationPlanner._safe_cells` builds it from the map)."""
+
+    def __init__(self, origin, resolution: float, first, free: np.ndarray, clearance: np.ndarray):
+        self.origin = np.asarray(origin, dtype=np.float64).reshape(3)
+        self.resolution = float(resolution)
+        self.first = np.asarray(first, dtype=np.int64).reshape(3)
+        self.free = np.asarray(free, dtype=bool)
+        self.clearance = np.asarray(clearance, dtype=np.float64)
+        assert self.free.shape == self.clearance.shape and self.free.ndim == 3
+        self.last = self.first + np.asarray(self.free.shape) - 1
+        self._tables: dict[float, np.ndarray] = {}
+
+    def _table(self, margin: float) -> np.ndarray:
+        """(nx+1, ny+1, nz+1) summed-area table of the cells that do not keep `margin`."""
+        table = self._tables.get(margin)
+        if table is None:
+            bad = ~(self.free & (self.clearance >= margin))
+            table = np.zeros(tuple(s + 1 for s in bad.shape), dtype=np.int32)
+            table[1:, 1:, 1:] = bad.cumsum(0, dtype=np.int32).cumsum(1).cumsum(2)
+            self._tables[margin] = table
+        return table
+
+    def grid_safe(self, axes: list[np.ndarray], margin: float) -> bool | None:
+        """Every point of the grid with these per-axis coordinates (3 sorted 1-D arrays, m)
+        lies in a cell that keeps `margin`; None when some sample lies outside these cells or
+        an axis's samples skip a cell (the caller then queries the points)."""
+        lo, hi = [0, 0, 0], [0, 0, 0]
+        for i in range(3):
+            c = np.floor((axes[i] - self.origin[i]) / self.resolution)
+            if len(c) > 1 and np.any(np.diff(c) > 1.0):
+                return None
+            lo[i] = int(c[0]) - int(self.first[i])
+            hi[i] = int(c[-1]) - int(self.first[i]) + 1
+            if lo[i] < 0 or hi[i] > self.free.shape[i]:
+                return None
+        t = self._table(margin)
+        (x0, y0, z0), (x1, y1, z1) = lo, hi
+        bad = (
+            t[x1, y1, z1] - t[x0, y1, z1] - t[x1, y0, z1] - t[x1, y1, z0]
+            + t[x0, y0, z1] + t[x0, y1, z0] + t[x1, y0, z0] - t[x0, y0, z0]
+        )  # fmt: skip
+        return bool(bad == 0)
 
 
 class SafeCorridor:
     """Grows axis-aligned safe boxes around path segments with a map query.
 
     is_safe(points (N, 3) m, margin m) -> (N,) bool must be True only in known free space at
-    least `margin` from occupied cells (e.g. `lambda p, m: voxel_map.is_safe(p, m)`).
+    least `margin` from occupied cells (e.g. `lambda p, m: voxel_map.is_safe(p, m)`). cells:
+    optional `SafeCells` of the same map around the path (`extent`), which answers the box
+    tests without sampling (the same answers; tests outside it query is_safe).
     """
 
-    def __init__(self, is_safe: SafeQuery, config: CorridorConfig | None = None):
+    def __init__(
+        self, is_safe: SafeQuery, config: CorridorConfig | None = None,
+        cells: SafeCells | None = None,
+    ):  # fmt: skip
         self.is_safe = is_safe
         self.config = config or CorridorConfig()
+        self.cells = cells
 
-    def _safe(self, points: np.ndarray, margin: float | None = None) -> bool:
-        return bool(np.all(self.is_safe(points, self.config.margin if margin is None else margin)))
+    def _box_safe(self, lo: np.ndarray, hi: np.ndarray, margin: float | None = None) -> bool:
+        """Every sample of the box [lo, hi] at the corridor resolution (`_grid`) keeps `margin`
+        (default the config's)."""
+        margin = self.config.margin if margin is None else margin
+        axes = _grid_axes(lo, hi, self.config.resolution)
+        if self.cells is not None:
+            safe = self.cells.grid_safe(axes, margin)
+            if safe is not None:
+                return safe
+        return bool(np.all(self.is_safe(_product(axes), margin)))
+
+    def extent(self, path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) (3,) m: a box holding every point `build` may test for this path (the
+        refined path grown by the expansion limits and one resolution step)."""
+        cfg = self.config
+        ref = self._refine(np.asarray(path, dtype=np.float64).reshape(-1, 3))
+        pad = np.array([cfg.max_expand, cfg.max_expand, cfg.max_expand_z]) + cfg.resolution
+        return ref.min(axis=0) - pad, ref.max(axis=0) + pad
 
     def _refine(self, path: np.ndarray) -> np.ndarray:
         """Truncate the path at the horizon and split segments longer than max_segment."""
@@ -138,7 +228,7 @@ class SafeCorridor:
                     continue
                 face = box.copy()
                 face[:, ax] = new
-                if self._safe(_grid(face[0], face[1], step)):
+                if self._box_safe(face[0], face[1]):
                     box[side, ax] = new
                 else:
                     active[side, ax] = False
@@ -150,7 +240,7 @@ class SafeCorridor:
         """Safe seed boxes (bounding boxes) covering segment a-b, splitting it where needed
         (at `margin`, default the config's)."""
         lo, hi = np.minimum(a, b), np.maximum(a, b)
-        if self._safe(_grid(lo, hi, self.config.resolution), margin):
+        if self._box_safe(lo, hi, margin):
             return [(a, b, lo, hi)]
         if np.linalg.norm(b - a) <= self.config.resolution or depth > 6:
             return None
