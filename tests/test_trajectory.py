@@ -12,8 +12,11 @@ from wolf_planner.trajectory import (
     CorridorConfig,
     MinJerkQP,
     PolyTrajectory,
+    SafeCells,
     SafeCorridor,
     TrajectoryConfig,
+    _grid,
+    _grid_axes,
     brake_trajectory,
 )
 from wolf_planner.types import Setpoint
@@ -430,3 +433,54 @@ def test_scalar_sample_matches_the_batched_one():
         for k in range(4):
             assert one[k].shape == (3,)
             np.testing.assert_allclose(one[k], batch[k][i], rtol=1e-9, atol=1e-9)
+
+
+def _cells_of(grid: GridMap, lo, hi) -> SafeCells:
+    """SafeCells of the grid's cells holding the world box [lo, hi] (outside the grid: not free)."""
+    first = np.floor((np.asarray(lo) - grid.origin) / RES).astype(int)
+    last = np.floor((np.asarray(hi) - grid.origin) / RES).astype(int)
+    idx = np.indices(tuple(last - first + 1)).reshape(3, -1).T + first
+    inside = np.all((idx >= 0) & (idx < np.array(grid.state.shape)), axis=1)
+    free = np.zeros(len(idx), dtype=bool)
+    clear = np.zeros(len(idx))
+    i = idx[inside]
+    free[inside] = grid.state[i[:, 0], i[:, 1], i[:, 2]] == FREE
+    clear[inside] = grid.dist[i[:, 0], i[:, 1], i[:, 2]]
+    shape = tuple(last - first + 1)
+    return SafeCells(grid.origin, RES, first, free.reshape(shape), clear.reshape(shape))
+
+
+def test_cell_tables_answer_box_tests_as_sampling_does(grid):
+    """SafeCells.grid_safe equals the point query of every sample of random boxes, margins and
+    sample steps, at the grid's edge too; boxes reaching outside its cells are left undecided."""
+    rng = np.random.default_rng(3)
+    cells = _cells_of(grid, (-1.0, -1.0, -1.0), (20.0, 14.0, 8.0))
+    agree = blocked = 0
+    for _ in range(3000):
+        lo = rng.uniform([-0.5, -0.5, -0.5], [16.5, 10.5, 4.5])
+        hi = lo + rng.uniform(0.0, 3.0, 3) * (rng.random(3) < 0.8)
+        margin = float(rng.choice([0.0, 0.3, 0.45, 0.6]))
+        step = float(rng.choice([RES, 0.5 * RES]))
+        axes = _grid_axes(lo, hi, step)
+        ref = bool(np.all(grid.is_safe(_grid(lo, hi, step), margin)))
+        assert cells.grid_safe(axes, margin) == ref
+        agree += 1
+        blocked += not ref
+    assert 0 < blocked < agree  # both answers occur
+    small = _cells_of(grid, (2.0, 2.0, 1.0), (4.0, 4.0, 2.0))
+    assert (
+        small.grid_safe(_grid_axes(np.array([1.0, 2.5, 1.5]), np.array([3.0, 3.0, 1.5]), RES), 0.3)
+        is None
+    )
+    coarse = [np.array([2.0, 2.5]), np.array([2.0]), np.array([1.5])]  # skips a cell on x
+    assert cells.grid_safe(coarse, 0.3) is None
+
+
+def test_a_corridor_built_with_cell_tables_is_the_sampled_one(grid):
+    for margin in (0.6, 0.3):
+        cfg = CorridorConfig(margin=margin)
+        a = SafeCorridor(grid.is_safe, cfg).build(PATH)
+        sc = SafeCorridor(grid.is_safe, cfg)
+        b = SafeCorridor(grid.is_safe, cfg, _cells_of(grid, *sc.extent(PATH))).build(PATH)
+        np.testing.assert_array_equal(a.boxes, b.boxes)
+        np.testing.assert_array_equal(a.waypoints, b.waypoints)

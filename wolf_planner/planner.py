@@ -127,6 +127,10 @@ class ExplorerConfig:
     search_azimuths: int = 16
     search_clearance: float = 0.5  # m
     tight_margin: float = 0.4  # m
+    # the corridor's and the tight path's box tests read summed-area tables of the cells around
+    # the path (`SafeCells`) instead of sampling each box: the same answers, so the same
+    # missions; False samples (benchmarks/trajectory_bench.py times both)
+    cell_tables: bool = True
     search_retry: float = 5.0  # s before a cluster whose search found nothing is searched again
     # clusters sampled afresh by the thorough search per cycle (nearest first; ~20-60 ms each):
     # a cycle stays short, and the mission finishes only once every cluster has been searched
@@ -862,9 +866,15 @@ class ExplorationPlanner:
         i0 = np.clip(vm.world_to_index(np.minimum(start, goal) - 6.0)[0], 0, hi_idx)
         i1 = np.clip(vm.world_to_index(np.maximum(start, goal) + 6.0)[0], 0, hi_idx)
         size = tuple(int(x) for x in i1 - i0 + 1)
-        region = self._safe_cells(vm.index_to_world(i0)[0], vm.index_to_world(i1)[0])
         passable = np.zeros(tuple(x + 2 for x in size), dtype=bool)
-        passable[1:-1, 1:-1, 1:-1] = region.free & (region.clearance >= margin)
+        region = None
+        if self.config.cell_tables:
+            region = self._safe_cells(vm.index_to_world(i0)[0], vm.index_to_world(i1)[0])
+            passable[1:-1, 1:-1, 1:-1] = region.free & (region.clearance >= margin)
+        else:
+            cells = np.indices(size).reshape(3, -1).T + i0
+            safe = vm.is_safe(vm.index_to_world(cells), margin)
+            passable[1:-1, 1:-1, 1:-1] = safe.reshape(size)
         ends = np.clip(vm.world_to_index(np.stack([start, goal])), i0, i1) - i0 + 1
         flat = np.ravel_multi_index(tuple(ends.T), passable.shape)
         found = GridAStar(passable, vm.resolution, 1.5).search(
@@ -1012,9 +1022,10 @@ class ExplorationPlanner:
                 return "no_path"
             tightest = None  # the last corridor built (the smallest margin: the most room)
             # one table of the cells around the path serves every margin's box tests
-            cells = self._safe_cells(
-                *SafeCorridor(self._is_safe, self.config.corridor).extent(path)
-            )
+            cells = None
+            if self.config.cell_tables:
+                extent = SafeCorridor(self._is_safe, self.config.corridor).extent(path)
+                cells = self._safe_cells(*extent)
             for margin in self.config.trajectory_margins:
                 corridor_cfg = dataclasses.replace(self.config.corridor, margin=margin)
                 corridor = SafeCorridor(self._is_safe, corridor_cfg, cells).build(
