@@ -451,8 +451,9 @@ def _cells_of(grid: GridMap, lo, hi) -> SafeCells:
 
 
 def test_cell_tables_answer_box_tests_as_sampling_does(grid):
-    """SafeCells.grid_safe equals the point query of every sample of random boxes, margins and
-    sample steps, at the grid's edge too; boxes reaching outside its cells are left undecided."""
+    """SafeCells.grid_safe and box_safe equal the point query of every sample of random boxes,
+    margins and sample steps, at the grid's edge too; boxes reaching outside its cells, or
+    samples that skip a cell, are left undecided."""
     rng = np.random.default_rng(3)
     cells = _cells_of(grid, (-1.0, -1.0, -1.0), (20.0, 14.0, 8.0))
     agree = blocked = 0
@@ -464,6 +465,7 @@ def test_cell_tables_answer_box_tests_as_sampling_does(grid):
         axes = _grid_axes(lo, hi, step)
         ref = bool(np.all(grid.is_safe(_grid(lo, hi, step), margin)))
         assert cells.grid_safe(axes, margin) == ref
+        assert cells.box_safe(lo, hi, step, margin) == ref  # compiled with numba
         agree += 1
         blocked += not ref
     assert 0 < blocked < agree  # both answers occur
@@ -472,8 +474,10 @@ def test_cell_tables_answer_box_tests_as_sampling_does(grid):
         small.grid_safe(_grid_axes(np.array([1.0, 2.5, 1.5]), np.array([3.0, 3.0, 1.5]), RES), 0.3)
         is None
     )
-    coarse = [np.array([2.0, 2.5]), np.array([2.0]), np.array([1.5])]  # skips a cell on x
+    assert small.box_safe(np.array([1.0, 2.5, 1.5]), np.array([3.0, 3.0, 1.5]), RES, 0.3) is None
+    coarse = [np.array([2.1, 2.7]), np.array([2.1]), np.array([1.5])]  # skips a cell on x
     assert cells.grid_safe(coarse, 0.3) is None
+    assert cells.box_safe(np.array([2.1, 2.1, 1.5]), np.array([2.7, 2.1, 1.5]), 0.6, 0.3) is None
 
 
 def test_a_corridor_built_with_cell_tables_is_the_sampled_one(grid):

@@ -977,12 +977,8 @@ class ExplorationPlanner:
         if np.all(g1 >= g0):
             src = tuple(slice(int(p), int(q) + 1) for p, q in zip(g0, g1))
             dst = tuple(slice(int(p - f), int(q - f) + 1) for p, q, f in zip(g0, g1, first))
-            sub_free = vm.state[src] == FREE
-            idx = np.argwhere(sub_free)
-            sub_clear = np.zeros(sub_free.shape)
-            if len(idx):
-                sub_clear[tuple(idx.T)] = vm.occupied_distance(vm.index_to_world(idx + g0))
-            free[dst], clearance[dst] = sub_free, sub_clear
+            free[dst] = vm.state[src] == FREE
+            clearance[dst] = vm.clearance_block(g0, g1)
         return SafeCells(vm.origin, vm.resolution, first, free, clearance)
 
     def _trajectory_safe(self) -> bool:

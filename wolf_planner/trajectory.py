@@ -24,6 +24,8 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from wolf_planner.compiled import kernel_module, numba_available
+
 SafeQuery = Callable[[np.ndarray, float], np.ndarray]
 
 STATUS_OK = "OK"
@@ -99,14 +101,16 @@ def _product(axes: list[np.ndarray]) -> np.ndarray:
 class SafeCells:
     """The cells [first, first + shape) of a regular grid (origin (3,) m, resolution m): whether
     each is FREE and its clearance (m, cell centre to the nearest OCCUPIED cell centre), for
-    box tests at any margin in O(1) by summed-area tables of the unsafe cells.
+    box tests at any margin without sampling.
 
     `grid_safe` answers what a point query (`VoxelMap.is_safe` at that margin, unknown cells
     unsafe) of every sample of a grid would: a sample lies in the cell floor((x - origin) /
     resolution) of each axis, so the samples of a grid hit the product of their per-axis cells,
-    which is an index box whenever no axis skips a cell. The corridor growth and the tight
-    path's seed-box tests sample ~100-700 faces and boxes per plan; this is one table per
-    margin instead (`ExplorationPlanner._safe_cells` builds it from the map)."""
+    which is an index box whenever no axis skips a cell; that box is read from a mask of the
+    cells that keep the margin (one per margin). `box_safe` does the same for `_grid`'s samples
+    in one compiled call (with numba). The corridor growth and the tight path's seed-box tests
+    ask ~100-700 of them per plan; `ExplorationPlanner._safe_cells` builds the block from the
+    map."""
 
     def __init__(self, origin, resolution: float, first, free: np.ndarray, clearance: np.ndarray):
         self.origin = np.asarray(origin, dtype=np.float64).reshape(3)
@@ -115,39 +119,42 @@ class SafeCells:
         self.free = np.asarray(free, dtype=bool)
         self.clearance = np.asarray(clearance, dtype=np.float64)
         assert self.free.shape == self.clearance.shape and self.free.ndim == 3
-        self.last = self.first + np.asarray(self.free.shape) - 1
-        self._tables: dict[float, np.ndarray] = {}
+        self._masks: dict[float, np.ndarray] = {}
+        self._kernels = kernel_module("map") if numba_available() else None
 
-    def _table(self, margin: float) -> np.ndarray:
-        """(nx+1, ny+1, nz+1) summed-area table of the cells that do not keep `margin`."""
-        table = self._tables.get(margin)
-        if table is None:
-            bad = ~(self.free & (self.clearance >= margin))
-            table = np.zeros(tuple(s + 1 for s in bad.shape), dtype=np.int32)
-            table[1:, 1:, 1:] = bad.cumsum(0, dtype=np.int32).cumsum(1).cumsum(2)
-            self._tables[margin] = table
-        return table
+    def mask(self, margin: float) -> np.ndarray:
+        """(nx, ny, nz) bool: the cells that keep `margin` (FREE, clearance >= margin)."""
+        ok = self._masks.get(margin)
+        if ok is None:
+            ok = self.free & (self.clearance >= margin)
+            self._masks[margin] = ok
+        return ok
 
     def grid_safe(self, axes: list[np.ndarray], margin: float) -> bool | None:
         """Every point of the grid with these per-axis coordinates (3 sorted 1-D arrays, m)
         lies in a cell that keeps `margin`; None when some sample lies outside these cells or
         an axis's samples skip a cell (the caller then queries the points)."""
-        lo, hi = [0, 0, 0], [0, 0, 0]
+        box = []
         for i in range(3):
             c = np.floor((axes[i] - self.origin[i]) / self.resolution)
             if len(c) > 1 and np.any(np.diff(c) > 1.0):
                 return None
-            lo[i] = int(c[0]) - int(self.first[i])
-            hi[i] = int(c[-1]) - int(self.first[i]) + 1
-            if lo[i] < 0 or hi[i] > self.free.shape[i]:
+            lo = int(c[0]) - int(self.first[i])
+            hi = int(c[-1]) - int(self.first[i]) + 1
+            if lo < 0 or hi > self.free.shape[i]:
                 return None
-        t = self._table(margin)
-        (x0, y0, z0), (x1, y1, z1) = lo, hi
-        bad = (
-            t[x1, y1, z1] - t[x0, y1, z1] - t[x1, y0, z1] - t[x1, y1, z0]
-            + t[x0, y0, z1] + t[x0, y1, z0] + t[x1, y0, z0] - t[x0, y0, z0]
+            box.append(slice(lo, hi))
+        return bool(self.mask(margin)[tuple(box)].all())
+
+    def box_safe(self, lo: np.ndarray, hi: np.ndarray, step: float, margin: float) -> bool | None:
+        """`grid_safe` of the samples of `_grid(lo, hi, step)`."""
+        if self._kernels is None:
+            return self.grid_safe(_grid_axes(lo, hi, step), margin)
+        out = self._kernels.grid_box_ok(
+            np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64), float(step),
+            self.origin, self.resolution, self.first, self.mask(margin),
         )  # fmt: skip
-        return bool(bad == 0)
+        return None if out < 0 else bool(out)
 
 
 class SafeCorridor:
@@ -171,12 +178,11 @@ class SafeCorridor:
         """Every sample of the box [lo, hi] at the corridor resolution (`_grid`) keeps `margin`
         (default the config's)."""
         margin = self.config.margin if margin is None else margin
-        axes = _grid_axes(lo, hi, self.config.resolution)
         if self.cells is not None:
-            safe = self.cells.grid_safe(axes, margin)
+            safe = self.cells.box_safe(lo, hi, self.config.resolution, margin)
             if safe is not None:
                 return safe
-        return bool(np.all(self.is_safe(_product(axes), margin)))
+        return bool(np.all(self.is_safe(_grid(lo, hi, self.config.resolution), margin)))
 
     def extent(self, path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(lo, hi) (3,) m: a box holding every point `build` may test for this path (the

@@ -567,6 +567,22 @@ class VoxelMap:
         idx = np.clip(idx, 0, np.asarray(self.shape) - 1)
         return self._distance_at(self.index_to_flat(idx))
 
+    def clearance_block(self, lo, hi) -> np.ndarray:
+        """(hi - lo + 1) float64 m: `occupied_distance` of every cell of the in-grid index box
+        [lo, hi] (3,) (inclusive), read as one block of the distance field (the dirty chunks it
+        touches refreshed first): what per-point queries of those cells return."""
+        lo = np.asarray(lo, dtype=np.int64).reshape(3)
+        hi = np.asarray(hi, dtype=np.int64).reshape(3)
+        block = tuple(slice(int(a), int(b) + 1) for a, b in zip(lo, hi))
+        if not np.isfinite(self._cap):
+            return self._distance_field()[block].astype(np.float64)
+        if self._any_dirty:
+            c = int(self.config.edt_chunk)
+            chunks = tuple(slice(int(a) // c, int(b) // c + 1) for a, b in zip(lo, hi))
+            dirty = np.argwhere(self._chunk_dirty[chunks]) + lo // c
+            self._refresh_chunks(dirty)
+        return self._field[block].astype(np.float64)
+
     def is_safe(self, p, margin: float, allow_unknown: bool = False) -> np.ndarray:
         """(N, 3) -> (N,) bool: the cell is FREE (or UNKNOWN if allowed) and its centre is
         >= margin (m) from every OCCUPIED cell centre."""

@@ -343,3 +343,34 @@ def region_cells(lo, hi, sy, sz, pstrides, cells, pcells):  # pragma: no cover (
                     cells[k] = x * (sy * sz) + y * sz + z
                     pcells[k] = (x + 1) * pstrides[0] + (y + 1) * pstrides[1] + (z + 1)
                     k += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def grid_box_ok(lo, hi, step, origin, res, first, ok):  # pragma: no cover (compiled)
+    """SafeCells.box_safe: 1 when every sample of trajectory._grid(lo, hi, step) lies in a
+    True cell of ok (the block of cells from `first`), 0 when one does not, -1 when a sample
+    lies outside the block or an axis's samples skip a cell. The samples' cells per axis come
+    from _grid_axes' arithmetic (k * ((hi - lo) / (n - 1)) + lo, the last one hi) and
+    VoxelMap.world_to_index's floor((x - origin) / res)."""
+    c0 = np.empty(3, dtype=np.int64)
+    c1 = np.empty(3, dtype=np.int64)
+    for a in range(3):
+        n = max(2, np.int64(np.ceil((hi[a] - lo[a]) / step - 1e-9)) + 1)
+        d = (hi[a] - lo[a]) / (n - 1)
+        prev = np.int64(np.floor((lo[a] - origin[a]) / res))
+        c0[a] = prev
+        for k in range(1, n):
+            x = hi[a] if k == n - 1 else k * d + lo[a]
+            c = np.int64(np.floor((x - origin[a]) / res))
+            if c - prev > 1:
+                return -1
+            prev = c
+        c1[a] = prev
+        if c0[a] < first[a] or c1[a] - first[a] >= ok.shape[a]:
+            return -1
+    for x in range(c0[0] - first[0], c1[0] - first[0] + 1):
+        for y in range(c0[1] - first[1], c1[1] - first[1] + 1):
+            for z in range(c0[2] - first[2], c1[2] - first[2] + 1):
+                if not ok[x, y, z]:
+                    return 0
+    return 1
