@@ -397,3 +397,21 @@ def test_replayed_updates_rebuild_the_same_map_without_casting():
             caster.quality.poorly_observed_cells(), replayer.quality.poorly_observed_cells()
         )
         assert len(replayer.quality) == len(caster.quality) > 100
+
+
+def test_clearance_block_reads_what_point_queries_return():
+    """clearance_block of an index box equals occupied_distance of its cells (on a twin map:
+    both refresh dirty chunks), with fresh occupied cells dirtying chunks in and out of it."""
+    rng = np.random.default_rng(7)
+    for fast in (True, False):
+        m, twin = _random_scene_map(3, fast=fast)[0], _random_scene_map(3, fast=fast)[0]
+        cells = rng.choice(m.size, 300, replace=False)
+        m.set_cells(cells, OCCUPIED)
+        twin.set_cells(cells, OCCUPIED)
+        lo = np.array([3, 2, 1])
+        hi = np.minimum(lo + np.array([30, 40, 12]), np.array(m.shape) - 1)
+        block = m.clearance_block(lo, hi)
+        idx = np.indices(tuple(hi - lo + 1)).reshape(3, -1).T + lo
+        expected = twin.occupied_distance(twin.index_to_world(idx)).reshape(block.shape)
+        assert block.dtype == np.float64
+        np.testing.assert_array_equal(block, expected)
