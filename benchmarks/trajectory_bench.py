@@ -180,8 +180,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {mod:<28s}{m['timing_ms'][mod]:8.1f} {m['timing_cpu_ms'][mod]:8.1f}")
     c = np.asarray(pairs.cycles)
     print(f"planning cycle ms wall (after): mean {c.mean():.1f}, p95 {np.percentile(c, 95):.1f}, "
-          f"max {c.max():.1f} over {len(c)} cycles; mission wall {m['wall_time_s']:.1f} s "
-          f"(both codes' box tests)")  # fmt: skip
+          f"max {c.max():.1f}, from the 5th cycle on {c[4:].max():.1f} (the first cycles "
+          f"compile kernels), {len(c)} cycles; mission wall {m['wall_time_s']:.1f} s (both "
+          "codes' box tests)")  # fmt: skip
     return 1 if pairs.mismatches else 0
 
 

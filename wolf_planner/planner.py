@@ -127,9 +127,10 @@ class ExplorerConfig:
     search_azimuths: int = 16
     search_clearance: float = 0.5  # m
     tight_margin: float = 0.4  # m
-    # the corridor's and the tight path's box tests read summed-area tables of the cells around
-    # the path (`SafeCells`) instead of sampling each box: the same answers, so the same
-    # missions; False samples (benchmarks/trajectory_bench.py times both)
+    # the corridor's and the tight path's box tests read a block of the map's cells around the
+    # path (`SafeCells`, one compiled call per box) instead of querying every sample of each
+    # box: the same answers, so the same missions; False samples them, as before (the
+    # comparison of benchmarks/trajectory_bench.py)
     cell_tables: bool = True
     search_retry: float = 5.0  # s before a cluster whose search found nothing is searched again
     # clusters sampled afresh by the thorough search per cycle (nearest first; ~20-60 ms each):
@@ -870,7 +871,7 @@ class ExplorationPlanner:
         region = None
         if self.config.cell_tables:
             region = self._safe_cells(vm.index_to_world(i0)[0], vm.index_to_world(i1)[0])
-            passable[1:-1, 1:-1, 1:-1] = region.free & (region.clearance >= margin)
+            passable[1:-1, 1:-1, 1:-1] = region.mask(margin)
         else:
             cells = np.indices(size).reshape(3, -1).T + i0
             safe = vm.is_safe(vm.index_to_world(cells), margin)
@@ -1017,7 +1018,7 @@ class ExplorationPlanner:
                 self._brake()
                 return "no_path"
             tightest = None  # the last corridor built (the smallest margin: the most room)
-            # one table of the cells around the path serves every margin's box tests
+            # one block of the cells around the path serves every margin's box tests
             cells = None
             if self.config.cell_tables:
                 extent = SafeCorridor(self._is_safe, self.config.corridor).extent(path)
