@@ -456,6 +456,7 @@ def test_cell_tables_answer_box_tests_as_sampling_does(grid):
     samples that skip a cell, are left undecided."""
     rng = np.random.default_rng(3)
     cells = _cells_of(grid, (-1.0, -1.0, -1.0), (20.0, 14.0, 8.0))
+    reference = SafeCells(cells.origin, RES, cells.first, cells.free, cells.clearance, False)
     agree = blocked = 0
     for _ in range(3000):
         lo = rng.uniform([-0.5, -0.5, -0.5], [16.5, 10.5, 4.5])
@@ -466,6 +467,7 @@ def test_cell_tables_answer_box_tests_as_sampling_does(grid):
         ref = bool(np.all(grid.is_safe(_grid(lo, hi, step), margin)))
         assert cells.grid_safe(axes, margin) == ref
         assert cells.box_safe(lo, hi, step, margin) == ref  # compiled with numba
+        assert reference.box_safe(lo, hi, step, margin) == ref  # numpy
         agree += 1
         blocked += not ref
     assert 0 < blocked < agree  # both answers occur

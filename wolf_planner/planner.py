@@ -980,7 +980,7 @@ class ExplorationPlanner:
             dst = tuple(slice(int(p - f), int(q - f) + 1) for p, q, f in zip(g0, g1, first))
             free[dst] = vm.state[src] == FREE
             clearance[dst] = vm.clearance_block(g0, g1)
-        return SafeCells(vm.origin, vm.resolution, first, free, clearance)
+        return SafeCells(vm.origin, vm.resolution, first, free, clearance, vm.fast_queries)
 
     def _trajectory_safe(self) -> bool:
         """The tracked trajectory from this cycle's command time on keeps

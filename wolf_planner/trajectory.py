@@ -112,7 +112,12 @@ class SafeCells:
     ask ~100-700 of them per plan; `ExplorationPlanner._safe_cells` builds the block from the
     map."""
 
-    def __init__(self, origin, resolution: float, first, free: np.ndarray, clearance: np.ndarray):
+    def __init__(
+        self, origin, resolution: float, first, free: np.ndarray, clearance: np.ndarray,
+        compiled: bool = True,
+    ):  # fmt: skip
+        """compiled: use the numba kernel when numba is installed (the map's own choice,
+        `VoxelMap.fast_queries`); the numpy path gives the same answers."""
         self.origin = np.asarray(origin, dtype=np.float64).reshape(3)
         self.resolution = float(resolution)
         self.first = np.asarray(first, dtype=np.int64).reshape(3)
@@ -120,7 +125,7 @@ class SafeCells:
         self.clearance = np.asarray(clearance, dtype=np.float64)
         assert self.free.shape == self.clearance.shape and self.free.ndim == 3
         self._masks: dict[float, np.ndarray] = {}
-        self._kernels = kernel_module("map") if numba_available() else None
+        self._kernels = kernel_module("map") if compiled and numba_available() else None
 
     def mask(self, margin: float) -> np.ndarray:
         """(nx, ny, nz) bool: the cells that keep `margin` (FREE, clearance >= margin)."""
