@@ -352,3 +352,90 @@ def test_via_point_returns_to_the_measured_goal_once_the_detour_ends():
     planner._goal, planner._via = None, via  # p reached
     planner._end_detour(candidates)
     assert planner._goal is via
+
+
+def test_new_area_counts_predicted_known_cells_unknown_in_the_map_and_inside_the_box():
+    """New area: eligible for fusion (a branch predicts it known), in H_t and inside the box's
+    xy extent; cells G_t knows, or outside the box, or predicted unknown, are not new."""
+    from wolf_planner.predictive import box_window_mask, new_area_cells
+
+    pos = np.array([5.0, 5.0, 1.0])
+    inside = box_window_mask(pos, np.zeros(3), np.array([20.0, 20.0, 3.0]), BEV)
+    c = (np.arange(S) + 0.5) * BEV.cell - 0.5 * BEV.extent
+    np.testing.assert_array_equal(
+        inside,
+        ((pos[0] + c >= 0) & (pos[0] + c <= 20))[:, None]
+        & ((pos[1] + c >= 0) & (pos[1] + c <= 20))[None, :],
+    )
+    assert inside[S // 2, S // 2] and not inside[0, 0]
+    L = np.full((S, S), UNKNOWN, np.uint8)
+    region = np.zeros((S, S), bool)
+    region[S // 2 : S // 2 + 4, S // 2 : S // 2 + 5] = True  # 20 cells in the box
+    region[0:2, 0:3] = True  # 6 cells outside it
+    fusion = fuse_predictions(
+        L, _one_hot_free(1, region), np.ones((1, S, S), bool), np.ones((S, S), bool),
+        np.zeros((S, S), bool),
+    )  # fmt: skip
+    H = np.ones((S, S), bool)
+    assert new_area_cells(fusion, H, inside) == 20
+    H[S // 2, S // 2 : S // 2 + 5] = False  # one row G_t knows already
+    assert new_area_cells(fusion, H, inside) == 15
+    assert new_area_cells(fusion, H, np.zeros((S, S), bool)) == 0
+
+
+def _tail_planner(readings: AlgorithmReadings, clusters, new_area):
+    """A wolf-oracle planner in EPIC's tail: the regular sampling offers no viewpoint, the
+    thorough search is recorded (and finds nothing), the predictions show `new_area` cells."""
+    planner = _tour_planner()
+    planner.strategy = dataclasses.replace(planner.strategy, readings=readings)
+    planner.searched = []
+    planner.frontiers.update = lambda *a, **k: clusters
+    planner.graph.update = planner.graph.add_history = lambda *a, **k: None
+    planner._candidate_viewpoints = lambda now, position: []
+    planner._search_harder = lambda now, position: planner.searched.append(now) or []
+
+    def predict(measured):
+        planner._new_area = new_area
+        return []
+
+    planner._predictive_candidates = predict
+    return planner
+
+
+def test_predicted_finish_skips_the_thorough_search_only_when_nothing_new_is_predicted():
+    """`predicted_finish`: with only dormant clusters left and predictions that show no new
+    area, the thorough search is skipped (the mission then finishes after `finish_grace`, as
+    when the search finds nothing); with new area predicted, a non-dormant cluster left, or
+    the reading off, the search runs in every cycle."""
+    from wolf_planner.frontiers import FrontierCluster
+    from wolf_planner.types import Setpoint, VehicleState
+
+    def cluster(dormant):
+        return FrontierCluster(
+            7, np.array([[5.0, 5.0, 1.0]]), np.array([5.0, 5.0, 1.0]), np.array([1.0, 0, 0]),
+            0.2 if dormant else 3.0, dormant, np.array([11], np.int64),
+        )  # fmt: skip
+
+    def fly(readings, dormant, new_area):
+        planner = _tail_planner(readings, [cluster(dormant)], new_area)
+        for k in range(30):  # 6 s of cycles
+            now = 1.0 + 0.2 * k
+            state = VehicleState(now, np.array([2.0, 2.0, 1.0]), np.zeros(3))
+            planner._plan(now, state, Setpoint(np.array([2.0, 2.0, 1.0])))
+            if planner.finished:
+                break
+        assert planner.finished  # no target for finish_grace either way
+        return planner
+
+    on = dataclasses.replace(WOLF_READINGS, predicted_finish=True)
+    off = dataclasses.replace(WOLF_READINGS, predicted_finish=False)
+    skipped = fly(on, dormant=True, new_area=3)
+    assert skipped.searched == [1.0]  # before the first prediction only
+    assert skipped.searches_skipped == skipped.cycles - 1 > 0
+    assert skipped.finish_diagnostics["searches_skipped"] == skipped.searches_skipped
+    assert skipped.finish_diagnostics["predicted_new_area"] == 3
+    for planner in (
+        fly(on, dormant=True, new_area=40), fly(on, dormant=False, new_area=0),
+        fly(off, dormant=True, new_area=0),
+    ):  # fmt: skip
+        assert len(planner.searched) == planner.cycles and planner.searches_skipped == 0

@@ -38,8 +38,10 @@ from wolf_planner.predictive import (
     FrontierIdentities,
     PredictiveFrontierConfig,
     PredictiveFrontierGenerator,
+    box_window_mask,
     history_unknown_mask,
     measured_frontier_mask,
+    new_area_cells,
     poor_mask,
     to_frontier_cluster,
 )
@@ -141,6 +143,10 @@ class ExplorerConfig:
     # `AlgorithmReadings.measured_tour`: the detour a predictive viewpoint on the way to the
     # measured tour's first node may add, as a fraction of the direct cost
     predictive_detour: float = 0.25
+    # `AlgorithmReadings.predicted_finish`: the thorough search runs while the latest
+    # predictions show at least this many new-area cells (in-box, unknown in G_t, predicted
+    # known; 10 cells of 0.52 m: 2.7 m^2)
+    predicted_finish_cells: int = 10
     predictive: PredictiveFrontierConfig = field(default_factory=PredictiveFrontierConfig)
     bev: BevConfig = field(default_factory=BevConfig)
     map: MapConfig = field(default_factory=MapConfig)
@@ -261,6 +267,10 @@ class ExplorationPlanner:
         self._wm_time = -np.inf
         self.predicted_frontiers = 0  # total predictive frontiers proposed (for diagnostics)
         self.predicted_goals = 0  # goals chosen from predictive viewpoints
+        # readings.predicted_finish: new-area cells of the latest prediction step (None: none
+        # yet) and the cycles whose thorough search it skipped
+        self._new_area: int | None = None
+        self.searches_skipped = 0
         self._pf_confidence: dict[int, float] = {}  # this cycle's predictive frontier id -> conf
         self._vp_cache: dict[int, tuple[list[Viewpoint], float]] = {}
         self._now = 0.0
@@ -396,6 +406,8 @@ class ExplorationPlanner:
             step = self.predictive.step(
                 self.predictor, self._wm_raster, pose[:3], pose[3], vp_pos, vp_yaw, H, R, F
             )
+            inside = box_window_mask(pose[:3], self.box_min, self.box_max, cfg.bev)
+            self._new_area = new_area_cells(step.fusion, H, inside)
         with self.timer.section("predictive_viewpoints"):
             self.predicted_frontiers += len(step.frontiers)
             taken = [vp.position for vp in measured] + list(self._visited)
@@ -485,7 +497,10 @@ class ExplorationPlanner:
         candidates = self._candidate_viewpoints(now, position)
         self._search_pending = False
         if not candidates and self.clusters:
-            candidates = self._search_harder(now, position)
+            if self._search_wanted():
+                candidates = self._search_harder(now, position)
+            else:
+                self.searches_skipped += 1
         n_measured = len(candidates)
         self._shown = _Shown(position.copy(), (), (), 0, ())
         if self._predictive_wanted(candidates, position):
@@ -656,6 +671,17 @@ class ExplorationPlanner:
                     if len(out) >= limit:
                         break
         return out
+
+    def _search_wanted(self) -> bool:
+        """Whether the thorough search runs now that the regular sampling left no viewpoint:
+        always, except under `readings.predicted_finish` when every cluster left is dormant
+        (EPIC's details, < 2 m) and the latest predictions show less than
+        `predicted_finish_cells` of new area (with none made yet, it runs)."""
+        if not self.strategy.readings.predicted_finish or self._new_area is None:
+            return True
+        if not all(c.dormant for c in self.clusters):
+            return True
+        return self._new_area >= self.config.predicted_finish_cells
 
     def _first_unblocked(self, vps: list[Viewpoint], blocked: np.ndarray) -> Viewpoint | None:
         for vp in vps:
@@ -1079,6 +1105,10 @@ class ExplorationPlanner:
             "visited": len(self._visited),
             "unreachable": len(self._unreachable),
             "given_up": reasons,
+            # readings.predicted_finish: cycles whose thorough search the predictions skipped,
+            # and the new-area cells of the last prediction step
+            "searches_skipped": self.searches_skipped,
+            "predicted_new_area": self._new_area,
             "left": left[:50],  # the largest clusters
         }
 

@@ -67,7 +67,10 @@ class PlannerStrategy:
 # first; 60 s, seed 0, against one ATSP over both kinds: kth 44.1 % against 45.7 % (epic
 # 35.2 %), garage 38.2 % against 32.7 % (epic 41.2 %). The other readings stay options until
 # a multi-seed run shows them better (their single runs were mixed or worse).
-WOLF_READINGS = AlgorithmReadings(informed_order=True, measured_tour=True)
+# predicted_finish: full-length missions (docs/RESULTS.md "The tail"): the thorough search
+# that finishes an epic mission is skipped once only dormant clusters are left and the
+# predictions show no new area.
+WOLF_READINGS = AlgorithmReadings(informed_order=True, measured_tour=True, predicted_finish=True)
 
 _STRATEGIES = (
     PlannerStrategy(

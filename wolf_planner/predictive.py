@@ -198,6 +198,15 @@ class AlgorithmReadings:
     it any more, m becomes the current goal again, under EPIC's hysteresis (kept while a
     candidate stands for it and its cost has not grown by `goal_keep_ratio`), instead of a tour
     solved afresh from where the detour left the UAV.
+    predicted_finish: (planner) the thorough search that EPIC's measured targets leave to the
+    end (`ExplorationPlanner._search_harder`: every cluster left, dormant ones too, from more
+    levels, radii and yaws) is skipped when every cluster left is dormant (< 2 m) and the
+    latest predictions show no new area: less than
+    `ExplorerConfig.predicted_finish_cells` cells inside the exploration box that are unknown
+    in G_t (H_t) and that a branch predicts known (`new_area_cells`). When no candidate
+    motion is predicted to reveal anything, what the search would fly to is detail inside
+    columns G_t already knows (kth, epic seed 0: 104 s of a 436 s mission for 0.135 pp,
+    docs/RESULTS.md "The tail"), and the mission finishes instead.
     """
 
     informed_order: bool = False
@@ -210,6 +219,7 @@ class AlgorithmReadings:
     measured_tour: bool = False
     confidence_cost: bool = False
     via_point: bool = False
+    predicted_finish: bool = False
 
 
 PAPER_READINGS = AlgorithmReadings()
@@ -660,6 +670,35 @@ def to_frontier_cluster(pf: PredictiveFrontier, cluster_id: int) -> FrontierClus
         dormant=False,
         flat_indices=np.zeros(0, dtype=np.int64),
     )
+
+
+# ---------------------------------------------------------------------------- new area
+def box_window_mask(
+    position,
+    box_min,
+    box_max,
+    bev_config: BevConfig = BevConfig(),  # noqa: B008 (frozen)
+) -> np.ndarray:
+    """(S, S) bool: raster cells of the window centred on `position` whose centres lie inside
+    the exploration box's xy extent (space outside it is never explored, so never new area)."""
+    pos = np.asarray(position, dtype=np.float64).reshape(3)
+    bev = bev_config
+    c = (np.arange(bev.size) + 0.5) * bev.cell - 0.5 * bev.extent
+    x = pos[0] + c
+    y = pos[1] + c
+    lo = np.asarray(box_min, dtype=np.float64).reshape(3)
+    hi = np.asarray(box_max, dtype=np.float64).reshape(3)
+    return ((x >= lo[0]) & (x <= hi[0]))[:, None] & ((y >= lo[1]) & (y <= hi[1]))[None, :]
+
+
+def new_area_cells(fusion: FusionResult, history_unknown, inside) -> int:
+    """Cells the predictions show as new area: eligible for fusion (a branch predicts them
+    known, Algorithm 1's acceptance; the budget does not matter here), unknown in G_t (H_t)
+    and inside the exploration box (`inside`, `box_window_mask`)."""
+    n = fusion.accepted.shape[0]
+    H = _check_mask(history_unknown, n, "history_unknown")
+    inside = _check_mask(inside, n, "inside")
+    return int(np.count_nonzero(fusion.accepted & H & inside))
 
 
 # ---------------------------------------------------------------------------- H_t, R_t, F_cur
