@@ -50,7 +50,10 @@ def test_the_mission_enters_the_room_behind_a_narrow_door(tmp_path):
     assert x.max() > 6.5  # well inside the room, not looking through the door
     assert metrics["coverage_percent"] > 90.0
     left = metrics["finish_diagnostics"]
-    assert set(left["given_up"]) == {"no_safe_pose", "not_visible", "visited", "unreachable"}
+    assert set(left["given_up"]) == {
+        "no_safe_pose", "not_visible", "visited", "unreachable", "search_skipped",
+    }  # fmt: skip
+    assert left["given_up"]["search_skipped"] == 0  # epic never skips the search
     assert sum(left["given_up"].values()) == left["clusters"]
     assert all("reason" in c and c["cells"] > 0 for c in left["left"])
 

@@ -1063,10 +1063,15 @@ class ExplorationPlanner:
         given up (the thorough sampler's verdict): `no_safe_pose` (no free pose with the
         search clearance around it), `not_visible` (poses exist, none sees a cell: occluded, or
         only at grazing angles), `visited` (its viewpoints lie where goals were reached, so
-        flying there again sees nothing new) or `unreachable` (no path at the tight margin)."""
+        flying there again sees nothing new), `unreachable` (no path at the tight margin) or
+        `search_skipped` (`readings.predicted_finish` skipped the search that would have flown
+        to its viewpoints)."""
         n_cand = n_vps = 0
         left: list[dict] = []
-        reasons = {"no_safe_pose": 0, "not_visible": 0, "visited": 0, "unreachable": 0}
+        reasons = {
+            "no_safe_pose": 0, "not_visible": 0, "visited": 0, "unreachable": 0,
+            "search_skipped": 0,
+        }  # fmt: skip
         visited = np.asarray(self._visited).reshape(-1, 3)
         thorough = self.thorough_viewpoints
         for cl in self.clusters:
@@ -1088,6 +1093,8 @@ class ExplorationPlanner:
                 for vp in vps
             ):
                 reason = "visited"
+            elif cached is None and self.searches_skipped:
+                reason = "search_skipped"
             else:
                 reason = "unreachable"
             reasons[reason] += 1
