@@ -406,8 +406,9 @@ class ExplorationPlanner:
             step = self.predictive.step(
                 self.predictor, self._wm_raster, pose[:3], pose[3], vp_pos, vp_yaw, H, R, F
             )
-            inside = box_window_mask(pose[:3], self.box_min, self.box_max, cfg.bev)
-            self._new_area = new_area_cells(step.fusion, H, inside)
+            if self.strategy.readings.predicted_finish:
+                inside = box_window_mask(pose[:3], self.box_min, self.box_max, cfg.bev)
+                self._new_area = new_area_cells(step.fusion, H, inside)
         with self.timer.section("predictive_viewpoints"):
             self.predicted_frontiers += len(step.frontiers)
             taken = [vp.position for vp in measured] + list(self._visited)
