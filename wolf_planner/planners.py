@@ -69,7 +69,9 @@ class PlannerStrategy:
 # a multi-seed run shows them better (their single runs were mixed or worse).
 # predicted_finish: full-length missions (docs/RESULTS.md "The tail"): the thorough search
 # that finishes an epic mission is skipped once only dormant clusters are left and the
-# predictions show no new area.
+# predictions show no new area; kth seeds 0-2, wolf-oracle against epic: 0.807x the terminal
+# time at -0.26 pp coverage (seed 1: -0.89 pp). Garage: it does not fire (non-dormant
+# clusters are left at the end).
 WOLF_READINGS = AlgorithmReadings(informed_order=True, measured_tour=True, predicted_finish=True)
 
 _STRATEGIES = (

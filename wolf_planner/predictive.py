@@ -205,8 +205,9 @@ class AlgorithmReadings:
     `ExplorerConfig.predicted_finish_cells` cells inside the exploration box that are unknown
     in G_t (H_t) and that a branch predicts known (`new_area_cells`). When no candidate
     motion is predicted to reveal anything, what the search would fly to is detail inside
-    columns G_t already knows (kth, epic seed 0: 104 s of a 436 s mission for 0.135 pp,
-    docs/RESULTS.md "The tail"), and the mission finishes instead.
+    columns G_t already knows, and the mission finishes instead: a trade of coverage for time
+    (kth, docs/RESULTS.md "The tail": epic's search took 104 s of 436 s for 0.14 pp on seed 0;
+    wolf-oracle's would have taken 110 s for 0.9 pp on seed 1).
     """
 
     informed_order: bool = False
