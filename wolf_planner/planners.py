@@ -67,12 +67,12 @@ class PlannerStrategy:
 # first; 60 s, seed 0, against one ATSP over both kinds: kth 44.1 % against 45.7 % (epic
 # 35.2 %), garage 38.2 % against 32.7 % (epic 41.2 %). The other readings stay options until
 # a multi-seed run shows them better (their single runs were mixed or worse).
-# predicted_finish: full-length missions (docs/RESULTS.md "The tail"): the thorough search
-# that finishes an epic mission is skipped once only dormant clusters are left and the
-# predictions show no new area; kth seeds 0-2, wolf-oracle against epic: 0.807x the terminal
-# time at -0.26 pp coverage (seed 1: -0.89 pp). Garage: it does not fire (non-dormant
-# clusters are left at the end).
-WOLF_READINGS = AlgorithmReadings(informed_order=True, measured_tour=True, predicted_finish=True)
+# predicted_finish stays an option, off: on full-length kth (seeds 0-2, docs/RESULTS.md "The
+# tail") it made wolf-oracle 0.807x epic's terminal time at -0.26 pp, but the last prediction
+# showed no new area at every end, so the saving was skipping the thorough search, a rule epic
+# could follow without a predictor; a default that only wolf gets would credit the predictions
+# with a finishing rule. Garage: it never fires (non-dormant clusters are left at the end).
+WOLF_READINGS = AlgorithmReadings(informed_order=True, measured_tour=True)
 
 _STRATEGIES = (
     PlannerStrategy(
