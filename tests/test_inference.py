@@ -101,6 +101,38 @@ def test_torchscript_export_parity_subcell_skip(checkpoint, tmp_path):
     _check_export_parity(tmp_path / "subcell.pt", tmp_path)
 
 
+def test_torchscript_export_parity_memory(checkpoint, tmp_path):
+    """A '-memory' model exports its memory update too: the TorchScript predictor keeps the
+    same memory as the checkpoint's predictor and predicts the same numbers; ONNX says it
+    cannot (one line)."""
+    from wolf_model.inference import TorchScriptPredictor
+    from wolf_model.train import _widen_for_memory
+
+    ck = torch.load(checkpoint, weights_only=False)
+    ck["model_config"].update(skip_shift="bilinear", memory=True)
+    m = RSSM(ModelConfig.from_dict(ck["model_config"]))
+    state = _widen_for_memory(ck["model"], m)
+    g = torch.Generator().manual_seed(4)
+    for name in ("decoder.skip_logits", "decoder.block"):
+        state[name] = torch.randn(state[name].shape, generator=g)  # the memory's weights too
+    ck["model"] = state
+    torch.save(ck, tmp_path / "memory.pt")
+    pred = WorldModelPredictor.load(tmp_path / "memory.pt")
+    (path,) = export(tmp_path / "memory.pt", tmp_path / "model.pt")
+    ts = TorchScriptPredictor.load(path)
+    ep = synthetic_episodes(np.random.default_rng(6), 1, 5)[0]
+    acts = np.random.default_rng(0).uniform(-3, 3, (5, 4)).astype(np.float32)
+    for t in range(4):
+        prev = ep["action"][t - 1] + 0.1 if t else None  # sub-cell increments
+        pred.observe(ep["obs"][t], prev)
+        ts.observe(ep["obs"][t], prev)
+        assert torch.equal(ts._memory[0], pred._memory[0])
+        assert torch.allclose(ts._memory[1], pred._memory[1])
+        assert np.abs(ts.predict(acts) - pred.predict(acts)).max() <= 1e-4
+    with pytest.raises(ModelError, match="TorchScript only"):
+        export(tmp_path / "memory.pt", tmp_path / "model.onnx")
+
+
 def _check_export_parity(checkpoint, tmp_path):
     pred = WorldModelPredictor.load(checkpoint)
     (path,) = export(checkpoint, tmp_path / "model.pt")

@@ -184,13 +184,22 @@ def _objective(cfg=MICRO):
     return WorldModelObjective(RSSM(cfg), [1.0, 1.0, 1.0])
 
 
-@pytest.mark.parametrize("skip_shift", ["round", "bilinear"])
+@pytest.mark.parametrize("skip_shift", ["round", "bilinear", "memory"])
 def test_prior_prediction_of_o_t_plus_1_never_sees_o_t_plus_1(skip_shift):
     """No leakage: the prior decoding for step t+1 (trained by the pred term, used for
     prediction) is built from O_<=t and a_<=t. Perturbing O_{t+1}.. leaves it unchanged,
     while perturbing O_t changes it (the skip and the posterior do use O_t). For the
-    whole-cell skip and the "-subcell" one."""
-    obj = _objective(dataclasses.replace(MICRO, skip_shift=skip_shift))
+    whole-cell skip, the "-subcell" one and the "-memory" one (whose memory of step t+1 is
+    built from O_<=t and a_<t only)."""
+    if skip_shift == "memory":
+        cfg = dataclasses.replace(MICRO, skip_shift="bilinear", memory=True)
+    else:
+        cfg = dataclasses.replace(MICRO, skip_shift=skip_shift)
+    obj = _objective(cfg)
+    if skip_shift == "memory":  # memory weights away from their zero start
+        with torch.no_grad():
+            obj.rssm.decoder.skip_logits[3:] = torch.randn(3, 3)
+            obj.rssm.decoder.block.normal_()
     obs, act, first = _inputs(b=2, t=6, seed=4)
     t = 3
     _, _, _, prior = obj.decode_sequence(obs, act, first, sample=False)
@@ -206,12 +215,27 @@ def test_prior_prediction_of_o_t_plus_1_never_sees_o_t_plus_1(skip_shift):
     # the skip of step t+1 is O_t shifted by a_t: built from O_t and a_t only
     prev = shift_actions(act, first)
     skip = obj.rssm.skip_sequence(obs, prev, first)
-    assert torch.equal(skip[:, t + 1], obj.rssm.skip_input(obs[:, t].long(), act[:, t]))
+    memory = None
+    if skip_shift == "memory":  # the memory of step t from O_<=t and a_<t alone
+        mems, offs = obj.rssm.memory_sequence(obs[:, : t + 1], prev[:, : t + 1], first[:, : t + 1])
+        memory = (mems[:, t], offs[:, t])
+        assert skip.shape == (2, 6, 6, 96, 96)
+        # an earlier observation reaches the prediction of step t+1 through the memory too
+        older = obs.clone()
+        older[:, t - 2] = (older[:, t - 2] + 1) % 3
+        skip4 = obj.rssm.skip_sequence(older, prev, first)
+        assert torch.equal(skip4[:, t + 1, :3], skip[:, t + 1, :3])
+        assert not torch.equal(skip4[:, t + 1, 3:], skip[:, t + 1, 3:])
+    got = obj.rssm.skip_input(obs[:, t].long(), act[:, t], memory=memory)
+    assert torch.equal(skip[:, t + 1], got)
     if skip_shift == "round":
         assert torch.equal(skip[:, t + 1], obj.rssm.skip_raster(obs[:, t].long(), act[:, t]))
-    else:
+    elif skip_shift == "bilinear":
         assert skip.shape == (2, 6, 3, 96, 96)
         assert torch.equal(skip[:, 0, 0], torch.ones(2, 96, 96))  # nothing before step 0
+    else:
+        assert torch.equal(skip[:, 0, 0], torch.ones(2, 96, 96))  # nothing before step 0
+        assert torch.equal(skip[:, 0, 3], torch.ones(2, 96, 96))
 
 
 def test_loss_has_prior_prediction_term_and_paper_objective_without_it():
@@ -293,7 +317,7 @@ def _trained_like(cfg=MICRO, seed=0):
     m = RSSM(cfg).eval()
     with torch.no_grad():
         m.decoder.block.mul_(3.0)
-        m.decoder.skip_logits.copy_(torch.randn(3, 3) * 2.0)
+        m.decoder.skip_logits.copy_(torch.randn(*m.decoder.skip_logits.shape) * 2.0)
         for conv in m.decoder.convs:
             conv.bias.normal_()
     m.calib_temperature.fill_(1.3)
@@ -405,3 +429,120 @@ def test_subcell_inference_path_matches_the_reference_forward():
         got = m.predict_branches(State(h, z), obs, act)
         assert torch.allclose(m.predict_probs(nxt, soft), ref, atol=2e-6)
     assert torch.allclose(got, ref, atol=2e-6), float((got - ref).abs().max())
+
+
+MEMORY = dataclasses.replace(MICRO, skip_shift="bilinear", memory=True)
+
+
+def test_memory_presets_and_update_keep_the_most_recent_known_class():
+    """The "-memory" memory: per cell the most recent known class among O_1..O_t, moved by
+    each increment (whole cells shift it, the rest is carried as its sub-cell offset). On a
+    world raster seen through windows that move by whole cells in one direction it is the
+    world's latest observed class in the current window; sub-cell increments accumulate
+    in the offset until they make a whole cell."""
+    cfg = get_config("tiny-memory")
+    assert cfg.memory and cfg.skip_shift == "bilinear" and cfg.skip_channels == 6
+    assert get_config("tiny-subcell-memory") == dataclasses.replace(cfg, name="tiny-subcell-memory")
+    for bad in ("tiny-memory-noact", "tiny-paper-memory"):
+        with pytest.raises(ModelError):
+            get_config(bad)
+    with pytest.raises(ModelError):
+        ModelConfig(memory=True)  # the whole-cell skip
+    m = RSSM(MEMORY)
+    cell = MEMORY.cell
+    g = torch.Generator().manual_seed(5)
+    world = torch.randint(1, 3, (96, 200), generator=g)
+    seen = torch.zeros(96, 200, dtype=torch.long)  # the latest observed class per world cell
+    obs, acts = [], []
+    col = 0
+    mem = off = None
+    for t in range(8):
+        step = int(torch.randint(0, 6, (1,), generator=g)) if t else 0
+        col += step
+        o = world[:, col : col + 96].clone()
+        hole = torch.rand(96, 96, generator=g) < 0.6  # cells this scan does not see
+        o[hole] = 0
+        # this window's columns are world columns col..col+95 (the drone moves along +y)
+        a = torch.tensor([[0.0, step * cell, 0.0, 0.0]])
+        first = torch.tensor([t == 0])
+        if t == 0:
+            mem, off = o[None], torch.zeros(1, 2, dtype=torch.float64)
+        mem, off = m.memory_update(mem, off, o[None], a, first)
+        view = seen[:, col : col + 96]
+        view[o != 0] = o[o != 0]
+        assert torch.equal(mem[0], view), t
+        assert torch.allclose(off, torch.zeros(1, 2, dtype=torch.float64), atol=1e-5)
+        obs.append(o)
+        acts.append(a[0])
+    # the sequence form equals the step form (training and the predictor share it)
+    o_seq = torch.stack(obs)[None]
+    prev = torch.stack(acts)[None]
+    mems, offs = m.memory_sequence(o_seq, prev, torch.zeros(1, 8, dtype=torch.bool))
+    assert torch.equal(mems[0, -1], mem[0])
+    # 0.3 cell a step along x: the offset carries -0.3, -0.6 -> a whole cell and +0.4, ...
+    one = torch.zeros(1, 96, 96, dtype=torch.long)
+    one[0, 50, 50] = 2
+    empty = torch.zeros(1, 96, 96, dtype=torch.long)
+    mem, off = m.memory_update(one, torch.zeros(1, 2, dtype=torch.float64), one,
+                               torch.zeros(1, 4), torch.tensor([True]))  # fmt: skip
+    rows = []
+    for _ in range(3):
+        a = torch.tensor([[0.3 * cell, 0.0, 0.0, 0.0]])
+        mem, off = m.memory_update(mem, off, empty, a, torch.tensor([False]))
+        rows.append((int(mem[0].argmax()) // 96, round(float(off[0, 0]), 6)))
+    assert rows == [(50, -0.3), (49, 0.4), (49, 0.1)]
+    # the skip translates the memory by the exact shift: increment plus offset
+    soft = m.skip_input(empty, torch.zeros(1, 4), memory=(mem, off))
+    assert soft.shape == (1, 6, 96, 96)
+    centre = (soft[0, 5] * torch.arange(96.0)[:, None]).sum() / soft[0, 5].sum()
+    assert abs(float(centre) - 49.1) < 1e-4  # 50 - 3 * 0.3 cells
+    with pytest.raises(ValueError):
+        m.skip_input(empty, torch.zeros(1, 4))  # a memory model needs its memory
+
+
+def test_memory_inference_path_matches_the_training_path():
+    """skip_blocks with the memory is the block layout of skip_input; the predictor, fed the
+    observations one by one, keeps the memory that training builds for the sequence, and
+    its prediction equals img_step + skip_sequence + the training-time decoder."""
+    import numpy as np
+
+    from wolf_model.inference import WorldModelPredictor
+    from wolf_model.networks import skip_to_blocks
+
+    m = _trained_like(MEMORY)
+    with torch.no_grad():
+        m.decoder.block.normal_()
+        for conv in m.decoder.convs:
+            conv.weight.normal_(0.0, 0.2)
+    obs, act, first = _inputs(b=1, t=6, seed=9)
+    act[..., :2] *= 0.8  # sub-cell increments
+    prev = shift_actions(act, first)
+    with torch.no_grad():
+        skip = m.skip_sequence(obs, prev, first)
+        _, _, states = m.observe(obs, prev, first, sample=False)
+    mems, offs = m.memory_sequence(obs, prev, first)
+    t = 4
+    cands = _branch_actions()
+    memory = (mems[:, t], offs[:, t])
+    n = len(cands)
+    wide = (memory[0].expand(n, -1, -1), memory[1].expand(n, -1))
+    soft = m.skip_input(obs[:, t].long().expand(n, -1, -1), cands, memory=wide)
+    blocks = m.skip_blocks(obs[:, t].long(), cands, memory)
+    assert blocks.shape == (len(cands), 6, 4, 48, 48)
+    assert torch.allclose(blocks, skip_to_blocks(soft, 6), atol=1e-6)
+    p = WorldModelPredictor(m)
+    for i in range(t + 1):
+        p.observe(obs[0, i].numpy(), prev[0, i].numpy() if i else None)
+    got = p.predict(cands.numpy())
+    with torch.no_grad():
+        s = State(states.h[:, t].expand(len(cands), -1), states.z[:, t].expand(len(cands), -1, -1))
+        nxt, _ = m.img_step(s, cands)
+        ref = m.calibrated_probs(m.decode(nxt, soft))
+        assert torch.allclose(torch.from_numpy(got), ref, atol=2e-6)
+        one = State(states.h[:, t], states.z[:, t])
+        nxt1, _ = m.img_step(one, act[:, t])
+        ref1 = m.calibrated_probs(m.decode(nxt1, skip[:, t + 1]))
+    assert np.allclose(p.predict(act[0, t : t + 1].numpy()), ref1.numpy(), atol=2e-6)
+    p.reset()
+    p.observe(obs[0, 0].numpy())
+    assert p._memory is not None and torch.equal(p._memory[0][0], obs[0, 0].long())

@@ -33,7 +33,13 @@ from wolf_model.losses import (
 )
 from wolf_model.optim import LaProp
 from wolf_model.rssm import RSSM, mixed_log_probs
-from wolf_model.train import TrainConfig, list_checkpoints, load_checkpoint, train
+from wolf_model.train import (
+    CALIBRATION_BUFFERS,
+    TrainConfig,
+    list_checkpoints,
+    load_checkpoint,
+    train,
+)
 
 torch.set_num_threads(1)
 MICRO = ModelConfig(name="micro", deter=64, hidden=16, stoch=8, classes=4, depth=4)
@@ -403,3 +409,46 @@ def test_init_from_starts_a_new_run_from_another_configs_weights(tmp_path):
     bigger = dataclasses.replace(MICRO, deter=128)
     with pytest.raises(ModelError, match="do not fit"):
         train(_cfg(tmp_path, out=str(tmp_path / "bad"), model_config=bigger, init_from=str(src)))
+
+
+def test_init_from_into_a_memory_config_starts_as_the_source_model(tmp_path):
+    """--init-from a model without memory into a "-memory" config: the memory's decoder
+    channels start at zero, so the new run's first prediction is the source model's;
+    --decoder-only leaves every weight outside the decoder as it was."""
+    import dataclasses
+
+    from wolf_model.rssm import shift_actions
+    from wolf_model.train import _widen_for_memory, model_from_checkpoint
+
+    write_synthetic_dataset(tmp_path / "data" / "d.h5", episodes=2, length=8)
+    subcell = dataclasses.replace(MICRO, skip_shift="bilinear")
+    train(_cfg(tmp_path, steps=2, model_config=subcell))
+    src = list_checkpoints(tmp_path / "run")[-1]
+    memory = dataclasses.replace(subcell, memory=True)
+    out = tmp_path / "mem"
+    train(
+        _cfg(tmp_path, out=str(out), steps=2, model_config=memory, init_from=str(src),
+             calibrate=False, decoder_only=True)
+    )  # fmt: skip
+    a, b = load_checkpoint(src)["model"], load_checkpoint(list_checkpoints(out)[-1])["model"]
+    for name, value in a.items():
+        if not name.startswith("decoder.") and name not in CALIBRATION_BUFFERS:
+            assert torch.equal(b[name], value), name  # frozen by --decoder-only
+    assert b["decoder.skip_logits"].shape == (6, 3)
+    assert not torch.equal(b["decoder.skip_logits"][:3], a["decoder.skip_logits"])  # trained
+    # step 0: the widened source predicts exactly as the source
+    source = model_from_checkpoint(load_checkpoint(src)).eval()
+    widened = RSSM(memory).eval()
+    widened.load_state_dict(_widen_for_memory(source.state_dict(), widened))
+    assert float(widened.decoder.skip_logits.detach()[3:].abs().sum()) == 0.0
+    g = torch.Generator().manual_seed(1)
+    obs = torch.randint(0, 3, (2, 5, 96, 96), generator=g).to(torch.uint8)
+    act = torch.randn(2, 5, 4, generator=g)
+    first = torch.zeros(2, 5, dtype=torch.bool)
+    first[:, 0] = True
+    prev = shift_actions(act, first)
+    with torch.no_grad():
+        _, _, st = source.observe(obs, prev, first, sample=False)
+        ref = source.decode(st, source.skip_sequence(obs, prev, first))
+        got = widened.decode(st, widened.skip_sequence(obs, prev, first))
+    assert torch.equal(got, ref)

@@ -4,8 +4,10 @@
 `25m`, `50m`. Suffixes on any preset name: ``-noact`` gives the no-action ablation (paper
 Table III, "Ours w/o action"), ``-paper`` the paper's pure decoder D(h, z) and its k5+pool
 encoder instead of the motion-compensated decoder (see `ModelConfig.decoder`), ``-subcell``
-the skip translated by the exact sub-cell shift (`ModelConfig.skip_shift` "bilinear");
-they may be combined (``tiny-paper-noact``, ``tiny-subcell-noact``).
+the skip translated by the exact sub-cell shift (`ModelConfig.skip_shift` "bilinear"),
+``-memory`` the sub-cell skip plus the memory of earlier observations (`ModelConfig.memory`);
+they may be combined (``tiny-paper-noact``, ``tiny-subcell-noact``) except ``-memory`` with
+``-paper`` or ``-noact``.
 """
 
 from __future__ import annotations
@@ -53,6 +55,14 @@ class ModelConfig:
         decoder sees where within a cell the last walls and free space now lie (soft skip
         values; the shift-last baseline's occupied IoU on kth is 0.49 for steps within 0.2
         cell of whole cells and 0.36 beyond 0.35 cell, docs/RESULTS.md).
+    memory: the "shift" decoder also sees a motion-compensated memory of EARLIER
+        observations: per cell the most recent known class among O_1..O_t of the sequence,
+        kept in a window that follows the drone (re-centred by whole cells, its sub-cell
+        offset carried), translated to the candidate window by the exact sub-cell shift
+        (RSSM.memory_update, RSSM.skip_input). Its three extra skip channels enter the same
+        maps as the last observation's, their weights initialised at zero, so a model
+        fine-tuned from one without memory starts as that model. Needs the action input and
+        skip_shift "bilinear".
     """
 
     name: str = "tiny"
@@ -75,12 +85,19 @@ class ModelConfig:
     decoder_channels: tuple[int, ...] = (24, 16, 8)
     cell: float = 50.0 / 96
     skip_shift: str = "round"
+    memory: bool = False
 
     def __post_init__(self) -> None:
         if self.decoder not in ("shift", "pure"):
             raise ModelError(f"decoder must be shift or pure, got {self.decoder!r}")
         if self.skip_shift not in ("round", "bilinear"):
             raise ModelError(f"skip_shift must be round or bilinear, got {self.skip_shift!r}")
+        if self.memory and not (
+            self.decoder == "shift" and self.action_input and self.skip_shift == "bilinear"
+        ):
+            raise ModelError(
+                "memory needs the shift decoder, the action input and skip_shift bilinear"
+            )
         if self.encoder not in ("strided", "pool"):
             raise ModelError(f"encoder must be strided or pool, got {self.encoder!r}")
         if self.decoder == "shift" and len(self.decoder_channels) != len(self.enc_mults) - 1:
@@ -97,6 +114,11 @@ class ModelConfig:
             raise ModelError("action_scale needs one entry per action component")
         if (self.min_res**2 * self.channels[-1]) % self.blocks:
             raise ModelError("decoder seed size must be divisible by blocks")
+
+    @property
+    def skip_channels(self) -> int:
+        """Channels of the decoder's skip: the last observation's one-hot (and the memory's)."""
+        return self.obs_classes * (2 if self.memory else 1)
 
     @property
     def channels(self) -> tuple[int, ...]:
@@ -148,24 +170,30 @@ PRESETS: dict[str, ModelConfig] = {
 
 def get_config(name: str) -> ModelConfig:
     """Preset by name; suffixes ``-paper`` (the paper's pure decoder and pooling encoder),
-    ``-subcell`` (the sub-cell shift of the skip) and ``-noact`` (the no-action ablation)
-    modify it (``-paper`` and ``-subcell`` exclude each other: the pure decoder has no skip)."""
+    ``-subcell`` (the sub-cell shift of the skip), ``-memory`` (the sub-cell skip and the
+    memory of earlier observations) and ``-noact`` (the no-action ablation) modify it
+    (``-paper`` excludes ``-subcell`` and ``-memory``: the pure decoder has no skip; the
+    no-action model cannot motion-compensate a memory)."""
     base, *suffixes = name.split("-")
+    sfx = set(suffixes)
     if (
         base not in PRESETS
-        or not set(suffixes) <= {"noact", "paper", "subcell"}
-        or len(set(suffixes)) < len(suffixes)
-        or {"paper", "subcell"} <= set(suffixes)
+        or not sfx <= {"noact", "paper", "subcell", "memory"}
+        or len(sfx) < len(suffixes)
+        or ("paper" in sfx and sfx & {"subcell", "memory"})
+        or {"memory", "noact"} <= sfx
     ):
         raise ModelError(
             f"unknown model config {name!r}; choose from {sorted(PRESETS)} "
-            "(optionally '-paper' or '-subcell', and '-noact')"
+            "(optionally '-paper', '-subcell' or '-memory', and '-noact' except with '-memory')"
         )
     cfg = PRESETS[base]
     if "paper" in suffixes:
         cfg = replace(cfg, decoder="pure", encoder="pool")
-    if "subcell" in suffixes:
+    if sfx & {"subcell", "memory"}:
         cfg = replace(cfg, skip_shift="bilinear")
+    if "memory" in suffixes:
+        cfg = replace(cfg, memory=True)
     if "noact" in suffixes:
         cfg = replace(cfg, action_input=False)
     return replace(cfg, name=name)

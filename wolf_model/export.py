@@ -7,6 +7,11 @@ Two graphs, both deterministic (categorical modes, as in inference.py):
           -> calibrated probs (N, 3, 96, 96)
 TorchScript: one file with both methods (`torch.jit.load(p).predict(...)`).
 ONNX (`.onnx`): two files `<stem>.observe.onnx` and `<stem>.predict.onnx`, N dynamic.
+A memory model (ModelConfig.memory) has a third method and a longer predict:
+  memory_step(memory (1, 96, 96) int64, offset (1, 2) float64, obs, prev_action, is_first)
+          -> (memory, offset)   (RSSM.memory_update; after observe_step of the same scan)
+  predict(h, z, obs, actions, memory, offset) -> probs
+(TorchScript only; its metadata says "memory": true.)
 """
 
 from __future__ import annotations
@@ -40,8 +45,12 @@ class InferenceGraph(nn.Module):
         state, _, _ = self.model.obs_step(State(h, z), prev_action, e, is_first, sample=False)
         return state.h, state.z
 
-    def predict(self, h, z, obs, actions):
-        return self.model.predict_branches(State(h, z), obs, actions)  # the planner's path
+    def predict(self, h, z, obs, actions, memory=None, offset=None):
+        mem = None if memory is None else (memory, offset)
+        return self.model.predict_branches(State(h, z), obs, actions, mem)  # the planner's path
+
+    def memory_step(self, memory, offset, obs, prev_action, is_first):
+        return self.model.memory_update(memory, offset, obs, prev_action, is_first)
 
     def forward(self, h, z, obs, actions):
         return self.predict(h, z, obs, actions)
@@ -55,10 +64,17 @@ def example_inputs(model: RSSM, n: int = 8):
         torch.randint(cfg.classes, (1, cfg.stoch), generator=g), cfg.classes
     ).float()
     obs = torch.randint(cfg.obs_classes, (1, cfg.obs_size, cfg.obs_size), generator=g)
-    return {
+    out = {
         "observe_step": (h, z, torch.randn(1, 4, generator=g), obs, torch.tensor([False])),
         "predict": (h, z, obs, torch.randn(n, 4, generator=g)),
     }
+    if cfg.memory:
+        memory = torch.randint(cfg.obs_classes, (1, cfg.obs_size, cfg.obs_size), generator=g)
+        offset = torch.rand(1, 2, generator=g, dtype=torch.float64) - 0.5
+        out["predict"] = (*out["predict"], memory, offset)
+        out["memory_step"] = (memory, offset, obs, torch.randn(1, 4, generator=g),
+                              torch.tensor([False]))  # fmt: skip
+    return out
 
 
 def export_torchscript(model: RSSM, path: str | os.PathLike) -> Path:
@@ -79,6 +95,7 @@ def export_torchscript(model: RSSM, path: str | os.PathLike) -> Path:
         "obs_size": cfg.obs_size,
         "obs_classes": cfg.obs_classes,
         "action_dim": cfg.action_dim,
+        "memory": cfg.memory,
     }
     traced.save(str(p), _extra_files={EXPORT_META: json.dumps(spaces)})
     return p
@@ -86,6 +103,8 @@ def export_torchscript(model: RSSM, path: str | os.PathLike) -> Path:
 
 def export_onnx(model: RSSM, path: str | os.PathLike) -> list[Path]:
     """Two ONNX graphs next to `path` (needs the `onnx` extra)."""
+    if model.cfg.memory:
+        raise ModelError("a memory model (-memory) exports to TorchScript only; use --out x.pt")
     try:
         import onnx  # noqa: F401
     except ModuleNotFoundError:

@@ -9,7 +9,8 @@ the same predictions (the planner's fusion thresholds then act on stable probabi
 Candidate actions should already be bounded (wolf_planner.observation.bound_action).
 The "shift" decoder also sees the last observation translated by each candidate action
 (RSSM.skip_input; predict builds it as RSSM.skip_blocks); the predictor keeps that
-observation. Probabilities are calibrated (RSSM.calibrated_probs, wolf_model.calibration).
+observation, and for a memory model (ModelConfig.memory) its own memory of every observation
+it was fed (RSSM.memory_update: from the observations and increments alone, no simulator). Probabilities are calibrated (RSSM.calibrated_probs, wolf_model.calibration).
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ class WorldModelPredictor:
         self._state: State | None = None
         self._last_obs: torch.Tensor | None = None  # (1, 96, 96) long, O_t
         self._skip_now: torch.Tensor | None = None  # skip of step t (from O_{t-1}, a_{t-1})
+        # ModelConfig.memory: the memory of O_1..O_t and its sub-cell offset (RSSM.memory_update)
+        self._memory: tuple[torch.Tensor, torch.Tensor] | None = None
 
     @classmethod
     def load(cls, checkpoint_path: str | os.PathLike, device: str = "cpu") -> WorldModelPredictor:
@@ -53,6 +56,7 @@ class WorldModelPredictor:
         self._state = None
         self._last_obs = None
         self._skip_now = None
+        self._memory = None
 
     @property
     def has_state(self) -> bool:
@@ -78,14 +82,17 @@ class WorldModelPredictor:
         o = torch.from_numpy(obs.astype(np.int64))[None].to(self.device)
         e = self.model.encode(o)
         a_t = torch.from_numpy(a)[None].to(self.device)
+        is_first = torch.tensor([first], device=self.device)
+        memory = self._memory
+        if self.config.memory and first:
+            memory = (o, torch.zeros(1, 2, dtype=torch.float64, device=self.device))
         if self.model.uses_skip:
             prev = o if first else self._last_obs
-            valid = torch.tensor([not first], device=self.device)
-            self._skip_now = self.model.skip_input(prev, a_t, valid)
-        self._state, _, _ = self.model.obs_step(
-            state, a_t, e, torch.tensor([first], device=self.device), sample=False
-        )
+            self._skip_now = self.model.skip_input(prev, a_t, ~is_first, memory)
+        self._state, _, _ = self.model.obs_step(state, a_t, e, is_first, sample=False)
         self._last_obs = o
+        if self.config.memory:
+            self._memory = self.model.memory_update(*memory, o, a_t, is_first)
 
     @torch.no_grad()
     def predict(self, actions: np.ndarray) -> np.ndarray:
@@ -101,7 +108,8 @@ class WorldModelPredictor:
             size = self.config.obs_size
             return np.zeros((0, self.config.obs_classes, size, size), np.float32)
         a_t = torch.from_numpy(a).to(self.device)
-        return self.model.predict_branches(self._state, self._last_obs, a_t).cpu().numpy()
+        probs = self.model.predict_branches(self._state, self._last_obs, a_t, self._memory)
+        return probs.cpu().numpy()
 
     @torch.no_grad()
     def decide(self, probs: np.ndarray) -> np.ndarray:
@@ -131,6 +139,7 @@ class TorchScriptPredictor:
         self._h: torch.Tensor | None = None
         self._z: torch.Tensor | None = None
         self._obs: torch.Tensor | None = None
+        self._memory: tuple[torch.Tensor, torch.Tensor] | None = None  # a memory model's
 
     @classmethod
     def load(cls, path: str | os.PathLike, device: str = "cpu") -> TorchScriptPredictor:
@@ -161,7 +170,7 @@ class TorchScriptPredictor:
 
     def reset(self) -> None:
         """Forget the history (next observe starts a new sequence)."""
-        self._h = self._z = self._obs = None
+        self._h = self._z = self._obs = self._memory = None
 
     @torch.no_grad()
     def observe(self, obs: np.ndarray, prev_action: np.ndarray | None = None) -> None:
@@ -183,6 +192,17 @@ class TorchScriptPredictor:
             self._obs,
             torch.tensor([first], device=self.device),
         )
+        if sp.get("memory"):
+            memory = self._memory
+            if first:
+                zero = torch.zeros(1, 2, dtype=torch.float64, device=self.device)
+                memory = (self._obs, zero)
+            self._memory = self.module.memory_step(
+                *memory,
+                self._obs,
+                torch.from_numpy(a.reshape(1, -1)).to(self.device),
+                torch.tensor([first], device=self.device),
+            )
 
     @torch.no_grad()
     def predict(self, actions: np.ndarray) -> np.ndarray:
@@ -195,7 +215,8 @@ class TorchScriptPredictor:
         if a.shape[0] == 0:
             size = self.spaces["obs_size"]
             return np.zeros((0, self.spaces["obs_classes"], size, size), np.float32)
-        probs = self.module.predict(
-            self._h, self._z, self._obs, torch.from_numpy(a).to(self.device)
-        )
+        args = (self._h, self._z, self._obs, torch.from_numpy(a).to(self.device))
+        if self._memory is not None:
+            args = (*args, *self._memory)
+        probs = self.module.predict(*args)
         return probs.float().cpu().numpy()

@@ -23,6 +23,7 @@ without that bias, and the calibration fit (wolf_model.calibration) removes what
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,6 +44,7 @@ class LossConfig:
     free_nats: float = 1.0
     pred_scale: float = 1.0
     recon_every: int = 1
+    decoder_only: bool = False  # the posterior rollout without gradients (decoder fine-tune)
 
 
 def class_weights_from_frequencies(freqs, min_freq: float = 1e-3, power: float = 1.0) -> np.ndarray:
@@ -119,7 +121,8 @@ class WorldModelObjective(nn.Module):
         skip built from O_{t-1} and a_{t-1} (tests/test_rssm.py checks this)."""
         rssm = self.rssm
         prev = shift_actions(action, is_first)
-        post, prior, states = rssm.observe(obs, prev, is_first, state, sample, generator)
+        with torch.no_grad() if self.cfg.decoder_only else nullcontext():
+            post, prior, states = rssm.observe(obs, prev, is_first, state, sample, generator)
         skip = rssm.skip_sequence(obs, prev, is_first) if rssm.uses_skip else None
         k = self.cfg.recon_every
         if k > 1:

@@ -142,6 +142,9 @@ class ShiftDecoder(nn.Module):
     and a per-cell linear map of the skip itself, initialised to 2 x the identity: an
     untrained decoder already leans towards shift-last, and training learns where the next
     scan differs from it (new ground at the window edge, cells the new pose cannot see).
+    With `ModelConfig.memory` the skip has six channels: the last observation's soft one-hot,
+    then the memory's (RSSM.skip_input); the memory's channels enter the same maps (pyramid,
+    2 x 2-block map, per-cell table), their weights initialised at zero.
     The 96-cell maps are a matrix product with a pixel shuffle and a table lookup (a 1 x 1
     convolution there costs ~15x more on a CPU).
     Multiply-adds per window: ~3 M for the tiny preset (the pure decoder: ~8 M).
@@ -150,16 +153,23 @@ class ShiftDecoder(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.seed = LatentSeed(cfg)
-        k = cfg.obs_classes
+        k, ks = cfg.obs_classes, cfg.skip_channels
+        self.classes = k
         chans = (cfg.channels[-1], *cfg.decoder_channels)
         self.convs = nn.ModuleList(
-            nn.ConvTranspose2d(chans[i] + (k if i else 0), chans[i + 1], 4, stride=2, padding=1)
+            nn.ConvTranspose2d(chans[i] + (ks if i else 0), chans[i + 1], 4, stride=2, padding=1)
             for i in range(len(cfg.decoder_channels))
         )
         self.norms = nn.ModuleList(ChannelRMSNorm(c) for c in cfg.decoder_channels)
-        c_in = chans[-1] + k
+        c_in = chans[-1] + ks
         self.block = nn.Parameter(torch.randn(4 * k, c_in) / math.sqrt(c_in))  # (3*2*2, C)
-        self.skip_logits = nn.Parameter(2.0 * torch.eye(k))  # [skip class, logit class]
+        # [skip channel, logit class]: the last observation's classes, then the memory's
+        self.skip_logits = nn.Parameter(torch.cat([2.0 * torch.eye(k), torch.zeros(ks - k, k)]))
+        if ks > k:  # the memory's channels start at zero weight (the model without memory)
+            with torch.no_grad():
+                for conv in self.convs[1:]:
+                    conv.weight[-(ks - k) :] = 0.0  # ConvTranspose2d weight (in, out, kh, kw)
+                self.block[:, -(ks - k) :] = 0.0
 
     def head_parameters(self) -> list[nn.Parameter]:
         """The two per-cell maps: few weights that must move by whole logits (train.py gives
@@ -179,7 +189,7 @@ class ShiftDecoder(nn.Module):
         `skip_logits`, weights summing to 1),
         so it costs no pass over the window."""
         x = self.seed(h, z)
-        k = self.skip_logits.shape[0]
+        k, ks = self.classes, self.skip_logits.shape[0]
         n, size = skip.shape[0], skip.shape[-1]
         soft = skip.is_floating_point()
         if soft:
@@ -200,13 +210,13 @@ class ShiftDecoder(nn.Module):
         if scale is not None:
             block, table = block * scale, table * scale
         if bias is not None:
-            table = table + bias
+            table = _add_bias(table, bias)
         blocks = block @ x.reshape(n, x.shape[1], half * half)  # rows (class, dy, dx)
         corr = F.pixel_shuffle(blocks.reshape(n, 4 * k, half, half), 2)  # (N, 3, 96, 96)
         if torch.is_grad_enabled() or soft:
             # the same numbers as the lookup (one term is table[c], the others exact zeros);
             # embedding's backward scatters into a 3 x 3 table, ~10x slower than this
-            base = sum(onehot[:, c : c + 1] * table[c].reshape(1, k, 1, 1) for c in range(k))
+            base = sum(onehot[:, c : c + 1] * table[c].reshape(1, k, 1, 1) for c in range(ks))
         else:
             base = F.embedding(skip, table).permute(0, 3, 1, 2)
         return corr + base
@@ -231,7 +241,7 @@ class ShiftDecoder(nn.Module):
         no separate 96-cell sum. The transposed convolutions run channels-last (measured
         faster on CPU than the default layout for these shapes)."""
         x = self.seed(h, z)
-        n, k = skip_blocks.shape[0], skip_blocks.shape[1]
+        n, ks, k = skip_blocks.shape[0], skip_blocks.shape[1], self.classes
         half = skip_blocks.shape[-1]
         onehot = skip_blocks.to(x.dtype)
         pyramid = [onehot.sum(2) * 0.25]  # 48, 24, 12 cells: exact (multiples of 1/4^l)
@@ -252,17 +262,25 @@ class ShiftDecoder(nn.Module):
         if scale is not None:
             block, table = block * scale, table * scale
         if bias is not None:
-            table = table + bias
+            table = _add_bias(table, bias)
         # rows (class, dy, dx); columns (skip class, dy', dx'): the pooled-skip columns of
         # `block` (a quarter each of the 4 sub-cells) plus table[c', c] where (dy, dx) match
         # (broadcasts rather than kron / repeat_interleave: the ONNX export has neither)
         eye = torch.eye(4, dtype=x.dtype, device=x.device)
-        pooled = block[:, c:, None].expand(4 * k, k, 4).reshape(4 * k, 4 * k)
-        per_cell = (table.t()[:, None, :, None] * eye[None, :, None, :]).reshape(4 * k, 4 * k)
+        pooled = block[:, c:, None].expand(4 * k, ks, 4).reshape(4 * k, 4 * ks)
+        per_cell = (table.t()[:, None, :, None] * eye[None, :, None, :]).reshape(4 * k, 4 * ks)
         w_skip = 0.25 * pooled + per_cell
-        logits = torch.matmul(w_skip, onehot.reshape(n, 4 * k, half * half))
+        logits = torch.matmul(w_skip, onehot.reshape(n, 4 * ks, half * half))
         logits.baddbmm_(block[:, :c].expand(n, -1, -1), feat)
         return torch.softmax(_pixel_shuffle2(logits.reshape(n, k, 2, 2, half, half)).float(), 1)
+
+
+def _add_bias(table: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """The calibration bias folded into the skip table (skip channels x classes): on the last
+    observation's rows only, whose one-hot sums to 1 in every cell (the memory's rows, a second
+    one-hot, would add it twice)."""
+    k = bias.shape[0]
+    return torch.cat([table[:k] + bias, table[k:]]) if table.shape[0] > k else table + bias
 
 
 def _pixel_shuffle2(x: torch.Tensor) -> torch.Tensor:
@@ -282,9 +300,9 @@ def skip_to_blocks(skip: torch.Tensor, classes: int) -> torch.Tensor:
     ([n, c, 2 dy + dx, i, j] = skip[n, 2i + dy, 2j + dx] == c), ShiftDecoder.probs_from_blocks'
     input; a soft one-hot (N, classes, H, W) float -> the same layout of its values."""
     if skip.is_floating_point():  # a permuted copy (~10x faster than pixel_unshuffle here)
-        n, _, h, w = skip.shape
-        x = skip.reshape(n, classes, h // 2, 2, w // 2, 2).permute(0, 1, 3, 5, 2, 4)
-        return x.reshape(n, classes, 4, h // 2, w // 2)
+        n, c, h, w = skip.shape  # c: classes, or more channels (the memory's, after them)
+        x = skip.reshape(n, c, h // 2, 2, w // 2, 2).permute(0, 1, 3, 5, 2, 4)
+        return x.reshape(n, c, 4, h // 2, w // 2)
     blocks = F.pixel_unshuffle(skip[:, None], 2)  # (N, 4, H/2, W/2)
     ids = torch.arange(classes, device=skip.device).reshape(1, classes, 1, 1, 1)
     return blocks[:, None] == ids

@@ -237,17 +237,22 @@ class RSSM(nn.Module):
         """True when the decoder takes the motion-compensated last observation."""
         return self.cfg.decoder == "shift"
 
-    def skip_shifts(self, action: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    def skip_shifts(
+        self, action: torch.Tensor, offset: torch.Tensor | None = None
+    ) -> list[tuple[torch.Tensor, torch.Tensor]]:
         """The whole-cell shifts (N, 2) long and their weights (N,) float that make up the
-        skip of increments `action` (N, 4): the shift is -(dx, dy) / cell. "round": one
-        shift, rounded half to even in float64 (as wolf_planner.observation.shift_window),
-        weight 1; "bilinear": the four shifts around the exact one, bilinear weights (they
-        sum to 1); the no-action model: no shift."""
+        skip of increments `action` (N, 4): the shift is -(dx, dy) / cell (+ `offset` (N or 1,
+        2) cells, the memory's sub-cell offset, `memory_update`). "round": one shift,
+        rounded half to even in float64 (as wolf_planner.observation.shift_window), weight
+        1; "bilinear": the four shifts around the exact one, bilinear weights (they sum to
+        1); the no-action model: no shift."""
         cfg = self.cfg
         n = action.shape[0]
         if not cfg.action_input:
             return [(torch.zeros(n, 2, dtype=torch.long, device=action.device), action.new_ones(n))]
         exact = -action[:, :2].double() / cfg.cell
+        if offset is not None:
+            exact = exact + offset.double()
         if cfg.skip_shift == "round":
             return [(torch.round(exact).long(), action.new_ones(n))]
         base = torch.floor(exact)
@@ -297,26 +302,100 @@ class RSSM(nn.Module):
         return out.reshape(n, size, size).long()
 
     def skip_input(
-        self, prev_obs: torch.Tensor, action: torch.Tensor, valid: torch.Tensor | None = None
+        self,
+        prev_obs: torch.Tensor,
+        action: torch.Tensor,
+        valid: torch.Tensor | None = None,
+        memory: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """The decoder's skip for the config's `skip_shift`: "round" -> skip_raster's class
         ids (N, 96, 96) long; "bilinear" -> the one-hot translated by the exact sub-cell
         shift, (N, 3, 96, 96) float (the weighted sum of the one-hots of the four whole-cell
-        shifts of `skip_shifts`; every cell's values sum to 1). Same arguments as skip_raster."""
+        shifts of `skip_shifts`; every cell's values sum to 1). Same arguments as
+        skip_raster; with `ModelConfig.memory` also memory = (memory, offset) of prev_obs'
+        step (`memory_update`), translated the same way by its exact shift (the increment
+        plus its offset): (N, 6, 96, 96), the last observation's channels first."""
         if self.cfg.skip_shift == "round" or not self.cfg.action_input:
             return self.skip_raster(prev_obs, action, valid)
         n, size, k = prev_obs.shape[0], self.cfg.obs_size, self.cfg.obs_classes
-        ids = torch.arange(k, device=prev_obs.device).reshape(1, k, 1)
-        out = torch.zeros(n, k, size * size, device=prev_obs.device)
-        for shift, w in self.skip_shifts(action):
-            out += (self._shifted_ids(prev_obs, shift)[:, None] == ids) * w.reshape(n, 1, 1)
+        out = self._soft_shift(prev_obs, self.skip_shifts(action))
+        if self.cfg.memory:
+            if memory is None:
+                raise ValueError("the memory decoder needs the memory (memory_update)")
+            mem, offset = memory
+            out = torch.cat([out, self._soft_shift(mem, self.skip_shifts(action, offset))], 1)
         if valid is not None:
-            unknown = (ids == 0).to(out.dtype)  # (1, k, 1): an all-UNKNOWN skip
+            ks = out.shape[1]
+            ids = torch.arange(ks, device=prev_obs.device).reshape(1, ks, 1)
+            unknown = (ids % k == 0).to(out.dtype)  # (1, ks, 1): an all-UNKNOWN skip
             keep = valid.reshape(n, 1, 1).to(out.dtype)
             out = out * keep + unknown * (1.0 - keep)
-        return out.reshape(n, k, size, size)
+        return out.reshape(n, out.shape[1], size, size)
 
-    def skip_blocks(self, last_obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def _soft_shift(
+        self, ids: torch.Tensor, shifts: list[tuple[torch.Tensor, torch.Tensor]]
+    ) -> torch.Tensor:
+        """The one-hot of class ids (N, 96, 96) as the weighted sum of its whole-cell
+        `shifts` (skip_shifts), (N, 3, 96 * 96) float."""
+        n, k = ids.shape[0], self.cfg.obs_classes
+        classes = torch.arange(k, device=ids.device).reshape(1, k, 1)
+        out = torch.zeros(n, k, self.cfg.obs_size**2, device=ids.device)
+        for shift, w in shifts:
+            out += (self._shifted_ids(ids, shift)[:, None] == classes) * w.reshape(n, 1, 1)
+        return out
+
+    def memory_update(
+        self,
+        memory: torch.Tensor,
+        offset: torch.Tensor,
+        obs: torch.Tensor,
+        prev_action: torch.Tensor,
+        is_first: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The memory of a sequence after observation O_t: (memory (N, 96, 96) long, offset
+        (N, 2) float64).
+
+        The memory holds per cell the most recent known class among O_1..O_t, in a window
+        that follows the drone: its content lies `offset` cells (sub-cell, |offset| <= 0.5)
+        from where it would lie in O_t's window. Each step moves it by the increment
+        prev_action (N, 4) (a_{t-1}: -(dx, dy) / cell plus the carried offset, of which the
+        whole cells shift the memory and the rest is carried), then writes O_t's known cells
+        into it as they are (up to half a cell off: the carried offset). Rows with is_first
+        (N,) start from O_t with offset 0. Only O_<=t and a_<t enter."""
+        o = obs.long()
+        u = offset.double() - prev_action[:, :2].double() / self.cfg.cell
+        whole = torch.round(u)
+        n, size = o.shape[0], self.cfg.obs_size
+        moved = self._shifted_ids(memory.long(), whole.long()).reshape(n, size, size)
+        mem = torch.where(o != 0, o, moved)
+        first = is_first.bool()
+        mem = torch.where(first[:, None, None], o, mem)
+        off = torch.where(first[:, None], torch.zeros_like(u), u - whole)
+        return mem, off
+
+    def memory_sequence(
+        self, obs: torch.Tensor, prev_action: torch.Tensor, is_first: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """memory_update over a sequence: memories (B, T, 96, 96) long and offsets (B, T, 2)
+        float64, step t holding O_1..O_t (from obs[:, :t + 1] and prev_action[:, :t + 1])."""
+        b, t = obs.shape[:2]
+        first = is_first.bool().clone()
+        first[:, 0] = True
+        mem = obs[:, 0].long()
+        off = torch.zeros(b, 2, dtype=torch.float64, device=obs.device)
+        mems, offs = [], []
+        for i in range(t):
+            mem, off = self.memory_update(mem, off, obs[:, i], prev_action[:, i], first[:, i])
+            mems.append(mem)
+            offs.append(off)
+        return torch.stack(mems, 1), torch.stack(offs, 1)
+
+    def skip_blocks(
+        self,
+        last_obs: torch.Tensor,
+        action: torch.Tensor,
+        memory: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> torch.Tensor:
         """skip_input(last_obs, action) in 2 x 2-block order, (N, 3, 4, 48, 48) float
         (networks.skip_to_blocks' layout), straight from the last observation: one gather
         from its one-hot (for "bilinear" one gather of the window the four whole-cell shifts
@@ -326,10 +405,61 @@ class RSSM(nn.Module):
         checks it against skip_input for every shift.
 
         last_obs (1 or N, 96, 96) class ids; action (N, 4) increments (the no-action model
-        does not shift)."""
+        does not shift); memory: (memory (1 or N, 96, 96), offset (1 or N, 2)) of the last
+        observation's step for `ModelConfig.memory` (then (N, 6, 4, 48, 48): a second
+        gather of the same kind)."""
         cfg = self.cfg
-        n, size, k = action.shape[0], cfg.obs_size, cfg.obs_classes
-        dev = action.device
+        shifts = self.skip_shifts(action)
+        if len(shifts) == 4:
+            out = self._soft_blocks(last_obs, shifts)
+            if cfg.memory:
+                if memory is None:
+                    raise ValueError("the memory decoder needs the memory (memory_update)")
+                mem, offset = memory
+                out = torch.cat([out, self._soft_blocks(mem, self.skip_shifts(action, offset))], 1)
+            return out
+        return self._whole_cell_blocks(last_obs, shifts)
+
+    def _soft_blocks(
+        self, last_obs: torch.Tensor, shifts: list[tuple[torch.Tensor, torch.Tensor]]
+    ) -> torch.Tensor:
+        """skip_blocks' "bilinear" skip of class ids (1 or N, 96, 96) under the four
+        whole-cell `shifts` (skip_shifts): (N, 3, 4, 48, 48)."""
+        cfg = self.cfg
+        n, size, k = shifts[0][0].shape[0], cfg.obs_size, cfg.obs_classes
+        dev = last_obs.device
+        src = last_obs.reshape(-1, 1, size * size)
+        ids = torch.arange(k, device=dev).reshape(1, k, 1)
+        outside = (ids == 0).to(torch.float32).expand(src.shape[0], k, 1)  # UNKNOWN
+        table = torch.cat([(src == ids).to(torch.float32), outside], 2)  # (B, k, size^2 + 1)
+        far = size * size  # the index of the UNKNOWN cell
+        # ONE gather of the (size + 1)^2 window that the four whole-cell shifts read
+        # (G[a, b] = O[a - si - 1, b - sj - 1] for the smallest shift (si, sj)), then its
+        # four weighted (size x size) slices; ~4x cheaper than four gathers
+        base = shifts[0][0] + 1
+        ar1 = torch.arange(size + 1, device=dev)[None]
+        rows, cols = ar1 - base[:, :1], ar1 - base[:, 1:]  # (N, size + 1)
+        rows = torch.where((rows >= 0) & (rows < size), rows * size, far)
+        cols = torch.where((cols >= 0) & (cols < size), cols, far)
+        index = (rows[:, :, None] + cols[:, None, :]).clamp_(max=far)
+        index = index.reshape(n, 1, (size + 1) ** 2).expand(n, k, -1)
+        g = torch.gather(table.expand(n, -1, -1), 2, index).reshape(n, k, size + 1, size + 1)
+        out = None
+        for (di, dj), (_, w) in zip(((0, 0), (0, 1), (1, 0), (1, 1)), shifts, strict=True):
+            part = g[:, :, 1 - di : 1 - di + size, 1 - dj : 1 - dj + size] * w.reshape(n, 1, 1, 1)
+            out = part if out is None else out + part
+        return skip_to_blocks(out, k)
+
+    def _whole_cell_blocks(
+        self, last_obs: torch.Tensor, shifts: list[tuple[torch.Tensor, torch.Tensor]]
+    ) -> torch.Tensor:
+        """skip_blocks' skip of one whole-cell shift ("round", or the no-action model):
+        one gather from the one-hot, the index table built from separable row and column
+        offsets. (N, 3, 4, 48, 48)."""
+        cfg = self.cfg
+        ((shift, _),) = shifts
+        n, size, k = shift.shape[0], cfg.obs_size, cfg.obs_classes
+        dev = last_obs.device
         src = last_obs.reshape(-1, 1, size * size)
         ids = torch.arange(k, device=dev).reshape(1, k, 1)
         outside = (ids == 0).to(torch.float32).expand(src.shape[0], k, 1)  # UNKNOWN
@@ -337,27 +467,6 @@ class RSSM(nn.Module):
         ar = torch.arange(size, device=dev)[None]
         far = size * size  # the index of the UNKNOWN cell
         half = size // 2
-        shifts = self.skip_shifts(action)
-        if len(shifts) == 4:
-            # bilinear: ONE gather of the (size + 1)^2 window that the four whole-cell shifts
-            # read (G[a, b] = O[a - si - 1, b - sj - 1] for the smallest shift (si, sj)),
-            # then its four weighted (size x size) slices; ~4x cheaper than four gathers
-            base = shifts[0][0] + 1
-            ar1 = torch.arange(size + 1, device=dev)[None]
-            rows, cols = ar1 - base[:, :1], ar1 - base[:, 1:]  # (N, size + 1)
-            rows = torch.where((rows >= 0) & (rows < size), rows * size, far)
-            cols = torch.where((cols >= 0) & (cols < size), cols, far)
-            index = (rows[:, :, None] + cols[:, None, :]).clamp_(max=far)
-            index = index.reshape(n, 1, (size + 1) ** 2).expand(n, k, -1)
-            g = torch.gather(table.expand(n, -1, -1), 2, index).reshape(n, k, size + 1, size + 1)
-            out = None
-            for (di, dj), (_, w) in zip(((0, 0), (0, 1), (1, 0), (1, 1)), shifts, strict=True):
-                part = g[:, :, 1 - di : 1 - di + size, 1 - dj : 1 - dj + size] * w.reshape(
-                    n, 1, 1, 1
-                )
-                out = part if out is None else out + part
-            return skip_to_blocks(out, k)
-        ((shift, _),) = shifts
         rows, cols = ar - shift[:, :1], ar - shift[:, 1:]  # (N, size): source row / column
         rows = torch.where((rows >= 0) & (rows < size), rows * size, far)
         cols = torch.where((cols >= 0) & (cols < size), cols, far)
@@ -380,10 +489,17 @@ class RSSM(nn.Module):
         prev_obs[:, 1:] = obs[:, :-1]
         valid = ~is_first.bool()
         valid[:, 0] = False
+        memory = None
+        if self.cfg.memory:  # step t reads the memory of step t-1 (O_1..O_{t-1})
+            mems, offs = self.memory_sequence(obs, prev_action, is_first)
+            prev_mem, prev_off = torch.zeros_like(mems), torch.zeros_like(offs)
+            prev_mem[:, 1:], prev_off[:, 1:] = mems[:, :-1], offs[:, :-1]
+            memory = (prev_mem.reshape(b * t, *obs.shape[2:]), prev_off.reshape(b * t, 2))
         skip = self.skip_input(
             prev_obs.reshape(b * t, *obs.shape[2:]),
             prev_action.reshape(b * t, -1),
             valid.reshape(b * t),
+            memory,
         )
         return skip.reshape(b, t, *skip.shape[1:])
 
@@ -433,19 +549,24 @@ class RSSM(nn.Module):
         )
 
     def predict_branches(
-        self, state: State, last_obs: torch.Tensor, actions: torch.Tensor
+        self,
+        state: State,
+        last_obs: torch.Tensor,
+        actions: torch.Tensor,
+        memory: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """The planner's query: calibrated probabilities (N, 3, 96, 96) of the windows after
         each of N candidate increments `actions` (N, 4), from one posterior state (batch 1)
         and its observation last_obs (1, 96, 96): one batched prior step (prior mode) and one
         batched decode. The same numbers as predict_probs(img_step(...), skip_input(...))
-        (tests/test_rssm.py), with the skip built by `skip_blocks`."""
+        (tests/test_rssm.py), with the skip built by `skip_blocks`; memory: (memory (1, 96,
+        96), offset (1, 2)) after last_obs (`memory_update`), for `ModelConfig.memory`."""
         n = actions.shape[0]
         s = State(state.h.expand(n, -1), state.z.expand(n, -1, -1))
         nxt, _ = self.img_step(s, actions, sample=False)
         if not self.uses_skip:
             return self.calibrated_probs(self.decode(nxt))
-        return self._probs_from_blocks(nxt, self.skip_blocks(last_obs, actions))
+        return self._probs_from_blocks(nxt, self.skip_blocks(last_obs, actions, memory))
 
 
 def count_parameters(module: nn.Module) -> int:

@@ -59,8 +59,12 @@ class TrainConfig:
     threads: torch CPU threads (0: torch's default).
     init_from: a checkpoint whose weights (and class weights) a NEW run starts from, e.g. to
         fine-tune the bundled model under another config with the same weight shapes (the
-        "-subcell" skip); the optimizer starts fresh (its warmup applies). Ignored on --resume
-        of a run that has checkpoints.
+        "-subcell" skip; a "-memory" model from one without memory: its memory weights
+        start at zero, `_widen_for_memory`); the optimizer starts fresh (its warmup applies).
+        Ignored on --resume of a run that has checkpoints.
+    decoder_only: train the decoder alone (the encoder, sequence model, prior and posterior
+        stay as they are and run without gradients, about half the work a step on a CPU):
+        a fine-tune of a new decoder input, such as the "-memory" channels, from --init-from.
     tensorboard: also write TensorBoard event files into out/tensorboard (when the tensorboard
         package is installed: the 'tensorboard' extra); image_every: steps between predicted
         rasters beside their targets there (and at the last step).
@@ -91,6 +95,7 @@ class TrainConfig:
     calibrate: bool = True
     threads: int = 0
     init_from: str | None = None
+    decoder_only: bool = False
     tensorboard: bool = True
     image_every: int = 500
 
@@ -201,6 +206,31 @@ def _with_decision_bias(state: dict, model: RSSM) -> dict:
     return {**state, "decision_bias": torch.zeros_like(model.decision_bias)}
 
 
+def _widen_for_memory(state: dict, model: RSSM) -> dict:
+    """An --init-from state dict of the same network without memory, for a memory model
+    (ModelConfig.memory): the decoder weights that read the skip get the memory's channels
+    (appended after the last observation's) as zeros, so the fine-tune's step 0 predicts as
+    the source model. Other tensors pass unchanged (a real mismatch still fails to load)."""
+    if not model.cfg.memory:
+        return state
+    own = model.state_dict()
+    out = dict(state)
+    for name, value in state.items():
+        target = own.get(name)
+        if (
+            target is None
+            or not name.startswith("decoder.")
+            or target.shape == value.shape
+            or value.ndim != target.ndim
+            or any(a > b for a, b in zip(value.shape, target.shape, strict=True))
+        ):
+            continue
+        grown = torch.zeros_like(target)
+        grown[tuple(slice(0, d) for d in value.shape)] = value
+        out[name] = grown
+    return out
+
+
 class _WindowSampler(torch.utils.data.Sampler):
     """Endless uniform window indices, seeded per rank and resumed step."""
 
@@ -217,7 +247,7 @@ def _param_groups(rssm: RSSM, cfg: TrainConfig) -> list[dict]:
     """LaProp groups: the shift decoder's per-cell maps at lr * head_lr_mult, the rest at lr."""
     head = rssm.decoder.head_parameters() if hasattr(rssm.decoder, "head_parameters") else []
     ids = {id(p) for p in head}
-    rest = [p for p in rssm.parameters() if id(p) not in ids]
+    rest = [p for p in rssm.parameters() if id(p) not in ids and p.requires_grad]
     groups = [{"params": rest}]
     if head:
         groups.append({"params": head, "lr": cfg.lr * cfg.head_lr_mult})
@@ -292,13 +322,21 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
     torch.manual_seed(cfg.seed)  # same init on every rank (DDP also broadcasts)
     rssm = RSSM(model_cfg)
     objective = WorldModelObjective(
-        rssm, weights, LossConfig(pred_scale=cfg.pred_scale, recon_every=cfg.recon_every)
+        rssm,
+        weights,
+        LossConfig(
+            pred_scale=cfg.pred_scale, recon_every=cfg.recon_every, decoder_only=cfg.decoder_only
+        ),
     ).to(device)
+    if cfg.decoder_only:
+        decoder = {id(p) for p in rssm.decoder.parameters()}
+        for p in rssm.parameters():
+            p.requires_grad_(id(p) in decoder)
     groups = _param_groups(rssm, cfg)
     opt = LaProp(groups, lr=cfg.lr, warmup=cfg.warmup)
     if ck is not None and "init_from" in ck:
         try:
-            rssm.load_state_dict(_with_decision_bias(ck["model"], rssm))
+            rssm.load_state_dict(_widen_for_memory(_with_decision_bias(ck["model"], rssm), rssm))
         except RuntimeError:
             raise ModelError(
                 f"--init-from {ck['init_from']}: its weights do not fit config {model_cfg.name}"

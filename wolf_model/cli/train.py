@@ -120,6 +120,12 @@ def register(subparsers) -> None:
         "model under a '-subcell' config); the optimizer starts fresh",
     )
     p.add_argument(
+        "--decoder-only",
+        action="store_true",
+        help="train the decoder alone (the rest stays as --init-from or --resume left it; "
+        "about half the work a step), e.g. the new channels of a '-memory' config",
+    )
+    p.add_argument(
         "--no-tensorboard",
         action="store_true",
         help="no TensorBoard event files in OUT/tensorboard (`tensorboard --logdir OUT`)",
@@ -191,6 +197,7 @@ def _train(args: argparse.Namespace) -> dict:
             calibrate=not args.no_calibrate,
             threads=args.threads,
             init_from=None if args.init_from is None else str(args.init_from),
+            decoder_only=args.decoder_only,
             tensorboard=not args.no_tensorboard,
             image_every=args.image_every,
         )
