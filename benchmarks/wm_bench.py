@@ -7,7 +7,7 @@ Each figure is the median of `repeats` calls (and the minimum, which a busy shar
 disturbs least). Target (issue 14): N = 16 in <= 20 ms on one CPU thread. The timed call is
 the planner's, `WorldModelPredictor.predict` (RSSM.predict_branches). --reference also times,
 interleaved call by call with it, the same prediction by the training-time path (img_step,
-skip_raster, the decoder's forward, calibrated softmax: what predict ran before issue 14's
+skip_input, the decoder's forward, calibrated softmax: what predict ran before issue 14's
 inference work), and the largest difference of the two outputs.
 """
 
@@ -91,7 +91,10 @@ def _reference(pred, actions: np.ndarray) -> np.ndarray:
         nxt, _ = m.img_step(state, a, sample=False)
         if not m.uses_skip:
             return m.calibrated_probs(m.decode(nxt)).numpy()
-        skip = m.skip_raster(pred._last_obs.expand(n, -1, -1), a)
+        memory = None  # a memory model's (ModelConfig.memory)
+        if pred._memory is not None:
+            memory = (pred._memory[0].expand(n, -1, -1), pred._memory[1].expand(n, -1))
+        skip = m.skip_input(pred._last_obs.expand(n, -1, -1), a, memory=memory)
         z = nxt.z.reshape(n, -1)
         logits = m.decoder(nxt.h, z, skip, 1.0 / m.calib_temperature, m.calib_bias)
         return torch.softmax(logits.float(), dim=1).numpy()

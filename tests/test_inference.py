@@ -106,15 +106,15 @@ def test_torchscript_export_parity_memory(checkpoint, tmp_path):
     same memory as the checkpoint's predictor and predicts the same numbers; ONNX says it
     cannot (one line)."""
     from wolf_model.inference import TorchScriptPredictor
-    from wolf_model.train import _widen_for_memory
+    from wolf_model.train import _with_memory_weights
 
     ck = torch.load(checkpoint, weights_only=False)
     ck["model_config"].update(skip_shift="bilinear", memory=True)
     m = RSSM(ModelConfig.from_dict(ck["model_config"]))
-    state = _widen_for_memory(ck["model"], m)
+    state = _with_memory_weights(ck["model"], m)
     g = torch.Generator().manual_seed(4)
-    for name in ("decoder.skip_logits", "decoder.block"):
-        state[name] = torch.randn(state[name].shape, generator=g)  # the memory's weights too
+    for name in ("decoder.mem_logits", "decoder.mem_block", "decoder.mem_convs.0"):
+        state[name] = torch.randn(state[name].shape, generator=g)  # the memory's weights
     ck["model"] = state
     torch.save(ck, tmp_path / "memory.pt")
     pred = WorldModelPredictor.load(tmp_path / "memory.pt")

@@ -198,8 +198,8 @@ def test_prior_prediction_of_o_t_plus_1_never_sees_o_t_plus_1(skip_shift):
     obj = _objective(cfg)
     if skip_shift == "memory":  # memory weights away from their zero start
         with torch.no_grad():
-            obj.rssm.decoder.skip_logits[3:] = torch.randn(3, 3)
-            obj.rssm.decoder.block.normal_()
+            for w in obj.rssm.decoder.memory_parameters():
+                w.normal_()
     obs, act, first = _inputs(b=2, t=6, seed=4)
     t = 3
     _, _, _, prior = obj.decode_sequence(obs, act, first, sample=False)
@@ -511,9 +511,8 @@ def test_memory_inference_path_matches_the_training_path():
 
     m = _trained_like(MEMORY)
     with torch.no_grad():
-        m.decoder.block.normal_()
-        for conv in m.decoder.convs:
-            conv.weight.normal_(0.0, 0.2)
+        for w in m.decoder.memory_parameters():
+            w.normal_(0.0, 0.5)
     obs, act, first = _inputs(b=1, t=6, seed=9)
     act[..., :2] *= 0.8  # sub-cell increments
     prev = shift_actions(act, first)

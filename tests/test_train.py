@@ -418,7 +418,7 @@ def test_init_from_into_a_memory_config_starts_as_the_source_model(tmp_path):
     import dataclasses
 
     from wolf_model.rssm import shift_actions
-    from wolf_model.train import _widen_for_memory, model_from_checkpoint
+    from wolf_model.train import _with_memory_weights, model_from_checkpoint
 
     write_synthetic_dataset(tmp_path / "data" / "d.h5", episodes=2, length=8)
     subcell = dataclasses.replace(MICRO, skip_shift="bilinear")
@@ -434,13 +434,14 @@ def test_init_from_into_a_memory_config_starts_as_the_source_model(tmp_path):
     for name, value in a.items():
         if not name.startswith("decoder.") and name not in CALIBRATION_BUFFERS:
             assert torch.equal(b[name], value), name  # frozen by --decoder-only
-    assert b["decoder.skip_logits"].shape == (6, 3)
-    assert not torch.equal(b["decoder.skip_logits"][:3], a["decoder.skip_logits"])  # trained
+    assert b["decoder.mem_logits"].shape == (3, 3) and "decoder.mem_logits" not in a
+    assert not torch.equal(b["decoder.skip_logits"], a["decoder.skip_logits"])  # trained
+    assert float(b["decoder.mem_logits"].abs().sum()) > 0.0  # the memory's weights train
     # step 0: the widened source predicts exactly as the source
     source = model_from_checkpoint(load_checkpoint(src)).eval()
     widened = RSSM(memory).eval()
-    widened.load_state_dict(_widen_for_memory(source.state_dict(), widened))
-    assert float(widened.decoder.skip_logits.detach()[3:].abs().sum()) == 0.0
+    widened.load_state_dict(_with_memory_weights(source.state_dict(), widened))
+    assert all(float(w.detach().abs().sum()) == 0.0 for w in widened.decoder.memory_parameters())
     g = torch.Generator().manual_seed(1)
     obs = torch.randint(0, 3, (2, 5, 96, 96), generator=g).to(torch.uint8)
     act = torch.randn(2, 5, 4, generator=g)

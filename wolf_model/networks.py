@@ -144,7 +144,7 @@ class ShiftDecoder(nn.Module):
     scan differs from it (new ground at the window edge, cells the new pose cannot see).
     With `ModelConfig.memory` the skip has six channels: the last observation's soft one-hot,
     then the memory's (RSSM.skip_input); the memory's channels enter the same maps (pyramid,
-    2 x 2-block map, per-cell table), their weights initialised at zero.
+    2 x 2-block map, per-cell table) through their own weights (`mem_*`), zero at the start.
     The 96-cell maps are a matrix product with a pixel shuffle and a table lookup (a 1 x 1
     convolution there costs ~15x more on a CPU).
     Multiply-adds per window: ~3 M for the tiny preset (the pure decoder: ~8 M).
@@ -153,28 +153,48 @@ class ShiftDecoder(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.seed = LatentSeed(cfg)
-        k, ks = cfg.obs_classes, cfg.skip_channels
-        self.classes = k
+        k = self.classes = cfg.obs_classes
         chans = (cfg.channels[-1], *cfg.decoder_channels)
         self.convs = nn.ModuleList(
-            nn.ConvTranspose2d(chans[i] + (ks if i else 0), chans[i + 1], 4, stride=2, padding=1)
+            nn.ConvTranspose2d(chans[i] + (k if i else 0), chans[i + 1], 4, stride=2, padding=1)
             for i in range(len(cfg.decoder_channels))
         )
         self.norms = nn.ModuleList(ChannelRMSNorm(c) for c in cfg.decoder_channels)
-        c_in = chans[-1] + ks
+        c_in = chans[-1] + k
         self.block = nn.Parameter(torch.randn(4 * k, c_in) / math.sqrt(c_in))  # (3*2*2, C)
-        # [skip channel, logit class]: the last observation's classes, then the memory's
-        self.skip_logits = nn.Parameter(torch.cat([2.0 * torch.eye(k), torch.zeros(ks - k, k)]))
-        if ks > k:  # the memory's channels start at zero weight (the model without memory)
-            with torch.no_grad():
-                for conv in self.convs[1:]:
-                    conv.weight[-(ks - k) :] = 0.0  # ConvTranspose2d weight (in, out, kh, kw)
-                self.block[:, -(ks - k) :] = 0.0
+        self.skip_logits = nn.Parameter(2.0 * torch.eye(k))  # [skip class, logit class]
+        # ModelConfig.memory: the weights of the memory's skip channels, zero at the start (the
+        # model without memory), separate tensors so that train.py can give them their own
+        # learning rate; `_maps` appends them to the maps above
+        self.mem_convs = self.mem_block = self.mem_logits = None
+        if cfg.memory:
+            self.mem_convs = nn.ParameterList(
+                nn.Parameter(torch.zeros(k, c, 4, 4)) for c in cfg.decoder_channels[1:]
+            )  # ConvTranspose2d weight rows (in, out, kh, kw) of the stages after the first
+            self.mem_block = nn.Parameter(torch.zeros(4 * k, k))
+            self.mem_logits = nn.Parameter(torch.zeros(k, k))
 
     def head_parameters(self) -> list[nn.Parameter]:
         """The two per-cell maps: few weights that must move by whole logits (train.py gives
         them a larger learning rate)."""
         return [self.block, self.skip_logits]
+
+    def memory_parameters(self) -> list[nn.Parameter]:
+        """The memory's weights (none without ModelConfig.memory)."""
+        if self.mem_block is None:
+            return []
+        return [*self.mem_convs, self.mem_block, self.mem_logits]
+
+    def _maps(self) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor]:
+        """(transposed-convolution weights per stage, 2 x 2-block map, per-cell skip table)
+        over every skip channel: the memory's rows / columns appended after the last
+        observation's."""
+        ws = [conv.weight for conv in self.convs]
+        if self.mem_block is None:
+            return ws, self.block, self.skip_logits
+        ws = [ws[0]] + [torch.cat([w, m], 0) for w, m in zip(ws[1:], self.mem_convs, strict=True)]
+        block = torch.cat([self.block, self.mem_block], 1)
+        return ws, block, torch.cat([self.skip_logits, self.mem_logits], 0)
 
     def forward(
         self,
@@ -189,7 +209,8 @@ class ShiftDecoder(nn.Module):
         `skip_logits`, weights summing to 1),
         so it costs no pass over the window."""
         x = self.seed(h, z)
-        k, ks = self.classes, self.skip_logits.shape[0]
+        ws, block, table = self._maps()
+        k, ks = self.classes, table.shape[0]
         n, size = skip.shape[0], skip.shape[-1]
         soft = skip.is_floating_point()
         if soft:
@@ -203,10 +224,11 @@ class ShiftDecoder(nn.Module):
         for i, (conv, norm) in enumerate(zip(self.convs, self.norms)):
             if i > 0:
                 x = torch.cat([x, pyramid[len(self.convs) - i]], 1)
-            x = F.silu(norm(conv(x)))
+            x = F.conv_transpose2d(x, ws[i].to(x.dtype), conv.bias.to(x.dtype), 2, 1)
+            x = F.silu(norm(x))
         x = torch.cat([x, pyramid[0]], 1)  # (N, C + 3, 48, 48)
         half = size // 2
-        block, table = self.block.to(x.dtype), self.skip_logits.to(x.dtype)
+        block, table = block.to(x.dtype), table.to(x.dtype)
         if scale is not None:
             block, table = block * scale, table * scale
         if bias is not None:
@@ -241,6 +263,7 @@ class ShiftDecoder(nn.Module):
         no separate 96-cell sum. The transposed convolutions run channels-last (measured
         faster on CPU than the default layout for these shapes)."""
         x = self.seed(h, z)
+        ws, block, table = self._maps()
         n, ks, k = skip_blocks.shape[0], skip_blocks.shape[1], self.classes
         half = skip_blocks.shape[-1]
         onehot = skip_blocks.to(x.dtype)
@@ -251,14 +274,14 @@ class ShiftDecoder(nn.Module):
         for i, (conv, norm) in enumerate(zip(self.convs, self.norms)):
             if i > 0:
                 x = torch.cat([x, pyramid[len(self.convs) - i]], 1)
-            w = conv.weight.to(x.dtype).contiguous(memory_format=cl)
+            w = ws[i].to(x.dtype).contiguous(memory_format=cl)
             x = F.conv_transpose2d(
                 x.contiguous(memory_format=cl), w, conv.bias.to(x.dtype), stride=2, padding=1
             )
             x = F.silu(norm(x.contiguous()))  # the norm is ~2x slower channels-last
         c = x.shape[1]
         feat = x.reshape(n, c, half * half)
-        block, table = self.block.to(x.dtype), self.skip_logits.to(x.dtype)
+        block, table = block.to(x.dtype), table.to(x.dtype)
         if scale is not None:
             block, table = block * scale, table * scale
         if bias is not None:

@@ -435,7 +435,8 @@ class RSSM(nn.Module):
         far = size * size  # the index of the UNKNOWN cell
         # ONE gather of the (size + 1)^2 window that the four whole-cell shifts read
         # (G[a, b] = O[a - si - 1, b - sj - 1] for the smallest shift (si, sj)), then its
-        # four weighted (size x size) slices; ~4x cheaper than four gathers
+        # bilinear mix as two lerps, along rows then columns (the weighted sum of its four
+        # (size x size) slices in two passes over the window; ~4x cheaper than four gathers)
         base = shifts[0][0] + 1
         ar1 = torch.arange(size + 1, device=dev)[None]
         rows, cols = ar1 - base[:, :1], ar1 - base[:, 1:]  # (N, size + 1)
@@ -444,10 +445,11 @@ class RSSM(nn.Module):
         index = (rows[:, :, None] + cols[:, None, :]).clamp_(max=far)
         index = index.reshape(n, 1, (size + 1) ** 2).expand(n, k, -1)
         g = torch.gather(table.expand(n, -1, -1), 2, index).reshape(n, k, size + 1, size + 1)
-        out = None
-        for (di, dj), (_, w) in zip(((0, 0), (0, 1), (1, 0), (1, 1)), shifts, strict=True):
-            part = g[:, :, 1 - di : 1 - di + size, 1 - dj : 1 - dj + size] * w.reshape(n, 1, 1, 1)
-            out = part if out is None else out + part
+        # the shifts' weights (1 - fi)(1 - fj), (1 - fi) fj, fi (1 - fj), fi fj
+        fi = (shifts[2][1] + shifts[3][1]).reshape(n, 1, 1, 1)
+        fj = (shifts[1][1] + shifts[3][1]).reshape(n, 1, 1, 1)
+        rows_mixed = torch.lerp(g[:, :, 1:], g[:, :, :-1], fi)  # (N, k, size, size + 1)
+        out = torch.lerp(rows_mixed[..., 1:], rows_mixed[..., :-1], fj)
         return skip_to_blocks(out, k)
 
     def _whole_cell_blocks(

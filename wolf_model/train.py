@@ -60,11 +60,13 @@ class TrainConfig:
     init_from: a checkpoint whose weights (and class weights) a NEW run starts from, e.g. to
         fine-tune the bundled model under another config with the same weight shapes (the
         "-subcell" skip; a "-memory" model from one without memory: its memory weights
-        start at zero, `_widen_for_memory`); the optimizer starts fresh (its warmup applies).
+        start at zero, `_with_memory_weights`); the optimizer starts fresh (its warmup applies).
         Ignored on --resume of a run that has checkpoints.
     decoder_only: train the decoder alone (the encoder, sequence model, prior and posterior
         stay as they are and run without gradients, about half the work a step on a CPU):
         a fine-tune of a new decoder input, such as the "-memory" channels, from --init-from.
+    memory_lr_mult: learning-rate factor of the memory's weights (ModelConfig.memory; they
+        start at zero and LaProp moves a weight by about lr per step).
     tensorboard: also write TensorBoard event files into out/tensorboard (when the tensorboard
         package is installed: the 'tensorboard' extra); image_every: steps between predicted
         rasters beside their targets there (and at the last step).
@@ -96,6 +98,7 @@ class TrainConfig:
     threads: int = 0
     init_from: str | None = None
     decoder_only: bool = False
+    memory_lr_mult: float = 4.0
     tensorboard: bool = True
     image_every: int = 500
 
@@ -103,7 +106,11 @@ class TrainConfig:
 def check_config(cfg: TrainConfig) -> None:
     """ModelError (one line) for a setting no training can run with: non-finite or
     non-positive learning rates and scales, negative counts."""
-    for name, value in (("lr", cfg.lr), ("head_lr_mult", cfg.head_lr_mult)):
+    for name, value in (
+        ("lr", cfg.lr),
+        ("head_lr_mult", cfg.head_lr_mult),
+        ("memory_lr_mult", cfg.memory_lr_mult),
+    ):
         if not (math.isfinite(value) and value > 0):
             raise ModelError(f"--{name.replace('_', '-')} must be a finite number > 0, got {value}")
     for name, value in (
@@ -206,29 +213,16 @@ def _with_decision_bias(state: dict, model: RSSM) -> dict:
     return {**state, "decision_bias": torch.zeros_like(model.decision_bias)}
 
 
-def _widen_for_memory(state: dict, model: RSSM) -> dict:
+def _with_memory_weights(state: dict, model: RSSM) -> dict:
     """An --init-from state dict of the same network without memory, for a memory model
-    (ModelConfig.memory): the decoder weights that read the skip get the memory's channels
-    (appended after the last observation's) as zeros, so the fine-tune's step 0 predicts as
-    the source model. Other tensors pass unchanged (a real mismatch still fails to load)."""
+    (ModelConfig.memory): the memory's decoder weights (`decoder.mem_*`) it lacks are taken
+    from the new model, where they are zero, so the fine-tune's step 0 predicts as the
+    source model."""
     if not model.cfg.memory:
         return state
     own = model.state_dict()
-    out = dict(state)
-    for name, value in state.items():
-        target = own.get(name)
-        if (
-            target is None
-            or not name.startswith("decoder.")
-            or target.shape == value.shape
-            or value.ndim != target.ndim
-            or any(a > b for a, b in zip(value.shape, target.shape, strict=True))
-        ):
-            continue
-        grown = torch.zeros_like(target)
-        grown[tuple(slice(0, d) for d in value.shape)] = value
-        out[name] = grown
-    return out
+    missing = {k: v for k, v in own.items() if k.startswith("decoder.mem_") and k not in state}
+    return {**state, **missing}
 
 
 class _WindowSampler(torch.utils.data.Sampler):
@@ -244,13 +238,21 @@ class _WindowSampler(torch.utils.data.Sampler):
 
 
 def _param_groups(rssm: RSSM, cfg: TrainConfig) -> list[dict]:
-    """LaProp groups: the shift decoder's per-cell maps at lr * head_lr_mult, the rest at lr."""
-    head = rssm.decoder.head_parameters() if hasattr(rssm.decoder, "head_parameters") else []
-    ids = {id(p) for p in head}
+    """LaProp groups: the shift decoder's per-cell maps at lr * head_lr_mult, the rest at lr;
+    the memory's weights (ModelConfig.memory) at memory_lr_mult times those (its convolution
+    rows times lr, its two per-cell maps times lr * head_lr_mult)."""
+    dec = rssm.decoder
+    head = dec.head_parameters() if hasattr(dec, "head_parameters") else []
+    mem = dec.memory_parameters() if hasattr(dec, "memory_parameters") else []
+    ids = {id(p) for p in head + mem}
     rest = [p for p in rssm.parameters() if id(p) not in ids and p.requires_grad]
     groups = [{"params": rest}]
     if head:
         groups.append({"params": head, "lr": cfg.lr * cfg.head_lr_mult})
+    if mem:
+        m = cfg.memory_lr_mult
+        groups.append({"params": mem[:-2], "lr": cfg.lr * m})
+        groups.append({"params": mem[-2:], "lr": cfg.lr * cfg.head_lr_mult * m})
     return groups
 
 
@@ -336,7 +338,7 @@ def _run(cfg, model_cfg, dataset, weights, device, out, start_step, ck, world, r
     opt = LaProp(groups, lr=cfg.lr, warmup=cfg.warmup)
     if ck is not None and "init_from" in ck:
         try:
-            rssm.load_state_dict(_widen_for_memory(_with_decision_bias(ck["model"], rssm), rssm))
+            rssm.load_state_dict(_with_memory_weights(_with_decision_bias(ck["model"], rssm), rssm))
         except RuntimeError:
             raise ModelError(
                 f"--init-from {ck['init_from']}: its weights do not fit config {model_cfg.name}"

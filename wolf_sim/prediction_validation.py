@@ -117,8 +117,9 @@ def fit_split_offsets(
     max_cells: int = 400_000,
     seed: int = 0,
 ) -> tuple[np.ndarray, float, float]:
-    """The decision offsets (wolf_model.calibration.fit_decision_bias) fitted on the split's
-    cells (subsampled to `max_cells`) instead of training windows: (d, mIoU with d, with 0)."""
+    """The decision offsets (wolf_model.calibration.fit_decision_bias, over -2 .. 2 in steps
+    of 0.1: an uncalibrated checkpoint wants offsets below -1) fitted on the split's cells
+    (subsampled to `max_cells`) instead of training windows: (d, mIoU with d, with 0)."""
     import torch
 
     from wolf_model.calibration import fit_decision_bias
@@ -130,4 +131,5 @@ def fit_split_offsets(
     if len(y) > max_cells:
         pick = np.random.default_rng(seed).choice(len(y), max_cells, replace=False)
         lp, y = lp[pick], y[pick]
-    return fit_decision_bias(torch.from_numpy(lp), torch.from_numpy(y))
+    grid = np.round(np.arange(-2.0, 2.0001, 0.1), 6)
+    return fit_decision_bias(torch.from_numpy(lp), torch.from_numpy(y), grid)

@@ -126,6 +126,12 @@ def register(subparsers) -> None:
         "about half the work a step), e.g. the new channels of a '-memory' config",
     )
     p.add_argument(
+        "--memory-lr-mult",
+        type=float,
+        default=4.0,
+        help="learning-rate factor of a '-memory' model's memory weights (they start at zero)",
+    )
+    p.add_argument(
         "--no-tensorboard",
         action="store_true",
         help="no TensorBoard event files in OUT/tensorboard (`tensorboard --logdir OUT`)",
@@ -198,6 +204,7 @@ def _train(args: argparse.Namespace) -> dict:
             threads=args.threads,
             init_from=None if args.init_from is None else str(args.init_from),
             decoder_only=args.decoder_only,
+            memory_lr_mult=args.memory_lr_mult,
             tensorboard=not args.no_tensorboard,
             image_every=args.image_every,
         )
