@@ -23,11 +23,13 @@ from wolf_sim.mission import MissionConfig, run_mission
 # 16.448 / 49). The wolf-literal row again on the merge of that branch, with the bundled model
 # trained on to step 1400 (cf7520e; 58852 / 18.267 / 49 with the step-650 model). The
 # wolf-literal row again on the i14-gate branch, when the bundled model became tiny-subcell
-# step 100 (53053 / 14.287 / 49 with step 1400).
+# step 100 (53053 / 14.287 / 49 with step 1400); and on the i14-mem branch, when it became
+# tiny-memory step 120 (the decoder also sees a memory of earlier scans; 47901 / 10.658 / 49
+# with tiny-subcell step 100).
 RECORDED = {
     ("tunnel", "epic", 15.0): (67637, 24.019, 74),
     ("tunnel", "fuel", 10.0): (88462, 23.849, 49),
-    ("tunnel", "wolf-literal", 10.0): (47901, 10.658, 49),
+    ("tunnel", "wolf-literal", 10.0): (55595, 17.298, 49),
 }
 
 
