@@ -305,3 +305,28 @@ def test_wm_bench_reference_path_gives_the_same_predictions(checkpoint, capsys, 
     assert diff is not None, out
     assert float(diff.group(1)) <= 1e-5
     assert "N = 16 on 1 thread: median" in out
+
+
+def test_onnx_export_of_the_subcell_skip_reads_the_last_observation(checkpoint, tmp_path):
+    """The '-subcell' skip's predict graph keeps its obs input (eager inference writes the
+    skip into a preallocated tensor, which the ONNX exporter would drop) and predicts as the
+    checkpoint does."""
+    ort = pytest.importorskip("onnxruntime", reason="ONNX parity needs the onnx extra")
+    ck = torch.load(checkpoint, weights_only=False)
+    ck["model_config"]["skip_shift"] = "bilinear"
+    torch.save(ck, tmp_path / "subcell.pt")
+    export(tmp_path / "subcell.pt", tmp_path / "m.onnx")
+    pred = WorldModelPredictor.load(tmp_path / "subcell.pt")
+    ep = _episode()
+    pred.observe(ep["obs"][0])
+    sess = ort.InferenceSession(str(tmp_path / "m.predict.onnx"))
+    assert {i.name for i in sess.get_inputs()} == {"h", "z", "obs", "actions"}
+    acts = np.random.default_rng(2).uniform(-3, 3, (7, 4)).astype(np.float32)
+    feed = {
+        "h": pred._state.h.numpy(),
+        "z": pred._state.z.numpy(),
+        "obs": ep["obs"][:1].astype(np.int64),
+        "actions": acts,
+    }
+    (probs,) = sess.run(None, feed)
+    assert np.abs(probs - pred.predict(acts)).max() <= 1e-4

@@ -411,20 +411,33 @@ class RSSM(nn.Module):
         cfg = self.cfg
         shifts = self.skip_shifts(action)
         if len(shifts) == 4:
-            out = self._soft_blocks(last_obs, shifts)
+            if cfg.memory and memory is None:
+                raise ValueError("the memory decoder needs the memory (memory_update)")
+            sources = [(last_obs, shifts)]
             if cfg.memory:
-                if memory is None:
-                    raise ValueError("the memory decoder needs the memory (memory_update)")
-                mem, offset = memory
-                out = torch.cat([out, self._soft_blocks(mem, self.skip_shifts(action, offset))], 1)
+                sources.append((memory[0], self.skip_shifts(action, memory[1])))
+            if torch.jit.is_tracing() or torch.onnx.is_in_onnx_export():
+                # exported graphs: no writes into a preallocated tensor (the ONNX exporter
+                # drops them), the same numbers by stacking
+                return torch.cat([self._soft_blocks(o, sh) for o, sh in sources], 1)
+            k, half = cfg.obs_classes, cfg.obs_size // 2
+            out = torch.empty(
+                action.shape[0], cfg.skip_channels, 4, half, half, device=action.device
+            )
+            for i, (o, sh) in enumerate(sources):
+                self._soft_blocks(o, sh, out[:, i * k : (i + 1) * k])
             return out
         return self._whole_cell_blocks(last_obs, shifts)
 
     def _soft_blocks(
-        self, last_obs: torch.Tensor, shifts: list[tuple[torch.Tensor, torch.Tensor]]
+        self,
+        last_obs: torch.Tensor,
+        shifts: list[tuple[torch.Tensor, torch.Tensor]],
+        out: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """skip_blocks' "bilinear" skip of class ids (1 or N, 96, 96) under the four
-        whole-cell `shifts` (skip_shifts): (N, 3, 4, 48, 48)."""
+        whole-cell `shifts` (skip_shifts): (N, 3, 4, 48, 48), written into `out` (a view)
+        when given (eager inference: no copy into the block layout afterwards)."""
         cfg = self.cfg
         n, size, k = shifts[0][0].shape[0], cfg.obs_size, cfg.obs_classes
         dev = last_obs.device
@@ -449,8 +462,17 @@ class RSSM(nn.Module):
         fi = (shifts[2][1] + shifts[3][1]).reshape(n, 1, 1, 1)
         fj = (shifts[1][1] + shifts[3][1]).reshape(n, 1, 1, 1)
         rows_mixed = torch.lerp(g[:, :, 1:], g[:, :, :-1], fi)  # (N, k, size, size + 1)
-        out = torch.lerp(rows_mixed[..., 1:], rows_mixed[..., :-1], fj)
-        return skip_to_blocks(out, k)
+        # the column mix straight into the 2 x 2-block layout [n, c, 2 dy + dx, i, j]
+        parts = []
+        for dy in range(2):
+            r = rows_mixed[:, :, dy::2]
+            for dx in range(2):
+                a, b = r[..., dx + 1 : dx + 1 + size : 2], r[..., dx : dx + size : 2]
+                if out is None:
+                    parts.append(torch.lerp(a, b, fj))
+                else:
+                    torch.lerp(a, b, fj, out=out[:, :, 2 * dy + dx])
+        return torch.stack(parts, 2) if out is None else out
 
     def _whole_cell_blocks(
         self, last_obs: torch.Tensor, shifts: list[tuple[torch.Tensor, torch.Tensor]]
