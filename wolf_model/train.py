@@ -63,7 +63,7 @@ class TrainConfig:
         start at zero, `_with_memory_weights`); the optimizer starts fresh (its warmup applies).
         Ignored on --resume of a run that has checkpoints.
     decoder_only: train the decoder alone (the encoder, sequence model, prior and posterior
-        stay as they are and run without gradients, about half the work a step on a CPU):
+        stay as they are and run without gradients; about a third less CPU a step here):
         a fine-tune of a new decoder input, such as the "-memory" channels, from --init-from.
     memory_lr_mult: learning-rate factor of the memory's weights (ModelConfig.memory; they
         start at zero and LaProp moves a weight by about lr per step).

@@ -123,7 +123,7 @@ def register(subparsers) -> None:
         "--decoder-only",
         action="store_true",
         help="train the decoder alone (the rest stays as --init-from or --resume left it; "
-        "about half the work a step), e.g. the new channels of a '-memory' config",
+        "about a third less CPU a step), e.g. the new channels of a '-memory' config",
     )
     p.add_argument(
         "--memory-lr-mult",
