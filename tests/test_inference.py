@@ -101,6 +101,38 @@ def test_torchscript_export_parity_subcell_skip(checkpoint, tmp_path):
     _check_export_parity(tmp_path / "subcell.pt", tmp_path)
 
 
+def test_torchscript_export_parity_memory(checkpoint, tmp_path):
+    """A '-memory' model exports its memory update too: the TorchScript predictor keeps the
+    same memory as the checkpoint's predictor and predicts the same numbers; ONNX says it
+    cannot (one line)."""
+    from wolf_model.inference import TorchScriptPredictor
+    from wolf_model.train import _with_memory_weights
+
+    ck = torch.load(checkpoint, weights_only=False)
+    ck["model_config"].update(skip_shift="bilinear", memory=True)
+    m = RSSM(ModelConfig.from_dict(ck["model_config"]))
+    state = _with_memory_weights(ck["model"], m)
+    g = torch.Generator().manual_seed(4)
+    for name in ("decoder.mem_logits", "decoder.mem_block", "decoder.mem_convs.0"):
+        state[name] = torch.randn(state[name].shape, generator=g)  # the memory's weights
+    ck["model"] = state
+    torch.save(ck, tmp_path / "memory.pt")
+    pred = WorldModelPredictor.load(tmp_path / "memory.pt")
+    (path,) = export(tmp_path / "memory.pt", tmp_path / "model.pt")
+    ts = TorchScriptPredictor.load(path)
+    ep = synthetic_episodes(np.random.default_rng(6), 1, 5)[0]
+    acts = np.random.default_rng(0).uniform(-3, 3, (5, 4)).astype(np.float32)
+    for t in range(4):
+        prev = ep["action"][t - 1] + 0.1 if t else None  # sub-cell increments
+        pred.observe(ep["obs"][t], prev)
+        ts.observe(ep["obs"][t], prev)
+        assert torch.equal(ts._memory[0], pred._memory[0])
+        assert torch.allclose(ts._memory[1], pred._memory[1])
+        assert np.abs(ts.predict(acts) - pred.predict(acts)).max() <= 1e-4
+    with pytest.raises(ModelError, match="TorchScript only"):
+        export(tmp_path / "memory.pt", tmp_path / "model.onnx")
+
+
 def _check_export_parity(checkpoint, tmp_path):
     pred = WorldModelPredictor.load(checkpoint)
     (path,) = export(checkpoint, tmp_path / "model.pt")
@@ -273,3 +305,28 @@ def test_wm_bench_reference_path_gives_the_same_predictions(checkpoint, capsys, 
     assert diff is not None, out
     assert float(diff.group(1)) <= 1e-5
     assert "N = 16 on 1 thread: median" in out
+
+
+def test_onnx_export_of_the_subcell_skip_reads_the_last_observation(checkpoint, tmp_path):
+    """The '-subcell' skip's predict graph keeps its obs input (eager inference writes the
+    skip into a preallocated tensor, which the ONNX exporter would drop) and predicts as the
+    checkpoint does."""
+    ort = pytest.importorskip("onnxruntime", reason="ONNX parity needs the onnx extra")
+    ck = torch.load(checkpoint, weights_only=False)
+    ck["model_config"]["skip_shift"] = "bilinear"
+    torch.save(ck, tmp_path / "subcell.pt")
+    export(tmp_path / "subcell.pt", tmp_path / "m.onnx")
+    pred = WorldModelPredictor.load(tmp_path / "subcell.pt")
+    ep = _episode()
+    pred.observe(ep["obs"][0])
+    sess = ort.InferenceSession(str(tmp_path / "m.predict.onnx"))
+    assert {i.name for i in sess.get_inputs()} == {"h", "z", "obs", "actions"}
+    acts = np.random.default_rng(2).uniform(-3, 3, (7, 4)).astype(np.float32)
+    feed = {
+        "h": pred._state.h.numpy(),
+        "z": pred._state.z.numpy(),
+        "obs": ep["obs"][:1].astype(np.int64),
+        "actions": acts,
+    }
+    (probs,) = sess.run(None, feed)
+    assert np.abs(probs - pred.predict(acts)).max() <= 1e-4

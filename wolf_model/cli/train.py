@@ -120,6 +120,18 @@ def register(subparsers) -> None:
         "model under a '-subcell' config); the optimizer starts fresh",
     )
     p.add_argument(
+        "--decoder-only",
+        action="store_true",
+        help="train the decoder alone (the rest stays as --init-from or --resume left it; "
+        "about a third less CPU a step), e.g. the new channels of a '-memory' config",
+    )
+    p.add_argument(
+        "--memory-lr-mult",
+        type=float,
+        default=4.0,
+        help="learning-rate factor of a '-memory' model's memory weights (they start at zero)",
+    )
+    p.add_argument(
         "--no-tensorboard",
         action="store_true",
         help="no TensorBoard event files in OUT/tensorboard (`tensorboard --logdir OUT`)",
@@ -191,6 +203,8 @@ def _train(args: argparse.Namespace) -> dict:
             calibrate=not args.no_calibrate,
             threads=args.threads,
             init_from=None if args.init_from is None else str(args.init_from),
+            decoder_only=args.decoder_only,
+            memory_lr_mult=args.memory_lr_mult,
             tensorboard=not args.no_tensorboard,
             image_every=args.image_every,
         )
