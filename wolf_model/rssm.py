@@ -320,9 +320,7 @@ class RSSM(nn.Module):
         n, size, k = prev_obs.shape[0], self.cfg.obs_size, self.cfg.obs_classes
         out = self._soft_shift(prev_obs, self.skip_shifts(action))
         if self.cfg.memory:
-            if memory is None:
-                raise ValueError("the memory decoder needs the memory (memory_update)")
-            mem, offset = memory
+            mem, offset = self._required_memory(memory)
             out = torch.cat([out, self._soft_shift(mem, self.skip_shifts(action, offset))], 1)
         if valid is not None:
             ks = out.shape[1]
@@ -331,6 +329,14 @@ class RSSM(nn.Module):
             keep = valid.reshape(n, 1, 1).to(out.dtype)
             out = out * keep + unknown * (1.0 - keep)
         return out.reshape(n, out.shape[1], size, size)
+
+    def _required_memory(
+        self, memory: tuple[torch.Tensor, torch.Tensor] | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(memory, offset) for a `ModelConfig.memory` decoder; a clear error without them."""
+        if memory is None:
+            raise ValueError("the memory decoder needs the memory (memory_update)")
+        return memory
 
     def _soft_shift(
         self, ids: torch.Tensor, shifts: list[tuple[torch.Tensor, torch.Tensor]]
@@ -411,11 +417,10 @@ class RSSM(nn.Module):
         cfg = self.cfg
         shifts = self.skip_shifts(action)
         if len(shifts) == 4:
-            if cfg.memory and memory is None:
-                raise ValueError("the memory decoder needs the memory (memory_update)")
             sources = [(last_obs, shifts)]
             if cfg.memory:
-                sources.append((memory[0], self.skip_shifts(action, memory[1])))
+                mem, offset = self._required_memory(memory)
+                sources.append((mem, self.skip_shifts(action, offset)))
             if torch.jit.is_tracing() or torch.onnx.is_in_onnx_export():
                 # exported graphs: no writes into a preallocated tensor (the ONNX exporter
                 # drops them), the same numbers by stacking
